@@ -1,0 +1,1 @@
+"""granbeam analysis: theory (Melnikov), sweeps, spectra and replay of recorded runs."""

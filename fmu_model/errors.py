@@ -1,0 +1,58 @@
+"""Exception root of granbeam: every error the project raises derives from it."""
+
+from __future__ import annotations
+
+import math
+
+
+class GranbeamError(Exception):
+    """Root of every granbeam error."""
+
+
+class ParameterError(GranbeamError, ValueError):
+    """A parameter is outside its allowed range; the message names both."""
+
+    def __init__(self, name: str, value: object, allowed: str, hint: str = "") -> None:
+        self.name = name
+        self.value = value
+        self.allowed = allowed
+        message = f"{name} = {value!r} is out of range: allowed {allowed}"
+        if hint:
+            message += f"; {hint}"
+        super().__init__(message)
+
+
+class SolverError(GranbeamError, RuntimeError):
+    """The integration could not go on for a numerical reason (not a physical escape)."""
+
+
+def check_finite(name: str, value: float) -> float:
+    """Return ``value`` as float, or raise ParameterError if it is NaN or infinite."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(name, value, "a finite real number") from None
+    if not math.isfinite(number):
+        raise ParameterError(name, value, "a finite real number")
+    return number
+
+
+def check_positive(name: str, value: float) -> float:
+    number = check_finite(name, value)
+    if number <= 0.0:
+        raise ParameterError(name, value, "> 0")
+    return number
+
+
+def check_non_negative(name: str, value: float) -> float:
+    number = check_finite(name, value)
+    if number < 0.0:
+        raise ParameterError(name, value, ">= 0")
+    return number
+
+
+def check_open_interval(name: str, value: float, low: float, high: float) -> float:
+    number = check_finite(name, value)
+    if not low < number < high:
+        raise ParameterError(name, value, f"{low} < {name} < {high}")
+    return number

@@ -1,0 +1,1 @@
+"""granbeam virtual shaker rig: instruments as Zenoh nodes, recorded to MCAP."""
