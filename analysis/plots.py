@@ -19,7 +19,7 @@ def response_units(preset: Preset) -> tuple[str, float, str, float, str]:
     """(time label, displacement scale, displacement label, velocity scale, velocity label)."""
     if preset.physical:
         return "t (s)", 1e6, "U (um)", 1e3, "dU/dt (mm/s)"
-    return "t (per unit mass)", 1.0, "u", 1.0, "du/dt"
+    return "t (units of the study)", 1.0, "u", 1.0, "du/dt"
 
 
 def plot_response(trajectory: Trajectory, preset: Preset, drive: HarmonicDrive, path: Path) -> Path:

@@ -44,6 +44,16 @@ def register(subparsers) -> None:
     parser.set_defaults(handler=run)
 
 
+def preset_from_args(args: argparse.Namespace) -> Preset:
+    """The named preset with --q applied; a bad order is reported as --q."""
+    try:
+        return get_preset(args.preset, args.q)
+    except ParameterError as error:
+        if args.q is not None and error.name.endswith("order"):
+            raise ParameterError("--q", args.q, "1 < q < 2") from None
+        raise
+
+
 def drive_from_args(preset: Preset, args: argparse.Namespace) -> HarmonicDrive:
     """The preset's drive with the amplitude and frequency given on the command line."""
     drive = preset.drive
@@ -86,11 +96,14 @@ def summary(trajectory: Trajectory, wall: float, solver: Solver) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    preset = get_preset(args.preset, args.q)
+    preset = preset_from_args(args)
     drive = drive_from_args(preset, args)
     t_final = preset.t_final if args.t_final is None else args.t_final
-    options = SolverOptions(step=preset.step if args.step is None else args.step,
-                            memory=MemoryMethod(args.memory), tolerance=args.tolerance)
+    try:
+        options = SolverOptions(step=preset.step if args.step is None else args.step,
+                                memory=MemoryMethod(args.memory), tolerance=args.tolerance)
+    except ParameterError as error:
+        raise ParameterError(f"--{error.name}", error.value, error.allowed) from None
     if not t_final > 0:
         raise ParameterError("--t-final", t_final, "> 0")
     solver = Solver(preset.oscillator, options)

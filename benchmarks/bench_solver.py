@@ -1,0 +1,166 @@
+"""Speed-accuracy trade of the fractional solver, and a peer (pycaputo) on the same problem.
+
+Validation preset (MODEL.md section 6), F1 = 0.35 from rest, t_final = 500, q in {1.1, 1.5, 1.9}.
+Reference: Richardson extrapolation of two full-memory runs (h = 5e-4 and 2.5e-4).
+Error: max |u - u_ref| over t = 1, 2, ..., 500. Wall time: best of three after compilation.
+
+    .venv/bin/python benchmarks/bench_solver.py [--quick] [--out benchmarks]
+
+writes a Markdown table (stdout and OUT/RESULTS-solver.md) and OUT/speed_accuracy.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fmu_model import HarmonicDrive, MemoryMethod, Solver, SolverOptions, get_preset
+
+T_FINAL = 500.0
+DRIVE = HarmonicDrive(0.35, 0.8)
+
+
+def timed_run(oscillator, step, memory, tolerance=1e-10, repeats=3, duration=T_FINAL):
+    solver = Solver(oscillator, SolverOptions(step=step, memory=memory, tolerance=tolerance))
+    record = round(1.0 / step)
+    solver.run(solver.initial_state(), 10 * step, DRIVE)  # compile outside the timing
+    best = math.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        trajectory = solver.run(solver.initial_state(), duration, DRIVE, record_every=record)
+        best = min(best, time.perf_counter() - start)
+    return trajectory, best, solver.memory_terms
+
+
+def reference(oscillator):
+    coarse, _, _ = timed_run(oscillator, 5e-4, MemoryMethod.FULL, repeats=1)
+    fine, _, _ = timed_run(oscillator, 2.5e-4, MemoryMethod.FULL, repeats=1)
+    return (4.0 * fine.displacement - coarse.displacement) / 3.0, np.max(
+        np.abs(fine.displacement - coarse.displacement))
+
+
+def pycaputo_peer(q, step, horizons, budget_s):
+    """pycaputo's PECE on the multi-order form (orders 1, q-1, 2-q):
+    y0' = y1, D^(q-1) y1 = y2, D^(2-q) y2 = F sin(omega t) - 2 zeta y1 - y0 + y0^3 - b y2.
+    Runs growing horizons until one takes longer than ``budget_s``."""
+    from pycaputo import fracevolve
+    from pycaputo.controller import make_fixed_controller
+    from pycaputo.derivatives import CaputoDerivative
+    from pycaputo.fode import caputo
+
+    scaled = get_preset("validation", q).oscillator.scaled()
+    zeta, b = scaled.damping_ratio, scaled.fractional
+    amplitude, omega = DRIVE.amplitude, DRIVE.angular_frequency
+
+    def source(t, y):
+        return np.array([y[1], y[2], amplitude * math.sin(omega * t) - 2 * zeta * y[1] - y[0]
+                         + y[0] ** 3 - b * y[2]])
+
+    results = []
+    for horizon in horizons:
+        control = make_fixed_controller(step, tstart=0.0, tfinal=horizon)
+        stepper = caputo.PECE(ds=(CaputoDerivative(1.0), CaputoDerivative(q - 1.0),
+                                  CaputoDerivative(2.0 - q)),
+                              control=control, source=source, y0=(np.zeros(3),),
+                              corrector_iterations=1)
+        start = time.perf_counter()
+        solution = fracevolve(stepper, dtinit=step)
+        wall = time.perf_counter() - start
+        results.append((horizon, wall, float(solution.y[0, -1])))
+        if wall > budget_s:
+            break
+    return results
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer configurations, no peer")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks"))
+    parser.add_argument("--peer-budget", type=float, default=60.0,
+                        help="stop growing the pycaputo horizon after a run this long (s)")
+    args = parser.parse_args()
+    orders = (1.5,) if args.quick else (1.1, 1.5, 1.9)
+    steps = (0.002, 0.001) if args.quick else (0.004, 0.002, 0.001, 0.0005)
+    tolerances = (1e-6, 1e-10) if args.quick else (1e-6, 1e-8, 1e-10, 1e-12)
+    lines = [f"Machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}",
+             "", "| q | memory | step | tolerance | terms | steps | wall (s) | max error vs reference |",
+             "|---|---|---|---|---|---|---|---|"]
+    points = {}
+    headline = []
+    for q in orders:
+        oscillator = get_preset("validation", q).oscillator
+        u_ref, spread = reference(oscillator)
+        print(f"q = {q}: reference spread (h vs h/2) {spread:.2e}", flush=True)
+        for step in steps:
+            configs = [(MemoryMethod.FULL, None)] + [(MemoryMethod.FAST, t) for t in tolerances]
+            full_u = None
+            for memory, tolerance in configs:
+                trajectory, wall, terms = timed_run(oscillator, step, memory, tolerance or 1e-10)
+                error = float(np.max(np.abs(trajectory.displacement - u_ref)))
+                points.setdefault((q, memory.value, tolerance), []).append((wall, error))
+                lines.append(f"| {q} | {memory.value} | {step:g} | {tolerance or '-'} | "
+                             f"{terms or 'N'} | {trajectory.steps} | {wall:.4f} | {error:.2e} |")
+                print(lines[-1], flush=True)
+                if memory is MemoryMethod.FULL:
+                    full_u, full_wall = trajectory.displacement, wall
+                elif step == 0.001 and tolerance == 1e-10:
+                    headline.append((q, wall, full_wall, float(np.max(np.abs(trajectory.displacement
+                                                                              - full_u)))))
+    lines += ["", "Headline at 5e5 steps (h = 0.001, tolerance 1e-10):", "",
+              "| q | fast wall (s) | full wall (s) | full / fast | max abs(fast - full) |",
+              "|---|---|---|---|---|"]
+    for q, fast_wall, full_wall, gap in headline:
+        lines.append(f"| {q} | {fast_wall:.4f} | {full_wall:.3f} | {full_wall / fast_wall:.1f} | {gap:.1e} |")
+    if not args.quick:
+        lines += ["", "Peer: pycaputo PECE (multi-order form), h = 0.001, same problem and start:", "",
+                  "| q | horizon | steps | pycaputo wall (s) | granbeam fast wall (s) | granbeam full wall (s) "
+                  "| pycaputo / fast | pycaputo / full | abs(u_pycaputo - u_full) at end |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for q in (1.5,):
+            oscillator = get_preset("validation", q).oscillator
+            for horizon, wall, u_end in pycaputo_peer(q, 0.001, (2.0, 4.0, 8.0, 16.0, 32.0),
+                                                      args.peer_budget):
+                fast, fast_wall, _ = timed_run(oscillator, 0.001, MemoryMethod.FAST, duration=horizon)
+                full, full_wall, _ = timed_run(oscillator, 0.001, MemoryMethod.FULL, duration=horizon)
+                lines.append(f"| {q} | {horizon:g} | {round(horizon / 0.001)} | {wall:.2f} | "
+                             f"{fast_wall:.5f} | {full_wall:.4f} | {wall / fast_wall:.0f} | "
+                             f"{wall / full_wall:.0f} | {abs(u_end - full.displacement[-1]):.1e} |")
+                print(lines[-1], flush=True)
+    plot(points, args.out / "speed_accuracy.png")
+    text = "\n".join(lines)
+    print(text)
+    (args.out / "RESULTS-solver.md").write_text(
+        "## Solver: error against wall time\n\nCommand: `.venv/bin/python benchmarks/bench_solver.py"
+        + (" --quick" if args.quick else "") + "`\n\n" + text + "\n\n![speed-accuracy](speed_accuracy.png)\n")
+
+
+def plot(points, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len({k[0] for k in points}), figsize=(13, 4.2), squeeze=False)
+    for ax, q in zip(axes[0], sorted({k[0] for k in points})):
+        for (qq, memory, tolerance), values in sorted(points.items(), key=lambda kv: str(kv[0])):
+            if qq != q:
+                continue
+            wall, error = np.array(values).T
+            label = "full" if memory == "full" else f"fast, tol {tolerance:g}"
+            ax.loglog(wall, np.maximum(error, 1e-16), "o-" if memory == "full" else "s--", label=label)
+        ax.set_xlabel("wall time (s)")
+        ax.set_ylabel("max |u - u_ref| (scaled)")
+        ax.set_title(f"q = {q}: steps 0.004 .. 0.0005")
+        ax.grid(alpha=0.3, which="both")
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,253 @@
+"""The fractional solver against closed forms, integer-order limits and its own full-memory reference."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from fmu_model import (
+    HarmonicDrive,
+    MemoryMethod,
+    ModalOscillator,
+    ParameterError,
+    RunStatus,
+    Solver,
+    SolverOptions,
+    SolverState,
+    get_preset,
+)
+from fmu_model import kernels
+from fmu_model.memory import toeplitz_weights
+from fmu_model.solver import _solve_full
+
+FULL, FAST = MemoryMethod.FULL, MemoryMethod.FAST
+ORDERS = [1.01, 1.1, 1.5, 1.9, 1.99]
+OMEGA = 0.8
+PERIOD = 2 * math.pi / OMEGA
+
+
+def validation(q):
+    return get_preset("validation", q).oscillator
+
+
+def run(oscillator, step, duration, drive, memory=FAST, tolerance=1e-13, **kwargs):
+    solver = Solver(oscillator, SolverOptions(step=step, memory=memory, tolerance=tolerance))
+    return solver.run(solver.initial_state(), duration, drive, **kwargs)
+
+
+@pytest.mark.parametrize("memory", [FULL, FAST])
+@pytest.mark.parametrize("q", ORDERS)
+def test_second_order_in_the_step(q, memory):
+    """Errors at t = 20 against a run 32x finer: halving the step divides them by 4."""
+    drive = HarmonicDrive(0.3, OMEGA)
+    finals = []
+    for h in (0.08, 0.04, 0.02, 0.0025):
+        trajectory = run(validation(q), h, 20.0, drive, memory)
+        finals.append((trajectory.displacement[-1], trajectory.velocity[-1]))
+    finals = np.array(finals)
+    errors = np.abs(finals[:-1] - finals[-1]).max(axis=1)
+    orders = np.log2(errors[:-1] / errors[1:])
+    # the reference's own error is (0.0025/0.02)^2 = 1/64 of the smallest one: orders within 0.1 of 2
+    assert np.all(np.abs(orders - 2.0) < 0.1), orders
+
+
+@pytest.mark.parametrize("q", [1.1, 1.5, 1.9])
+def test_fast_memory_error_scales_with_tolerance(q):
+    drive = HarmonicDrive(0.35, OMEGA)
+    reference = run(validation(q), 0.005, 200.0, drive, FULL)
+    for tolerance in (1e-6, 1e-8, 1e-10):
+        fast = run(validation(q), 0.005, 200.0, drive, FAST, tolerance=tolerance)
+        difference = np.max(np.abs(fast.displacement - reference.displacement))
+        # the kernel's relative error e perturbs b I^beta y by at most e b |I^beta |y||,
+        # of order e here (b = 0.1, |I^beta y| ~ 1 over the run); measured ratios are 0.002 .. 0.3
+        assert difference <= tolerance, (tolerance, difference)
+
+
+@pytest.mark.parametrize("q", [1.05, 1.5, 1.95])
+def test_recursive_fft_history_equals_direct_sum(q):
+    """The O(N log^2 N) full method against the plain O(N^2) sum of the same weights."""
+    scaled = validation(q).scaled()
+    h, n = 0.01, 3000
+    weights = toeplitz_weights(2 - q, h, n + 1)
+    force = 0.35 * np.sin(OMEGA * h * np.arange(n + 1))
+    results = []
+    for recursive in (True, False):
+        xs, vs, ys, acc = (np.zeros(n + 1) for _ in range(4))
+        args = (0.0, 0.0, xs, vs, ys, acc, weights, force, h)
+        if recursive:
+            outcome = _solve_full(1, n + 1, 0, *args, scaled, 3.0, None)
+        else:
+            outcome = kernels.run_full_block(1, n + 1, 0, *args, scaled.damping_ratio, scaled.cubic,
+                                             scaled.fractional, 3.0)
+        assert outcome[0] == kernels.STATUS_OK
+        results.append(xs)
+    assert np.max(np.abs(results[0] - results[1])) < 1e-13
+
+
+def test_order_one_limit_is_ordinary_damping():
+    """q -> 1: b D^q x -> b x', a damped Duffing with damping 2 mu + beta (MODEL.md section 5)."""
+    oscillator = validation(1.1)
+    scaled = oscillator.scaled()
+    damping = 2 * scaled.damping_ratio + scaled.fractional
+
+    def duffing(t, y):
+        return [y[1], 0.3 * math.sin(OMEGA * t) - damping * y[1] - y[0] + y[0] ** 3]
+
+    t_end = 20.0
+    reference = solve_ivp(duffing, (0, t_end), [0.0, 0.0], method="DOP853", rtol=1e-12, atol=1e-13,
+                          dense_output=True)
+    errors = []
+    for q in (1.01, 1.001):
+        trajectory = run(oscillator.with_order(q), 0.002, t_end, HarmonicDrive(0.3, OMEGA))
+        errors.append(np.max(np.abs(trajectory.displacement - reference.sol(trajectory.time)[0])))
+    # the gap closes linearly in q - 1 (discretisation error ~1e-7 is far below it)
+    assert errors[1] < 1e-3
+    assert 6.0 < errors[0] / errors[1] < 14.0, errors
+
+
+@pytest.mark.parametrize("q", [1.2, 1.5, 1.8])
+def test_linear_steady_state_amplitude(q):
+    """gamma = 0: amplitude A / |1 - Omega^2 + 2 i zeta Omega + b (i Omega)^q| (MODEL.md section 4)."""
+    oscillator = ModalOscillator(1.0, 0.4, 1.0, 0.0, 0.1, q)
+    scaled = oscillator.scaled()
+    trajectory = run(oscillator, 0.01, 400 * PERIOD, HarmonicDrive(0.1, OMEGA))
+    t, u = trajectory.time, trajectory.displacement
+    window = t > t[-1] - 20 * PERIOD
+    basis = np.c_[np.sin(OMEGA * t[window]), np.cos(OMEGA * t[window])]
+    coefficients, *_ = np.linalg.lstsq(basis, u[window], rcond=None)
+    amplitude = np.hypot(*coefficients)
+    response = 1 - OMEGA**2 + 2j * scaled.damping_ratio * OMEGA + scaled.fractional * (1j * OMEGA) ** q
+    # O(h^2) discretisation at h = 0.01 measured 6e-6 relative; the algebraic transient is ~1e-7 by t = 400 T
+    assert amplitude == pytest.approx(0.1 / abs(response), rel=5e-5)
+
+
+@pytest.mark.parametrize("memory", [FULL, FAST])
+def test_segments_carry_state_exactly(memory, tmp_path):
+    oscillator = validation(1.3)
+    solver = Solver(oscillator, SolverOptions(step=0.01, memory=memory))
+    drive = HarmonicDrive(0.3, OMEGA)
+    whole = solver.run(solver.initial_state(), 60.0, drive)
+    first = solver.run(solver.initial_state(), 25.0, drive)
+    path = tmp_path / "state.npz"
+    first.state.save(path)
+    second = solver.run(SolverState.load(path), 35.0, drive)
+    joined = np.concatenate([first.displacement, second.displacement])
+    # only the Newton predictor restarts at the join: differences at rounding level
+    assert np.max(np.abs(joined - whole.displacement)) < 1e-12
+    assert second.time[-1] == pytest.approx(60.0)
+    restored = SolverState.from_bytes(second.state.to_bytes())
+    assert np.array_equal(restored.memory, second.state.memory) and restored.x == second.state.x
+
+
+def test_frequency_change_keeps_phase_continuous():
+    oscillator = validation(1.3)
+    solver = Solver(oscillator, SolverOptions(step=0.01))
+    state = solver.run(solver.initial_state(), 10.0, HarmonicDrive(0.3, 0.8)).state
+    assert state.phase == pytest.approx(math.fmod(0.8 * 10.0, 2 * math.pi))
+    state = solver.run(state, 5.0, HarmonicDrive(0.3, 1.2)).state
+    assert state.phase == pytest.approx(math.fmod(8.0 + 6.0, 2 * math.pi))
+
+
+def test_incompatible_state_is_refused():
+    a = Solver(validation(1.3), SolverOptions(step=0.01))
+    b = Solver(validation(1.4), SolverOptions(step=0.01))
+    with pytest.raises(ParameterError, match="state"):
+        b.run(a.initial_state(), 1.0)
+
+
+def test_continuation_stays_bounded_where_a_start_from_rest_escapes():
+    """MODEL.md section 6 / issue: raising F1 on the running system stays in the well up to
+    about 0.455 at q = 1.1, while a start from rest at 0.45 escapes in its transient."""
+    oscillator = validation(1.1)
+    step = PERIOD / 400
+    from_rest = run(oscillator, step, 100 * PERIOD, HarmonicDrive(0.45, OMEGA), tolerance=1e-10)
+    assert from_rest.status is RunStatus.ESCAPED and "confirmed" in from_rest.message
+    assert 0 < from_rest.t_escape < 100 * PERIOD
+    assert np.all(np.isfinite(from_rest.displacement))
+    assert np.max(np.abs(from_rest.displacement)) < 3.5  # stopped just past the escape level
+    solver = Solver(oscillator, SolverOptions(step=step))
+    state = solver.initial_state()
+    for amplitude in np.arange(0.30, 0.4551, 0.005):
+        trajectory = solver.run(state, 100 * PERIOD, HarmonicDrive(amplitude, OMEGA), record_every=400)
+        assert trajectory.status is RunStatus.COMPLETED, amplitude
+        state = trajectory.state
+    assert np.max(np.abs(trajectory.displacement)) < 1.0
+
+
+@pytest.mark.parametrize("q", [1.001, 1.999])
+def test_extreme_orders_are_bounded_and_converge(q):
+    drive = HarmonicDrive(0.3, OMEGA)
+    coarse = run(validation(q), 0.02, 100.0, drive)
+    fine = run(validation(q), 0.01, 100.0, drive)
+    assert coarse.status is RunStatus.COMPLETED and fine.status is RunStatus.COMPLETED
+    assert np.max(np.abs(coarse.displacement[1::2] - fine.displacement[3::4])) < 1e-3
+
+
+def test_large_steps_stay_bounded():
+    """Steps up to 0.5 scaled (16 a forcing period): A-stable, bounded, roughly right."""
+    drive = HarmonicDrive(0.2, OMEGA)
+    fine = run(validation(1.5), 0.005, 200.0, drive)
+    for step in (0.1, 0.25, 0.5):
+        coarse = run(validation(1.5), step, 200.0, drive)
+        assert coarse.status is RunStatus.COMPLETED
+        assert np.all(np.isfinite(coarse.displacement))
+        late = coarse.time > 100
+        amplitude_error = abs(np.abs(coarse.displacement[late]).max() - np.abs(fine.displacement).max())
+        # second order: error ~ (step * Omega)^2 / 12 relative = 1.3 % at 0.5
+        assert amplitude_error < 0.05 * np.abs(fine.displacement).max(), step
+
+
+def test_long_horizon_has_a_fixed_memory_size():
+    solver = Solver(validation(1.5), SolverOptions(step=0.05))
+    state = solver.initial_state()
+    size = state.memory.size
+    trajectory = solver.run(state, 50_000.0, HarmonicDrive(0.3, OMEGA), record_every=1000)
+    assert trajectory.status is RunStatus.COMPLETED and trajectory.steps == 1_000_000
+    assert trajectory.state.memory.size == size == solver.memory_terms
+    assert np.all(np.isfinite(trajectory.displacement))
+    assert np.max(np.abs(trajectory.displacement)) < 1.0
+
+
+def test_experiment_preset_in_si():
+    preset = get_preset("experiment-h45")
+    solver = Solver(preset.oscillator, SolverOptions(step=preset.step))
+    trajectory = solver.run(solver.initial_state(), 0.05, preset.drive)
+    assert trajectory.status is RunStatus.COMPLETED
+    saddle = preset.oscillator.saddle_amplitude
+    assert saddle == pytest.approx(50e-6, rel=0.02)  # MODEL.md section 4: about 50 um
+    peak = np.max(np.abs(trajectory.displacement))
+    assert 0 < peak < saddle
+    # quasi-static check of the units: far below resonance F1/k sets the scale of U
+    assert peak > 0.1 * preset.drive.amplitude / preset.oscillator.modal_stiffness
+
+
+@pytest.mark.parametrize(
+    "field, value, name",
+    [("order", 2.0, "order"), ("order", 1.0, "order"), ("modal_mass", 0.0, "modal_mass"),
+     ("modal_stiffness", -1.0, "modal_stiffness"), ("fractional_coefficient", math.nan,
+                                                     "fractional_coefficient"),
+     ("cubic_stiffness", math.inf, "cubic_stiffness")],
+)
+def test_bad_oscillator_parameters_name_themselves(field, value, name):
+    values = dict(modal_mass=1.0, modal_damping=0.4, modal_stiffness=1.0, cubic_stiffness=-1.0,
+                  fractional_coefficient=0.1, order=1.5)
+    values[field] = value
+    with pytest.raises(ParameterError, match=name):
+        ModalOscillator(**values)
+
+
+@pytest.mark.parametrize(
+    "options, name",
+    [(dict(step=0.0), "step"), (dict(step=0.01, tolerance=1e-20), "tolerance"),
+     (dict(step=0.01, memory="exact"), "memory"), (dict(step=0.01, escape_level=0.5), "escape_level")],
+)
+def test_bad_solver_options_name_themselves(options, name):
+    with pytest.raises(ParameterError, match=name):
+        SolverOptions(**options)
+
+
+def test_full_memory_needs_whole_steps():
+    solver = Solver(validation(1.5), SolverOptions(step=0.01, memory=FULL))
+    with pytest.raises(ParameterError, match="duration"):
+        solver.run(solver.initial_state(), 0.015)
