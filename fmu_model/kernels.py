@@ -163,3 +163,153 @@ def accumulate_exponential_memory(ys, decay, phi_prev, phi_next, memory):
     for m in range(1, ys.size):
         for i in range(memory.size):
             memory[i] = decay[i] * memory[i] + phi_prev[i] * ys[m - 1] + phi_next[i] * ys[m]
+
+
+@njit(cache=True, inline="always")
+def modal_restoring(x, stiffness, coupling, i):
+    """Omega_i^2 x_i + sum_jkl kappa_ijkl x_j x_k x_l: the scaled elastic force on mode i."""
+    n = x.size
+    cubic = 0.0
+    for j in range(n):
+        for k in range(n):
+            xjk = x[j] * x[k]
+            for m in range(n):
+                cubic += coupling[i, j, k, m] * xjk * x[m]
+    return stiffness[i] * x[i] + cubic
+
+
+@njit(cache=True)
+def solve_small(matrix, rhs, out):
+    """out = matrix^-1 rhs by Gaussian elimination with partial pivoting (matrix and rhs
+    are overwritten). Returns False when the matrix is singular."""
+    n = rhs.size
+    for col in range(n):
+        pivot = col
+        for row in range(col + 1, n):
+            if abs(matrix[row, col]) > abs(matrix[pivot, col]):
+                pivot = row
+        if abs(matrix[pivot, col]) < 1e-300:
+            return False
+        if pivot != col:
+            for k in range(n):
+                matrix[col, k], matrix[pivot, k] = matrix[pivot, k], matrix[col, k]
+            rhs[col], rhs[pivot] = rhs[pivot], rhs[col]
+        for row in range(col + 1, n):
+            factor = matrix[row, col] / matrix[col, col]
+            for k in range(col, n):
+                matrix[row, k] -= factor * matrix[col, k]
+            rhs[row] -= factor * rhs[col]
+    for row in range(n - 1, -1, -1):
+        acc = rhs[row]
+        for k in range(row + 1, n):
+            acc -= matrix[row, k] * out[k]
+        out[row] = acc / matrix[row, row]
+    return True
+
+
+@njit(cache=True, inline="always")
+def implicit_step_modes(x, v, p, dv, force_now, force_next, memory_other, h, zeta, stiffness,
+                        coupling, b, w_self, v0, x1, v1, p1, work, jacobian):
+    """``implicit_step`` for N coupled modes (MODEL.md section 3, several modes): the same
+    trapezoidal step with an N-dimensional Newton solve. Writes x1, v1, p1; ``work`` (7, N)
+    and ``jacobian`` (N, N) are scratch space. Returns the status."""
+    n = x.size
+    f_now, q, e, x_base, stiff, residual, delta = work[0], work[1], work[2], work[3], work[4], work[5], work[6]
+    for i in range(n):
+        f_now[i] = force_now[i] - 2.0 * zeta[i] * v[i] - modal_restoring(x, stiffness, coupling, i)
+        e[i] = 1.0 + b[i] * w_self + h * zeta[i]
+        q[i] = (p[i] + 0.5 * h * (f_now[i] + force_next[i]) - v0[i] - b[i] * memory_other[i]
+                - h * zeta[i] * v0[i])
+        x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] / e[i]
+        stiff[i] = 0.25 * h * h / e[i]
+        x1[i] = x[i] + h * v[i] + 0.5 * h * dv[i]
+    converged = False
+    for _ in range(_NEWTON_ITERATIONS):
+        size = 0.0
+        for i in range(n):
+            residual[i] = x1[i] - x_base[i] + stiff[i] * modal_restoring(x1, stiffness, coupling, i)
+            size = max(size, abs(x1[i]))
+            for j in range(n):
+                slope = 0.0
+                for k in range(n):
+                    for m in range(n):
+                        slope += coupling[i, j, k, m] * x1[k] * x1[m]
+                jacobian[i, j] = stiff[i] * 3.0 * slope
+            jacobian[i, i] += 1.0 + stiff[i] * stiffness[i]
+        if not solve_small(jacobian, residual, delta):
+            break
+        step = 0.0
+        for i in range(n):
+            x1[i] -= delta[i]
+            step = max(step, abs(delta[i]))
+        if not np.isfinite(step):
+            break
+        if step <= 1e-9 * (1.0 + size):
+            converged = True
+            break
+    if not converged:
+        return STATUS_NO_CONVERGENCE
+    for i in range(n):
+        r_i = modal_restoring(x1, stiffness, coupling, i)
+        y_next = (q[i] - 0.5 * h * r_i) / e[i]
+        v1[i] = v0[i] + y_next
+        p1[i] = p[i] + 0.5 * h * (f_now[i] + force_next[i] - 2.0 * zeta[i] * v1[i] - r_i)
+    return STATUS_OK
+
+
+@njit(cache=True, fastmath={"reassoc", "contract"})
+def run_fast_modes(x, v, p, dv, dp, v0, memory, force, h, zeta, stiffness, coupling, b, w_prev,
+                   w_self, history_weight, decay, phi_prev, phi_next, escape_level, stride,
+                   out_x, out_v):
+    """``run_fast`` for N modes: x, v, p, dv, dp (N,) and memory (N, K) are advanced in
+    place over force.shape[0] - 1 steps (force is (steps + 1, N)); out_x, out_v are
+    (records, N). Returns (status, steps done)."""
+    n = x.size
+    n_modes_memory = memory.shape[1]
+    history = np.zeros(n)
+    other = np.empty(n)
+    x1 = np.empty(n)
+    v1 = np.empty(n)
+    p1 = np.empty(n)
+    work = np.empty((7, n))
+    jacobian = np.empty((n, n))
+    for i in range(n):
+        for k in range(n_modes_memory):
+            history[i] += history_weight[k] * memory[i, k]
+    status = STATUS_OK
+    steps = 0
+    for step in range(force.shape[0] - 1):
+        for i in range(n):
+            other[i] = history[i] + w_prev * (v[i] - v0[i])
+        status = implicit_step_modes(x, v, p, dv, force[step], force[step + 1], other, h, zeta,
+                                     stiffness, coupling, b, w_self, v0, x1, v1, p1, work,
+                                     jacobian)
+        if status != STATUS_OK:
+            break
+        largest = 0.0
+        for i in range(n):
+            y = v[i] - v0[i]
+            y1 = v1[i] - v0[i]
+            row = memory[i]
+            acc = 0.0
+            for k in range(n_modes_memory):
+                w_k = decay[k] * row[k] + phi_prev[k] * y + phi_next[k] * y1
+                row[k] = w_k
+                acc += history_weight[k] * w_k
+            history[i] = acc
+            dv[i] = v1[i] - v[i]
+            dp[i] = p1[i] - p[i]
+            x[i] = x1[i]
+            v[i] = v1[i]
+            p[i] = p1[i]
+            largest = max(largest, abs(x[i]))
+        steps += 1
+        if steps % stride == 0:
+            row = steps // stride - 1
+            for i in range(n):
+                out_x[row, i] = x[i]
+                out_v[row, i] = v[i]
+        if largest > escape_level:
+            status = STATUS_ESCAPED
+            break
+    return status, steps

@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy import special
 
 from .errors import ParameterError, check_open_interval, check_positive
 
@@ -66,9 +65,17 @@ def toeplitz_weights(beta: float, h: float, count: int) -> np.ndarray:
     term_power = np.ones_like(kl)
     for m in range(2, 22, 2):
         term_power = term_power * inv2
-        series += 2.0 * special.binom(p, m) * term_power
+        series += 2.0 * _binomial(p, m) * term_power
     out[large] = kl**p * series
     return out * (h**beta / math.gamma(beta + 2.0))
+
+
+def _binomial(p: float, m: int) -> float:
+    """Generalised binomial coefficient p (p-1) ... (p-m+1) / m!."""
+    value = 1.0
+    for i in range(m):
+        value *= (p - i) / (i + 1)
+    return value
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-from scipy.signal import fftconvolve
+from scipy import fft
 
 from . import kernels
 from .errors import ParameterError, check_finite, check_positive
@@ -97,9 +97,12 @@ class SolverState:
     escaped: bool = False
 
     def __post_init__(self) -> None:
-        memory = np.array(self.memory, dtype=float, copy=True)
-        memory.setflags(write=False)
-        object.__setattr__(self, "memory", memory)
+        for name in ("memory", "x", "v", "p", "v0"):
+            value = getattr(self, name)
+            if name == "memory" or isinstance(value, np.ndarray):  # arrays for several modes
+                value = np.array(value, dtype=float, copy=True)
+                value.setflags(write=False)
+                object.__setattr__(self, name, value)
 
     def to_bytes(self) -> bytes:
         """The state as .npz bytes (what an FMU serializes)."""
@@ -120,9 +123,13 @@ class SolverState:
     @classmethod
     def load(cls, path) -> SolverState:
         with np.load(path, allow_pickle=False) as data:
+            def value(name):
+                array = data[name]
+                return float(array) if array.ndim == 0 else array
+
             return cls(method=MemoryMethod(str(data["method"])), time=float(data["time"]),
-                       phase=float(data["phase"]), x=float(data["x"]), v=float(data["v"]),
-                       p=float(data["p"]), v0=float(data["v0"]), memory=data["memory"],
+                       phase=float(data["phase"]), x=value("x"), v=value("v"),
+                       p=value("p"), v0=value("v0"), memory=data["memory"],
                        step=float(data["step"]), signature=str(data["signature"]),
                        escaped=bool(data["escaped"]))
 
@@ -180,10 +187,14 @@ class Solver:
                                             self.options.tolerance)
         return self._soe
 
+    def _signature_parts(self) -> list:
+        s = self.scaled
+        return [s.damping_ratio, s.cubic, s.fractional]
+
     def _signature(self) -> str:
         s = self.scaled
-        parts = [self.options.memory.value, s.damping_ratio, s.cubic, s.fractional, s.order,
-                 s.length_scale, s.time_scale]
+        parts = [self.options.memory.value, s.order, s.length_scale, s.time_scale]
+        parts += self._signature_parts()
         if self.options.memory is MemoryMethod.FAST:
             parts += [self._soe.min_lag, self._soe.horizon, self._soe.tolerance]
         else:
@@ -272,10 +283,11 @@ class Solver:
         history_weight = soe.weights * decay
         s = self.scaled
         memory = np.array(state.memory)
-        x, v, p, dv, dp = state.x, state.v, state.p, 0.0, 0.0
+        x, v, p = state.x, state.v, state.p
+        dv = dp = 0.0 * np.asarray(x)
         n_out = steps // record_every
-        out_x = np.empty(n_out)
-        out_v = np.empty(n_out)
+        out_x = self._output(n_out)
+        out_v = self._output(n_out)
         done = 0
         status = kernels.STATUS_OK
         checkpoints = [(0, x, v, p, memory.copy())]
@@ -284,13 +296,12 @@ class Solver:
             count = min(chunk, steps - done)
             force = self._forces(forcing, state.phase, done, count + 1, h)
             first = done // record_every
-            status, advanced, x, v, p, dv, dp = kernels.run_fast(
-                x, v, p, dv, state.v0, memory, force, h, s.damping_ratio, s.cubic, s.fractional,
-                w_prev, w_self, history_weight, decay, phi_prev, phi_next, self.escape_level,
-                record_every, out_x[first:], out_v[first:])
+            status, advanced, x, v, p, dv, dp = self._advance_fast(
+                x, v, p, dv, state.v0, memory, force, h, w_prev, w_self, history_weight, decay,
+                phi_prev, phi_next, record_every, out_x[first:], out_v[first:])
             done += advanced
             if status == kernels.STATUS_OK:
-                checkpoints = checkpoints[-1:] + [(done, x, v, p, memory.copy())]
+                checkpoints = checkpoints[-1:] + [(done, _copy(x), _copy(v), _copy(p), memory.copy())]
             if progress is not None:
                 progress(advanced)
         n_rec = done // record_every
@@ -301,6 +312,18 @@ class Solver:
                                 out_x, out_v, confirm)
         return self._trajectory(state, result, h, forcing, record_every, out_x, out_v,
                                 RunStatus.COMPLETED, "", None)
+
+    def _output(self, count: int) -> np.ndarray:
+        """Array for ``count`` recorded samples of x or v."""
+        return np.empty(count)
+
+    def _advance_fast(self, x, v, p, dv, v0, memory, force, h, w_prev, w_self, history_weight,
+                      decay, phi_prev, phi_next, stride, out_x, out_v):
+        """One call of the fast kernel: (status, steps, x, v, p, dv, dp); memory in place."""
+        s = self.scaled
+        return kernels.run_fast(x, v, p, dv, v0, memory, force, h, s.damping_ratio, s.cubic,
+                                s.fractional, w_prev, w_self, history_weight, decay, phi_prev,
+                                phi_next, self.escape_level, stride, out_x, out_v)
 
     def _escape(self, state, origin, result, status, h, forcing, record_every, out_x, out_v,
                 confirm) -> Trajectory:
@@ -319,6 +342,10 @@ class Solver:
         probe = SolverState(method=MemoryMethod.FAST, time=state.time + start * h,
                             phase=state.phase + forcing[1] * start * h, x=x, v=v, p=p, v0=state.v0,
                             memory=memory, step=h, signature=self.signature)
+        r = min(r, int(h / self._exponentials().min_lag * (1.0 + 1e-9)))
+        if r < 2:  # the run's step was already shrunk to the memory's minimum lag
+            return self._escape(state, origin, result, status, h, forcing, record_every, out_x,
+                                out_v, confirm=False)
         span_steps = (end - start + 2 * FAST_CHUNK) * r
         fine = self._run_fast(probe, span_steps, h / r, forcing, span_steps, None, confirm=False)
         if fine.status is RunStatus.ESCAPED:
@@ -389,6 +416,10 @@ class Solver:
                                    out_x, out_v, True)
 
 
+def _copy(value):
+    return value.copy() if isinstance(value, np.ndarray) else value
+
+
 def _momentum(beta, h, ys, weights, b, v0) -> float:
     """p = v + b I^beta y at the last node of a full history."""
     n = ys.size - 1
@@ -400,7 +431,8 @@ def _momentum(beta, h, ys, weights, b, v0) -> float:
 
 def _add_lagged(accumulated, ys, weights, lo, mid, hi) -> None:
     """accumulated[n] += sum_{j=lo}^{mid-1} weights[n-j] ys[j] for mid <= n < hi (FFT)."""
-    z = fftconvolve(ys[lo:mid], weights[: hi - lo])
+    size = fft.next_fast_len(mid - lo + hi - lo - 1, real=True)
+    z = fft.irfft(fft.rfft(ys[lo:mid], size) * fft.rfft(weights[: hi - lo], size), size)
     accumulated[mid:hi] += z[mid - lo: hi - lo]
 
 

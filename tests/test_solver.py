@@ -251,3 +251,21 @@ def test_full_memory_needs_whole_steps():
     solver = Solver(validation(1.5), SolverOptions(step=0.01, memory=FULL))
     with pytest.raises(ParameterError, match="duration"):
         solver.run(solver.initial_state(), 0.015)
+
+
+def test_second_process_loads_compiled_kernels_from_cache():
+    import subprocess
+    import sys
+
+    solver = Solver(validation(1.5), SolverOptions(step=0.01))
+    solver.run(solver.initial_state(), 1.0, HarmonicDrive(0.3, OMEGA))  # compiles or loads: cache exists
+    probe = (
+        "from fmu_model import *; from fmu_model import kernels\n"
+        "s = Solver(get_preset('validation', 1.5).oscillator, SolverOptions(step=0.01))\n"
+        "s.run(s.initial_state(), 1.0, HarmonicDrive(0.3, 0.8))\n"
+        "st = kernels.run_fast.stats\n"
+        "print(sum(st.cache_hits.values()), sum(st.cache_misses.values()))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
+    hits, misses = map(int, result.stdout.split())
+    assert hits >= 1 and misses == 0, result.stderr

@@ -1,0 +1,222 @@
+"""Several Galerkin modes (MODEL.md section 3, "Several modes").
+
+w(x, t) = sum_n sin(n pi x / L) U_n(t), n = 1..N. The linear and fractional terms
+stay diagonal; the cubic load couples the modes through the projection integrals
+P_ijkl = integral_0^L Phi_i Phi_j Phi_k Phi_l dx (3L/8 for one mode).
+
+The scaled form uses the first mode's scales (time 1/omega_1, length
+sqrt(k_1/|gamma_1111|)), so one mode reproduces ``ModalOscillator.scaled`` and the
+memory kernel, which depends only on q and the step, is shared by all modes.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import kernels
+from .errors import ParameterError, check_finite, check_non_negative, check_positive
+from .memory import MemoryMethod
+from .parameters import check_order
+from .solver import Solver, SolverOptions, SolverState
+
+
+def projection_integral(i: int, j: int, k: int, m: int, length: float) -> float:
+    """integral_0^L sin(i pi x/L) sin(j pi x/L) sin(k pi x/L) sin(m pi x/L) dx, exactly.
+
+    The product of four sines is (1/8) sum over signs s of s1 s2 s3 cos((i + s1 j + s2 k + s3 m) pi x/L)
+    plus terms that integrate to zero; only zero frequencies survive the integral.
+    """
+    total = 0
+    for s1, s2, s3 in itertools.product((1, -1), repeat=3):
+        if i + s1 * j + s2 * k + s3 * m == 0:
+            total += s1 * s2 * s3
+    return length * total / 8.0
+
+
+def coupling_tensor(n_modes: int, length: float) -> np.ndarray:
+    """P_ijkl for modes 1..n_modes, shape (N, N, N, N) (m)."""
+    if not isinstance(n_modes, int) or isinstance(n_modes, bool) or not 1 <= n_modes <= 12:
+        raise ParameterError("n_modes", n_modes, "an integer 1 .. 12")
+    tensor = np.empty((n_modes,) * 4)
+    for index in itertools.product(range(n_modes), repeat=4):
+        tensor[index] = projection_integral(*(n + 1 for n in index), length)
+    return tensor
+
+
+@dataclass(frozen=True, eq=False)
+class ModalSystem:
+    """m_i U_i'' + c_i U_i' + k_i U_i + sum_jkl G_ijkl U_j U_k U_l + beta_1 D^q U_i = phi_i F(t).
+
+    ``modal_mass``, ``modal_damping``, ``modal_stiffness``: (N,) in kg, N s/m, N/m;
+    ``cubic_coupling`` G (N, N, N, N) in N/m^3 (k_N P_ijkl for the beam);
+    ``fractional_coefficient`` beta_1 (N s^q/m), ``order`` q;
+    ``drive_factors`` phi_i = Phi_i(xi): the share of a point force F on each mode.
+    """
+
+    modal_mass: np.ndarray
+    modal_damping: np.ndarray
+    modal_stiffness: np.ndarray
+    cubic_coupling: np.ndarray
+    fractional_coefficient: float
+    order: float
+    drive_factors: np.ndarray
+
+    def __post_init__(self) -> None:
+        arrays = {}
+        for name in ("modal_mass", "modal_damping", "modal_stiffness", "drive_factors"):
+            value = np.array(getattr(self, name), dtype=float).reshape(-1)
+            arrays[name] = value
+        n = arrays["modal_mass"].size
+        if n < 1:
+            raise ParameterError("modal_mass", self.modal_mass, "at least one mode")
+        for name, value in arrays.items():
+            if value.size != n:
+                raise ParameterError(name, value.size, f"{n} values, one per mode")
+            for i, x in enumerate(value):
+                check_finite(f"{name}[{i}]", x)
+        for i in range(n):
+            check_positive(f"modal_mass[{i}]", arrays["modal_mass"][i])
+            check_non_negative(f"modal_damping[{i}]", arrays["modal_damping"][i])
+            check_positive(f"modal_stiffness[{i}]", arrays["modal_stiffness"][i])
+        coupling = np.array(self.cubic_coupling, dtype=float)
+        if coupling.shape != (n,) * 4:
+            raise ParameterError("cubic_coupling", coupling.shape, f"shape {(n,) * 4}")
+        if not np.all(np.isfinite(coupling)):
+            raise ParameterError("cubic_coupling", "non-finite entries", "finite numbers")
+        check_non_negative("fractional_coefficient", self.fractional_coefficient)
+        check_order("order", self.order)
+        for name, value in arrays.items():
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        coupling.setflags(write=False)
+        object.__setattr__(self, "cubic_coupling", coupling)
+
+    @property
+    def n_modes(self) -> int:
+        return int(self.modal_mass.size)
+
+    @property
+    def natural_frequencies(self) -> np.ndarray:
+        """omega_i = sqrt(k_i/m_i) (rad/s)."""
+        return np.sqrt(self.modal_stiffness / self.modal_mass)
+
+    def scaled(self) -> ScaledModalSystem:
+        """Dimensionless form on the first mode's scales (MODEL.md section 4)."""
+        m1, k1 = self.modal_mass[0], self.modal_stiffness[0]
+        omega1 = math.sqrt(k1 / m1)
+        g1111 = self.cubic_coupling[0, 0, 0, 0]
+        length = math.sqrt(k1 / abs(g1111)) if g1111 != 0.0 else 1.0
+        mass_ratio = m1 / self.modal_mass  # (N,)
+        return ScaledModalSystem(
+            damping_ratio=self.modal_damping / (2.0 * self.modal_mass * omega1),
+            stiffness=self.modal_stiffness / (self.modal_mass * omega1**2),
+            coupling=self.cubic_coupling * length**2 / (self.modal_mass * omega1**2)[:, None, None, None],
+            fractional=self.fractional_coefficient * omega1 ** (self.order - 2.0) / self.modal_mass,
+            order=self.order,
+            drive=self.drive_factors * mass_ratio,
+            length_scale=length,
+            time_scale=1.0 / omega1,
+            force_scale=k1 * length,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class ScaledModalSystem:
+    """x_i'' + 2 zeta_i x_i' + Omega_i^2 x_i + sum kappa_ijkl x_j x_k x_l + b_i D^q x_i = d_i a(tau).
+
+    Arrays (N,) and (N, N, N, N); a point force F is a = F / force_scale.
+    """
+
+    damping_ratio: np.ndarray
+    stiffness: np.ndarray
+    coupling: np.ndarray
+    fractional: np.ndarray
+    order: float
+    drive: np.ndarray
+    length_scale: float
+    time_scale: float
+    force_scale: float
+
+    @property
+    def cubic(self) -> float:
+        """kappa_1111: -1 for the softening beam (escape is judged on the first mode's scale)."""
+        return float(self.coupling[0, 0, 0, 0])
+
+
+class ModalSystemSolver(Solver):
+    """``Solver`` for several coupled modes with the fast memory: one set of
+    memory states per mode, the same kernel quadrature for all, the same
+    orchestration (segments, checkpoints, escape confirmation) as one mode.
+
+    States hold arrays (N,) for x, v, p, v0 and (N, K) for the memory; a
+    ``HarmonicDrive`` amplitude is the point force F0 (N) at the drive, and
+    ``Trajectory.displacement`` is (samples, N), the modal amplitudes U_i (m).
+    """
+
+    def __init__(self, system: ModalSystem, options: SolverOptions) -> None:
+        if options.memory is not MemoryMethod.FAST:
+            raise ParameterError("memory", options.memory.value, "fast (several modes use the fast memory)")
+        self.system = system
+        super().__init__(system, options)
+
+    def _signature_parts(self) -> list:
+        s = self.scaled
+        return [self.system.n_modes, s.damping_ratio.tobytes(), s.stiffness.tobytes(),
+                s.coupling.tobytes(), s.fractional.tobytes(), s.drive.tobytes()]
+
+    def initial_state(self, displacement=0.0, velocity=0.0) -> SolverState:
+        """Rest, or modal displacements (m) and velocities (m/s), scalars or (N,)."""
+        n, s = self.system.n_modes, self.scaled
+        x0 = np.broadcast_to(np.asarray(displacement, dtype=float), (n,)) / s.length_scale
+        v0 = np.broadcast_to(np.asarray(velocity, dtype=float), (n,)) * s.time_scale / s.length_scale
+        for i in range(n):
+            check_finite(f"displacement[{i}]", x0[i])
+            check_finite(f"velocity[{i}]", v0[i])
+        return SolverState(method=MemoryMethod.FAST, time=0.0, phase=0.0, x=x0.copy(), v=v0.copy(),
+                           p=v0.copy(), v0=v0.copy(), memory=np.zeros((n, self._soe.size)),
+                           step=self.h, signature=self.signature)
+
+    def _forces(self, forcing, phase: float, start: int, count: int, h: float) -> np.ndarray:
+        return np.multiply.outer(super()._forces(forcing, phase, start, count, h), self.scaled.drive)
+
+    def _output(self, count: int) -> np.ndarray:
+        return np.empty((count, self.system.n_modes))
+
+    def _advance_fast(self, x, v, p, dv, v0, memory, force, h, w_prev, w_self, history_weight,
+                      decay, phi_prev, phi_next, stride, out_x, out_v):
+        s = self.scaled
+        x, v, p, dv = (np.array(a, dtype=float) for a in (x, v, p, dv))
+        dp = np.zeros_like(x)
+        status, steps = kernels.run_fast_modes(
+            x, v, p, dv, dp, np.asarray(v0), memory, force, h, s.damping_ratio, s.stiffness,
+            s.coupling, s.fractional, w_prev, w_self, history_weight, decay, phi_prev, phi_next,
+            self.escape_level, stride, out_x, out_v)
+        return status, steps, x, v, p, dv, dp
+
+
+def beam_modal_system(beam_system, n_modes: int) -> ModalSystem:
+    """The first ``n_modes`` sine modes of a ``BeamSystem`` (MODEL.md section 3).
+
+    The measured modal damping (``Damping.modal``) is applied to every mode, plus
+    the Kelvin-Voigt part eta I n^4 pi^4 / (2 L^3) of each.
+    """
+    beam, load = beam_system.beam, beam_system.load
+    length = beam.length
+    n = np.arange(1, n_modes + 1, dtype=float)
+    n4pi4 = n**4 * math.pi**4
+    damping = np.full(n_modes, beam_system.damping.modal or 0.0)
+    damping = damping + beam_system.damping.kelvin_voigt * beam.second_moment * n4pi4 / (2.0 * length**3)
+    return ModalSystem(
+        modal_mass=np.full(n_modes, beam.density * beam.area * length / 2.0),
+        modal_damping=damping,
+        modal_stiffness=(beam.bending_stiffness * n4pi4 + load.linear_stiffness * length**4)
+        / (2.0 * length**3),
+        cubic_coupling=load.cubic_stiffness * coupling_tensor(n_modes, length),
+        fractional_coefficient=load.viscous_coefficient * length / 2.0,
+        order=load.order,
+        drive_factors=np.sin(n * math.pi * beam_system.drive_position / length),
+    )
