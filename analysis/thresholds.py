@@ -1,0 +1,360 @@
+"""Chaos thresholds per order q, numerical against Melnikov (MODEL.md sections 5-6).
+
+``find_threshold`` raises F1 by continuation in coarse steps from ``start`` (the
+run is ramped up from rest) until the beam escapes, then refines the first
+bracket (last non-chaotic level, first chaotic one) with fine steps continued
+from the last non-chaotic state. The threshold is the first chaotic fine level:
+an upper bound, within ``fine_step``, of where chaos sets in along this path.
+``threshold_table`` does this for several q in parallel and joins the Melnikov
+threshold of ``analysis.melnikov`` (the study's figure 6). The second half of
+the module writes the figures (PNG, labelled axes) and their data (CSV, JSON):
+bifurcation diagrams (figures 3-4), phase portraits and spectra of typical
+responses (figure 5), numerical against Melnikov thresholds (figure 6).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from fmu_model.errors import ParameterError, check_positive
+from fmu_model.solver import RunStatus
+
+from .classify import ResponseClass
+from .spectra import welch_spectrum
+from .sweep import (LevelResult, SweepConfig, SweepMode, SweepResult, build_solver, levels,
+                    map_parallel, run_sweep)
+
+STUDY_ORDERS = (1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 1.9)
+
+
+@dataclass(frozen=True)
+class ThresholdOptions:
+    """How a threshold is searched (F1 in the preset's force unit).
+
+    Coarse continuation from ``start`` in ``coarse_step`` up to ``stop`` (or the
+    escape), refined with ``fine_step``; ``template``: the level settings (hold,
+    window, Lyapunov, classifier) of both sweeps.
+    """
+
+    start: float = 0.36
+    stop: float = 0.6
+    coarse_step: float = 0.002
+    fine_step: float = 0.0002
+    template: SweepConfig = field(default_factory=lambda: SweepConfig(values=(0.0,)))
+
+    def __post_init__(self) -> None:
+        check_positive("start", self.start)
+        if not self.stop > self.start:
+            raise ParameterError("stop", self.stop, f"> start = {self.start}")
+        check_positive("coarse_step", self.coarse_step)
+        check_positive("fine_step", self.fine_step)
+        if self.fine_step >= self.coarse_step:
+            raise ParameterError("fine_step", self.fine_step, f"< coarse_step = {self.coarse_step}")
+
+
+@dataclass(frozen=True, eq=False)
+class ThresholdResult:
+    """Numerical threshold of one order (None if the beam escaped without chaos),
+    the bracket refined, the first escape amplitude, the Melnikov threshold (None if
+    analysis.melnikov is unavailable), and the sweeps."""
+
+    preset: str
+    order: float
+    angular_frequency: float
+    threshold_F1: float | None
+    bracket: tuple[float, float] | None
+    escape_F1: float | None
+    melnikov_F1: float | None
+    coarse: SweepResult = field(repr=False)
+    note: str = ""
+    fine: SweepResult | None = field(repr=False, default=None)
+
+    def all_levels(self) -> list[LevelResult]:
+        """Coarse and fine levels together, sorted by F1."""
+        items = list(self.coarse.levels) + (list(self.fine.levels) if self.fine else [])
+        return sorted(items, key=lambda lv: lv.amplitude)
+
+    def summary(self) -> dict:
+        ratio = None
+        if self.threshold_F1 is not None and self.melnikov_F1:
+            ratio = self.threshold_F1 / self.melnikov_F1
+        return {"preset": self.preset, "q": self.order, "omega": self.angular_frequency,
+                "threshold_F1": self.threshold_F1,
+                "bracket": list(self.bracket) if self.bracket else None,
+                "escape_F1": self.escape_F1, "melnikov_F1": self.melnikov_F1,
+                "ratio_numerical_to_melnikov": ratio, "note": self.note}
+
+
+def melnikov_threshold(config: SweepConfig) -> float | None:
+    """F1 of the Melnikov criterion (analysis.melnikov) for the sweep's preset, order and
+    drive frequency; None if the module or its applicability is missing."""
+    try:
+        from .melnikov import preset_threshold
+    except ImportError:
+        return None
+    preset = config.build_preset()
+    omega = config.drive(config.values[0]).angular_frequency
+    try:
+        return float(preset_threshold(preset, omega).modal_force)
+    except ParameterError:
+        return None
+
+
+def find_threshold(preset: str, order: float, options: ThresholdOptions = ThresholdOptions(),
+                   omega: float | None = None, progress: bool = False) -> ThresholdResult:
+    """Coarse continuation sweep then refinement of the first chaotic bracket
+    (``progress``: tqdm bars for both sweeps)."""
+    config = replace(options.template, preset=preset, order=order, fixed=omega,
+                     mode=SweepMode.CONTINUATION,
+                     values=levels(options.start, options.stop, options.coarse_step))
+    coarse = run_sweep(config, progress=progress or None)
+    fine = None
+    bracket = None
+    threshold = coarse.chaos_threshold
+    found = coarse.levels
+    target = next((i for i, lv in enumerate(found) if lv.response.kind is ResponseClass.CHAOTIC), None)
+    if target is None:  # a chaos window may hide between the last bounded level and the stop
+        target = next((i for i, lv in enumerate(found) if lv.state is None), None)
+    if target is not None and target > 0:
+        below = found[target - 1]
+        hi = found[target].amplitude
+        bracket = (below.amplitude, hi)
+        count = max(1, round((hi - below.amplitude) / options.fine_step) - 1)
+        values = tuple(round(below.amplitude + k * options.fine_step, 12) for k in range(1, count + 1))
+        if values:
+            fine = run_sweep(replace(config, values=values), start=below.state, progress=progress or None)
+            first = fine.chaos_threshold
+            if first is not None:
+                threshold = first
+            elif found[target].response.kind is not ResponseClass.CHAOTIC:
+                threshold = None
+    stopped = (fine.stopped if fine is not None and fine.stopped is not None else coarse.stopped)
+    message = "" if stopped is None or stopped.status is RunStatus.ESCAPED else stopped.message
+    escape = coarse.escape_value
+    if fine is not None and fine.escape_value is not None:
+        escape = min(escape, fine.escape_value) if escape is not None else fine.escape_value
+    return ThresholdResult(preset=preset, order=float(order),
+                           angular_frequency=config.drive(config.values[0]).angular_frequency,
+                           threshold_F1=threshold, bracket=bracket, escape_F1=escape,
+                           melnikov_F1=melnikov_threshold(config), coarse=coarse, fine=fine,
+                           note=message)
+
+
+def _threshold_task(args) -> ThresholdResult:
+    preset, order, options, omega = args
+    return find_threshold(preset, order, options, omega)
+
+
+def threshold_table(preset: str = "validation", orders: Sequence[float] = STUDY_ORDERS,
+                    options: ThresholdOptions = ThresholdOptions(), omega: float | None = None,
+                    workers: int | None = None, scheduler: str | None = None,
+                    progress: bool = False) -> list[ThresholdResult]:
+    """``find_threshold`` for each order q, in parallel (local processes or Dask)."""
+    tasks = [(preset, float(q), options, omega) for q in orders]
+    return map_parallel(_threshold_task, tasks, workers, scheduler, progress, "thresholds")
+
+
+# ----------------------------------------------------------------------------- figures and data
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _json_default(value):
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    raise TypeError(type(value))
+
+
+def write_json(data, path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2, default=_json_default))
+    return path
+
+
+def write_table(results: Sequence[ThresholdResult], directory: Path) -> tuple[Path, Path]:
+    """thresholds.csv and thresholds.json (figure 6 data)."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    rows = [r.summary() for r in results]
+    csv_path = directory / "thresholds.csv"
+    with csv_path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["q", "omega", "threshold_F1", "bracket_low", "bracket_high", "escape_F1",
+                         "melnikov_F1", "ratio_numerical_to_melnikov"])
+        for row in rows:
+            low, high = row["bracket"] or (None, None)
+            writer.writerow([row["q"], row["omega"], row["threshold_F1"], low, high, row["escape_F1"],
+                             row["melnikov_F1"], row["ratio_numerical_to_melnikov"]])
+    return csv_path, write_json({"thresholds": rows}, directory / "thresholds.json")
+
+
+def plot_thresholds(results: Sequence[ThresholdResult], path: Path) -> Path:
+    """Figure 6: numerical chaos threshold and Melnikov threshold against q."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    q = [r.order for r in results]
+    numeric = [np.nan if r.threshold_F1 is None else r.threshold_F1 for r in results]
+    ax.plot(q, numeric, "o-", label="numerical (continuation, LE > 0)")
+    if any(r.melnikov_F1 is not None for r in results):
+        ax.plot(q, [np.nan if r.melnikov_F1 is None else r.melnikov_F1 for r in results], "s--",
+                label="Melnikov criterion")
+    escape = [np.nan if r.escape_F1 is None else r.escape_F1 for r in results]
+    ax.plot(q, escape, "v:", color="grey", label="escape from the well")
+    ax.set_xlabel("fractional order q")
+    ax.set_ylabel("threshold amplitude F1")
+    ax.set_title(f"chaos threshold, {results[0].preset}, omega = {results[0].angular_frequency:g}")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, path)
+
+
+def _save(fig, path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    _plt().close(fig)
+    return path
+
+
+def write_bifurcation_csv(levels_: Sequence[LevelResult], path: Path) -> Path:
+    """One row per Poincare point: F1, omega, x, v, class label, Lyapunov exponent."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["F1", "omega", "section_x", "section_v", "label", "lyapunov", "symmetric"])
+        for lv in levels_:
+            r = lv.response
+            le = "" if r.lyapunov is None else repr(r.lyapunov)
+            if lv.section.size == 0:
+                writer.writerow([lv.drive.amplitude, lv.drive.angular_frequency, "", "", r.label, le, ""])
+            for x, v in lv.section:
+                writer.writerow([lv.drive.amplitude, lv.drive.angular_frequency, repr(float(x)),
+                                 repr(float(v)), r.label, le, r.symmetric])
+    return path
+
+
+def plot_bifurcation(levels_: Sequence[LevelResult], order: float, path: Path,
+                     parameter: str = "F1", title: str = "") -> Path:
+    """Figures 3-4: Poincare displacement against the control parameter, with the
+    largest Lyapunov exponent underneath."""
+    plt = _plt()
+    fig, (ax, ax_le) = plt.subplots(2, 1, figsize=(7.5, 6.2), sharex=True,
+                                    gridspec_kw={"height_ratios": [3, 1.3]})
+    values = [lv.drive.amplitude if parameter == "F1" else lv.drive.angular_frequency for lv in levels_]
+    for value, lv in zip(values, levels_):
+        if lv.section.size:
+            color = "C3" if lv.response.kind is ResponseClass.CHAOTIC else "C0"
+            ax.plot(np.full(lv.section.shape[0], value), lv.section[:, 0], ".", color=color, ms=1.5,
+                    mew=0)
+        else:
+            ax.axvline(value, color="grey", ls=":", lw=0.8)
+    ax.set_ylabel("u at forcing phase 0 (Poincare section)")
+    ax.set_title(title or f"bifurcation diagram, q = {order:g} (red: chaotic, dotted: escaped)")
+    ax.grid(alpha=0.3)
+    le = [np.nan if lv.response.lyapunov is None else lv.response.lyapunov for lv in levels_]
+    ax_le.plot(values, le, ".-", ms=3, lw=0.6)
+    ax_le.axhline(0.0, color="k", lw=0.6)
+    ax_le.set_ylabel("largest LE")
+    ax_le.set_xlabel("drive amplitude F1" if parameter == "F1" else "drive frequency omega")
+    ax_le.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+TYPICAL = ("P1", "P2", "P4", "P8", "chaos")
+
+
+def typical_levels(levels_: Sequence[LevelResult], labels: Sequence[str] = TYPICAL) -> dict[str, LevelResult]:
+    """A representative level of each label that ended in the well: the middle one (by F1)
+    of the first run of that label for a period-n, the first one for chaos (at the threshold)."""
+    ordered = [lv for lv in sorted(levels_, key=lambda lv: lv.amplitude) if lv.state is not None]
+    chosen = {}
+    for label in labels:
+        run = []
+        for lv in ordered:
+            if lv.response.label == label:
+                run.append(lv)
+            elif run:
+                break
+        if run:
+            chosen[label] = run[0] if label == "chaos" else run[len(run) // 2]
+    return chosen
+
+
+def plot_typical(levels_: Sequence[LevelResult], config: SweepConfig, path: Path,
+                 periods: int = 256, samples_per_period: int = 64) -> tuple[Path, dict]:
+    """Figure 5: phase portrait and Welch spectrum of typical period-1, 2, 4, 8 and
+    chaotic responses, each continued ``periods`` forcing periods from the state at
+    the end of its level. Returns the PNG path and the data (JSON-ready)."""
+    plt = _plt()
+    chosen = typical_levels(levels_)
+    if not chosen:
+        raise ParameterError("levels", len(levels_), "at least one level of P1, P2, P4, P8 or chaos")
+    solver = build_solver(config)
+    fig, axes = plt.subplots(2, len(chosen), figsize=(3.3 * len(chosen), 6.2), squeeze=False)
+    data = {}
+    for column, label in enumerate(label for label in TYPICAL if label in chosen):
+        lv = chosen[label]
+        drive = lv.drive
+        period = 2.0 * math.pi / drive.angular_frequency
+        steps = round(period / solver.options.step)
+        every = max(1, steps // samples_per_period)
+        traj = solver.run(lv.state, periods * period, drive=drive, record_every=every)
+        x, v = traj.displacement, traj.velocity
+        rate = samples_per_period / period if steps % samples_per_period == 0 else 1.0 / (every * solver.options.step)
+        spectrum = welch_spectrum(x, rate, segments=4)
+        f_drive = 1.0 / period
+        ax = axes[0, column]
+        ax.plot(x, v, lw=0.4)
+        ax.plot(lv.section[:, 0], lv.section[:, 1], ".", color="C3", ms=3)
+        ax.set_xlabel("u")
+        ax.set_ylabel("du/dt")
+        ax.set_title(f"{label}: F1 = {drive.amplitude:.4g}")
+        ax.grid(alpha=0.3)
+        ax = axes[1, column]
+        ax.semilogy(spectrum.frequency / f_drive, spectrum.power, lw=0.7)
+        ax.set_xlim(0, 4)
+        ax.set_ylim(spectrum.power.max() * 1e-10, spectrum.power.max() * 10)
+        ax.set_xlabel("frequency / drive frequency")
+        ax.set_ylabel("PSD of u")
+        ax.grid(alpha=0.3)
+        data[label] = {"F1": drive.amplitude, "lyapunov": lv.response.lyapunov,
+                       "symmetric": lv.response.symmetric,
+                       "frequency_over_drive": (spectrum.frequency / f_drive).tolist(),
+                       "psd": spectrum.power.tolist()}
+    fig.suptitle(f"typical responses, q = {solver.oscillator.order:g} (red dots: Poincare section)")
+    return _save(fig, path), data
+
+
+def write_route_outputs(results: Sequence[ThresholdResult], directory: Path,
+                        typical_order: float = 1.1) -> list[Path]:
+    """Figures 3-6 and their data for a threshold table into ``directory``."""
+    directory = Path(directory)
+    written = list(write_table(results, directory))
+    written.append(plot_thresholds(results, directory / "fig6_thresholds.png"))
+    for r in results:
+        tag = f"q{r.order:.2f}".replace(".", "_")
+        lv = r.all_levels()
+        written.append(plot_bifurcation(lv, r.order, directory / f"fig3_4_bifurcation_{tag}.png"))
+        written.append(write_bifurcation_csv(lv, directory / f"bifurcation_{tag}.csv"))
+    typical = next((r for r in results if abs(r.order - typical_order) < 1e-9), results[0])
+    png, data = plot_typical(typical.all_levels(), typical.coarse.config, directory / "fig5_typical.png")
+    written += [png, write_json(data, directory / "fig5_typical.json")]
+    return written
+
