@@ -28,7 +28,7 @@ import numpy as np
 
 from fmu_model import kernels, tangent
 from fmu_model.errors import ParameterError, check_positive
-from fmu_model.memory import MemoryMethod, local_weights
+from fmu_model.memory import MemoryMethod
 from fmu_model.parameters import HarmonicDrive
 from fmu_model.solver import RunStatus, Solver, SolverState
 
@@ -68,14 +68,6 @@ class LyapunovResult:
         return float(sum(self.exponents))
 
 
-def _step_coefficients(solver: Solver, h: float):
-    """The memory coefficients of the solver's fast step at scaled step h (as in Solver._run_fast)."""
-    soe = solver._exponentials()
-    decay, phi_prev, phi_next = soe.step_weights(h)
-    w_prev, w_self = local_weights(solver.beta, h)
-    return soe, decay, phi_prev, phi_next, w_prev, w_self, soe.weights * decay
-
-
 def lyapunov_exponents(solver: Solver, state: SolverState, duration: float,
                        drive: HarmonicDrive | None = None, count: int = 1,
                        renorm_every: int = 64, seed: int = 0,
@@ -97,7 +89,7 @@ def lyapunov_exponents(solver: Solver, state: SolverState, duration: float,
     if solver.options.memory is not MemoryMethod.FAST:
         raise ParameterError("memory", solver.options.memory.value,
                              "fast (the tangent map is that of the sum-of-exponentials state)")
-    solver._check_state(state)
+    solver.check_state(state)
     duration = check_positive("duration", duration)
     if not isinstance(renorm_every, int) or renorm_every < 1:
         raise ParameterError("renorm_every", renorm_every, "an integer >= 1")
@@ -108,7 +100,9 @@ def lyapunov_exponents(solver: Solver, state: SolverState, duration: float,
     span = duration / s.time_scale
     steps = max(1, round(span / solver.h))
     h = span / steps
-    soe, decay, phi_prev, phi_next, w_prev, w_self, history_weight = _step_coefficients(solver, h)
+    step = solver.step_coefficients(h)
+    soe, decay, phi_prev, phi_next = step.soe, step.decay, step.phi_prev, step.phi_next
+    w_prev, w_self, history_weight = step.w_prev, step.w_self, step.history_weight
     n_memory = soe.size if include_memory else 0
     dimension = tangent.PHYSICAL + n_memory
     if not isinstance(count, int) or not 1 <= count <= dimension:
@@ -121,8 +115,8 @@ def lyapunov_exponents(solver: Solver, state: SolverState, duration: float,
     scratch = np.zeros(count)
     if not tangent.orthonormalize(vectors, metric, scratch):
         raise ParameterError("count", count, "at most the tangent dimension")
-    forcing = (drive.amplitude / s.force_scale, drive.angular_frequency * s.time_scale, 0.0)
-    force = solver._forces(forcing, state.phase, 0, steps + 1, h)
+    forcing = solver.scaled_forcing(drive)
+    force = solver.forces(forcing, state.phase, steps + 1, h)
     memory = np.array(state.memory)
     log_growth = np.zeros(count)
     warmup = renorm_every if warmup_steps is None else warmup_steps

@@ -153,6 +153,21 @@ class Trajectory:
         return self.status is RunStatus.ESCAPED
 
 
+@dataclass(frozen=True, eq=False)
+class FastStep:
+    """Coefficients of one fast-memory step of fixed h (scaled): the kernel quadrature
+    ``soe``, its per-step ``decay``, ``phi_prev``, ``phi_next``, the local weights
+    ``w_prev``, ``w_self`` of the last interval and ``history_weight`` = weights * decay."""
+
+    soe: object
+    decay: np.ndarray
+    phi_prev: np.ndarray
+    phi_next: np.ndarray
+    w_prev: float
+    w_self: float
+    history_weight: np.ndarray
+
+
 @lru_cache(maxsize=16)
 def _weights(beta: float, h: float, count: int) -> np.ndarray:
     weights = toeplitz_weights(beta, h, count)
@@ -236,12 +251,11 @@ class Solver:
             progress: Callable[[int], None] | None = None) -> Trajectory:
         """Advance ``state`` by ``duration`` (time unit of the oscillator) under the
         modal force F1 sin(phase) + ``constant_force`` (N)."""
-        self._check_state(state)
+        self.check_state(state)
         duration = check_positive("duration", duration)
         if not isinstance(record_every, int) or record_every < 1:
             raise ParameterError("record_every", record_every, "an integer >= 1")
-        drive = drive or HarmonicDrive(0.0, 0.0)
-        check_finite("constant_force", constant_force)
+        forcing = self.scaled_forcing(drive, constant_force)
         s = self.scaled
         span = duration / s.time_scale
         steps = max(1, round(span / self.h))
@@ -251,13 +265,12 @@ class Solver:
                                      f"a multiple of the step {self.options.step} for memory=full")
             steps = math.ceil(span / self.h - 1e-9)
         h = span / steps
-        forcing = (drive.amplitude / s.force_scale, drive.angular_frequency * s.time_scale,
-                   constant_force / s.force_scale)
         if self.options.memory is MemoryMethod.FAST:
             return self._run_fast(state, steps, h, forcing, record_every, progress)
         return self._run_full(state, steps, forcing, record_every, progress)
 
-    def _check_state(self, state: SolverState) -> None:
+    def check_state(self, state: SolverState) -> None:
+        """Refuse a state this solver cannot continue (other parameters, or escaped)."""
         if state.signature != self.signature:
             raise ParameterError("state", state.signature,
                                  f"a state made by a solver with signature {self.signature} "
@@ -265,14 +278,26 @@ class Solver:
         if state.escaped:
             raise ParameterError("state", "escaped", "a state that has not escaped; start from rest")
 
+    def scaled_forcing(self, drive: HarmonicDrive | None, constant_force: float = 0.0):
+        """(amplitude, angular frequency, constant) of the drive in scaled units."""
+        drive = drive or HarmonicDrive(0.0, 0.0)
+        s = self.scaled
+        return (drive.amplitude / s.force_scale, drive.angular_frequency * s.time_scale,
+                check_finite("constant_force", constant_force) / s.force_scale)
+
+    def forces(self, forcing, phase: float, count: int, h: float) -> np.ndarray:
+        """Scaled force at the first ``count`` nodes of a segment starting at ``phase``."""
+        return self._forces(forcing, phase, 0, count, h)
+
     def _forces(self, forcing, phase: float, start: int, count: int, h: float) -> np.ndarray:
         """Scaled force at nodes start .. start+count-1 of a segment."""
         amplitude, omega, constant = forcing
         return kernels.harmonic_samples(amplitude, phase + omega * h * start, omega * h, constant,
                                         np.empty(count))
 
-    def _run_fast(self, state, steps, h, forcing, record_every, progress,
-                  confirm: bool = True) -> Trajectory:
+    def step_coefficients(self, h: float) -> FastStep:
+        """The fast-memory coefficients of one step of h (scaled time): what
+        ``kernels.run_fast`` and the tangent map of ``fmu_model.tangent`` take."""
         soe = self._exponentials()
         if h < soe.min_lag * (1.0 - 1e-12):
             raise ParameterError("step", h * self.scaled.time_scale,
@@ -280,8 +305,14 @@ class Solver:
                                  "build the solver with a smaller step")
         decay, phi_prev, phi_next = soe.step_weights(h)
         w_prev, w_self = local_weights(self.beta, h)
-        history_weight = soe.weights * decay
-        s = self.scaled
+        return FastStep(soe=soe, decay=decay, phi_prev=phi_prev, phi_next=phi_next, w_prev=w_prev,
+                        w_self=w_self, history_weight=soe.weights * decay)
+
+    def _run_fast(self, state, steps, h, forcing, record_every, progress,
+                  confirm: bool = True) -> Trajectory:
+        c = self.step_coefficients(h)
+        decay, phi_prev, phi_next = c.decay, c.phi_prev, c.phi_next
+        w_prev, w_self, history_weight = c.w_prev, c.w_self, c.history_weight
         memory = np.array(state.memory)
         x, v, p = state.x, state.v, state.p
         dv = dp = 0.0 * np.asarray(x)
@@ -309,7 +340,7 @@ class Solver:
         if status != kernels.STATUS_OK:
             origin = checkpoints[0]
             return self._escape(state, origin, result, status, h, forcing, record_every,
-                                out_x, out_v, confirm)
+                                out_x, out_v, confirm, steps)
         return self._trajectory(state, result, h, forcing, record_every, out_x, out_v,
                                 RunStatus.COMPLETED, "", None)
 
@@ -326,8 +357,10 @@ class Solver:
                                 phi_next, self.escape_level, stride, out_x, out_v)
 
     def _escape(self, state, origin, result, status, h, forcing, record_every, out_x, out_v,
-                confirm) -> Trajectory:
-        """Confirm a coarse-step escape with a finer step from the checkpoint ``origin``."""
+                confirm, segment_steps) -> Trajectory:
+        """Confirm a coarse-step escape with a finer step from the checkpoint ``origin``:
+        the fine run goes on to the end of the segment (at most 64 chunks past the
+        failure), since on a chaotic orbit the fine trajectory may leave the well later."""
         r = self.options.escape_refinement
         end = result["done"] + (1 if status == kernels.STATUS_NO_CONVERGENCE else 0)
         t_coarse = (state.time + end * h) * self.scaled.time_scale
@@ -345,8 +378,8 @@ class Solver:
         r = min(r, int(h / self._exponentials().min_lag * (1.0 + 1e-9)))
         if r < 2:  # the run's step was already shrunk to the memory's minimum lag
             return self._escape(state, origin, result, status, h, forcing, record_every, out_x,
-                                out_v, confirm=False)
-        span_steps = (end - start + 2 * FAST_CHUNK) * r
+                                out_v, False, segment_steps)
+        span_steps = (min(segment_steps, end + 64 * FAST_CHUNK) - start) * r
         fine = self._run_fast(probe, span_steps, h / r, forcing, span_steps, None, confirm=False)
         if fine.status is RunStatus.ESCAPED:
             return self._trajectory(state, result, h, forcing, record_every, out_x, out_v,
@@ -356,7 +389,8 @@ class Solver:
         return self._trajectory(state, result, h, forcing, record_every, out_x, out_v,
                                 RunStatus.STEP_TOO_LARGE,
                                 f"step {step:.6g} failed at t = {t_coarse:.6g} but step {step / r:.6g} "
-                                "did not escape there: reduce step", None, escaped=False)
+                                "did not escape in the rest of the segment: reduce step", None,
+                                escaped=False)
 
     def _trajectory(self, state, result, h, forcing, record_every, out_x, out_v, status, message,
                     t_escape, escaped: bool = False) -> Trajectory:
@@ -413,7 +447,7 @@ class Solver:
         p_start = _momentum(self.beta, h, ys[: n0 + start + 1], weights, s.fractional, state.v0)
         origin = (start, xs[n0 + start], vs[n0 + start], p_start, memory)
         return self._escape(state, origin, result, status, h, forcing, record_every,
-                                   out_x, out_v, True)
+                            out_x, out_v, True, steps)
 
 
 def _copy(value):

@@ -14,14 +14,16 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from analysis.lyapunov import _step_coefficients, lyapunov_exponents
+from analysis.lyapunov import lyapunov_exponents
 from fmu_model import (HarmonicDrive, MemoryMethod, ModalOscillator, ParameterError, Solver,
                        SolverOptions, get_preset, tangent)
 
 
 def _step_map(solver, state, force):
     """z -> z' for one step of the solver's own kernel (kernels.run_fast via step_state)."""
-    soe, decay, phi_prev, phi_next, w_prev, w_self, history_weight = _step_coefficients(solver, solver.h)
+    c = solver.step_coefficients(solver.h)
+    soe, decay, phi_prev, phi_next = c.soe, c.decay, c.phi_prev, c.phi_next
+    w_prev, w_self, history_weight = c.w_prev, c.w_self, c.history_weight
     s = solver.scaled
     out_x, out_v = np.empty(1), np.empty(1)
 
