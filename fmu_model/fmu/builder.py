@@ -1,0 +1,131 @@
+"""Builds the co-simulation FMU with pythonfmu and completes its modelDescription.
+
+The FMU carries a two-line slave script, not the model: it imports the
+installed granbeam package (``fmu_model``), so the importing Python needs
+granbeam installed. That keeps one copy of the solver, lets numba reuse its
+on-disk cache of the kernels (a bundled copy would be unpacked to a new
+temporary folder at every instantiation and recompile), and keeps numba code
+out of the slave script, which the wrapper re-executes from a string (its
+functions then have no source file and ``cache=True`` fails). Every build
+gets its own module name: the wrapper imports the script by name into the
+host's ``sys.modules``, so two FMUs with the same name in one process would
+share the first one's class.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import tempfile
+import uuid
+import zipfile
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+from ..errors import GranbeamError, ParameterError
+from . import model_description
+from .interface import BY_NAME, VARIABLES, Role
+from .slave import NO_RECORDING, BeamModel, check_value
+
+MODEL_NAME = "GranularBeam"
+TESTED_PYTHONFMU = ("0.7.0",)  # wrapper behaviour the slave relies on (see slave.py)
+
+_SCRIPT = '''"""granbeam co-simulation slave, build {build_id} (written by `granbeam fmu build`).
+
+The model is the installed granbeam package: the Python that imports this FMU
+needs granbeam {version} installed. Keep numba code out of this file.
+"""
+import sys as _sys
+
+try:
+    from fmu_model.fmu.slave import GranularBeamSlave as _Slave
+except ImportError as _error:
+    _MESSAGE = ("granbeam FMU: the granbeam package (fmu_model) cannot be imported in "
+                + _sys.executable + ": " + str(_error) + "; install granbeam {version} there")
+    print(_MESSAGE, file=_sys.stderr)
+    raise ImportError(_MESSAGE) from _error
+
+
+# the wrapper releases a reference to this module's dict per instantiation that
+# it never took; the slave gives it back, and these pins keep the dict alive
+# should a wrapper release more than that
+_PINS = [globals()] * 1024
+
+
+class {model_name}(_Slave):
+    build_defaults = {defaults!r}
+    build_version = {version!r}
+'''
+
+
+class BuildError(GranbeamError):
+    """The FMU could not be built."""
+
+
+def granbeam_version() -> str:
+    try:
+        return version("granbeam")
+    except PackageNotFoundError:
+        return "0+unknown"
+
+
+def resolve_defaults(defaults: dict[str, Any] | None) -> dict[str, Any]:
+    """Start values for the build: the interface's, with ``defaults`` applied and
+    checked as the FMU checks them (ParameterError naming the variable)."""
+    values = {v.name: v.start for v in VARIABLES if v.start is not None}
+    for name, value in (defaults or {}).items():
+        if name not in BY_NAME or BY_NAME[name].role not in (Role.FIXED, Role.TUNABLE, Role.INPUT):
+            settable = ", ".join(v.name for v in VARIABLES if v.role in (Role.FIXED, Role.TUNABLE, Role.INPUT))
+            raise ParameterError("default", name, f"one of {settable}")
+        values[name] = check_value(name, value, values)
+    model = BeamModel.from_values(values)  # the checks across parameters
+    # compile (or load) the numba kernels now, so the cache is warm for the importer
+    model.solver.run(model.solver.initial_state(), model.solver.options.step, record_every=NO_RECORDING)
+    return {name: values[name] for name in (defaults or {})}
+
+
+def build_fmu(out: str | Path | None = None, defaults: dict[str, Any] | None = None) -> Path:
+    """Build the FMU at ``out`` (default ./GranularBeam.fmu); ``defaults`` replaces
+    start values (FMU variable names). Returns the path of the FMU."""
+    import pythonfmu
+    from pythonfmu.builder import FmuBuilder
+
+    if pythonfmu.__version__ not in TESTED_PYTHONFMU:
+        raise BuildError(f"pythonfmu {pythonfmu.__version__} is installed; the slave relies on the "
+                         f"wrapper of pythonfmu {' or '.join(TESTED_PYTHONFMU)} (see docs/fmu.md)")
+    out = Path(out) if out is not None else Path(f"{MODEL_NAME}.fmu")
+    if out.suffix != ".fmu":
+        raise ParameterError("--out", str(out), "a file name ending in .fmu")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    overrides = resolve_defaults(defaults)
+    build_id = uuid.uuid4().hex[:12]
+    module = f"granbeam_fmu_{build_id}"
+    release = granbeam_version()
+    with tempfile.TemporaryDirectory(prefix="granbeam_fmu_") as tmp:
+        script = Path(tmp) / f"{module}.py"
+        script.write_text(_SCRIPT.format(build_id=build_id, version=release, model_name=MODEL_NAME,
+                                         defaults=overrides))
+        built_dir = Path(tmp) / "out"
+        built_dir.mkdir()
+        try:
+            built = FmuBuilder.build_FMU(script, dest=built_dir / out.name, canGetAndSetFMUstate=True,
+                                         canSerializeFMUstate=True)
+        finally:
+            sys.modules.pop(module, None)  # the builder imported it; the name is never reused
+            if str(script.parent) in sys.path:
+                sys.path.remove(str(script.parent))
+        _finish(Path(built), out, release)
+    return out
+
+
+def _finish(built: Path, out: Path, release: str) -> None:
+    """Copy ``built`` to ``out`` with the completed modelDescription.xml."""
+    partial = out.with_suffix(".fmu.part")
+    with zipfile.ZipFile(built) as source, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as target:
+        for info in source.infolist():
+            data = source.read(info)
+            if info.filename == "modelDescription.xml":
+                data = model_description.finish(data, release)
+            target.writestr(info, data)
+    shutil.move(partial, out)

@@ -1,0 +1,185 @@
+"""Checks of a built FMU against the native solver (``granbeam fmu check``).
+
+``native_outputs`` is the reference: the fast solver called directly, one
+``Solver.run`` per communication step with the drive force held, which is
+what the FMU promises to do. ``run_fmpy`` drives the FMU through fmpy's
+low-level FMU2Slave API the same way.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..solver import RunStatus
+from .interface import BY_NAME, OUTPUTS, VARIABLES, Kind
+from .slave import NO_RECORDING, BeamModel
+
+REAL_OUTPUTS = tuple(name for name in OUTPUTS if BY_NAME[name].kind is Kind.REAL)
+CHECK_TOLERANCE = 1e-9  # relative to each output's peak: the FMU runs the same solver calls
+
+
+def default_values(overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    values = {v.name: v.start for v in VARIABLES if v.start is not None}
+    values.update(overrides or {})
+    return values
+
+
+def native_outputs(values: dict[str, Any], steps: Sequence[float],
+                   forces: Sequence[float] | None = None) -> dict[str, np.ndarray]:
+    """Outputs after each communication step of length ``steps[k]`` with the drive
+    force ``forces[k]`` (N, default 0) held, from the fast solver called directly."""
+    model = BeamModel.from_values(values)
+    system, solver = model.system, model.solver
+    drive = system.modal_drive(values["source.F0"], values["source.frequency"])
+    factors = system.strain_factors()
+    state = solver.initial_state()
+    rows = []
+    for k, step in enumerate(steps):
+        force = 0.0 if forces is None else forces[k]
+        trajectory = solver.run(state, step, drive=drive, constant_force=force * system.drive_factor,
+                                record_every=NO_RECORDING)
+        if trajectory.status is not RunStatus.COMPLETED:
+            break
+        state = trajectory.state
+        u, v = solver.displacement(state), solver.velocity(state)
+        rows.append([u * system.midspan_factor, v * system.midspan_factor, u,
+                     *(f * u for f in factors), -trajectory.bead_force / system.drive_factor])
+    table = np.array(rows, dtype=float).reshape(len(rows), len(REAL_OUTPUTS))
+    return {name: table[:, i] for i, name in enumerate(REAL_OUTPUTS)}
+
+
+def run_fmpy(path: str | Path, start_values: dict[str, Any], steps: Sequence[float],
+             forces: Sequence[float] | None = None, instance_name: str = "beam") -> dict[str, np.ndarray]:
+    """The FMU's real outputs after each step, driven through fmpy's FMU2Slave."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    description = read_model_description(str(path))
+    refs = {v.name: v.valueReference for v in description.modelVariables}
+    unzipped = extract(str(path))
+    fmu = FMU2Slave(guid=description.guid, unzipDirectory=unzipped,
+                    modelIdentifier=description.coSimulation.modelIdentifier, instanceName=instance_name)
+    try:
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        set_start_values(fmu, refs, start_values)
+        fmu.exitInitializationMode()
+        out_refs = [refs[name] for name in REAL_OUTPUTS]
+        rows, t = [], 0.0
+        for k, step in enumerate(steps):
+            if forces is not None:
+                fmu.setReal([refs["F_d"]], [forces[k]])
+            fmu.doStep(currentCommunicationPoint=t, communicationStepSize=step)
+            t += step
+            rows.append(fmu.getReal(out_refs))
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
+        shutil.rmtree(unzipped, ignore_errors=True)
+    table = np.array(rows, dtype=float).reshape(len(rows), len(REAL_OUTPUTS))
+    return {name: table[:, i] for i, name in enumerate(REAL_OUTPUTS)}
+
+
+def set_start_values(fmu, refs: dict[str, int], values: dict[str, Any]) -> None:
+    """Set values on an fmpy FMU2Slave by variable name, with the right setter per type."""
+    for name, value in values.items():
+        kind = BY_NAME[name].kind
+        if kind is Kind.REAL:
+            fmu.setReal([refs[name]], [float(value)])
+        elif kind is Kind.INTEGER:
+            fmu.setInteger([refs[name]], [int(value)])
+        else:
+            fmu.setBoolean([refs[name]], [bool(value)])
+
+
+def max_deviation(result: dict[str, np.ndarray], reference: dict[str, np.ndarray]) -> float:
+    """Largest |result - reference| over all outputs, each relative to its peak |reference|."""
+    worst = 0.0
+    for name in REAL_OUTPUTS:
+        peak = float(np.max(np.abs(reference[name]))) if reference[name].size else 0.0
+        if result[name].shape != reference[name].shape:
+            return float("inf")
+        if peak > 0.0:
+            worst = max(worst, float(np.max(np.abs(result[name] - reference[name]))) / peak)
+    return worst
+
+
+@dataclass(frozen=True)
+class CheckReport:
+    """What ``check_fmu`` found."""
+
+    problems: tuple[str, ...]  # fmpy.validation messages
+    steps: int
+    max_deviation: float  # relative to each output's peak
+    rollback_identical: bool  # get state, step, set state, step: same outputs, bit for bit
+    serialized_identical: bool  # the same through serialize / deserialize
+
+    @property
+    def ok(self) -> bool:
+        return (not self.problems and self.max_deviation <= CHECK_TOLERANCE and self.rollback_identical
+                and self.serialized_identical)
+
+
+def check_fmu(path: str | Path, duration: float = 2e-3, step: float = 5e-5,
+              force_amplitude: float = 2.0) -> CheckReport:
+    """Validate the FMU, run it in fmpy against the native solver (internal sine
+    source at ``force_amplitude`` N plus a held F_d ramp) and roll a step back."""
+    from fmpy.validation import validate_fmu
+
+    problems = tuple(validate_fmu(str(path)))
+    count = max(1, round(duration / step))
+    steps = [step] * count
+    forces = [0.5 * np.sin(0.3 * k) for k in range(count)]
+    start = {"source.F0": force_amplitude}
+    result = run_fmpy(path, start, steps, forces)
+    reference = native_outputs(default_values(start), steps, forces)
+    rollback, serialized = _rollback(path, start, step)
+    return CheckReport(problems=problems, steps=count, max_deviation=max_deviation(result, reference),
+                       rollback_identical=rollback, serialized_identical=serialized)
+
+
+def _rollback(path, start_values, step) -> tuple[bool, bool]:
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    description = read_model_description(str(path))
+    refs = {v.name: v.valueReference for v in description.modelVariables}
+    out_refs = [refs[name] for name in REAL_OUTPUTS]
+    unzipped = extract(str(path))
+    fmu = FMU2Slave(guid=description.guid, unzipDirectory=unzipped,
+                    modelIdentifier=description.coSimulation.modelIdentifier, instanceName="rollback")
+    try:
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        set_start_values(fmu, refs, start_values)
+        fmu.exitInitializationMode()
+        t = 0.0
+        for _ in range(5):
+            fmu.doStep(t, step)
+            t += step
+        saved = fmu.getFMUstate()
+        blob = fmu.serializeFMUstate(saved)
+        fmu.doStep(t, step)
+        first = fmu.getReal(out_refs)
+        fmu.setFMUstate(saved)
+        fmu.doStep(t, step)
+        again = fmu.getReal(out_refs)
+        restored = fmu.deSerializeFMUstate(blob)
+        fmu.setFMUstate(restored)
+        fmu.doStep(t, step)
+        thawed = fmu.getReal(out_refs)
+        fmu.freeFMUstate(saved)
+        fmu.freeFMUstate(restored)
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
+        shutil.rmtree(unzipped, ignore_errors=True)
+    return first == again, first == thawed
