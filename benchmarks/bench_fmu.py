@@ -168,7 +168,7 @@ def instantiation(path: Path) -> dict[str, float]:
 
 def step_weights_cost() -> tuple[float, float]:
     """Microseconds per Solver.run over one 20 kHz step, and per computation of
-    the memory's step weights (what each call paid before the FMU cached them)."""
+    the memory's step weights (what each call would pay without the solver's cache per step)."""
     from fmu_model.fmu.slave import BeamModel
 
     model = BeamModel.from_values(default_values())
@@ -182,10 +182,9 @@ def step_weights_cost() -> tuple[float, float]:
         for _ in range(n):
             state = solver.run(state, 5e-5, drive=drive, record_every=NO_RECORDING).state
         best_run = min(best_run, (time.perf_counter() - start) / n)
-        uncached = solver._soe.step_weights.__wrapped__
         start = time.perf_counter()
         for k in range(n):
-            uncached(2.4e-6 + k * 1e-12)
+            solver.memory_quadrature.step_weights(2.4e-6 + k * 1e-12)  # distinct h: not cached
         best_weights = min(best_weights, (time.perf_counter() - start) / n)
     return best_run * 1e6, best_weights * 1e6
 
@@ -248,9 +247,8 @@ def main() -> int:
         f"| second instance in the same process | {cache['second_in_process']:.3f} |",
         f"| (import of numpy, scipy, numba and granbeam alone, warm) | {cache['imports']:.2f} |",
         "",
-        f"One `Solver.run` over a 20 kHz step: {run_us:.0f} us with the step weights cached by the FMU; "
-        f"computing the weights costs {weights_us:.0f} us, which every call paid before "
-        "(see the report: the solver should cache them).",
+        f"One `Solver.run` over a 20 kHz step: {run_us:.0f} us, with the step weights cached per step "
+        f"size by the solver; computing them for a new step size costs {weights_us:.0f} us.",
         "",
     ]
     text = "\n".join(lines)

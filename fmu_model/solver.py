@@ -189,6 +189,7 @@ class Solver:
         else:
             self.escape_level = 1e150  # no saddle: only a numerical overflow stops the run
         self._soe = None
+        self._step_cache: dict[float, FastStep] = {}
         if options.memory is MemoryMethod.FAST:
             self._soe = self._exponentials()
         self.signature = self._signature()
@@ -215,6 +216,11 @@ class Solver:
         else:
             parts += [self.h]
         return hashlib.sha1(repr(parts).encode()).hexdigest()[:16]
+
+    @property
+    def memory_quadrature(self):
+        """The sum-of-exponentials kernel of the fast memory (``memory.SumOfExponentials``)."""
+        return self._exponentials()
 
     @property
     def memory_terms(self) -> int:
@@ -247,14 +253,15 @@ class Solver:
 
     # -- runs -----------------------------------------------------------------
     def run(self, state: SolverState, duration: float, drive: HarmonicDrive | None = None,
-            constant_force: float = 0.0, record_every: int = 1,
+            constant_force: float = 0.0, record_every: int | None = 1,
             progress: Callable[[int], None] | None = None) -> Trajectory:
         """Advance ``state`` by ``duration`` (time unit of the oscillator) under the
-        modal force F1 sin(phase) + ``constant_force`` (N)."""
+        modal force F1 sin(phase) + ``constant_force`` (N), recording every
+        ``record_every``-th step (None: no samples, only the final state)."""
         self.check_state(state)
         duration = check_positive("duration", duration)
-        if not isinstance(record_every, int) or record_every < 1:
-            raise ParameterError("record_every", record_every, "an integer >= 1")
+        if record_every is not None and (not isinstance(record_every, int) or record_every < 1):
+            raise ParameterError("record_every", record_every, "an integer >= 1, or None")
         forcing = self.scaled_forcing(drive, constant_force)
         s = self.scaled
         span = duration / s.time_scale
@@ -265,6 +272,8 @@ class Solver:
                                      f"a multiple of the step {self.options.step} for memory=full")
             steps = math.ceil(span / self.h - 1e-9)
         h = span / steps
+        if record_every is None:
+            record_every = steps + 1  # no node is ever a multiple: nothing recorded
         if self.options.memory is MemoryMethod.FAST:
             return self._run_fast(state, steps, h, forcing, record_every, progress)
         return self._run_full(state, steps, forcing, record_every, progress)
@@ -297,7 +306,16 @@ class Solver:
 
     def step_coefficients(self, h: float) -> FastStep:
         """The fast-memory coefficients of one step of h (scaled time): what
-        ``kernels.run_fast`` and the tangent map of ``fmu_model.tangent`` take."""
+        ``kernels.run_fast`` and the tangent map of ``fmu_model.tangent`` take.
+        Cached per h: a co-simulation master asks for the same step every time."""
+        cached = self._step_cache.get(h)
+        if cached is None:
+            if len(self._step_cache) >= 16:
+                self._step_cache.clear()
+            cached = self._step_cache[h] = self._step_coefficients(h)
+        return cached
+
+    def _step_coefficients(self, h: float) -> FastStep:
         soe = self._exponentials()
         if h < soe.min_lag * (1.0 - 1e-12):
             raise ParameterError("step", h * self.scaled.time_scale,
@@ -322,7 +340,10 @@ class Solver:
         done = 0
         status = kernels.STATUS_OK
         checkpoints = [(0, x, v, p, memory.copy())]
-        chunk = max(record_every, FAST_CHUNK // record_every * record_every)
+        if record_every > steps:  # nothing to record
+            chunk = FAST_CHUNK
+        else:
+            chunk = max(record_every, FAST_CHUNK // record_every * record_every)
         while done < steps and status == kernels.STATUS_OK:
             count = min(chunk, steps - done)
             force = self._forces(forcing, state.phase, done, count + 1, h)

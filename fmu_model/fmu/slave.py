@@ -27,7 +27,6 @@ How the pythonfmu 0.7 wrapper is handled (see docs/fmu.md):
 from __future__ import annotations
 
 import ctypes
-import functools
 import io
 import json
 import math
@@ -59,7 +58,7 @@ from .interface import (
     Role,
 )
 
-NO_RECORDING = 1 << 40  # record_every larger than any step count: only the final state is kept
+NO_RECORDING = None  # Solver.run keeps only the final state
 TIME_SLACK = 1e-9  # relative mismatch of currentCommunicationPoint tolerated (float sums)
 NODE_FACTOR = 1e-9  # |sin(n pi xi / L)| below this: the drive sits on a node of the mode
 
@@ -110,24 +109,11 @@ class BeamModel:
                                      f"off the nodes of mode {system.mode} (the drive would not excite it)")
             options = _options(values)
             solver = Solver(system.modal(), options)
-            _memoize_step_weights(solver)
         except ParameterError as error:
             raise _renamed(error) from None
         key = tuple(values[v.name] for v in VARIABLES if v.role is Role.FIXED)
         return cls(system=system, solver=solver, drive_factor=system.drive_factor,
                    midspan_factor=system.midspan_factor, strain_factors=system.strain_factors(), key=key)
-
-
-def _memoize_step_weights(solver: Solver) -> None:
-    """Workaround until the solver caches it: ``Solver.run`` recomputes the
-    memory's step weights for its step h at every call (about 70 % of a call
-    over one 20 kHz communication step); a master with a constant step asks for
-    the same h every time. The weights are a pure function of h, so the
-    memory object answers from a small cache instead."""
-    soe = getattr(solver, "_soe", None)
-    if soe is None or isinstance(vars(soe).get("step_weights"), functools._lru_cache_wrapper):
-        return
-    object.__setattr__(soe, "step_weights", functools.lru_cache(maxsize=16)(soe.step_weights))
 
 
 def _options(values: dict[str, Any]) -> SolverOptions:
