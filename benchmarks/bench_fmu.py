@@ -10,7 +10,9 @@ master before every step), over ``--duration`` s of simulated time:
 - per-doStep overhead = (importer wall - native single-run wall) / steps;
   real-time factor = simulated time / wall time (> 1: faster than real time);
 - instantiation (instantiate .. first doStep) in fresh processes with an empty
-  numba cache (cold: the kernels compile) and with that cache filled (warm).
+  numba cache (cold: the kernels compile) and with that cache filled (warm);
+- the same native and fmpy runs with ``modes`` = 3 (issue 8: three coupled
+  Galerkin modes, ``ModalSystemSolver``), against the one-mode runs of the same run.
 
     .venv/bin/python benchmarks/bench_fmu.py [--duration 0.1] [--write benchmarks/RESULTS-fmu.md]
 """
@@ -28,10 +30,13 @@ import tempfile
 import time
 from pathlib import Path
 
-from fmu_model import Solver, SolverOptions, get_preset
+from fmu_model import HarmonicDrive, Solver, SolverOptions, get_preset
 from fmu_model.fmu import build_fmu
 from fmu_model.fmu.checks import REAL_OUTPUTS, default_values, native_outputs
 from fmu_model.fmu.slave import NO_RECORDING
+from fmu_model.modes import ModalSystemSolver, beam_modal_system
+
+MODES = 3  # the several-mode rows
 
 RATES = (1_000.0, 20_000.0)  # Hz
 REPEATS = 3  # best of: the machine is shared, so the minimum is the least disturbed run
@@ -43,25 +48,29 @@ def force_at(t: float) -> float:
     return F0 * math.sin(2.0 * math.pi * FREQUENCY * t)
 
 
-def native_single(duration: float) -> float:
+def native_single(duration: float, n_modes: int = 1) -> float:
     preset = get_preset("experiment-h45")
-    solver = Solver(preset.oscillator, SolverOptions(step=preset.step))
-    drive = preset.beam_system.modal_drive(F0, FREQUENCY)
+    if n_modes == 1:
+        solver = Solver(preset.oscillator, SolverOptions(step=preset.step))
+        drive = preset.beam_system.modal_drive(F0, FREQUENCY)
+    else:  # the point force itself drives the modes
+        solver = ModalSystemSolver(beam_modal_system(preset.beam_system, n_modes), SolverOptions(step=preset.step))
+        drive = HarmonicDrive(F0, 2.0 * math.pi * FREQUENCY)
     solver.run(solver.initial_state(), preset.step * 10, drive=drive)  # kernels loaded
     start = time.perf_counter()
     solver.run(solver.initial_state(), duration, drive=drive, record_every=NO_RECORDING)
     return time.perf_counter() - start
 
 
-def native_per_step(duration: float, dt: float) -> float:
+def native_per_step(duration: float, dt: float, n_modes: int = 1) -> float:
     n = round(duration / dt)
     forces = [force_at(k * dt) for k in range(n)]
     start = time.perf_counter()
-    native_outputs(default_values(), [dt] * n, forces)
+    native_outputs(default_values({"modes": n_modes}), [dt] * n, forces)
     return time.perf_counter() - start
 
 
-def fmpy_run(path: Path, duration: float, dt: float) -> float:
+def fmpy_run(path: Path, duration: float, dt: float, n_modes: int = 1) -> float:
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
@@ -73,6 +82,7 @@ def fmpy_run(path: Path, duration: float, dt: float) -> float:
     fmu.instantiate()
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
+    fmu.setInteger([refs["modes"]], [n_modes])
     fmu.exitInitializationMode()
     out = [refs[n] for n in REAL_OUTPUTS]
     n = round(duration / dt)
@@ -211,6 +221,16 @@ def main() -> int:
                      "libcosim": best(libcosim_run, path, args.duration, dt)}
             for name, wall in walls.items():
                 rows.append((rate, name, n, wall, (wall - floor) / n * 1e6, args.duration / wall, wall / floor))
+        floor_modes = best(native_single, args.duration, MODES)
+        mode_rows = []
+        for rate in RATES:
+            dt = 1.0 / rate
+            n = round(args.duration / dt)
+            one = {"native, one run per step": next(r[3] for r in rows if r[:2] == (rate, "native, one run per step")),
+                   "fmpy": next(r[3] for r in rows if r[:2] == (rate, "fmpy"))}
+            for name, wall in (("native, one run per step", best(native_per_step, args.duration, dt, MODES)),
+                               ("fmpy", best(fmpy_run, path, args.duration, dt, MODES))):
+                mode_rows.append((rate, name, n, wall, args.duration / wall, wall / one[name]))
         cache = instantiation(path)
         run_us, weights_us = step_weights_cost()
     lines = [
@@ -250,7 +270,18 @@ def main() -> int:
         f"One `Solver.run` over a 20 kHz step: {run_us:.0f} us, with the step weights cached per step "
         f"size by the solver; computing them for a new step size costs {weights_us:.0f} us.",
         "",
+        f"### modes = {MODES} (issue 8)",
+        "",
+        f"The same FMU with `modes = {MODES}` (`ModalSystemSolver`, {MODES} coupled modes), same drive and "
+        f"duration; native single run (floor): {floor_modes * 1e3:.1f} ms = {floor_modes / floor:.1f} x the "
+        "one-mode floor.",
+        "",
+        "| comm. rate | host | doSteps | wall (ms) | real-time factor | wall / same row with modes = 1 |",
+        "|---:|---|---:|---:|---:|---:|",
     ]
+    for rate, name, n, wall, rtf, ratio in mode_rows:
+        lines.append(f"| {rate / 1000:g} kHz | {name} | {n} | {wall * 1e3:.1f} | {rtf:.2f} | {ratio:.2f} |")
+    lines.append("")
     text = "\n".join(lines)
     print(text)
     if args.write is not None:

@@ -20,7 +20,7 @@ def register(subparsers) -> None:
                                 description="Build GranularBeam.fmu (defaults: the experiment-h45 beam).")
     build.add_argument("--out", type=Path, default=Path("GranularBeam.fmu"), help="FMU file to write (.fmu)")
     build.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                       help="replace a start value, e.g. --set source.F0=2 (repeatable; SI units)")
+                       help="replace a start value, e.g. --set source.F0=2 or --set modes=3 (repeatable; SI units)")
     build.set_defaults(handler=run_build)
     check = commands.add_parser("check", help="validate an FMU and compare it with the native solver",
                                 description="fmpy validation, a short fmpy run against the native fast "

@@ -13,14 +13,14 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from . import kernels
 from .errors import ParameterError, check_finite, check_non_negative, check_positive
 from .memory import MemoryMethod
-from .parameters import check_order
+from .parameters import BeamSystem, check_order
 from .solver import Solver, SolverOptions, SolverState
 
 
@@ -186,6 +186,11 @@ class ModalSystemSolver(Solver):
     def _output(self, count: int) -> np.ndarray:
         return np.empty((count, self.system.n_modes))
 
+    @property
+    def bead_force_scale(self) -> np.ndarray:
+        """N per scaled unit of b_i D^q x_i for each mode: equation i is scaled by m_i omega_1^2 ell."""
+        return self.scaled.force_scale * self.system.modal_mass / self.system.modal_mass[0]
+
     def _advance_fast(self, x, v, p, dv, v0, memory, force, h, w_prev, w_self, history_weight,
                       decay, phi_prev, phi_next, stride, out_x, out_v):
         s = self.scaled
@@ -198,18 +203,20 @@ class ModalSystemSolver(Solver):
         return status, steps, x, v, p, dv, dp
 
 
-def beam_modal_system(beam_system, n_modes: int) -> ModalSystem:
+def beam_modal_system(beam_system: BeamSystem, n_modes: int) -> ModalSystem:
     """The first ``n_modes`` sine modes of a ``BeamSystem`` (MODEL.md section 3).
 
-    The measured modal damping (``Damping.modal``) is applied to every mode, plus
-    the Kelvin-Voigt part eta I n^4 pi^4 / (2 L^3) of each.
+    Damping as ``BeamSystem.modal``: the measured modal damping (``Damping.modal``)
+    on every mode when it is given, else Kelvin-Voigt, eta I n^4 pi^4 / (2 L^3) per mode.
     """
     beam, load = beam_system.beam, beam_system.load
     length = beam.length
     n = np.arange(1, n_modes + 1, dtype=float)
     n4pi4 = n**4 * math.pi**4
-    damping = np.full(n_modes, beam_system.damping.modal or 0.0)
-    damping = damping + beam_system.damping.kelvin_voigt * beam.second_moment * n4pi4 / (2.0 * length**3)
+    if beam_system.damping.modal is not None:
+        damping = np.full(n_modes, beam_system.damping.modal)
+    else:
+        damping = beam_system.damping.kelvin_voigt * beam.second_moment * n4pi4 / (2.0 * length**3)
     return ModalSystem(
         modal_mass=np.full(n_modes, beam.density * beam.area * length / 2.0),
         modal_damping=damping,
@@ -220,3 +227,58 @@ def beam_modal_system(beam_system, n_modes: int) -> ModalSystem:
         order=load.order,
         drive_factors=np.sin(n * math.pi * beam_system.drive_position / length),
     )
+
+
+@dataclass(frozen=True, eq=False)
+class ModalProjection:
+    """Modal amplitudes U_n -> physical outputs (MODEL.md section 3), from each mode's own
+    ``BeamSystem`` factors, so one mode gives exactly the single-mode outputs:
+
+        w(L/2)  = sum_n Phi_n(L/2) U_n
+        eps(x)  = -(T_h/2) sum_n (n pi/L)^2 sin(n pi x/L) U_n      (negative when bent upwards)
+        F_beads = -sum_n Phi_n(xi) B_n / sum_n Phi_n(xi)^2,        B_n = beta_1 D^q U_n
+
+    F_beads is the point force at the drive whose modal forces come closest (least
+    squares over the modes) to the beads' modal forces -B_n; for one mode -B/Phi(xi).
+    ``drive_factors``, ``midspan_factors`` (N,) = Phi_n(xi), Phi_n(L/2);
+    ``strain_factors`` (gauges, N) in 1/m (strain per metre of U_n)."""
+
+    drive_factors: np.ndarray
+    midspan_factors: np.ndarray
+    strain_factors: np.ndarray
+
+    @classmethod
+    def of(cls, system: BeamSystem, n_modes: int = 1) -> ModalProjection:
+        """One mode: the system's own mode n. Several: modes 1..n_modes (``system.mode`` must be 1)."""
+        if n_modes == 1:
+            modes = [system]
+        elif system.mode != 1:
+            raise ParameterError("mode", system.mode, f"1 with modes = {n_modes} (several modes are 1 .. modes)")
+        else:
+            modes = [replace(system, mode=n) for n in range(1, n_modes + 1)]
+        arrays = (np.array([m.drive_factor for m in modes]), np.array([m.midspan_factor for m in modes]),
+                  np.array([m.strain_factors() for m in modes]).T.reshape(len(system.gauge_positions),
+                                                                           len(modes)))
+        for array in arrays:
+            array.setflags(write=False)
+        return cls(*arrays)
+
+    @property
+    def n_modes(self) -> int:
+        return int(self.drive_factors.size)
+
+    def midspan(self, modal: float | np.ndarray) -> float:
+        """w(L/2) (m) of modal displacements U_n (m), or its rate of velocities (m/s)."""
+        return float(self.midspan_factors @ np.atleast_1d(modal))
+
+    def strains(self, modal: float | np.ndarray) -> tuple[float, ...]:
+        """Bottom-surface strain at each gauge (m/m) of modal displacements U_n (m)."""
+        return tuple(float(x) for x in self.strain_factors @ np.atleast_1d(modal))
+
+    def bead_point_force(self, modal_bead_force: float | np.ndarray) -> float:
+        """F_beads (N, positive along the drive) of the beads' modal forces B_n = beta_1 D^q U_n (N)."""
+        b = np.broadcast_to(np.asarray(modal_bead_force, dtype=float), (self.n_modes,))
+        phi = self.drive_factors
+        if self.n_modes == 1:  # written as the single-mode FMU always did (same rounding)
+            return float(-b[0] / phi[0])
+        return float(-(phi @ b) / (phi @ phi))

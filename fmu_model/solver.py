@@ -218,6 +218,11 @@ class Solver:
         return hashlib.sha1(repr(parts).encode()).hexdigest()[:16]
 
     @property
+    def bead_force_scale(self) -> float:
+        """N per scaled unit of the memory force b D^q x."""
+        return self.scaled.force_scale
+
+    @property
     def memory_quadrature(self):
         """The sum-of-exponentials kernel of the fast memory (``memory.SumOfExponentials``)."""
         return self._exponentials()
@@ -424,7 +429,7 @@ class Solver:
                             escaped=escaped)
         nodes = np.arange(1, n_rec + 1) * record_every
         # b D^q x = d/dtau (p - v) (see kernels), over the last step
-        bead = (result["dp"] - result["dv"]) / h * s.force_scale if done else 0.0
+        bead = (result["dp"] - result["dv"]) / h * self.bead_force_scale if done else 0.0
         return Trajectory(time=(state.time + nodes * h) * s.time_scale,
                           displacement=out_x[:n_rec] * s.length_scale,
                           velocity=out_v[:n_rec] * (s.length_scale / s.time_scale),

@@ -50,6 +50,7 @@ def test_one_mode_reproduces_the_single_mode_model():
     scale = np.abs(reference.displacement).max()
     # same scheme and arithmetic; only the summation order of the cubic differs
     assert np.max(np.abs(trajectory.displacement[:, 0] - reference.displacement)) < 1e-12 * scale
+    assert trajectory.bead_force[0] == pytest.approx(reference.bead_force, rel=1e-9)
 
 
 @pytest.mark.parametrize("q", [1.3, 1.7])

@@ -2,7 +2,8 @@
 
 ``native_outputs`` is the reference: the fast solver called directly, one
 ``Solver.run`` per communication step with the drive force held, which is
-what the FMU promises to do. ``run_fmpy`` drives the FMU through fmpy's
+what the FMU promises to do (one or several modes, ``BeamModel``); ``check_fmu``
+runs it with the start values the FMU was built with. ``run_fmpy`` drives the FMU through fmpy's
 low-level FMU2Slave API the same way.
 """
 
@@ -30,26 +31,43 @@ def default_values(overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     return values
 
 
+def fmu_start_values(path: str | Path) -> dict[str, Any]:
+    """The start values an FMU was built with (its modelDescription), by variable name."""
+    from fmpy import read_model_description
+
+    values = {}
+    for variable in read_model_description(str(path)).modelVariables:
+        if variable.start is None or variable.name not in BY_NAME:
+            continue
+        kind = BY_NAME[variable.name].kind
+        text = str(variable.start)
+        if kind is Kind.BOOLEAN:
+            values[variable.name] = text.lower() in ("true", "1")
+        elif kind is Kind.INTEGER:
+            values[variable.name] = int(text)
+        else:
+            values[variable.name] = float(text)
+    return values
+
+
 def native_outputs(values: dict[str, Any], steps: Sequence[float],
                    forces: Sequence[float] | None = None) -> dict[str, np.ndarray]:
     """Outputs after each communication step of length ``steps[k]`` with the drive
     force ``forces[k]`` (N, default 0) held, from the fast solver called directly."""
     model = BeamModel.from_values(values)
-    system, solver = model.system, model.solver
-    drive = system.modal_drive(values["source.F0"], values["source.frequency"])
-    factors = system.strain_factors()
+    solver = model.solver
+    drive = model.drive(values["source.F0"], values["source.frequency"])
     state = solver.initial_state()
     rows = []
     for k, step in enumerate(steps):
         force = 0.0 if forces is None else forces[k]
-        trajectory = solver.run(state, step, drive=drive, constant_force=force * system.drive_factor,
+        trajectory = solver.run(state, step, drive=drive, constant_force=model.held_force(force),
                                 record_every=NO_RECORDING)
         if trajectory.status is not RunStatus.COMPLETED:
             break
         state = trajectory.state
-        u, v = solver.displacement(state), solver.velocity(state)
-        rows.append([u * system.midspan_factor, v * system.midspan_factor, u,
-                     *(f * u for f in factors), -trajectory.bead_force / system.drive_factor])
+        outputs = model.outputs(state, trajectory.bead_force)
+        rows.append([outputs[name] for name in REAL_OUTPUTS])
     table = np.array(rows, dtype=float).reshape(len(rows), len(REAL_OUTPUTS))
     return {name: table[:, i] for i, name in enumerate(REAL_OUTPUTS)}
 
@@ -139,7 +157,7 @@ def check_fmu(path: str | Path, duration: float = 2e-3, step: float = 5e-5,
     forces = [0.5 * np.sin(0.3 * k) for k in range(count)]
     start = {"source.F0": force_amplitude}
     result = run_fmpy(path, start, steps, forces)
-    reference = native_outputs(default_values(start), steps, forces)
+    reference = native_outputs({**default_values(fmu_start_values(path)), **start}, steps, forces)
     rollback, serialized = _rollback(path, start, step)
     return CheckReport(problems=problems, steps=count, max_deviation=max_deviation(result, reference),
                        rollback_identical=rollback, serialized_identical=serialized)

@@ -17,6 +17,7 @@ from ..presets import EXPERIMENT_FREQUENCY, experiment_h45
 from ..solver import SolverOptions
 
 GAUGE_COUNT = 3
+MAX_MODES = 5  # Galerkin modes the FMU may carry (the cubic coupling costs N^4 per step)
 
 
 class Kind(enum.Enum):
@@ -110,12 +111,15 @@ def _variables() -> tuple[Variable, ...]:
         Variable("load.depth", R, F, "m", "burial depth H at which the load was identified (informative)",
                  load.depth),
         Variable("damping.measured", B, F, None,
-                 "true: use damping.modal; false: project damping.kelvin_voigt on the mode", True),
+                 "true: use damping.modal (for every mode); false: project damping.kelvin_voigt on each mode",
+                 True),
         Variable("damping.modal", R, F, "N.s/m", "measured modal damping c of the mode", damping.modal),
         Variable("damping.kelvin_voigt", R, F, "Pa.s", "Kelvin-Voigt structural damping eta",
                  damping.kelvin_voigt),
-        Variable("mode", I, F, None, "Galerkin mode n the beam is projected on (1 = first)", system.mode,
-                 minimum=1),
+        Variable("mode", I, F, None, "Galerkin mode n the beam is projected on (1 = first); "
+                 "must be 1 when modes > 1", system.mode, minimum=1),
+        Variable("modes", I, F, None, f"number N of Galerkin modes, 1 .. {MAX_MODES}: 1 = mode alone, "
+                 "N > 1 = modes 1 .. N coupled by the cubic load", 1, minimum=1, maximum=MAX_MODES),
         Variable("drive_position", R, F, "m", "xi: where the exciter's force acts, from the left support",
                  system.drive_position),
     ]
@@ -148,7 +152,8 @@ def _variables() -> tuple[Variable, ...]:
         Variable("midspan.deflection", R, Role.OUTPUT, "m",
                  "deflection w(L/2) of the beam centre, positive along the drive force"),
         Variable("midspan.velocity", R, Role.OUTPUT, "m/s", "velocity of the beam centre"),
-        Variable("modal.displacement", R, Role.OUTPUT, "m", "modal amplitude U_n of the Galerkin mode"),
+        Variable("modal.displacement", R, Role.OUTPUT, "m",
+                 "modal amplitude U_n of the Galerkin mode (U_1 of the first mode when modes > 1)"),
     ]
     for i in range(GAUGE_COUNT):
         table.append(Variable(f"strain[{i + 1}]", R, Role.OUTPUT, "m/m",
@@ -157,8 +162,8 @@ def _variables() -> tuple[Variable, ...]:
     table += [
         Variable("bead_force", R, Role.OUTPUT, "N",
                  "inertia-viscous force of the beads on the beam (beta_0 D^q w term), as the point force "
-                 "at drive_position doing the same modal work, positive along F_d; mean over the last "
-                 "internal step"),
+                 "at drive_position doing the same modal work (several modes: closest in least squares), "
+                 "positive along F_d; mean over the last internal step"),
         Variable("escaped", B, Role.OUTPUT_FLAG, None,
                  "true once the beam has left the potential well (the run stops with fmi2Discard)"),
     ]

@@ -32,7 +32,7 @@ import json
 import math
 import sys
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -43,7 +43,8 @@ from pythonfmu.variables import Boolean, Integer, Real
 
 from ..errors import GranbeamError, ParameterError, check_finite, check_non_negative
 from ..memory import MemoryMethod
-from ..parameters import Beam, BeamSystem, Damping, GranularLoad
+from ..modes import ModalProjection, ModalSystemSolver, beam_modal_system
+from ..parameters import Beam, BeamSystem, Damping, GranularLoad, HarmonicDrive
 from ..solver import RunStatus, Solver, SolverOptions, SolverState
 from . import exit_guard
 from .host_log import HostLogger
@@ -52,6 +53,7 @@ from .interface import (
     DEFAULT_COMMUNICATION_STEP,
     DEFAULT_STOP_TIME,
     GAUGE_COUNT,
+    MAX_MODES,
     OUTPUTS,
     VARIABLES,
     Kind,
@@ -81,13 +83,16 @@ def _renamed(error: ParameterError, name: str | None = None) -> ParameterError:
 
 @dataclass(frozen=True)
 class BeamModel:
-    """What exitInitializationMode builds from the parameters: system, solver, output factors."""
+    """What exitInitializationMode builds from the parameters: system, solver, output projection.
+
+    ``modes`` = 1: the single-mode ``Solver`` on ``BeamSystem.modal()`` (mode ``mode``),
+    driven by the modal force Phi_n(xi) F. ``modes`` = N > 1: ``ModalSystemSolver`` on
+    modes 1..N (``beam_modal_system``), driven by the point force F itself.
+    """
 
     system: BeamSystem
     solver: Solver
-    drive_factor: float
-    midspan_factor: float
-    strain_factors: tuple[float, ...]
+    projection: ModalProjection
     key: tuple = field(repr=False)
 
     @classmethod
@@ -104,16 +109,67 @@ class BeamModel:
                                 drive_position=values["drive_position"],
                                 gauge_positions=tuple(values[f"gauge_positions[{i + 1}]"]
                                                       for i in range(GAUGE_COUNT)))
-            if abs(system.drive_factor) < NODE_FACTOR:
+            n_modes = check_modes(int(values["modes"]), system.mode)
+            if n_modes == 1 and abs(system.drive_factor) < NODE_FACTOR:
                 raise ParameterError("drive_position", system.drive_position,
                                      f"off the nodes of mode {system.mode} (the drive would not excite it)")
             options = _options(values)
-            solver = Solver(system.modal(), options)
+            if n_modes == 1:
+                solver = Solver(system.modal(), options)
+            else:
+                solver = ModalSystemSolver(beam_modal_system(system, n_modes), options)
+            projection = ModalProjection.of(system, n_modes)
         except ParameterError as error:
             raise _renamed(error) from None
         key = tuple(values[v.name] for v in VARIABLES if v.role is Role.FIXED)
-        return cls(system=system, solver=solver, drive_factor=system.drive_factor,
-                   midspan_factor=system.midspan_factor, strain_factors=system.strain_factors(), key=key)
+        return cls(system=system, solver=solver, projection=projection, key=key)
+
+    @property
+    def n_modes(self) -> int:
+        return self.projection.n_modes
+
+    @property
+    def drive_factor(self) -> float:
+        """Phi_n(xi) of the (first) mode."""
+        return float(self.projection.drive_factors[0])
+
+    @property
+    def midspan_factor(self) -> float:
+        """Phi_n(L/2) of the (first) mode."""
+        return float(self.projection.midspan_factors[0])
+
+    def drive(self, force_amplitude: float, frequency: float) -> HarmonicDrive:
+        """The solver's drive for the sine source F0 (N) at f (Hz) at the drive point."""
+        if self.n_modes == 1:
+            return self.system.modal_drive(force_amplitude, frequency)
+        check_non_negative("source.F0", force_amplitude)
+        check_non_negative("source.frequency", frequency)
+        return HarmonicDrive(force_amplitude, 2.0 * math.pi * frequency)
+
+    def held_force(self, force: float) -> float:
+        """The solver's constant force for the point force F_d (N) at the drive point."""
+        return force * self.drive_factor if self.n_modes == 1 else force
+
+    def outputs(self, state: SolverState, bead_force: float | np.ndarray) -> dict[str, float]:
+        """The FMU's real outputs of a solver state and the run's ``Trajectory.bead_force``."""
+        u = self.solver.displacement(state)
+        v = self.solver.velocity(state)
+        values = {"midspan.deflection": self.projection.midspan(u), "midspan.velocity": self.projection.midspan(v),
+                  "modal.displacement": float(np.atleast_1d(u)[0]),
+                  "bead_force": self.projection.bead_point_force(bead_force)}
+        for i, strain in enumerate(self.projection.strains(u)):
+            values[f"strain[{i + 1}]"] = strain
+        return values
+
+
+def check_modes(n_modes: int, mode: int) -> int:
+    """``modes`` if valid with ``mode``: 1 .. MAX_MODES, and mode = 1 when several modes."""
+    if not 1 <= n_modes <= MAX_MODES:
+        raise ParameterError("modes", n_modes, f"an integer 1 .. {MAX_MODES}")
+    if n_modes > 1 and mode != 1:
+        raise ParameterError("modes", n_modes, f"1 when mode = {mode} (modes = N > 1 takes modes 1 .. N; "
+                             "set mode = 1)")
+    return n_modes
 
 
 def _options(values: dict[str, Any]) -> SolverOptions:
@@ -151,6 +207,8 @@ def check_value(name: str, value: Any, values: dict[str, Any]) -> Any:
             _options(trial)
         elif name == "mode" and value < 1:
             raise ParameterError(name, value, "an integer >= 1")
+        elif name == "modes":
+            check_modes(value, 1)  # the range here; mode = 1 is checked at initialization
         elif name == "drive_position" or name.startswith("gauge_positions["):
             check_non_negative(name, value)
         elif group == "source":
@@ -190,7 +248,10 @@ class Snapshot:
             raise ParameterError("FMU state", f"{len(data)} bytes",
                                  "bytes made by fmi2SerializeFMUstate of this FMU") from error
         state = SolverState.from_bytes(solver) if solver else None
-        return cls(values=header["values"], outputs=header["outputs"], time=float(header["time"]),
+        # a variable the state does not name (one added since it was saved, as ``modes``)
+        # takes its interface start value, what the FMU that saved it did
+        values = {**{v.name: v.start for v in VARIABLES if v.start is not None}, **header["values"]}
+        return cls(values=values, outputs=header["outputs"], time=float(header["time"]),
                    start_time=float(header["start_time"]), stopped=str(header["stopped"]), solver_state=state)
 
 
@@ -214,8 +275,9 @@ class GranularBeamSlave(Fmi2Slave):
     """
 
     author = "granbeam"
-    description = ("Steel beam buried in granular media: single-mode fractional softening Duffing "
-                   "model (Caputo order q), driven by a point force; fast-memory solver of granbeam")
+    description = ("Steel beam buried in granular media: fractional softening Duffing model (Caputo "
+                   "order q) on one or several Galerkin modes, driven by a point force; fast-memory "
+                   "solver of granbeam")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=DEFAULT_STOP_TIME,
                                            step_size=DEFAULT_COMMUNICATION_STEP)
     build_defaults: ClassVar[dict[str, Any]] = {}
@@ -365,10 +427,10 @@ class GranularBeamSlave(Fmi2Slave):
         model = self.model
         source = (self.values["source.F0"], self.values["source.frequency"])
         if self._drive is None or self._drive[0] != source:  # rebuilt only when the source is tuned
-            self._drive = (source, model.system.modal_drive(*source))
+            self._drive = (source, model.drive(*source))
         drive = self._drive[1]
         trajectory = model.solver.run(self.state, step, drive=drive,
-                                      constant_force=self.values["F_d"] * model.drive_factor,
+                                      constant_force=model.held_force(self.values["F_d"]),
                                       record_every=NO_RECORDING)
         if trajectory.status is RunStatus.COMPLETED:
             self.state = trajectory.state
@@ -393,13 +455,7 @@ class GranularBeamSlave(Fmi2Slave):
         return self.start_time + (solver_time or 0.0)
 
     def _update_outputs(self, state: SolverState, bead_force: float) -> None:
-        model = self.model
-        u = model.solver.displacement(state)
-        v = model.solver.velocity(state)
-        values = {"midspan.deflection": u * model.midspan_factor, "midspan.velocity": v * model.midspan_factor,
-                  "modal.displacement": u, "bead_force": -bead_force / model.drive_factor}
-        for i, factor in enumerate(model.strain_factors):
-            values[f"strain[{i + 1}]"] = factor * u
+        values = self.model.outputs(state, bead_force)
         if all(math.isfinite(x) for x in values.values()):
             self.outputs.update(values)
         else:
@@ -429,6 +485,9 @@ class GranularBeamSlave(Fmi2Slave):
                                      f"a state of solver {model.solver.signature}")
         except GranbeamError as error:
             self._raise(error)
+        except (KeyError, TypeError, ValueError) as error:  # a state whose values this FMU cannot read
+            self._raise(ParameterError("FMU state", f"unreadable values ({type(error).__name__}: {error})",
+                                       "a state made by fmi2SerializeFMUstate of this FMU"))
         self.values, self.model, self.state = values, model, state.solver_state
         self.outputs, self.time, self.stopped = dict(state.outputs), state.time, state.stopped
         self.start_time = state.start_time
