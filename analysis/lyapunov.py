@@ -7,8 +7,14 @@ k tangent vectors are advanced by the exact derivative of that map
 steps; lambda_j = (sum of log |R_jj|) / (elapsed time). The forcing phase is the
 fifth, trivial direction (exponent 0) and is not part of the map.
 
+Several modes (``fmu_model.modes.ModalSystemSolver``, MODEL.md section 3): the state is
+(x_i, v_i, p_i, W_ik) for modes i = 1..N, advanced by ``kernels.run_fast_modes``; the
+tangent map is ``tangent.run_lyapunov_modes`` (the N-dimensional implicit step
+differentiated by the implicit function theorem). Same result type; the dimension is
+3N + N M.
+
 Norm: Euclidean in (x, v, p) (scaled units) and in b w_i W_i for the memory, the
-part each exponential contributes to the momentum p. Any norm gives the same
+part each exponential contributes to the momentum p (per mode: b_i w_k W_ik). Any norm gives the same
 limit; this one keeps the slow memory integrals from dominating finite-time
 values. With b = 0 the memory does not act on the motion and is left out.
 
@@ -29,6 +35,7 @@ import numpy as np
 from fmu_model import kernels, tangent
 from fmu_model.errors import ParameterError, check_positive
 from fmu_model.memory import MemoryMethod
+from fmu_model.modes import ModalSystemSolver
 from fmu_model.parameters import HarmonicDrive
 from fmu_model.solver import RunStatus, Solver, SolverState
 
@@ -41,8 +48,9 @@ class LyapunovResult:
 
     ``exponents``: the k largest exponents, descending (1/time unit of the preset);
     ``duration``: the window length covered (time unit); ``dimension``: size of the
-    tangent space (3 + memory terms, or 3 when b = 0); ``status``: how the state run
-    ended (an escape stops the estimate); ``state``: the state at the end, to go on.
+    tangent space (3 + memory terms, or 3 when b = 0; N times that for N modes);
+    ``status``: how the state run ended (an escape stops the estimate); ``state``: the
+    state at the end, to go on.
     """
 
     exponents: tuple[float, ...]
@@ -68,6 +76,28 @@ class LyapunovResult:
         return float(sum(self.exponents))
 
 
+def _run_modes(state, memory, force, h, s, step, escape_level, vectors, metric, renorm_every,
+               warmup, scratch, log_growth):
+    """The warm-up and the measured part of the window with ``tangent.run_lyapunov_modes``;
+    ``force`` is (steps + 1, N), each mode's share (``ModalSystemSolver.forces``).
+    Returns (status, steps, covered, (x, v, p))."""
+    x, v, p = (np.array(a, dtype=float) for a in (state.x, state.v, state.p))
+    v0 = np.array(state.v0, dtype=float)
+    dv = np.zeros_like(x)
+    coefficients = (h, s.damping_ratio, s.stiffness, s.coupling, s.fractional, step.w_prev,
+                    step.w_self, step.history_weight, step.decay, step.phi_prev, step.phi_next,
+                    escape_level, vectors, metric, renorm_every)
+    status, done, covered = kernels.STATUS_OK, 0, 0
+    if warmup:
+        status, done, _ = tangent.run_lyapunov_modes(x, v, p, dv, v0, memory, force[: warmup + 1],
+                                                     *coefficients, scratch)
+    if status == kernels.STATUS_OK:
+        status, more, covered = tangent.run_lyapunov_modes(x, v, p, dv, v0, memory, force[done:],
+                                                           *coefficients, log_growth)
+        done += more
+    return status, done, covered, (x, v, p)
+
+
 def lyapunov_exponents(solver: Solver, state: SolverState, duration: float,
                        drive: HarmonicDrive | None = None, count: int = 1,
                        renorm_every: int = 64, seed: int = 0,
@@ -75,17 +105,19 @@ def lyapunov_exponents(solver: Solver, state: SolverState, duration: float,
                        ) -> LyapunovResult:
     """The ``count`` largest Lyapunov exponents along the run of ``state`` for ``duration``.
 
-    ``solver`` must use the fast memory. ``renorm_every``: steps between
-    re-orthonormalisations (growth per step is ~1 + lambda h, so dozens of steps are
-    safe). ``include_memory`` (default: when the fractional term acts, b > 0) keeps
-    the memory W in the tangent space. The initial tangent vectors are random
-    (``seed``), orthonormalised, and advanced ``warmup_steps`` (default
+    ``solver`` (a ``Solver`` or a ``ModalSystemSolver``) must use the fast memory.
+    ``renorm_every``: steps between re-orthonormalisations (growth per step is
+    ~1 + lambda h, so dozens of steps are safe). ``include_memory`` (default: when the
+    fractional term acts, b > 0) keeps the memory W in the tangent space. The initial
+    tangent vectors are random (``seed``), orthonormalised, and advanced ``warmup_steps`` (default
     ``renorm_every``) steps of the window before the growth is counted, so that their
     one-time projection onto the map's image (the step sets p - v by the memory) does
     not bias the rates.
     """
-    if type(solver) is not Solver:  # e.g. fmu_model.modes.ModalSystemSolver: one mode only here
-        raise ParameterError("solver", type(solver).__name__, "a single-mode fmu_model.Solver")
+    modal = isinstance(solver, ModalSystemSolver)
+    if not modal and type(solver) is not Solver:
+        raise ParameterError("solver", type(solver).__name__,
+                             "an fmu_model.Solver or fmu_model.modes.ModalSystemSolver")
     if solver.options.memory is not MemoryMethod.FAST:
         raise ParameterError("memory", solver.options.memory.value,
                              "fast (the tangent map is that of the sum-of-exponentials state)")
@@ -95,8 +127,10 @@ def lyapunov_exponents(solver: Solver, state: SolverState, duration: float,
         raise ParameterError("renorm_every", renorm_every, "an integer >= 1")
     drive = drive or HarmonicDrive(0.0, 0.0)
     s = solver.scaled
+    n_modes = solver.system.n_modes if modal else 1
+    fractional = np.broadcast_to(np.asarray(s.fractional, dtype=float), (n_modes,))
     if include_memory is None:
-        include_memory = s.fractional > 0.0
+        include_memory = bool(np.any(fractional > 0.0))
     span = duration / s.time_scale
     steps = max(1, round(span / solver.h))
     h = span / steps
@@ -104,12 +138,13 @@ def lyapunov_exponents(solver: Solver, state: SolverState, duration: float,
     soe, decay, phi_prev, phi_next = step.soe, step.decay, step.phi_prev, step.phi_next
     w_prev, w_self, history_weight = step.w_prev, step.w_self, step.history_weight
     n_memory = soe.size if include_memory else 0
-    dimension = tangent.PHYSICAL + n_memory
+    physical = tangent.PHYSICAL * n_modes
+    dimension = physical + n_modes * n_memory
     if not isinstance(count, int) or not 1 <= count <= dimension:
         raise ParameterError("count", count, f"an integer 1 .. {dimension} (the tangent dimension)")
     metric = np.ones(dimension)
-    if n_memory:
-        metric[tangent.PHYSICAL:] = (s.fractional * soe.weights) ** 2
+    if n_memory:  # mode i's memory block weighted by (b_i w_k)^2, the momentum it carries
+        metric[physical:] = (np.multiply.outer(fractional, soe.weights) ** 2).reshape(-1)
     rng = np.random.default_rng(seed)
     vectors = rng.standard_normal((count, dimension)) / np.sqrt(metric)
     scratch = np.zeros(count)
@@ -122,18 +157,23 @@ def lyapunov_exponents(solver: Solver, state: SolverState, duration: float,
     warmup = renorm_every if warmup_steps is None else warmup_steps
     if not isinstance(warmup, int) or not 0 <= warmup < steps:
         raise ParameterError("warmup_steps", warmup, f"an integer 0 .. {steps - 1} (steps in the window)")
-    coefficients = (h, s.damping_ratio, s.cubic, s.fractional, w_prev, w_self, history_weight, decay,
-                    phi_prev, phi_next, solver.escape_level, vectors, metric, renorm_every)
-    x, v, p, dv, done = state.x, state.v, state.p, 0.0, 0
-    status = kernels.STATUS_OK
-    if warmup:
-        status, done, x, v, p, dv, _ = tangent.run_lyapunov(
-            x, v, p, dv, state.v0, memory, force[: warmup + 1], *coefficients, scratch)
-    covered = 0
-    if status == kernels.STATUS_OK:
-        status, more, x, v, p, _, covered = tangent.run_lyapunov(
-            x, v, p, dv, state.v0, memory, force[done:], *coefficients, log_growth)
-        done += more
+    if modal:
+        status, done, covered, (x, v, p) = _run_modes(state, memory, force, h, s, step,
+                                                       solver.escape_level, vectors, metric,
+                                                       renorm_every, warmup, scratch, log_growth)
+    else:
+        coefficients = (h, s.damping_ratio, s.cubic, s.fractional, w_prev, w_self, history_weight,
+                        decay, phi_prev, phi_next, solver.escape_level, vectors, metric, renorm_every)
+        x, v, p, dv, done = state.x, state.v, state.p, 0.0, 0
+        status = kernels.STATUS_OK
+        if warmup:
+            status, done, x, v, p, dv, _ = tangent.run_lyapunov(
+                x, v, p, dv, state.v0, memory, force[: warmup + 1], *coefficients, scratch)
+        covered = 0
+        if status == kernels.STATUS_OK:
+            status, more, x, v, p, _, covered = tangent.run_lyapunov(
+                x, v, p, dv, state.v0, memory, force[done:], *coefficients, log_growth)
+            done += more
     elapsed = covered * h * s.time_scale
     exponents = np.sort(log_growth / elapsed)[::-1] if covered else np.full(count, math.nan)
     run_status = RunStatus.COMPLETED if status == kernels.STATUS_OK else (

@@ -16,12 +16,14 @@ from pathlib import Path
 import numpy as np
 
 from fmu_model.errors import ParameterError
+from fmu_model.modes import ModalSystemSolver, beam_modal_system
 from fmu_model.presets import PRESETS, get_preset
+from fmu_model.solver import SolverOptions
 
 from .classify import ClassifierOptions, classify
 from .lyapunov import lyapunov_exponents
 from .sweep import (ControlParameter, SweepConfig, SweepMode, build_solver, levels, ramp,
-                    run_from_rest, run_sweep)
+                    run_from_rest, run_sweep, sweep_step)
 from .thresholds import (STUDY_ORDERS, ThresholdOptions, find_threshold, plot_bifurcation,
                          threshold_table, write_bifurcation_csv, write_json, write_route_outputs)
 
@@ -32,6 +34,7 @@ OPTION_OF = {  # dataclass field -> command-line option, for error messages
     "preset": "--preset", "amplitude": "--F1", "angular_frequency": "--omega",
     "start": "--start", "stop": "--stop", "coarse_step": "--coarse-step", "fine_step": "--fine-step",
     "workers": "--workers", "count": "--count", "duration": "--periods", "renorm_every": "--renorm",
+    "n_modes": "--modes",
 }
 
 
@@ -118,6 +121,9 @@ def register(subparsers) -> None:
     lya.add_argument("--count", type=int, default=1, help="number of exponents (default 1)")
     lya.add_argument("--from-rest", action="store_true", help="no ramp: F1 applied from rest")
     lya.add_argument("--step", type=float, help="target time step (default: the preset's)")
+    lya.add_argument("--modes", type=int,
+                     help="coupled Galerkin modes 1..12 of a physical preset's beam (default: the "
+                     "single-mode model); --F1 stays the first mode's modal force, F0 = F1 / sin(pi xi/L)")
     lya.add_argument("--json", action="store_true", help="print JSON only")
     lya.set_defaults(handler=run_lyapunov)
 
@@ -236,19 +242,57 @@ def run_threshold(args: argparse.Namespace) -> int:
     return 0
 
 
+def _lyapunov_config(args, amplitude: float) -> SweepConfig:
+    try:
+        return SweepConfig(preset=args.preset, order=args.q, values=(amplitude,), fixed=args.omega,
+                           step=args.step, hold_periods=max(args.settle, 65),
+                           ramp_levels=0 if args.from_rest else 8)
+    except ParameterError as error:
+        raise _flag(error) from None
+
+
+def _modal_lyapunov_setup(args, config: SweepConfig):
+    """``--modes N``: the first N coupled sine modes of the preset's beam (MODEL.md section 3,
+    several modes) on the sweep's step; the drive is the point force F0 = F1 / sin(pi xi / L)
+    at the rig's drive position. Returns (solver, config whose levels are F0)."""
+    preset = config.build_preset()
+    if not preset.physical:
+        physical = ", ".join(name for name in sorted(PRESETS) if get_preset(name).physical)
+        raise ParameterError("--modes", args.modes,
+                             f"only with a physical preset ({physical}); '{args.preset}' has no beam")
+    if preset.beam_system.mode != 1:
+        raise ParameterError("--modes", args.modes, "a preset projected on the first mode")
+    try:
+        system = beam_modal_system(preset.beam_system, args.modes)
+    except ParameterError as error:
+        raise _flag(error) from None
+    point_force = args.F1 / preset.beam_system.drive_factor
+    config = _lyapunov_config(args, point_force)
+    solver = ModalSystemSolver(system, SolverOptions(step=sweep_step(config), tolerance=config.tolerance))
+    return solver, config
+
+
+def _midspan(solver, modal: np.ndarray) -> np.ndarray:
+    """w(L/2) = sum_n sin(n pi / 2) U_n (m) from modal amplitudes (samples, N); U itself for one mode."""
+    if modal.ndim == 1:
+        return modal
+    n = np.arange(1, modal.shape[1] + 1)
+    return modal @ np.sin(n * math.pi / 2.0)
+
+
 def run_lyapunov(args: argparse.Namespace) -> int:
     for name, value, least in (("--settle", args.settle, 0), ("--periods", args.periods, 64),
                                ("--count", args.count, 1)):
         if value < least:
             raise ParameterError(name, value, f"an integer >= {least}")
-    try:
-        config = SweepConfig(preset=args.preset, order=args.q, values=(args.F1,), fixed=args.omega,
-                             step=args.step, hold_periods=max(args.settle, 65),
-                             ramp_levels=0 if args.from_rest else 8)
-    except ParameterError as error:
-        raise _flag(error) from None
-    solver = build_solver(config)
-    drive = config.drive(args.F1)
+    config = _lyapunov_config(args, args.F1)
+    if args.modes is None:
+        solver = build_solver(config)
+        natural_frequency = solver.oscillator.natural_frequency
+    else:
+        solver, config = _modal_lyapunov_setup(args, config)
+        natural_frequency = float(solver.system.natural_frequencies[0])
+    drive = config.drive(config.values[0])
     period = 2.0 * math.pi / drive.angular_frequency
     state = solver.initial_state()
     start = time.perf_counter()
@@ -260,9 +304,11 @@ def run_lyapunov(args: argparse.Namespace) -> int:
                           record_every=round(args.settle * period / solver.options.step))
         escaped = traj.escaped or traj.status.value != "completed"
         state = traj.state
-    report = {"preset": args.preset, "q": solver.oscillator.order, "F1": drive.amplitude,
+    report = {"preset": args.preset, "q": solver.oscillator.order, "F1": args.F1,
               "omega": drive.angular_frequency, "settle_periods": args.settle,
               "periods": args.periods, "step": solver.options.step}
+    if args.modes is not None:
+        report.update(modes=args.modes, F0=drive.amplitude)
     if escaped:
         report.update(status="escaped", exponents=None, zero_one=None, label="escaped")
     else:
@@ -274,11 +320,11 @@ def run_lyapunov(args: argparse.Namespace) -> int:
         steps = round(period / solver.options.step)
         sp = config.samples_per_period
         traj = solver.run(state, args.periods * period, drive=drive, record_every=steps // sp)
-        x = traj.displacement
-        section = np.column_stack([x[sp - 1::sp], traj.velocity[sp - 1::sp]])
+        x = _midspan(solver, traj.displacement)  # U, or w(L/2) over several modes
+        section = np.column_stack([x[sp - 1::sp], _midspan(solver, traj.velocity)[sp - 1::sp]])
         comparable = section / np.array([1.0, drive.angular_frequency])
         response = classify(comparable, x, sp, escaped=traj.escaped, lyapunov=estimate.largest,
-                            natural_frequency=solver.oscillator.natural_frequency,
+                            natural_frequency=natural_frequency,
                             options=ClassifierOptions())
         k_value = response.zero_one  # computed for aperiodic sections of >= 100 points
         report.update(status=estimate.status.value, exponents=list(estimate.exponents),
@@ -290,9 +336,10 @@ def run_lyapunov(args: argparse.Namespace) -> int:
         print(json.dumps(report))
     else:
         if report["exponents"] is None:
-            print(f"F1 = {drive.amplitude:g}: escaped before the measurement")
+            print(f"F1 = {args.F1:g}: escaped before the measurement")
         else:
-            print(f"F1 = {drive.amplitude:g}, q = {report['q']:g}: exponents "
+            modes = "" if args.modes is None else f", {args.modes} modes (F0 = {drive.amplitude:g})"
+            print(f"F1 = {args.F1:g}{modes}, q = {report['q']:g}: exponents "
                   + ", ".join(f"{x:+.5f}" for x in report["exponents"])
                   + f" (1/time unit), 0-1 test K = {report['zero_one']}, class {report['label']}")
     return 0

@@ -16,6 +16,15 @@ from .errors import GranbeamError
 # subcommand name -> module that registers it
 COMMANDS = {
     "simulate": "fmu_model.simulate_cli",
+    "run": "shaker_bridge.cli",
+    "mcap": "shaker_bridge.cli",
+    "fmu": "fmu_model.fmu_cli",
+    "melnikov": "analysis.melnikov_cli",
+    "melnikov-map": "analysis.melnikov_cli",
+    "bifurcation": "analysis.route_cli",
+    "threshold": "analysis.route_cli",
+    "lyapunov": "analysis.route_cli",
+    "analyze": "analysis.replay_cli",
 }
 
 

@@ -61,6 +61,27 @@ def implicit_step(x, v, p, dv, force_now, force_next, memory_other, h, zeta, kap
     return STATUS_OK, guess, v_next, p_next
 
 
+@njit(cache=True, inline="always")
+def memory_history(memory, history_weight):
+    """sum_i history_weight_i W_i: the history part of I^beta y at the next node."""
+    history = 0.0
+    for i in range(memory.size):
+        history += history_weight[i] * memory[i]
+    return history
+
+
+@njit(cache=True, inline="always")
+def advance_memory(memory, y, y_next, decay, phi_prev, phi_next, history_weight):
+    """W_i <- decay_i W_i + phi_prev_i y + phi_next_i y_next (in place, the exact integral of
+    the linear interpolant over the step); returns the next ``memory_history``."""
+    history = 0.0
+    for i in range(memory.size):
+        w_i = decay[i] * memory[i] + phi_prev[i] * y + phi_next[i] * y_next
+        memory[i] = w_i
+        history += history_weight[i] * w_i
+    return history
+
+
 @njit(cache=True, fastmath={"reassoc", "contract"})
 def run_fast(x, v, p, dv_prev, v0, memory, force, h, zeta, kappa, b, w_prev, w_self,
              history_weight, decay, phi_prev, phi_next, escape_level, stride, out_x, out_v):
@@ -73,10 +94,7 @@ def run_fast(x, v, p, dv_prev, v0, memory, force, h, zeta, kappa, b, w_prev, w_s
     node is written to out_x, out_v. Returns (status, steps done, x, v, p, and the
     changes dv, dp of the last step).
     """
-    n_modes = memory.size
-    history = 0.0
-    for i in range(n_modes):
-        history += history_weight[i] * memory[i]
+    history = memory_history(memory, history_weight)
     status = STATUS_OK
     steps = 0
     dv = dv_prev
@@ -87,12 +105,7 @@ def run_fast(x, v, p, dv_prev, v0, memory, force, h, zeta, kappa, b, w_prev, w_s
                                            history + w_prev * y, h, zeta, kappa, b, w_self, v0)
         if status != STATUS_OK:
             break
-        y1 = v1 - v0
-        history = 0.0
-        for i in range(n_modes):
-            w_i = decay[i] * memory[i] + phi_prev[i] * y + phi_next[i] * y1
-            memory[i] = w_i
-            history += history_weight[i] * w_i
+        history = advance_memory(memory, y, v1 - v0, decay, phi_prev, phi_next, history_weight)
         dv = v1 - v
         dp = p1 - p
         x, v, p = x1, v1, p1
@@ -265,7 +278,6 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, h, zeta, stiffness, coupl
     place over force.shape[0] - 1 steps (force is (steps + 1, N)); out_x, out_v are
     (records, N). Returns (status, steps done)."""
     n = x.size
-    n_modes_memory = memory.shape[1]
     history = np.zeros(n)
     other = np.empty(n)
     x1 = np.empty(n)
@@ -274,8 +286,7 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, h, zeta, stiffness, coupl
     work = np.empty((7, n))
     jacobian = np.empty((n, n))
     for i in range(n):
-        for k in range(n_modes_memory):
-            history[i] += history_weight[k] * memory[i, k]
+        history[i] = memory_history(memory[i], history_weight)
     status = STATUS_OK
     steps = 0
     for step in range(force.shape[0] - 1):
@@ -288,15 +299,8 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, h, zeta, stiffness, coupl
             break
         largest = 0.0
         for i in range(n):
-            y = v[i] - v0[i]
-            y1 = v1[i] - v0[i]
-            row = memory[i]
-            acc = 0.0
-            for k in range(n_modes_memory):
-                w_k = decay[k] * row[k] + phi_prev[k] * y + phi_next[k] * y1
-                row[k] = w_k
-                acc += history_weight[k] * w_k
-            history[i] = acc
+            history[i] = advance_memory(memory[i], v[i] - v0[i], v1[i] - v0[i], decay, phi_prev,
+                                        phi_next, history_weight)
             dv[i] = v1[i] - v[i]
             dp[i] = p1[i] - p[i]
             x[i] = x1[i]

@@ -87,6 +87,9 @@ class ModalSystem:
             raise ParameterError("cubic_coupling", coupling.shape, f"shape {(n,) * 4}")
         if not np.all(np.isfinite(coupling)):
             raise ParameterError("cubic_coupling", "non-finite entries", "finite numbers")
+        # only the part symmetric in (j, k, l) acts on U_j U_k U_l; the Newton Jacobian
+        # of the kernels (3 sum_kl G_ijkl U_k U_l) assumes it
+        coupling = sum(coupling.transpose(0, *order) for order in itertools.permutations((1, 2, 3))) / 6.0
         check_non_negative("fractional_coefficient", self.fractional_coefficient)
         check_order("order", self.order)
         for name, value in arrays.items():

@@ -259,9 +259,12 @@ class Solver:
     # -- runs -----------------------------------------------------------------
     def run(self, state: SolverState, duration: float, drive: HarmonicDrive | None = None,
             constant_force: float = 0.0, record_every: int | None = 1,
-            progress: Callable[[int], None] | None = None) -> Trajectory:
+            progress: Callable[[int], None] | None = None,
+            node_force: np.ndarray | None = None) -> Trajectory:
         """Advance ``state`` by ``duration`` (time unit of the oscillator) under the
-        modal force F1 sin(phase) + ``constant_force`` (N), recording every
+        modal force F1 sin(phase) + ``constant_force`` (N), plus, when given,
+        ``node_force`` (N): a sampled force at the segment's nodes (duration / step + 1
+        values, the first at the state's time), linear between them. Records every
         ``record_every``-th step (None: no samples, only the final state)."""
         self.check_state(state)
         duration = check_positive("duration", duration)
@@ -269,6 +272,8 @@ class Solver:
             raise ParameterError("record_every", record_every, "an integer >= 1, or None")
         forcing = self.scaled_forcing(drive, constant_force)
         s = self.scaled
+        if node_force is not None:
+            forcing = forcing + (self._sampled(node_force, duration),)
         span = duration / s.time_scale
         steps = max(1, round(span / self.h))
         if abs(steps * self.h - span) > 1e-9 * span + 1e-12:
@@ -303,11 +308,27 @@ class Solver:
         """Scaled force at the first ``count`` nodes of a segment starting at ``phase``."""
         return self._forces(forcing, phase, 0, count, h)
 
+    def _sampled(self, node_force, duration: float) -> np.ndarray:
+        """Validated, scaled ``node_force`` of a run of ``duration`` at the solver's step."""
+        values = np.array(node_force, dtype=float).reshape(-1)
+        steps = duration / self.options.step
+        if abs(steps - round(steps)) > 1e-9 * steps or values.size != round(steps) + 1:
+            raise ParameterError("node_force", f"{values.size} values",
+                                 f"duration / step + 1 = {steps + 1:.6g} values (a whole number of steps)")
+        if not np.all(np.isfinite(values)):
+            raise ParameterError("node_force", "non-finite values", "finite forces (N)")
+        return values / self.scaled.force_scale
+
     def _forces(self, forcing, phase: float, start: int, count: int, h: float) -> np.ndarray:
-        """Scaled force at nodes start .. start+count-1 of a segment."""
-        amplitude, omega, constant = forcing
-        return kernels.harmonic_samples(amplitude, phase + omega * h * start, omega * h, constant,
-                                        np.empty(count))
+        """Scaled force at nodes start .. start+count-1 of a segment (step h)."""
+        amplitude, omega, constant = forcing[:3]
+        force = kernels.harmonic_samples(amplitude, phase + omega * h * start, omega * h, constant,
+                                         np.empty(count))
+        if len(forcing) > 3:  # a sampled force at the solver's own step, linear in between
+            sampled = forcing[3]
+            nodes = (start + np.arange(count)) * (h / self.h)
+            force += np.interp(nodes, np.arange(sampled.size), sampled)
+        return force
 
     def step_coefficients(self, h: float) -> FastStep:
         """The fast-memory coefficients of one step of h (scaled time): what

@@ -269,3 +269,31 @@ def test_second_process_loads_compiled_kernels_from_cache():
     result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
     hits, misses = map(int, result.stdout.split())
     assert hits >= 1 and misses == 0, result.stderr
+
+
+@pytest.mark.parametrize("memory", [FULL, FAST])
+def test_sampled_node_force_equals_the_harmonic_drive(memory):
+    """node_force: the same sine given as samples at the nodes gives the same run; a bad
+    length or a NaN is refused by name."""
+    solver = Solver(validation(1.4), SolverOptions(step=0.01, memory=memory))
+    drive = HarmonicDrive(0.3, OMEGA)
+    harmonic = solver.run(solver.initial_state(), 40.0, drive)
+    samples = 0.3 * np.sin(OMEGA * 0.01 * np.arange(4001))
+    sampled = solver.run(solver.initial_state(), 40.0, node_force=samples)
+    assert np.max(np.abs(sampled.displacement - harmonic.displacement)) < 1e-12
+    with pytest.raises(ParameterError, match="node_force"):
+        solver.run(solver.initial_state(), 40.0, node_force=samples[:-1])
+    with pytest.raises(ParameterError, match="node_force"):
+        solver.run(solver.initial_state(), 40.0, node_force=np.full(4001, np.nan))
+
+
+def test_sampled_force_escape_is_confirmed_on_the_interpolated_force():
+    solver = Solver(validation(1.1), SolverOptions(step=PERIOD / 400))
+    steps = 100 * 400
+    samples = 0.45 * np.sin(OMEGA * solver.options.step * np.arange(steps + 1))
+    trajectory = solver.run(solver.initial_state(), steps * solver.options.step, node_force=samples)
+    reference = solver.run(solver.initial_state(), steps * solver.options.step,
+                           HarmonicDrive(0.45, OMEGA))
+    assert trajectory.status is RunStatus.ESCAPED and "confirmed" in trajectory.message
+    # the fine run sees the linear interpolant of the samples: a second-order close escape time
+    assert trajectory.t_escape == pytest.approx(reference.t_escape, rel=1e-3)

@@ -1,0 +1,117 @@
+"""The page a person reads first: a Markdown report of a replayed run, with its figures."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from .figures import level_figure, overview_figure, run_figure
+from .levels import ReplayResult
+
+_SHARED: dict = {}  # the result being drawn, inherited by forked figure workers (never pickled)
+
+
+def _draw_level(job: tuple[int, str]) -> str:
+    index, path = job
+    result = _SHARED["result"]
+    return str(level_figure(result, result.levels[index], Path(path)))
+
+
+def level_figures(result: ReplayResult, out: Path, workers: int | None = None) -> list[Path]:
+    """One PNG per analysed level, drawn by ``workers`` forked processes (default 1;
+    matplotlib spends 0.3-0.9 s a figure, and 2 processes helped only on an idle machine,
+    benchmarks/RESULTS-replay.md)."""
+    jobs = [(i, str(out / f"level-{item.level.number:02d}.png"))
+            for i, item in enumerate(result.levels) if item.spectrum is not None]
+    workers = 1 if workers is None else workers
+    if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+        return [level_figure(result, result.levels[i], Path(p)) for i, p in jobs]
+    _SHARED["result"] = result
+    try:
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+            return [Path(p) for p in pool.map(_draw_level, jobs)]
+    finally:
+        _SHARED.clear()
+
+
+def _f(x, fmt: str = ".4g") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+def write_report(result: ReplayResult, directory: str | Path, workers: int | None = None) -> Path:
+    """Figures (PNG) and ``report.md`` into ``directory``; also ``summary.json``. Returns the page.
+    ``workers``: processes drawing the level figures (see ``level_figures``)."""
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = result.summary()
+    run_png = run_figure(result, out / "run.png")
+    overview_png = overview_figure(result, out / "levels.png")
+    level_pngs = level_figures(result, out, workers)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    log = result.log
+    scene = log.scene
+    lines = [f"# Replay of `{Path(log.path).name}`", ""]
+    if scene is not None:
+        lines += [f"Scene **{scene.name}**: {scene.description}".rstrip(": "), ""]
+    observed, melnikov = result.observed_threshold_F0, result.melnikov_threshold_F0
+    verdict = []
+    if observed is not None:
+        bracket = (f" (the last regular level below it: {_f(result.below_threshold_F0)} N)"
+                   if result.below_threshold_F0 is not None else "")
+        verdict.append(f"- First chaotic level: **F0 = {_f(observed)} N**{bracket}.")
+    else:
+        verdict.append("- No level of this run was chaotic.")
+    if melnikov is not None:
+        m = result.melnikov
+        verdict.append(f"- Melnikov threshold (MODEL.md section 5) of the recorded plant at "
+                       f"f = {m.frequency:g} Hz: **F0 = {_f(melnikov)} N** "
+                       f"(q = {m.order:g}, F1 = {_f(m.modal_force)} N modal).")
+        if observed is not None:
+            ratio = observed / melnikov
+            agree = ("above the Melnikov bound, as a first-order criterion predicts (necessary, "
+                     "not sufficient)" if ratio >= 1.0 else
+                     "BELOW the Melnikov bound: not what the criterion predicts; check the run")
+            verdict.append(f"- Observed / Melnikov = {ratio:.3g}: the onset is {agree}.")
+    else:
+        verdict.append("- No Melnikov threshold: the log carries no scene to rebuild the plant from.")
+    if log.gaps:
+        verdict.append(f"- **{len(log.gaps)} gap(s)** in the recording (listed below); the affected "
+                       "levels were analysed on their gap-free part.")
+    if log.salvaged:
+        verdict.append("- **The file was cut short or damaged**: only its intact part was read.")
+    lines += ["## Verdict", "", *verdict, ""]
+    lines += ["## Levels", "",
+              "| # | t (s) | V | F0 (N) | class | symmetric | K (0-1) | broadband (Hz) | gauges in phase | note |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for s in summary["levels"]:
+        band = "-" if not s["broadband_band_hz"] else f"{s['broadband_band_hz'][0]:.0f}-{s['broadband_band_hz'][1]:.0f}"
+        lines.append(f"| {s['number']} | {_f(s['start_s'], '.3g')}-{_f(s['stop_s'], '.3g')} | "
+                     f"{s['amplitude_V']:.4g} | {_f(s['F0'])} | {s['label']} | {_f(s['symmetric'], '')} | "
+                     f"{_f(s['zero_one_K'], '.2f')} | {band} | {_f(s['gauges_in_phase'], '')} | {s['note']} |")
+    lines += ["", "Class: period n (Pn) or chaos from the stroboscopic section of the centre gauge "
+              f"({result.centre_gauge}) with `analysis.classify`; tolerances are raised to the measured "
+              "noise (column `period_tolerance` in summary.json). Symmetric: x(t + T/2) = -x(t) on the "
+              "synchronous average. K: the 0-1 test for chaos (about 1 = chaotic). Gauges in phase: each "
+              f"gauge correlates with the centre one at >= {result.options.in_phase_correlation} and its "
+              f"fundamental is within {result.options.in_phase_degrees:g} degrees (single-mode assumption, "
+              "MODEL.md section 3).", ""]
+    lines += ["## Figures", "", f"![run]({run_png.name})", "", f"![levels]({overview_png.name})", ""]
+    for png in level_pngs:
+        lines += [f"![{png.stem}]({png.name})", ""]
+    lines += ["## Recording", "", "| channel | unit | dt (s) | samples | blocks | ended |", "|---|---|---|---|---|---|"]
+    for name, c in summary["channels"].items():
+        lines.append(f"| {name} | {c['unit']} | {c['sample_interval_s']:.6g} | {c['samples']} | "
+                     f"{c['blocks']} | {c['ended']} |")
+    if log.gaps:
+        lines += ["", "| gap in | first missing seq | blocks | samples | from t (s) | span (s) |",
+                  "|---|---|---|---|---|---|"]
+        for g in log.gaps:
+            lines.append(f"| {g.channel} | {g.first_seq} | {g.missing_blocks} | {g.missing_samples} | "
+                         f"{g.start_time:.6g} | {g.duration:.6g} |")
+    if result.warnings:
+        lines += ["", "### Warnings", ""] + [f"- {w}" for w in result.warnings]
+    page = out / "report.md"
+    page.write_text("\n".join(lines) + "\n")
+    return page

@@ -1,0 +1,135 @@
+"""Which nodes and channels a scene has, and their key expressions.
+
+Keys under the rig prefix P:
+
+    P/data/<channel>     blocks of samples (``messages.Block``), e.g. P/data/gauge/1
+    P/status/<node>      low-rate node status (``messages`` STATUS_SCHEMA)
+    P/control/<node>     queryable: read status; the generator also takes settings
+    P/alive/<node>       liveliness token of each node (and of the recorder)
+    P/recorder/eos       queryable of the end-of-stream handshake
+    P/recorder/progress  blocks of every channel the recorder has written (the generator's credit)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .scene import Scene
+
+RECORDER = "recorder"
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    """One recorded signal: ``name`` (also its key under P/data), producing
+    ``node``, SI ``unit``, what it ``means``, and conversion notes for replay."""
+
+    name: str
+    node: str
+    unit: str
+    means: str
+    metadata: tuple[tuple[str, str], ...] = ()
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """A node: ``name``, the channel it consumes (None for the generator), the channels it makes."""
+
+    name: str
+    source: str | None
+    outputs: tuple[str, ...]
+
+
+def data_key(prefix: str, channel: str) -> str:
+    return f"{prefix}/data/{channel}"
+
+
+def status_key(prefix: str, node: str) -> str:
+    return f"{prefix}/status/{node}"
+
+
+def control_key(prefix: str, node: str) -> str:
+    return f"{prefix}/control/{node}"
+
+
+def alive_key(prefix: str, node: str) -> str:
+    return f"{prefix}/alive/{node}"
+
+
+def eos_key(prefix: str) -> str:
+    return f"{prefix}/recorder/eos"
+
+
+def progress_key(prefix: str) -> str:
+    return f"{prefix}/recorder/progress"
+
+
+def force_channel(scene: Scene) -> str:
+    """The channel holding the force into the beam (N), or its ideal stand-in upstream."""
+    if scene.exciter is not None:
+        return "exciter/force"
+    if scene.amplifier is not None:
+        return "amplifier/current"
+    return "generator/command"
+
+
+def nodes(scene: Scene) -> list[NodeSpec]:
+    """Nodes in data-flow order."""
+    out = [NodeSpec("generator", None, ("generator/command",))]
+    upstream = "generator/command"
+    if scene.amplifier is not None:
+        out.append(NodeSpec("amplifier", upstream, ("amplifier/current",)))
+        upstream = "amplifier/current"
+    if scene.exciter is not None:
+        out.append(NodeSpec("exciter", upstream, ("exciter/force",)))
+    force = force_channel(scene)
+    if scene.force_sensor is not None:
+        out.append(NodeSpec("force_sensor", force, ("force_sensor/voltage",)))
+    out.append(NodeSpec("beam", force, ("beam/displacement",)))
+    if scene.gauges is not None:
+        out.append(NodeSpec("gauges", "beam/displacement",
+                            tuple(f"gauge/{i}" for i in range(len(scene.gauges.positions)))))
+    return out
+
+
+def channels(scene: Scene, strain_factors: tuple[float, ...] = ()) -> list[ChannelSpec]:
+    """Every recorded channel with its unit and meaning."""
+    fs = scene.daq.sample_rate
+    common = (("sample_rate_hz", repr(fs)), ("sample_interval_s", repr(1.0 / fs)),
+              ("time_base", "virtual DAQ clock, t = index * sample_interval_s from run start"))
+    out = [ChannelSpec("generator/command", "generator", "V",
+                       "signal generator output; settings[] lists amplitude (V peak) and frequency (Hz)",
+                       common)]
+    if scene.amplifier is not None:
+        a = scene.amplifier
+        out.append(ChannelSpec("amplifier/current", "amplifier", "A",
+                               "power amplifier output current (current mode)",
+                               common + (("gain_A_per_V", repr(a.gain)),
+                                         ("bandwidth_hz", repr(a.bandwidth)), ("clip_A", repr(a.clip)))))
+    if scene.exciter is not None:
+        e = scene.exciter
+        out.append(ChannelSpec("exciter/force", "exciter", "N",
+                               "force pushed into the beam at the drive position (true value)",
+                               common + (("force_constant_N_per_A", repr(e.force_constant)),
+                                         ("force_limit_N", repr(e.force_limit)))))
+    if scene.force_sensor is not None:
+        s = scene.force_sensor
+        out.append(ChannelSpec("force_sensor/voltage", "force_sensor", "V",
+                               "measured force: force = voltage / sensitivity",
+                               common + (("sensitivity_V_per_N", repr(s.sensitivity)),
+                                         ("noise_V_rms", repr(s.noise)))))
+    out.append(ChannelSpec("beam/displacement", "beam", "m",
+                           "modal displacement U of the plant (w(x) = U sin(n pi x / L))",
+                           common + (("force_channel", force_channel(scene)),)))
+    if scene.gauges is not None:
+        g = scene.gauges
+        for i, x in enumerate(g.positions):
+            factor = strain_factors[i] if i < len(strain_factors) else float("nan")
+            out.append(ChannelSpec(
+                f"gauge/{i}", "gauges", "V",
+                "quarter-bridge output, digitized; strain = 4 v / (GF (V_ex - 2 v))",
+                common + (("position_m", repr(x)), ("gauge_factor", repr(g.gauge_factor)),
+                          ("excitation_V", repr(g.excitation)), ("noise_V_rms", repr(g.noise)),
+                          ("adc_range_V", repr(g.adc_range)), ("adc_bits", repr(g.adc_bits)),
+                          ("strain_per_modal_m", repr(factor)))))
+    return out

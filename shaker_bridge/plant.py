@@ -1,0 +1,122 @@
+"""The beam of the virtual rig: the native fractional solver, or the granbeam FMU.
+
+The plant receives the point force F0 at the drive position (N) on the DAQ
+clock and returns the modal displacement U (m) at the same sample times. The
+force is taken as linear between samples (first-order hold). The native plant
+feeds that history to ``fmu_model.solver.Solver`` node by node in one call per
+block; the FMU plant holds the mean force of each sample interval over one
+co-simulation step (fmpy).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+
+from fmu_model import BeamSystem, ModalOscillator, Solver, SolverOptions, get_preset
+from fmu_model.errors import SolverError
+from fmu_model.solver import RunStatus
+
+from .scene import GaugeSpec, PlantKind, PlantSpec
+
+
+def plant_model(spec: PlantSpec, gauges: GaugeSpec | None = None) -> tuple[ModalOscillator, BeamSystem]:
+    """The oscillator the scene asks for and the beam it belongs to.
+
+    ``damping_ratio`` zeta and ``fractional`` b replace the scaled values of
+    MODEL.md section 4 while the modal mass, stiffness and saddle stay the
+    beam's: c = 2 zeta m omega_0, beta_1 = b m omega_0^(2-q).
+    """
+    preset = get_preset(spec.preset)
+    system = preset.beam_system
+    if spec.order is not None:
+        system = system.with_order(spec.order)
+    if gauges is not None:
+        system = dataclasses.replace(system, gauge_positions=gauges.positions)
+    oscillator = system.modal()
+    m, omega0, q = oscillator.modal_mass, oscillator.natural_frequency, oscillator.order
+    if spec.damping_ratio is not None:
+        oscillator = dataclasses.replace(oscillator, modal_damping=2.0 * spec.damping_ratio * m * omega0)
+    if spec.fractional is not None:
+        oscillator = dataclasses.replace(oscillator,
+                                         fractional_coefficient=spec.fractional * m * omega0 ** (2.0 - q))
+    return oscillator, system
+
+
+def substeps_per_sample(spec: PlantSpec, sample_rate: float) -> int:
+    """Solver steps per DAQ interval: the fewest that keep the step <= ``spec.step``."""
+    return max(1, math.ceil((1.0 / sample_rate) / spec.step - 1e-9))
+
+
+class NativePlant:
+    """The beam played by the native solver (fast memory)."""
+
+    kind = PlantKind.NATIVE
+
+    def __init__(self, spec: PlantSpec, sample_rate: float, gauges: GaugeSpec | None = None) -> None:
+        self.spec = spec
+        self.oscillator, self.system = plant_model(spec, gauges)
+        self.sample_rate = sample_rate
+        self.substeps = substeps_per_sample(spec, sample_rate)
+        self.options = SolverOptions(step=1.0 / sample_rate / self.substeps, tolerance=spec.tolerance)
+        self.solver = Solver(self.oscillator, self.options)
+        self.state = self.solver.initial_state()
+        # load the numba kernels now (from the on-disk cache), not inside the first block
+        self.solver.run(self.state, self.options.step, node_force=np.zeros(2))
+        self._last_force: float | None = None  # modal force at the last sample (N)
+        self.escaped = False
+        self.t_escape: float | None = None
+        self.steps = 0
+
+    @property
+    def drive_factor(self) -> float:
+        return self.system.drive_factor
+
+    def describe(self) -> dict:
+        return {"kind": self.kind.value, "solver_step_s": self.options.step,
+                "substeps_per_sample": self.substeps, "memory": self.options.memory.value,
+                "memory_terms": self.solver.memory_terms, "tolerance": self.options.tolerance,
+                "force_hold": "linear between samples"}
+
+    def process(self, force: np.ndarray) -> np.ndarray:
+        """Modal displacement U (m) at the sample times of ``force`` (point force F0, N)."""
+        modal = np.asarray(force, dtype=float) * self.drive_factor
+        out = np.full(modal.size, np.nan)
+        if self.escaped or modal.size == 0:
+            return out
+        if self._last_force is None:
+            out[0] = self.solver.displacement(self.state)
+            nodes, first = modal, 1
+        else:
+            nodes, first = np.concatenate(([self._last_force], modal)), 0
+        self._last_force = float(modal[-1])
+        intervals = nodes.size - 1
+        if intervals == 0:
+            return out
+        sub = self.substeps
+        node_force = np.interp(np.arange(intervals * sub + 1) / sub, np.arange(intervals + 1), nodes)
+        trajectory = self.solver.run(self.state, (node_force.size - 1) * self.options.step,
+                                     record_every=sub, node_force=node_force)
+        self.steps += trajectory.steps
+        if trajectory.status is RunStatus.STEP_TOO_LARGE:
+            raise SolverError(f"plant: {trajectory.message} (plant.step = {self.spec.step})")
+        out[first:first + trajectory.displacement.size] = trajectory.displacement
+        if trajectory.escaped:
+            self.escaped = True
+            self.t_escape = trajectory.t_escape
+        else:
+            self.state = trajectory.state
+        return out
+
+
+def make_plant(spec: PlantSpec, sample_rate: float, gauges: GaugeSpec | None = None,
+               workdir: Path | None = None):
+    """The plant a scene asks for."""
+    if spec.kind is PlantKind.NATIVE:
+        return NativePlant(spec, sample_rate, gauges)
+    from .fmu_plant import FmuPlant
+
+    return FmuPlant(spec, sample_rate, gauges, workdir)

@@ -1,0 +1,293 @@
+"""One run of the virtual rig: start the recorder and the nodes, play, wait, report."""
+
+from __future__ import annotations
+
+import json
+import queue
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from fmu_model.errors import GranbeamError, ParameterError
+
+from . import layout
+from .metadata import strain_factors
+from .nodes import POLL_S, WINDOW_BLOCKS, NodeContext, build_node
+from .pacing import Pacing
+from .plant import make_plant
+from .recorder import Recorder, RecorderOptions
+from .scene import Scene
+from .zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session
+
+READY_TIMEOUT_S = 60.0  # a recorder process must be listening within this
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How to run a scene: ``pacing``, ``duration`` (s; None = the program's),
+    ``network``, ``recorder_process`` (record in a separate process), recorder
+    options and the bounded waits (s)."""
+
+    pacing: Pacing = Pacing.FAST
+    duration: float | None = None
+    network: NetworkOptions = field(default_factory=NetworkOptions)
+    recorder_process: bool = False
+    recorder: RecorderOptions = field(default_factory=RecorderOptions)
+    start_timeout: float = 30.0
+    handshake_timeout: float = 60.0
+    run_timeout: float = 3600.0
+    window: int = WINDOW_BLOCKS
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.window, int) or not 1 <= self.window <= 10_000:
+            raise ParameterError("window", self.window, "an integer 1 .. 10000 blocks")
+        if self.duration is not None and not 0.0 < self.duration <= 86400.0:
+            raise ParameterError("duration", self.duration, "0 < duration <= 86400 s")
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What a run produced (``as_dict`` is the CLI's JSON)."""
+
+    out: str
+    messages: int
+    samples: int
+    gaps: int
+    duration_s: float
+    wall_s: float
+    realtime_factor: float
+    overruns: int
+    max_lateness_s: float
+    complete: bool
+    escaped: bool
+    t_escape: float | None
+    warnings: list
+    errors: list
+    nodes: dict
+    recorder: dict
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+class Rig:
+    """The nodes of a scene, their recorder and a controller session."""
+
+    def __init__(self, scene: Scene, out: str | Path, options: RunOptions = RunOptions()) -> None:
+        self.scene = scene
+        self.out = Path(out)
+        self.options = options
+        self.duration = options.duration if options.duration is not None else scene.program.duration
+        self.prefix = scene.rig.prefix
+        self.node_specs = layout.nodes(scene)
+        peers = tuple(n.name for n in self.node_specs) + (layout.RECORDER,)
+        self.ctx = NodeContext(scene=scene, network=options.network, pacing=options.pacing,
+                               duration=self.duration, peers=peers, start_timeout=options.start_timeout,
+                               handshake_timeout=options.handshake_timeout, run_timeout=options.run_timeout,
+                               window=options.window)
+        self.nodes = []
+        self.recorder: Recorder | None = None
+        self._process: subprocess.Popen | None = None
+        self._tmp = tempfile.TemporaryDirectory(prefix="granbeam-rig-")
+        self.plant = None
+        self.session = None
+        self._started = 0.0
+        self._lost_nodes: list[str] = []
+        self.endpoints: tuple[str, ...] = ()
+
+    # -- start ----------------------------------------------------------------
+    def start(self) -> None:
+        routed = self.options.network.router is not None
+        workdir = Path(self._tmp.name)
+        self.plant = make_plant(self.scene.plant, self.scene.daq.sample_rate, self.scene.gauges, workdir)
+        attachments = []
+        model_description = getattr(self.plant, "model_description", None)
+        if model_description is not None:
+            attachments.append(("modelDescription.xml", "application/xml", model_description))
+        extra = {"plant": self.plant.describe()}
+        recorder_port = None if routed else free_port()
+        recorder_listen = None if routed else loopback_endpoint(recorder_port)
+        if self.options.recorder_process:
+            self._start_recorder_process(recorder_listen, attachments, extra)
+        else:
+            self.recorder = Recorder(self.scene, self.out, self.options.network, recorder_listen, [],
+                                     self.options.pacing, self.duration, self.options.recorder, extra,
+                                     attachments)
+        endpoints = [] if routed else [recorder_listen]
+        factors = strain_factors(self.scene)
+        for spec in self.node_specs:
+            listen = None if routed else loopback_endpoint(free_port())
+            node = build_node(spec, self.ctx, listen, list(endpoints),
+                              plant=self.plant if spec.name == "beam" else None, strain_factors=factors)
+            self.nodes.append(node)
+            if listen:
+                endpoints.append(listen)
+        self.endpoints = tuple(endpoints)
+        self.session = open_session(self.options.network, None, endpoints)
+        self._alive_sub = self.session.liveliness().declare_subscriber(
+            f"{self.prefix}/alive/*", self._on_liveliness)
+        self._started = time.monotonic()
+        for node in self.nodes:
+            node.start()
+
+    def _start_recorder_process(self, listen, attachments, extra) -> None:
+        workdir = Path(self._tmp.name)
+        scene_file = workdir / f"{self.scene.name}.toml"
+        scene_file.write_text(self.scene.source, encoding="utf-8")
+        command = [sys.executable, "-m", "shaker_bridge.recorder", "--scene", str(scene_file),
+                   "--out", str(self.out), "--duration", repr(self.duration),
+                   "--pacing", self.options.pacing.value, "--summary", str(workdir / "recorder.json"),
+                   "--extra", json.dumps(extra),
+                   "--message-delay", repr(self.options.recorder.message_delay)]
+        if listen:
+            command += ["--listen", listen]
+        if self.options.network.router:
+            command += ["--router", self.options.network.router]
+        for name, _, data in attachments:
+            path = workdir / name
+            path.write_bytes(data)
+            command += ["--attach", f"{name}={path}"]
+        self._process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        lines: queue.Queue = queue.Queue()
+        threading.Thread(target=lambda: lines.put(self._process.stdout.readline()), daemon=True).start()
+        try:
+            line = lines.get(timeout=READY_TIMEOUT_S)
+        except queue.Empty:
+            line = ""
+        if not line.startswith("{"):
+            self._process.kill()
+            raise GranbeamError(f"recorder process did not start: {self._process.stderr.read()[-2000:]}")
+
+    @property
+    def recorder_pid(self) -> int | None:
+        return self._process.pid if self._process else None
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self._lost_nodes.append(str(sample.key_expr).rsplit("/", 1)[-1])
+
+    # -- during the run -------------------------------------------------------------
+    def control(self, **settings) -> dict:
+        """Send a live setting (amplitude V, frequency Hz, stop) to the generator; its reply."""
+        return self.query(layout.control_key(self.prefix, "generator"), settings)
+
+    def query(self, key: str, request: dict | None = None, timeout: float = 10.0) -> dict:
+        payload = json.dumps(request) if request else None
+        for reply in self.session.get(key, payload=payload, timeout=timeout):
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+            raise GranbeamError(json.loads(reply.err.payload.to_bytes()).get("error", "query failed"))
+        raise GranbeamError(f"no reply from {key} within {timeout} s")
+
+    def progress(self) -> float:
+        """Seconds of signal through the last node of the chain."""
+        return min((n.virtual_time for n in self.nodes), default=0.0)
+
+    def status_line(self) -> str:
+        generator = self.nodes[0]
+        detail = generator.detail()
+        beam = next(n for n in self.nodes if n.name == "beam")
+        wall = max(time.monotonic() - self._started, 1e-9)
+        t = self.progress()
+        parts = [f"t={t:7.3f}/{self.duration:.3f} s", f"A={detail['amplitude_V']:.4g} V",
+                 f"f={detail['frequency_hz']:.5g} Hz", f"rtf={t / wall:5.2f}",
+                 f"overruns={sum(n.overruns for n in self.nodes)}"]
+        if self.recorder is not None:
+            parts.append(f"rec={self.recorder.status()['messages']} msg")
+        if beam.detail().get("escaped"):
+            parts.append("ESCAPED")
+        return "  ".join(parts)
+
+    def stop(self) -> None:
+        """End the program early (the streams still end cleanly and are recorded)."""
+        self.ctx.stop.set()
+
+    # -- end --------------------------------------------------------------------------
+    def wait(self, on_tick=None, tick: float = 0.5) -> RunResult:
+        """Wait (bounded) for every node and the recorder; ``on_tick(rig)`` every ``tick`` s."""
+        budget = self.options.run_timeout + self.options.handshake_timeout + self.options.start_timeout
+        if self.options.pacing is Pacing.REALTIME:
+            budget = max(budget, 2 * self.duration)
+        deadline = time.monotonic() + budget
+        last_tick = 0.0
+        while any(n.thread.is_alive() for n in self.nodes):
+            if time.monotonic() > deadline:
+                self.ctx.abort.set()
+                break
+            for node in self.nodes:
+                node.join(POLL_S / len(self.nodes))
+            if on_tick is not None and time.monotonic() - last_tick >= tick:
+                last_tick = time.monotonic()
+                on_tick(self)
+        wall = time.monotonic() - self._started
+        recorder = self._finish_recorder()
+        statuses = {n.name: n.status() for n in self.nodes}
+        warnings = [f"{n.name}: {w}" for n in self.nodes for w in n.warnings]
+        errors = [f"{n.name}: {n.error}" for n in self.nodes if n.error]
+        if recorder.get("error"):
+            errors.append(f"recorder: {recorder['error']}")
+        if layout.RECORDER in self._lost_nodes and not recorder.get("complete"):
+            warnings.append("recorder: lost during the run (its liveliness token vanished)")
+        duration = self.progress()
+        self.session.close()
+        return RunResult(out=str(self.out), messages=recorder.get("messages", 0),
+                         samples=recorder.get("samples", 0), gaps=recorder.get("gaps", 0),
+                         duration_s=duration, wall_s=wall, realtime_factor=duration / wall if wall else 0.0,
+                         overruns=sum(n.overruns for n in self.nodes),
+                         max_lateness_s=max(n.max_lateness for n in self.nodes),
+                         complete=bool(recorder.get("complete")), escaped=bool(getattr(self.plant, "escaped", False)),
+                         t_escape=getattr(self.plant, "t_escape", None), warnings=warnings, errors=errors,
+                         nodes=statuses, recorder=recorder)
+
+    def _finish_recorder(self) -> dict:
+        timeout = self.options.handshake_timeout
+        if self.recorder is not None:
+            result = self.recorder.wait(timeout)
+            if result is None:
+                self.recorder.request_stop()
+                result = self.recorder.wait(timeout)
+            self.recorder.close()
+            out = result.as_dict() if result else {"error": "recorder did not finish"}
+            if self.recorder.error:
+                out["error"] = self.recorder.error
+            return out
+        try:
+            self._process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self._process.terminate()
+            self._process.wait(timeout)
+        summary = Path(self._tmp.name) / "recorder.json"
+        if summary.exists():
+            return json.loads(summary.read_text())
+        return {"error": f"recorder process exited with {self._process.returncode} without a summary: "
+                         f"{self._process.stderr.read()[-2000:]}"}
+
+    def close(self) -> None:
+        self.ctx.abort.set()
+        if hasattr(self.plant, "close"):
+            for node in self.nodes:
+                node.join(10.0)
+            self.plant.close()
+        if self._process is not None and self._process.poll() is None:
+            self._process.terminate()
+            try:
+                self._process.wait(10)
+            except subprocess.TimeoutExpired:
+                self._process.kill()
+        self._tmp.cleanup()
+
+
+def run_scene(scene: Scene, out: str | Path, options: RunOptions = RunOptions(), on_tick=None) -> RunResult:
+    """Run ``scene`` to the end, recording to ``out``."""
+    rig = Rig(scene, out, options)
+    try:
+        rig.start()
+        return rig.wait(on_tick)
+    finally:
+        rig.close()

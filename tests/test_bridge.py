@@ -1,0 +1,543 @@
+"""The virtual shaker rig: scenes, signal models, Zenoh nodes, MCAP logs (shaker_bridge).
+
+Rig runs are real: Zenoh sessions on 127.0.0.1 (multicast scouting and gossip
+off, free ports), MCAP files written and read back with the mcap reader.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from fmu_model import HarmonicDrive, Solver, SolverOptions
+from fmu_model.errors import GranbeamError, ParameterError
+from shaker_bridge.chain import Amplifier, Generator, StrainGauges, bridge_strain, bridge_voltage
+from shaker_bridge.mcap_tools import info, read_attachments, read_metadata, read_signals, salvage
+from shaker_bridge.pacing import Pacing
+from shaker_bridge.plant import plant_model, substeps_per_sample
+from shaker_bridge.recorder import RecorderOptions
+from shaker_bridge.rig import Rig, RunOptions, run_scene
+from shaker_bridge.scene import (AmplifierSpec, GaugeSpec, ProgramSpec, default_scene, load_scene,
+                                 parse_scene)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+PLANT = """
+[plant]
+kind = "native"
+preset = "experiment-h45"
+order = 1.1
+damping_ratio = 0.2
+fractional = 0.1
+step = 2.5e-6
+"""
+
+# every part present; levels of 0.30 and 0.40 V (3 and 4 N at the beam, A = 0.18 and 0.24)
+FULL_SCENE = PLANT + """
+[scene]
+name = "full"
+
+[program]
+kind = "levels"
+frequency = 260.4
+amplitudes = [0.30, 0.40]
+holds = [0.15, 0.15]
+
+[daq]
+sample_rate = 20000.0
+block_size = 500
+
+[amplifier]
+gain = 1.0
+bandwidth = 20000.0
+clip = 5.0
+
+[exciter]
+force_constant = 10.0
+force_limit = 45.0
+
+[force_sensor]
+sensitivity = 0.0225
+noise = 1e-4
+
+[gauges]
+positions = [0.095, 0.110, 0.125]
+gauge_factor = 2.0
+excitation = 2.0
+noise = 2e-7
+adc_range = 0.01
+adc_bits = 24
+
+[rig]
+prefix = "test/full"
+"""
+
+# no parts: the command (V) is the force (N) at the beam, 1 N/V
+IDEAL_SCENE = PLANT + """
+[scene]
+name = "ideal"
+
+[program]
+kind = "levels"
+frequency = 260.4
+amplitudes = [1.6767, 3.3533]
+holds = [0.1, 0.1]
+
+[daq]
+sample_rate = 40000.0
+block_size = 1000
+
+[rig]
+prefix = "test/ideal"
+"""
+
+
+def _scene(text: str, **replace: str):
+    for old, new in replace.items():
+        text = text.replace(old, new)
+    return parse_scene(text, "test.toml")
+
+
+def _amplitude(t: np.ndarray, x: np.ndarray, frequency: float) -> float:
+    """Least-squares amplitude of the sine at ``frequency`` (plus offset) in x(t)."""
+    basis = np.column_stack([np.sin(2 * np.pi * frequency * t), np.cos(2 * np.pi * frequency * t),
+                             np.ones_like(t)])
+    coef, *_ = np.linalg.lstsq(basis, x, rcond=None)
+    return float(np.hypot(coef[0], coef[1]))
+
+
+# -- scenes -------------------------------------------------------------------------------
+def test_scene_files_and_default_parse():
+    scene = default_scene()
+    assert scene.name == "route-to-chaos"
+    assert scene.program.amplitudes == tuple(sorted(scene.program.amplitudes))  # rising levels
+    assert scene.force_per_volt == pytest.approx(10.0)
+    for path in sorted((ROOT / "scenes").glob("*.toml")):
+        assert load_scene(path).name
+
+
+@pytest.mark.parametrize("change, name, allowed", [
+    (("gain = 1.0", "gian = 1.0"), "amplifier.gian", "gain, bandwidth, clip"),
+    (("gain = 1.0", "gain = -2.0"), "amplifier.gain", "0.0 < amplifier.gain <= 1000.0"),
+    (("adc_bits = 24", "adc_bits = 64"), "gauges.adc_bits", "an integer 8 .. 32"),
+    (("sample_rate = 20000.0", "sample_rate = 500.0"), "program.frequency", "225 Hz"),
+    (("holds = [0.15, 0.15]", "holds = [0.15]"), "program.holds", "one hold time per amplitude"),
+    (("positions = [0.095, 0.110, 0.125]", "positions = [0.095, 0.3]"), "gauges.positions[1]", "0.22"),
+    (('kind = "native"', 'kind = "hardware"'), "plant.kind", "native or fmu"),
+    (("amplitudes = [0.30, 0.40]", 'amplitudes = [0.30, "loud"]'), "program.amplitudes[1]", "a finite real"),
+    (("amplitudes = [0.30, 0.40]", "amplitudes = [0.30, 12.0]"), "program.amplitudes[1]", "<= 10.0"),
+    (("noise = 1e-4", "noise = -1e-4"), "force_sensor.noise", "0.0 <= force_sensor.noise"),
+])
+def test_scene_refuses_bad_keys_with_name_and_range(change, name, allowed):
+    with pytest.raises(ParameterError) as caught:
+        _scene(FULL_SCENE, **{change[0]: change[1]})
+    assert caught.value.name == name
+    assert allowed in str(caught.value)
+
+
+def test_unknown_section_is_refused():
+    with pytest.raises(ParameterError, match="amplifer"):
+        _scene(FULL_SCENE + "\n[amplifer]\ngain = 2.0\n")
+
+
+# -- signal models ---------------------------------------------------------------------------
+def test_amplifier_filter_is_exact_for_a_ramp():
+    """tau i' + i = G v with v = t has i = G (t - tau (1 - exp(-t/tau))): the
+    first-order-hold discretization is exact for inputs linear between samples."""
+    fs, bandwidth, gain = 10000.0, 500.0, 2.0
+    amp = Amplifier(AmplifierSpec(gain=gain, bandwidth=bandwidth, clip=None), fs)
+    t = np.arange(400) / fs
+    current = np.concatenate([amp.process(t[:150]), amp.process(t[150:])])  # state carries over blocks
+    tau = 1.0 / (2 * np.pi * bandwidth)
+    exact = gain * (t - tau * (1.0 - np.exp(-t / tau)))
+    assert np.max(np.abs(current - exact)) < 1e-12 * gain  # round-off only
+
+
+def test_generator_phase_is_continuous_and_override_holds_until_next_level():
+    program = ProgramSpec(frequency=100.0, amplitudes=(1.0, 2.0), holds=(0.05, 0.05))
+    gen = Generator(program, 10000.0, 0.1)
+    first = gen.next_block(300)
+    setting = gen.override(0.5, None)
+    assert setting.start == 300
+    rest = [gen.next_block(300) for _ in range(3)]
+    command = np.concatenate([first[1]] + [r[1] for r in rest])
+    t = np.arange(command.size) / 1e4
+    envelope = np.where(t < 0.03, 1.0, np.where(t < 0.05, 0.5, 2.0))
+    assert np.max(np.abs(command - envelope * np.sin(2 * np.pi * 100.0 * t))) < 1e-9
+
+
+def test_bridge_and_adc():
+    strain = np.linspace(-2e-5, 2e-5, 11)
+    v = bridge_voltage(strain, 2.1, 5.0)
+    assert np.allclose(bridge_strain(v, 2.1, 5.0), strain, rtol=1e-12, atol=0)
+    spec = GaugeSpec(positions=(0.11,), noise=0.0, adc_bits=12, adc_range=1e-4)
+    gauges = StrainGauges(spec, (1.0,), seed=0)
+    (out,) = gauges.process(np.array([1e-5, 3e-4, -3e-4]))
+    step = 2e-4 / 4096
+    assert abs(out[0] - bridge_voltage(np.array([1e-5]), 2.0, 2.0)[0]) <= step / 2
+    assert out[1] == pytest.approx(1e-4) and out[2] == pytest.approx(-1e-4)  # clipped at full scale
+    assert gauges.saturated == 2
+
+
+# -- rig runs -----------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("full") / "full.mcap"
+    scene = _scene(FULL_SCENE)
+    result = run_scene(scene, out, RunOptions(pacing=Pacing.FAST))
+    return scene, result, out
+
+
+@pytest.mark.integration
+def test_full_scene_channels_counts_rates_no_gaps(full_run):
+    scene, result, out = full_run
+    assert result.complete and result.gaps == 0 and not result.errors, result.warnings
+    signals = read_signals(out, scene.rig.prefix)
+    expected = {"generator/command", "amplifier/current", "exciter/force", "force_sensor/voltage",
+                "beam/displacement", "gauge/0", "gauge/1", "gauge/2"}
+    assert set(signals) == expected
+    n = round(scene.program.duration * scene.daq.sample_rate)
+    for name, sig in signals.items():
+        assert sig.samples.size == n, name
+        assert sig.sample_rate == pytest.approx(scene.daq.sample_rate, rel=1e-12)
+        assert sig.seqs == list(range(len(sig.seqs))), name  # contiguous, end of stream last
+        assert np.allclose(np.diff(sig.time), 1.0 / scene.daq.sample_rate)
+    assert result.samples == n * len(expected)
+    # self-description for replay: units, parameters, scene, summary
+    with out.open("rb") as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
+        units = {c.topic.split("/data/")[-1]: c.metadata.get("unit") for c in summary.channels.values()
+                 if "/data/" in c.topic}
+        assert units["exciter/force"] == "N" and units["beam/displacement"] == "m"
+        assert [a.name for a in reader.iter_attachments()] == ["full.toml"]
+        assert all(c.compression == "zstd" for c in summary.chunk_indexes)
+    meta = read_metadata(out)
+    assert set(meta) >= {"scene", "parameters", "versions", "run", "summary"}
+    assert "[amplifier]" in meta["scene"]["toml"]
+    assert json.loads(meta["parameters"]["scene"])["exciter"]["force_constant"] == 10.0
+
+
+@pytest.mark.integration
+def test_samples_do_not_depend_on_pacing(full_run, tmp_path):
+    """The same scene in real time gives bit-identical samples on every channel."""
+    scene, _, fast_out = full_run
+    out = tmp_path / "realtime.mcap"
+    result = run_scene(scene, out, RunOptions(pacing=Pacing.REALTIME))
+    assert result.complete and result.gaps == 0
+    assert result.wall_s >= scene.program.duration  # it did wait for the wall clock
+    fast, paced = read_signals(fast_out, scene.rig.prefix), read_signals(out, scene.rig.prefix)
+    assert set(fast) == set(paced)
+    for name in fast:
+        assert np.array_equal(fast[name].samples, paced[name].samples), name
+
+
+@pytest.mark.integration
+def test_measured_force_follows_command_through_the_chain(full_run):
+    """Sensor amplitude = command amplitude x gain |H(f)| x force constant x sensitivity.
+
+    Tolerance 1e-3: the amplifier's first-order hold sees the sine as linear between
+    samples, a relative amplitude error (omega dt)^2 / 12 = 5.6e-4 at 260 Hz and 20 kHz;
+    the sensor noise (1e-4 V rms over 1500 samples) adds 3e-6 V to 0.07 V."""
+    scene, _, out = full_run
+    s = read_signals(out, scene.rig.prefix)
+    f = scene.program.frequency
+    gain = abs(1.0 / complex(1.0, f / scene.amplifier.bandwidth)) * scene.amplifier.gain
+    chain = gain * scene.exciter.force_constant * scene.force_sensor.sensitivity
+    for start, amplitude in [(0.05, 0.30), (0.20, 0.40)]:  # after the 8 us amplifier transient
+        window = (s["force_sensor/voltage"].time >= start) & (s["force_sensor/voltage"].time < start + 0.095)
+        t = s["force_sensor/voltage"].time[window]
+        measured = _amplitude(t, s["force_sensor/voltage"].samples[window], f)
+        commanded = _amplitude(t, s["generator/command"].samples[window], f)
+        assert commanded == pytest.approx(amplitude, rel=1e-9)
+        assert measured / commanded == pytest.approx(chain, rel=1e-3)
+    # the command channel carries the levels
+    levels = [(x["start"], x["amplitude"]) for x in s["generator/command"].settings]
+    assert sorted(set(levels)) == [(0, 0.30), (3000, 0.40)]
+
+
+@pytest.mark.integration
+def test_gauges_read_the_beam_strain(full_run):
+    """Bridge inversion of the digitized gauges gives eps = factor x U to within the
+    bridge noise: rms(eps_meas - eps_model) = 4 sigma / (GF V_ex) (within 10 %,
+    the sampling spread of an rms over 6000 samples is 1 %)."""
+    scene, _, out = full_run
+    s = read_signals(out, scene.rig.prefix)
+    _, system = plant_model(scene.plant, scene.gauges)
+    g = scene.gauges
+    u = s["beam/displacement"].samples
+    for i, factor in enumerate(system.strain_factors()):
+        eps = bridge_strain(s[f"gauge/{i}"].samples, g.gauge_factor, g.excitation)
+        residual = np.sqrt(np.mean((eps - factor * u) ** 2))
+        assert residual == pytest.approx(4 * g.noise / (g.gauge_factor * g.excitation), rel=0.1)
+    assert np.max(np.abs(u)) > 1e-5  # the beam moved (tens of microns)
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("plant", ["native", pytest.param("fmu", marks=pytest.mark.slow)])
+def test_beam_response_equals_direct_solver_run(tmp_path, plant):
+    """The logged modal displacement equals Solver.run with a HarmonicDrive of the same
+    levels (the ideal chain makes the force an exact sine).
+
+    First level: the native plant holds the force linear between the 40 kHz samples, a
+    relative force error (omega dt)^2 / 12 = 1.4e-4 (measured 1.5e-4; 3.6e-5 at 80 kHz:
+    second order), so 3e-4; the FMU holds the interval's mean force, the same order. After the level change: the log's force ramps from one level to the
+    next over the sample interval before the change where the reference jumps, an
+    impulse of order dF dt / 2 whose transient is first order in dt (measured 8.9e-4 at
+    40 kHz, 4.8e-4 at 80 kHz), so 1.5e-3 of the peak displacement."""
+    scene = _scene(IDEAL_SCENE, **{'kind = "native"': f'kind = "{plant}"'})
+    out = tmp_path / "ideal.mcap"
+    result = run_scene(scene, out, RunOptions(pacing=Pacing.FAST))
+    assert result.complete and result.gaps == 0
+    s = read_signals(out, scene.rig.prefix)
+    assert set(s) == {"generator/command", "beam/displacement"}  # absent parts cost nothing
+    attachments = set(read_attachments(out))
+    assert attachments == ({"ideal.toml", "modelDescription.xml"} if plant == "fmu" else {"ideal.toml"})
+    oscillator, system = plant_model(scene.plant)
+    fs = scene.daq.sample_rate
+    sub = substeps_per_sample(scene.plant, fs)
+    solver = Solver(oscillator, SolverOptions(step=1.0 / fs / sub, tolerance=scene.plant.tolerance))
+    state = solver.initial_state()
+    reference = [np.zeros(1)]
+    omega = 2 * np.pi * scene.program.frequency
+    n_level = round(0.1 * fs)
+    for k, amplitude in enumerate(scene.program.amplitudes):
+        steps = n_level - (1 if k == 0 else 0)
+        trajectory = solver.run(state, steps * sub * solver.options.step,
+                                HarmonicDrive(amplitude * system.drive_factor, omega), record_every=sub)
+        reference.append(trajectory.displacement)
+        state = trajectory.state
+    reference = np.concatenate(reference)
+    logged = s["beam/displacement"].samples
+    assert logged.size == reference.size
+    error = np.abs(logged - reference)
+    assert np.max(error[:n_level]) < 3e-4 * np.max(np.abs(reference[:n_level]))
+    assert np.max(error) < 1.5e-3 * np.max(np.abs(reference))
+
+
+@pytest.mark.integration
+def test_live_control_changes_the_logged_amplitude(tmp_path):
+    scene = _scene(FULL_SCENE, **{"holds = [0.15, 0.15]": "holds = [1.2, 0.3]",
+                                  'prefix = "test/full"': 'prefix = "test/live"'})
+    out = tmp_path / "live.mcap"
+    rig = Rig(scene, out, RunOptions(pacing=Pacing.REALTIME))
+    try:
+        rig.start()
+        deadline = time.monotonic() + 20
+        while rig.progress() < 0.3 and time.monotonic() < deadline:
+            rig.nodes[0].thread.join(0.05)
+        reply = rig.control(amplitude=0.55)
+        status = rig.query("test/live/control/beam")
+        with pytest.raises(GranbeamError, match="control.amplitude"):
+            rig.control(amplitude="loud")
+        result = rig.wait()
+    finally:
+        rig.close()
+    assert status["node"] == "beam" and status["state"] == "running"
+    assert result.complete and result.gaps == 0
+    applied = reply["applied_at_s"]
+    assert 0.3 <= applied < 1.0
+    s = read_signals(out, scene.rig.prefix)
+    assert {"start": round(applied * 20000), "amplitude": 0.55, "source": "control"}.items() <= \
+        [x for x in s["generator/command"].settings if x["source"] == "control"][0].items()
+    f = scene.program.frequency
+    for name, expected in [("generator/command", 0.55),
+                           ("force_sensor/voltage", 0.55 * 10.0 * 0.0225)]:
+        sig = s[name]
+        window = (sig.time >= applied + 0.02) & (sig.time < 1.2)
+        assert _amplitude(sig.time[window], sig.samples[window], f) == pytest.approx(expected, rel=1e-3)
+    # the program's next level takes over again
+    sig = s["generator/command"]
+    window = sig.time >= 1.2
+    assert _amplitude(sig.time[window], sig.samples[window], f) == pytest.approx(0.40, rel=1e-9)
+
+
+@pytest.mark.integration
+def test_slow_recorder_loses_nothing(tmp_path):
+    """A recorder spending 20 ms on every message is the bottleneck: the generator is
+    held back by its credit window (4 blocks ahead of what is written), so the run takes
+    at least messages x 20 ms, nothing queues up beyond the window, and every block arrives."""
+    scene = _scene(FULL_SCENE, **{"holds = [0.15, 0.15]": "holds = [0.05, 0.05]",
+                                  "block_size = 500": "block_size = 100",
+                                  'prefix = "test/full"': 'prefix = "test/slow"'})
+    out = tmp_path / "slow.mcap"
+    options = RunOptions(pacing=Pacing.FAST, recorder=RecorderOptions(message_delay=0.02), window=4)
+    result = run_scene(scene, out, options)
+    data_messages = 8 * (20 + 1)  # 8 channels x (20 blocks + end of stream)
+    assert result.complete and result.gaps == 0
+    assert result.samples == 8 * 2000
+    assert result.recorder["wall_s"] >= data_messages * 0.02
+    # window 4 blocks x 8 channels + end-of-stream and status messages
+    assert result.recorder["inbox_peak"] <= 4 * 8 + 8 + 8
+    assert result.nodes["generator"]["detail"]["credit_wait_s"] > 1.0  # it was held back
+    s = read_signals(out, scene.rig.prefix)
+    assert all(sig.seqs == list(range(21)) for sig in s.values())
+
+
+def _realtime_scene_file(tmp_path: Path, prefix: str) -> Path:
+    path = tmp_path / "long.toml"
+    path.write_text(FULL_SCENE.replace("holds = [0.15, 0.15]", "holds = [3.0, 3.0]")
+                    .replace('prefix = "test/full"', f'prefix = "{prefix}"'))
+    return path
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL])
+def test_recorder_process_signals(tmp_path, signum):
+    """SIGTERM: the recorder process finishes a readable file with a summary. SIGKILL:
+    the file has no summary, and salvage recovers every complete chunk (the recorder
+    flushes a chunk at least every second, so about a second is at stake)."""
+    scene = load_scene(_realtime_scene_file(tmp_path, f"test/sig{int(signum)}"))
+    out = tmp_path / "rec.mcap"
+    rig = Rig(scene, out, RunOptions(pacing=Pacing.REALTIME, recorder_process=True, handshake_timeout=10))
+    try:
+        rig.start()
+        deadline = time.monotonic() + 20
+        while rig.progress() < 1.6 and time.monotonic() < deadline:
+            rig.nodes[0].thread.join(0.05)
+        os.kill(rig.recorder_pid, signum)
+        rig._process.wait(20)
+        rig.stop()
+        result = rig.wait()
+    finally:
+        rig.close()
+    assert not result.complete
+    if signum == signal.SIGTERM:
+        report = info(out)
+        assert report["recorder"]["finished_by"] == "stop requested"
+        assert report["recorder"]["gaps"] == 0
+        assert report["end_s"] >= 1.2  # it recorded the run up to the signal
+        return
+    with pytest.raises(GranbeamError, match="salvage"):
+        info(out)
+    fixed = tmp_path / "fixed.mcap"
+    salvaged = salvage(out, fixed)
+    assert salvaged.messages > 0 and salvaged.chunks >= 1 and salvaged.bad_chunks == 0
+    signals = read_signals(fixed, scene.rig.prefix)
+    assert len(signals) == 8
+    for sig in signals.values():  # whole chunks only: every channel contiguous from block 0
+        assert sig.seqs == list(range(len(sig.seqs)))
+        assert sig.time[-1] >= 0.5  # 1.6 s had been played: at most about a second lost
+    assert "scene" in read_metadata(fixed)
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_cli_run_sigterm_finishes_the_file(tmp_path):
+    scene_file = _realtime_scene_file(tmp_path, "test/cli")
+    out = tmp_path / "cli.mcap"
+    process = subprocess.Popen([sys.executable, "-m", "fmu_model.cli", "run", str(scene_file), "--realtime",
+                                "--out", str(out), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+    ready = threading.Event()
+    deadline = time.monotonic() + 30
+    while not out.exists() and time.monotonic() < deadline:
+        ready.wait(0.1)  # the file appears when the recorder starts ...
+    size = out.stat().st_size
+    while out.stat().st_size == size and time.monotonic() < deadline:
+        ready.wait(0.1)  # ... and grows at the first flush of a chunk of data (1 s)
+    ready.wait(1.0)
+    process.send_signal(signal.SIGTERM)
+    stdout, stderr = process.communicate(timeout=60)
+    report = json.loads(stdout.strip().splitlines()[-1])
+    assert report["complete"] and report["gaps"] == 0, stderr
+    assert 0.5 < report["duration_s"] < 6.0  # ended early, cleanly
+    assert set(report) >= {"out", "messages", "samples", "gaps", "duration_s", "realtime_factor"}
+    summary = info(out)
+    assert summary["recorder"]["finished_by"] == "end of stream"
+    assert summary["recorder"]["samples"] == report["samples"]
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_default_run_shows_the_route_to_chaos(tmp_path):
+    """``granbeam run`` without a scene: the logged beam goes period-1, period-2,
+    period-4, then no period up to 8 (the section spreads over a band)."""
+    from analysis.classify import section_period
+
+    out = tmp_path / "default.mcap"
+    completed = subprocess.run([sys.executable, "-m", "fmu_model.cli", "run", "--out", str(out), "--json"],
+                               capture_output=True, text=True, timeout=120)
+    assert completed.returncode == 0, completed.stderr
+    report = json.loads(completed.stdout.strip().splitlines()[-1])
+    assert report["out"] == str(out) and report["gaps"] == 0 and report["complete"]
+    scene = default_scene()
+    signals = read_signals(out, scene.rig.prefix)
+    u, command = signals["beam/displacement"], signals["generator/command"]
+    saddle = json.loads(read_metadata(out)["parameters"]["plant"])["saddle_amplitude_m"]
+    period = 1.0 / scene.program.frequency
+    starts = sorted({x["start"] for x in command.settings}) + [u.samples.size]
+    labels = []
+    for lo, hi in zip(starts[:-1], starts[1:]):
+        t0, t1 = u.time[lo], u.time[hi - 1]
+        times = np.arange(np.ceil((t0 + t1) / 2 / period) * period, t1, period)
+        section = np.interp(times, u.time, u.samples) / saddle
+        # 2e-3 of the saddle: the levels are held 0.25-0.8 s, transients have not all died
+        labels.append(section_period(section, 1.0, max_period=8, tolerance=2e-3))
+    assert labels == [1, 1, 2, 4, None]
+
+
+@pytest.mark.integration
+def test_foxglove_view_serves_decimated_previews(tmp_path):
+    foxglove = pytest.importorskip("foxglove")
+    from shaker_bridge.live import FoxgloveView
+    from shaker_bridge.zenoh_config import free_port
+
+    scene = _scene(FULL_SCENE, **{"holds = [0.15, 0.15]": "holds = [0.6, 0.4]",
+                                  'prefix = "test/full"': 'prefix = "test/fox"'})
+    context = foxglove.Context()
+    preview = tmp_path / "preview.mcap"
+    writer = foxglove.open_mcap(str(preview), context=context)
+    rig = Rig(scene, tmp_path / "rig.mcap", RunOptions(pacing=Pacing.REALTIME))
+    try:
+        rig.start()
+        view = FoxgloveView(rig, port=free_port(), preview_rate=1000.0, context=context)
+        assert view.url.startswith("ws://127.0.0.1:")
+        result = rig.wait()
+        view.close()
+    finally:
+        rig.close()
+        writer.close()
+    assert result.complete and result.gaps == 0  # the viewer never holds the rig back
+    counts, times = {}, {}
+    with preview.open("rb") as stream:
+        for _, channel, message in make_reader(stream).iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            times.setdefault(channel.topic, []).append(message.log_time)
+    assert "preview/gauge/1" in counts and "status/beam" in counts
+    stride_ns = round(1e9 * 20 / 20000)  # 1000 points per second of a 20 kHz signal
+    for topic in ("preview/gauge/1", "preview/force_sensor/voltage"):
+        t = np.array(times[topic])
+        assert np.all(t % stride_ns == 0) and np.all(np.diff(t) > 0)
+        assert 300 <= counts[topic] <= 1000  # 1 s of signal, less what passed before the view joined
+
+
+@pytest.mark.integration
+def test_escape_over_the_saddle_is_reported_and_logged(tmp_path):
+    """A level far past the chaos window (A = 0.57 > escape at 0.458) sends the beam over
+    the saddle: the run reports it, the log holds the motion up to the escape and null after."""
+    scene = _scene(IDEAL_SCENE, **{"amplitudes = [1.6767, 3.3533]": "amplitudes = [1.6767, 9.5]",
+                                   "holds = [0.1, 0.1]": "holds = [0.1, 0.4]",
+                                   'prefix = "test/ideal"': 'prefix = "test/escape"'})
+    out = tmp_path / "escape.mcap"
+    result = run_scene(scene, out, RunOptions(pacing=Pacing.FAST))
+    assert result.escaped and 0.1 < result.t_escape < 0.5
+    assert result.complete and result.gaps == 0
+    u = read_signals(out, scene.rig.prefix)["beam/displacement"]
+    saddle = json.loads(read_metadata(out)["parameters"]["plant"])["saddle_amplitude_m"]
+    finite = np.isfinite(u.samples)
+    assert np.all(finite[u.time < result.t_escape - 1e-3])
+    assert not np.any(finite[u.time > result.t_escape + 1e-3])
+    assert np.max(np.abs(u.samples[finite])) > saddle  # it went over
