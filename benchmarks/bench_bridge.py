@@ -1,6 +1,7 @@
 """Benchmarks of the virtual shaker rig (shaker_bridge); not collected by pytest.
 
     .venv/bin/python benchmarks/bench_bridge.py [--quick] [--classify-only] [--long-s 120]
+    .venv/bin/python benchmarks/bench_bridge.py --modes 1 3 [--append benchmarks/RESULTS-bridge.md]
 
 1. fast mode: real-time factor of the default scene (route to chaos, 20 kHz, 8
    channels) next to the plant alone on the same force (the solver's share);
@@ -8,7 +9,9 @@
 2. real time at 20 kHz with five instrument channels (bench-20k scene) for 10 s:
    gaps, overruns, lateness, end-to-end latency (generator release ->
    recorder reception);
-3. recorder memory (RSS of the recorder process) over a long fast run.
+3. recorder memory (RSS of the recorder process) over a long fast run;
+4. ``--modes N ...`` (only this): fast mode of scenes/off-centre-modes.toml with
+   ``plant.modes`` = N, the whole rig and the plant alone, same run.
 
 Prints a Markdown section for benchmarks/RESULTS-bridge.md.
 """
@@ -73,6 +76,45 @@ def plant_alone(scene, duration: float) -> float:
         _, command, _ = gen.next_block(size)
         plant.process(exc.process(amp.process(command)))
     return time.perf_counter() - start
+
+
+def bench_modes(workdir: Path, modes: list[int], seconds: float, repeats: int) -> list[dict]:
+    """Fast mode of the off-centre scene with each mode count: rig and plant alone, best of
+    ``repeats`` (the machine is shared: the best run is the least disturbed)."""
+    base = (ROOT / "scenes" / "off-centre-modes.toml").read_text()
+    hold = seconds / 3.0
+    rows = []
+    for n in modes:
+        text = base.replace("modes = 3", f"modes = {n}").replace("holds = [0.3, 0.3, 0.3]",
+                                                                 f"holds = [{hold}, {hold}, {hold}]")
+        scene = parse_scene(text, f"modes-{n}.toml")
+        rig_wall, alone_wall, channels = [], [], 0
+        for k in range(repeats):
+            result = run_scene(scene, workdir / f"modes-{n}-{k}.mcap", RunOptions(pacing=Pacing.FAST))
+            assert result.complete and result.gaps == 0, result.errors
+            rig_wall.append(result.wall_s)
+            channels = len(result.recorder["channels"])
+            alone_wall.append(plant_alone(scene, scene.program.duration))
+        rows.append({"modes": n, "signal_s": scene.program.duration, "channels": channels,
+                     "rig_wall_s": min(rig_wall), "rig_rtf": scene.program.duration / min(rig_wall),
+                     "plant_wall_s": min(alone_wall), "plant_rtf": scene.program.duration / min(alone_wall)})
+    return rows
+
+
+def modes_markdown(rows: list[dict], command: str) -> str:
+    first = rows[0]
+    lines = ["### Several modes: fast mode with `plant.modes` = N (issue 8)", "",
+             f"Command: `{command}` (2-core machine shared with other jobs). Scene "
+             f"scenes/off-centre-modes.toml (xi = 65 mm, 20 kHz) with its holds stretched to "
+             f"{first['signal_s']:.1f} s of signal; best of the repeats. Ratios are to N = {first['modes']} "
+             "measured in the same run.", "",
+             "| modes | channels | rig wall (s) | rig real-time factor | chain + plant alone (s) | "
+             "plant real-time factor | plant cost / N = 1 |", "|---|---|---|---|---|---|---|"]
+    for row in rows:
+        lines.append(f"| {row['modes']} | {row['channels']} | {row['rig_wall_s']:.2f} | {row['rig_rtf']:.2f} | "
+                     f"{row['plant_wall_s']:.3f} | {row['plant_rtf']:.1f} | "
+                     f"{row['plant_wall_s'] / first['plant_wall_s']:.2f} |")
+    return "\n".join(lines) + "\n"
 
 
 def rss_of(pid: int) -> int:
@@ -219,7 +261,22 @@ def main() -> int:
     parser.add_argument("--realtime-s", type=float, default=10.0)
     parser.add_argument("--long-s", type=float, default=120.0, help="signal seconds of the memory run")
     parser.add_argument("--write", type=Path, help="write the Markdown section to this file")
+    parser.add_argument("--modes", type=int, nargs="+", metavar="N",
+                        help="only the several-modes table: fast mode with plant.modes = N (1 .. 5)")
+    parser.add_argument("--modes-s", type=float, default=3.0, help="signal seconds of each --modes run")
+    parser.add_argument("--repeats", type=int, default=3, help="runs of each --modes scene (best kept)")
+    parser.add_argument("--append", type=Path, help="append the --modes Markdown section to this file")
     args = parser.parse_args()
+    if args.modes:
+        with tempfile.TemporaryDirectory(prefix="bench-bridge-") as tmp:
+            rows = bench_modes(Path(tmp), args.modes, args.modes_s, args.repeats)
+        print(json.dumps(rows, indent=1))
+        text = modes_markdown(rows, " ".join([".venv/bin/python benchmarks/bench_bridge.py", *sys.argv[1:]]))
+        print(text)
+        if args.append:
+            with args.append.open("a") as out:
+                out.write("\n" + text)
+        return 0
 
     with tempfile.TemporaryDirectory(prefix="bench-bridge-") as tmp:
         workdir = Path(tmp)

@@ -216,15 +216,24 @@ class StrainGauges:
         self.strain_factors = np.asarray(strain_factors)
         self._rng = np.random.default_rng(seed)
         self.saturated = 0
+        self._seed = seed
+        self._own_rngs: dict[int, np.random.Generator] = {}
 
     def process(self, displacement: np.ndarray) -> list[np.ndarray]:
+        """One mode: the modal displacement U (m) -> every gauge's digitized bridge voltage (V)."""
+        return [self._digitize(factor * displacement, self._rng) for factor in self.strain_factors]
+
+    def process_one(self, gauge: int, strain: np.ndarray) -> np.ndarray:
+        """Several modes: the strain (m/m) at ``gauge`` -> its digitized bridge voltage (V). Each
+        gauge has its own noise stream (seed, gauge), so the order the blocks arrive in is free."""
+        if gauge not in self._own_rngs:
+            self._own_rngs[gauge] = np.random.default_rng([self._seed, gauge])
+        return self._digitize(np.asarray(strain, dtype=float), self._own_rngs[gauge])
+
+    def _digitize(self, strain: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         spec = self.spec
-        out = []
-        for factor in self.strain_factors:
-            v = bridge_voltage(factor * displacement, spec.gauge_factor, spec.excitation)
-            if spec.noise > 0.0:
-                v = v + self._rng.normal(0.0, spec.noise, v.size)
-            self.saturated += int(np.count_nonzero(np.abs(v) > spec.adc_range))
-            v = np.clip(np.round(v / spec.adc_step) * spec.adc_step, -spec.adc_range, spec.adc_range)
-            out.append(v)
-        return out
+        v = bridge_voltage(strain, spec.gauge_factor, spec.excitation)
+        if spec.noise > 0.0:
+            v = v + rng.normal(0.0, spec.noise, v.size)
+        self.saturated += int(np.count_nonzero(np.abs(v) > spec.adc_range))
+        return np.clip(np.round(v / spec.adc_step) * spec.adc_step, -spec.adc_range, spec.adc_range)

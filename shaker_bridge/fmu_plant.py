@@ -3,7 +3,9 @@
 One co-simulation step per DAQ interval: the FMU holds its input ``F_d`` over
 the step, so the plant feeds the mean of the force at the interval's two
 samples (the same area as the native plant's linear hold) and reads
-``modal.displacement`` at the step's end. The parameters the scene sets are
+``modal.displacement`` at the step's end (``plant.modes`` > 1: the FMU's
+``modes`` is set and the plant reads ``midspan.deflection`` and ``strain[i]``,
+the FMU's own sums over the modes, as the native plant publishes them). The parameters the scene sets are
 written in initialization mode, so a prebuilt FMU (``plant.fmu``) plays the
 same beam as one built for the run.
 """
@@ -17,6 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from fmu_model.errors import GranbeamError, ParameterError
+
+from fmu_model.fmu.interface import GAUGE_COUNT
 
 from .plant import plant_model, substeps_per_sample
 from .scene import GaugeSpec, PlantKind, PlantSpec
@@ -33,7 +37,13 @@ class FmuPlant:
         from fmpy.fmi2 import FMU2Slave
 
         self.spec = spec
+        self.n_modes = spec.modes
         self.oscillator, self.system = plant_model(spec, gauges)
+        self.gauge_count = len(gauges.positions) if gauges is not None else 0
+        if self.n_modes > 1 and self.gauge_count > GAUGE_COUNT:
+            raise ParameterError("gauges.positions", list(gauges.positions),
+                                 f"at most {GAUGE_COUNT} gauges with plant.kind = fmu and plant.modes > 1 "
+                                 f"(the FMU outputs strain[1 .. {GAUGE_COUNT}])")
         self.sample_rate = sample_rate
         self.dt = 1.0 / sample_rate
         self.substeps = substeps_per_sample(spec, sample_rate)
@@ -82,6 +92,14 @@ class FmuPlant:
         }
         self.fmu.setReal([self._refs[k] for k in reals], list(reals.values()))
         self.fmu.setBoolean([self._refs["damping.measured"]], [True])
+        if self.n_modes > 1:
+            if "modes" not in self._refs:
+                raise GranbeamError(f"{self.path}: no parameter modes: rebuild the FMU for plant.modes > 1")
+            self.fmu.setInteger([self._refs["modes"]], [self.n_modes])
+            names = [f"gauge_positions[{i + 1}]" for i in range(self.gauge_count)]
+            self.fmu.setReal([self._refs[k] for k in names], list(self.system.gauge_positions))
+            self._outputs = [self._refs["midspan.deflection"]] + [
+                self._refs[f"strain[{i + 1}]"] for i in range(self.gauge_count)]
 
     @property
     def drive_factor(self) -> float:
@@ -90,7 +108,8 @@ class FmuPlant:
     def describe(self) -> dict:
         return {"kind": self.kind.value, "fmu": str(self.path), "solver_step_s": self.dt / self.substeps,
                 "substeps_per_sample": self.substeps, "tolerance": self.spec.tolerance,
-                "force_hold": "F_d = mean of the two samples, held over each DAQ interval"}
+                "force_hold": "F_d = mean of the two samples, held over each DAQ interval",
+                "modes": self.n_modes}
 
     def _step(self, force: float) -> float:
         from fmpy.fmi1 import FMICallException
@@ -103,24 +122,32 @@ class FmuPlant:
             if not escaped:
                 raise GranbeamError(f"FMU doStep failed at t = {self.time:.6g} s") from None
             self.escaped, self.t_escape = True, self.time
-            return float("nan")
+            return float("nan") if self.n_modes == 1 else [float("nan")] * len(self._outputs)
         self.time += self.dt
         self.steps += self.substeps
-        return self.fmu.getReal([self._refs["modal.displacement"]])[0]
+        return self._read()
 
-    def process(self, force: np.ndarray) -> np.ndarray:
-        """Modal displacement U (m) at the sample times of ``force`` (point force F0, N)."""
+    def _read(self):
+        """One mode: U (m); several: [w(L/2) (m), strain at each gauge (m/m)]."""
+        if self.n_modes == 1:
+            return self.fmu.getReal([self._refs["modal.displacement"]])[0]
+        return self.fmu.getReal(self._outputs)
+
+    def process(self, force: np.ndarray) -> np.ndarray | list[np.ndarray]:
+        """At the sample times of ``force`` (point force F0, N): modal displacement U (m);
+        several modes: [midspan deflection (m), strain at each gauge (m/m)]."""
         force = np.asarray(force, dtype=float)
-        out = np.full(force.size, np.nan)
+        shape = (force.size,) if self.n_modes == 1 else (force.size, len(self._outputs))
+        out = np.full(shape, np.nan)
         for k, value in enumerate(force):
             if self.escaped:
                 break
             if self._last_force is None:
-                out[k] = self.fmu.getReal([self._refs["modal.displacement"]])[0]
+                out[k] = self._read()
             else:
                 out[k] = self._step(0.5 * (self._last_force + value))
             self._last_force = float(value)
-        return out
+        return out if self.n_modes == 1 else list(out.T)
 
     def close(self) -> None:
         try:

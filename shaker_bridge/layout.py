@@ -33,11 +33,26 @@ class ChannelSpec:
 
 @dataclass(frozen=True)
 class NodeSpec:
-    """A node: ``name``, the channel it consumes (None for the generator), the channels it makes."""
+    """A node: ``name``, the channel it consumes (None for the generator), the channels it makes.
+
+    ``more_sources``: further channels it consumes; a node with several sources maps
+    source i to output i, each on its own (the gauges of a several-mode plant)."""
 
     name: str
     source: str | None
     outputs: tuple[str, ...]
+    more_sources: tuple[str, ...] = ()
+
+    @property
+    def sources(self) -> tuple[str, ...]:
+        return () if self.source is None else (self.source, *self.more_sources)
+
+
+def strain_channels(scene: Scene) -> tuple[str, ...]:
+    """Bending strain at each gauge, published by the beam itself when ``plant.modes`` > 1."""
+    if scene.plant.modes == 1 or scene.gauges is None:
+        return ()
+    return tuple(f"beam/strain/{i}" for i in range(len(scene.gauges.positions)))
 
 
 def data_key(prefix: str, channel: str) -> str:
@@ -85,10 +100,14 @@ def nodes(scene: Scene) -> list[NodeSpec]:
     force = force_channel(scene)
     if scene.force_sensor is not None:
         out.append(NodeSpec("force_sensor", force, ("force_sensor/voltage",)))
-    out.append(NodeSpec("beam", force, ("beam/displacement",)))
+    strains = strain_channels(scene)
+    out.append(NodeSpec("beam", force, ("beam/displacement", *strains)))
     if scene.gauges is not None:
-        out.append(NodeSpec("gauges", "beam/displacement",
-                            tuple(f"gauge/{i}" for i in range(len(scene.gauges.positions)))))
+        gauges = tuple(f"gauge/{i}" for i in range(len(scene.gauges.positions)))
+        if strains:  # several modes: gauge i reads the beam's strain i
+            out.append(NodeSpec("gauges", strains[0], gauges, strains[1:]))
+        else:
+            out.append(NodeSpec("gauges", "beam/displacement", gauges))
     return out
 
 
@@ -118,13 +137,26 @@ def channels(scene: Scene, strain_factors: tuple[float, ...] = ()) -> list[Chann
                                "measured force: force = voltage / sensitivity",
                                common + (("sensitivity_V_per_N", repr(s.sensitivity)),
                                          ("noise_V_rms", repr(s.noise)))))
-    out.append(ChannelSpec("beam/displacement", "beam", "m",
-                           "modal displacement U of the plant (w(x) = U sin(n pi x / L))",
-                           common + (("force_channel", force_channel(scene)),)))
+    modes = scene.plant.modes
+    if modes == 1:
+        out.append(ChannelSpec("beam/displacement", "beam", "m",
+                               "modal displacement U of the plant (w(x) = U sin(n pi x / L))",
+                               common + (("force_channel", force_channel(scene)),)))
+    else:
+        out.append(ChannelSpec("beam/displacement", "beam", "m",
+                               f"midspan deflection w(L/2) = sum_n sin(n pi / 2) U_n of the {modes} modes",
+                               common + (("force_channel", force_channel(scene)), ("modes", str(modes)),
+                                         ("quantity", "midspan deflection"))))
+        for i, name in enumerate(strain_channels(scene)):
+            out.append(ChannelSpec(name, "beam", "m/m",
+                                   f"bending strain at gauge {i} (bottom surface, true value), "
+                                   f"summed over the {modes} modes",
+                                   common + (("position_m", repr(scene.gauges.positions[i])),
+                                             ("modes", str(modes)))))
     if scene.gauges is not None:
         g = scene.gauges
         for i, x in enumerate(g.positions):
-            factor = strain_factors[i] if i < len(strain_factors) else float("nan")
+            factor = strain_factors[i] if i < len(strain_factors) and modes == 1 else float("nan")
             out.append(ChannelSpec(
                 f"gauge/{i}", "gauges", "V",
                 "quarter-bridge output, digitized; strain = 4 v / (GF (V_ex - 2 v))",

@@ -12,6 +12,7 @@ from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
+from zstandard import ZstdError
 
 from fmu_model.errors import GranbeamError, ParameterError
 
@@ -159,7 +160,8 @@ def salvage(source: str | Path, target: str | Path) -> SalvageResult:
                 if isinstance(record, Chunk):
                     try:
                         inner = breakup_chunk(record, validate_crc=True)
-                    except (CRCValidationError, McapError, ValueError) as error:
+                    except (CRCValidationError, McapError, ValueError, ZstdError) as error:
+                        # a damaged zstd frame raises ZstdError before any CRC is checked
                         counts["bad_chunks"] += 1
                         stopped_by = f"bad chunk ({type(error).__name__})"
                         continue

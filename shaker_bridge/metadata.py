@@ -9,7 +9,7 @@ from importlib import metadata as importlib_metadata
 
 from . import layout
 from .pacing import Pacing
-from .plant import plant_model, substeps_per_sample
+from .plant import plant_modal_system, plant_model, substeps_per_sample
 from .scene import Scene
 
 PACKAGES = ("granbeam", "numpy", "scipy", "numba", "eclipse-zenoh", "mcap", "fmpy", "zstandard")
@@ -46,12 +46,39 @@ def plant_parameters(scene: Scene) -> dict:
         "memory": "fast",
         "tolerance": scene.plant.tolerance,
         "force_hold": "linear between DAQ samples",
+    } | _modes_parameters(scene)
+
+
+def _modes_parameters(scene: Scene) -> dict:
+    """Nothing for one mode (the log stays as it was); for N > 1 the modal system the
+    plant integrates and what its beam channels hold."""
+    if scene.plant.modes == 1:
+        return {}
+    modal, _, projection = plant_modal_system(scene.plant, scene.gauges)
+    return {
+        "modes": modal.n_modes,
+        "modal_system": {
+            "modal_mass": modal.modal_mass.tolist(), "modal_damping": modal.modal_damping.tolist(),
+            "modal_stiffness": modal.modal_stiffness.tolist(),
+            "natural_frequencies_rad_s": modal.natural_frequencies.tolist(),
+            "fractional_coefficient": modal.fractional_coefficient, "order": modal.order,
+            "drive_factors": modal.drive_factors.tolist(),
+            "cubic_coupling_1111": float(modal.cubic_coupling[0, 0, 0, 0])},
+        "midspan_factors": projection.midspan_factors.tolist(),
+        "modal_strain_factors_per_m": projection.strain_factors.tolist(),
+        "beam_channel": "beam/displacement = midspan deflection w(L/2) (m), summed over the modes",
+        "strain_channels": list(layout.strain_channels(scene)),
+        "gauge_input": "gauge/i digitizes beam/strain/i (m/m)",
     }
 
 
 def strain_factors(scene: Scene) -> tuple[float, ...]:
+    """Strain per modal metre of each gauge (one mode); with several modes the gauges
+    read the beam's strain channels, so 1 each."""
     if scene.gauges is None:
         return ()
+    if scene.plant.modes > 1:
+        return (1.0,) * len(scene.gauges.positions)
     return plant_model(scene.plant, scene.gauges)[1].strain_factors()
 
 

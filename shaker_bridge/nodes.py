@@ -105,7 +105,7 @@ class Node:
         self._alive: set[str] = set()
         self.watched: set[str] = set()  # the producer of this node's source
         self.source_lost_at: float | None = None
-        self.consumers = {n.name for n in layout.nodes(ctx.scene) if n.source in spec.outputs}
+        self.consumers = {n.name for n in layout.nodes(ctx.scene) if set(n.sources) & set(spec.outputs)}
         self._alive_changed = threading.Condition()
         self._status_pub = publisher(self.session, layout.status_key(self.prefix, self.name))
         self._liveliness = self.session.liveliness().declare_subscriber(
@@ -369,7 +369,8 @@ class GeneratorNode(Node):
 
 
 class ProcessorNode(Node):
-    """A node mapping each block of its source channel through ``model``."""
+    """A node mapping each block of its source channel through ``model`` (several sources:
+    source i through ``model.process_one(i, ...)`` onto output i)."""
 
     def __init__(self, spec: NodeSpec, ctx: NodeContext, listen, connect, model,
                  units: tuple[str, ...]) -> None:
@@ -377,11 +378,14 @@ class ProcessorNode(Node):
         self.model = model
         self.units = units
         self.inbox = Inbox()
-        self._subscriber = self.session.declare_subscriber(
-            layout.data_key(self.prefix, spec.source), zenoh.handlers.Callback(self.inbox, indirect=False))
+        self._subscribers = [self.session.declare_subscriber(
+            layout.data_key(self.prefix, source), zenoh.handlers.Callback(self.inbox, indirect=False))
+            for source in spec.sources]
         self.declare_alive()
         self.expected_seq = 0
-        self.watched = {n.name for n in layout.nodes(ctx.scene) if spec.source in n.outputs}
+        self._expected = dict.fromkeys(spec.sources, 0)  # next seq of each source
+        self._ended: dict[str, int] = {}  # source -> sample index of its end of stream
+        self.watched = {n.name for n in layout.nodes(ctx.scene) if set(spec.sources) & set(n.outputs)}
 
     def detail(self) -> dict:
         detail = {"inbox_peak": self.inbox.peak}
@@ -411,6 +415,10 @@ class ProcessorNode(Node):
                                         f"of {self.spec.source}")
                 continue
             block = Block.decode(item[1])
+            if len(self._expected) > 1:
+                if self._one_of_several(block):
+                    return
+                continue
             if block.seq != self.expected_seq:
                 self.warnings.append(f"{block.channel}: seq {block.seq}, expected {self.expected_seq}")
             self.expected_seq = block.seq + 1
@@ -432,6 +440,30 @@ class ProcessorNode(Node):
                                  payload=json.dumps({"stop": True, "reason": "beam escaped"}), timeout=5.0)
         raise GranbeamError(f"{self.name}: no end of stream within {self.ctx.run_timeout} s")
 
+    def _one_of_several(self, block: Block) -> bool:
+        """Several sources: source i's block through ``model.process_one(i, ...)`` onto
+        output i, on its own (no alignment needed). True once every source has ended."""
+        i = self.spec.sources.index(block.channel)
+        expected = self._expected[block.channel]
+        if block.seq != expected:
+            self.warnings.append(f"{block.channel}: seq {block.seq}, expected {expected}")
+        self._expected[block.channel] = block.seq + 1
+        if block.eos:
+            self._ended[block.channel] = block.index
+            if len(self._ended) < len(self._expected):
+                return False
+            self.watched = set()
+            self.finish_streams(max(self._ended.values()))
+            return True
+        channel = self.spec.outputs[i]
+        self.publish(channel, Block(channel, block.seq, block.index, block.dt, self.units[i],
+                                    self.model.process_one(i, block.samples), origin_time=block.origin_time))
+        if i == 0:
+            self.blocks += 1
+            self.virtual_time = (block.index + block.count) * block.dt
+            self.note_lateness(block.origin_time)
+        return False
+
 
 def build_node(spec: NodeSpec, ctx: NodeContext, listen: str | None, connect: list[str], plant=None,
                strain_factors: tuple[float, ...] = ()) -> Node:
@@ -450,8 +482,10 @@ def build_node(spec: NodeSpec, ctx: NodeContext, listen: str | None, connect: li
         return ProcessorNode(spec, ctx, listen, connect, ForceSensor(scene.force_sensor, seed * 7919 + 1),
                              ("V",))
     if spec.name == "beam":
-        return ProcessorNode(spec, ctx, listen, connect, plant, ("m",))
+        return ProcessorNode(spec, ctx, listen, connect, plant, ("m",) + ("m/m",) * (len(spec.outputs) - 1))
     if spec.name == "gauges":
+        if spec.more_sources or scene.plant.modes > 1:  # several modes: the input is strain
+            strain_factors = (1.0,) * len(scene.gauges.positions)
         model = StrainGauges(scene.gauges, strain_factors, seed * 7919 + 2)
         return ProcessorNode(spec, ctx, listen, connect, model, ("V",) * len(scene.gauges.positions))
     raise ParameterError("node", spec.name, "generator, amplifier, exciter, force_sensor, beam or gauges")

@@ -21,6 +21,8 @@ from typing import Any
 
 from fmu_model.errors import ParameterError, check_finite
 
+MAX_MODES = 5  # Galerkin modes a plant may carry (as the FMU's ``modes``; the coupling costs N^4)
+BEAM_LENGTH = 0.220  # m, span of the experiment-h45 beam (the only preset a scene takes)
 NYQUIST_MARGIN = 0.45  # drive frequencies must stay below this fraction of the sample rate
 
 
@@ -65,6 +67,9 @@ class PlantSpec:
     ``tolerance``: relative error of the fast memory kernel.
     ``step``: largest solver step (s); the step used divides the DAQ interval.
     ``fmu``: path of a built FMU for kind = fmu (None = build one into the run's directory).
+    ``modes``: number N of Galerkin modes, 1 .. 5 (MODEL.md section 3, "Several modes"):
+    1 = the single mode of the preset, N > 1 = modes 1 .. N coupled by the cubic load.
+    ``drive_position``: xi (m from the left support) replacing the preset's (None = keep).
     """
 
     kind: PlantKind = PlantKind.NATIVE
@@ -75,8 +80,16 @@ class PlantSpec:
     tolerance: float = 1e-10
     step: float = 2.5e-6
     fmu: str | None = None
+    modes: int = 1
+    drive_position: float | None = None
 
     def __post_init__(self) -> None:
+        _integer("plant.modes", self.modes, 1, MAX_MODES)
+        if self.drive_position is not None:
+            _number("plant.drive_position", self.drive_position, 0.0, BEAM_LENGTH, low_open=True)
+            if self.drive_position >= BEAM_LENGTH:
+                raise ParameterError("plant.drive_position", self.drive_position,
+                                     f"0 < plant.drive_position < {BEAM_LENGTH} m (inside the span)")
         if not isinstance(self.kind, PlantKind):
             try:
                 object.__setattr__(self, "kind", PlantKind(self.kind))
@@ -324,7 +337,7 @@ _SECTIONS = {
 }
 _OPTIONAL = ("amplifier", "exciter", "force_sensor", "gauges")
 _NULLABLE = {"bandwidth", "clip", "force_limit", "order", "damping_ratio", "fractional", "fmu",
-             "stop_frequency"}
+             "stop_frequency", "drive_position"}
 
 
 def _section(name: str, cls, table: Any):

@@ -541,3 +541,39 @@ def test_escape_over_the_saddle_is_reported_and_logged(tmp_path):
     assert np.all(finite[u.time < result.t_escape - 1e-3])
     assert not np.any(finite[u.time > result.t_escape + 1e-3])
     assert np.max(np.abs(u.samples[finite])) > saddle  # it went over
+
+
+def test_salvage_skips_a_damaged_chunk_and_keeps_the_others(tmp_path):
+    """64 bytes of b"x" in the middle of a chunk: zstd refuses the frame (ZstdError before
+    any CRC is checked); salvage drops that chunk only, keeping every whole chunk before
+    and after it with all their messages."""
+    from mcap.records import Chunk as ChunkRecord
+    from mcap.records import Message as MessageRecord
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    from analysis.replay.direct_log import write_direct_log
+
+    log = write_direct_log(_scene(FULL_SCENE), tmp_path / "log.mcap", chunk_size=32 * 1024)
+    with open(log, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+        chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    with open(log, "rb") as stream:
+        per_chunk = [sum(isinstance(r, MessageRecord) for r in breakup_chunk(record))
+                     for record in StreamReader(stream, emit_chunks=True).records
+                     if isinstance(record, ChunkRecord)]
+    assert len(chunks) == len(per_chunk) >= 5
+    k = len(chunks) // 2
+    middle = chunks[k].chunk_start_offset + chunks[k].chunk_length // 2
+    data = bytearray(log.read_bytes())
+    data[middle:middle + 64] = b"x" * 64
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    fixed = tmp_path / "fixed.mcap"
+    result = salvage(damaged, fixed)
+    assert result.bad_chunks == 1 and result.chunks == len(chunks) - 1
+    assert result.messages == sum(per_chunk) - per_chunk[k]
+    assert "ZstdError" in result.stopped_by
+    with open(fixed, "rb") as stream:  # the salvaged file is a finished, readable MCAP
+        kept = sum(1 for _ in make_reader(stream).iter_messages())
+    assert kept == result.messages
+    assert "scene" in read_metadata(fixed)

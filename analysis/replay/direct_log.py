@@ -83,10 +83,16 @@ def write_direct_log(scene: Scene, out: str | Path, drop: dict[str, set[int]] | 
             if sensor is not None:
                 put("force_sensor/voltage", index, sensor.process(force))
             displacement = plant.process(force)
-            put("beam/displacement", index, displacement)
-            if gauges is not None:
-                for i, v in enumerate(gauges.process(displacement)):
-                    put(f"gauge/{i}", index, v)
+            if scene.plant.modes == 1:
+                put("beam/displacement", index, displacement)
+                if gauges is not None:
+                    for i, v in enumerate(gauges.process(displacement)):
+                        put(f"gauge/{i}", index, v)
+            else:  # several modes: [midspan deflection, strain at each gauge] (shaker_bridge.plant)
+                put("beam/displacement", index, displacement[0])
+                for i, (name, strain) in enumerate(zip(layout.strain_channels(scene), displacement[1:])):
+                    put(name, index, strain)
+                    put(f"gauge/{i}", index, gauges.process_one(i, strain))
             position = index + command.size
             if getattr(plant, "escaped", False):
                 break
