@@ -240,15 +240,19 @@ def implicit_step_modes(x, v, p, dv, force_now, force_next, memory_other, h, zet
     for _ in range(_NEWTON_ITERATIONS):
         size = 0.0
         for i in range(n):
-            residual[i] = x1[i] - x_base[i] + stiff[i] * modal_restoring(x1, stiffness, coupling, i)
-            size = max(size, abs(x1[i]))
+            # S_ij = sum_km kappa_ijkm x_k x_m gives both the cubic force sum_j S_ij x_j
+            # and its Jacobian 3 S_ij (kappa symmetric in j, k, m): one N^4 pass
+            cubic = 0.0
             for j in range(n):
                 slope = 0.0
                 for k in range(n):
                     for m in range(n):
                         slope += coupling[i, j, k, m] * x1[k] * x1[m]
+                cubic += slope * x1[j]
                 jacobian[i, j] = stiff[i] * 3.0 * slope
             jacobian[i, i] += 1.0 + stiff[i] * stiffness[i]
+            residual[i] = x1[i] - x_base[i] + stiff[i] * (stiffness[i] * x1[i] + cubic)
+            size = max(size, abs(x1[i]))
         if not solve_small(jacobian, residual, delta):
             break
         step = 0.0
