@@ -307,43 +307,48 @@ def test_step_below_min_step_is_discarded_with_a_message(fmu_path, description):
 
 
 # -- state ---------------------------------------------------------------------------
+def redo_after_rollback(host, other):
+    """Run ``host`` 7 steps, save and serialize its state, run 5 more, roll back and
+    redo them; thaw the bytes into the fresh instance ``other`` and run the same 5.
+    Returns the three output histories and the serialized bytes."""
+    host.start({"source.F0": F0})
+    for k in range(7):
+        host.step(force=0.1 * k)
+    saved = host.fmu.getFMUstate()
+    blob = host.fmu.serializeFMUstate(saved)
+    t0 = host.t
+
+    def five(instance):
+        outputs = []
+        for k in range(5):
+            instance.step(force=-0.2 * k)
+            outputs.append(instance.outputs())
+        return np.array(outputs)
+
+    first = five(host)
+    host.fmu.setFMUstate(saved)
+    host.t = t0
+    again = five(host)
+    other.start()
+    other.fmu.setFMUstate(other.fmu.deSerializeFMUstate(blob))
+    other.t = t0
+    thawed = five(other)
+    host.fmu.freeFMUstate(saved)
+    return first, again, thawed, blob
+
+
 def test_rollback_and_serialized_state_redo_steps_exactly(fmu_path, description):
     host = Host(fmu_path, description)
     other = Host(fmu_path, description, name="other")
     try:
-        host.start({"source.F0": F0})
-        for k in range(7):
-            host.step(force=0.1 * k)
-        saved = host.fmu.getFMUstate()
-        blob = host.fmu.serializeFMUstate(saved)
-        t0 = host.t
-        first = []
-        for k in range(5):
-            host.step(force=-0.2 * k)
-            first.append(host.outputs())
-        host.fmu.setFMUstate(saved)
-        host.t = t0
-        again = []
-        for k in range(5):
-            host.step(force=-0.2 * k)
-            again.append(host.outputs())
-        assert np.array_equal(np.array(first), np.array(again))
-        # a fresh instance continues bit for bit from the serialized state
-        other.fmu.setupExperiment(startTime=0.0)
-        other.fmu.enterInitializationMode()
-        other.fmu.exitInitializationMode()
-        other.fmu.setFMUstate(other.fmu.deSerializeFMUstate(blob))
-        other.t = t0
-        thawed = []
-        for k in range(5):
-            other.step(force=-0.2 * k)
-            thawed.append(other.outputs())
-        assert np.array_equal(np.array(first), np.array(thawed))
-        assert len(blob) > 8 * BeamModel.from_values(default_values()).solver.memory_terms
-        host.fmu.freeFMUstate(saved)
+        first, again, thawed, blob = redo_after_rollback(host, other)
     finally:
         host.close()
         other.close()
+    assert np.array_equal(first, again)
+    # a fresh instance continues bit for bit from the serialized state
+    assert np.array_equal(first, thawed)
+    assert len(blob) > 8 * BeamModel.from_values(default_values()).solver.memory_terms
 
 
 def test_reset_starts_again_from_rest(fmu_path, description):

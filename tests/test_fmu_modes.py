@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from test_fmu import HOST_SOURCE
+from test_fmu import HOST_SOURCE, redo_after_rollback
 
 from fmu_model import HarmonicDrive, ParameterError, RunStatus, Solver, SolverOptions, get_preset
 from fmu_model.fmu import build_fmu
@@ -96,35 +96,12 @@ def test_three_mode_state_round_trip(modes_fmu, modes_description):
     host = Host(modes_fmu, modes_description)  # noqa: F821 (HOST_SOURCE)
     other = Host(modes_fmu, modes_description, name="other")  # noqa: F821
     try:
-        host.start({"source.F0": F0})
-        for k in range(7):
-            host.step(force=0.1 * k)
-        saved = host.fmu.getFMUstate()
-        blob = host.fmu.serializeFMUstate(saved)
-        t0 = host.t
-        first = []
-        for k in range(5):
-            host.step(force=-0.2 * k)
-            first.append(host.outputs())
-        host.fmu.setFMUstate(saved)
-        host.t = t0
-        again = []
-        for k in range(5):
-            host.step(force=-0.2 * k)
-            again.append(host.outputs())
-        other.start()  # a fresh instance continues from the serialized bytes
-        other.fmu.setFMUstate(other.fmu.deSerializeFMUstate(blob))
-        other.t = t0
-        thawed = []
-        for k in range(5):
-            other.step(force=-0.2 * k)
-            thawed.append(other.outputs())
-        host.fmu.freeFMUstate(saved)
+        first, again, thawed, blob = redo_after_rollback(host, other)
     finally:
         host.close()
         other.close()
-    assert np.array_equal(np.array(first), np.array(again))
-    assert np.array_equal(np.array(first), np.array(thawed))
+    assert np.array_equal(first, again)
+    assert np.array_equal(first, thawed)
     snapshot = Snapshot.from_bytes(bytes(blob))  # every mode's memory and state is in the bytes
     solver_state = snapshot.solver_state
     assert snapshot.values["modes"] == N_MODES

@@ -75,20 +75,8 @@ def native_outputs(values: dict[str, Any], steps: Sequence[float],
 def run_fmpy(path: str | Path, start_values: dict[str, Any], steps: Sequence[float],
              forces: Sequence[float] | None = None, instance_name: str = "beam") -> dict[str, np.ndarray]:
     """The FMU's real outputs after each step, driven through fmpy's FMU2Slave."""
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
-
-    description = read_model_description(str(path))
-    refs = {v.name: v.valueReference for v in description.modelVariables}
-    unzipped = extract(str(path))
-    fmu = FMU2Slave(guid=description.guid, unzipDirectory=unzipped,
-                    modelIdentifier=description.coSimulation.modelIdentifier, instanceName=instance_name)
+    fmu, refs, unzipped = _initialized_slave(path, start_values, instance_name)
     try:
-        fmu.instantiate()
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        set_start_values(fmu, refs, start_values)
-        fmu.exitInitializationMode()
         out_refs = [refs[name] for name in REAL_OUTPUTS]
         rows, t = [], 0.0
         for k, step in enumerate(steps):
@@ -163,22 +151,34 @@ def check_fmu(path: str | Path, duration: float = 2e-3, step: float = 5e-5,
                        rollback_identical=rollback, serialized_identical=serialized)
 
 
-def _rollback(path, start_values, step) -> tuple[bool, bool]:
+def _initialized_slave(path, start_values: dict[str, Any], instance_name: str):
+    """An fmpy FMU2Slave of ``path``, instantiated and initialised with ``start_values``:
+    (slave, value references by name, unzip folder to remove after freeInstance)."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
     description = read_model_description(str(path))
     refs = {v.name: v.valueReference for v in description.modelVariables}
-    out_refs = [refs[name] for name in REAL_OUTPUTS]
     unzipped = extract(str(path))
     fmu = FMU2Slave(guid=description.guid, unzipDirectory=unzipped,
-                    modelIdentifier=description.coSimulation.modelIdentifier, instanceName="rollback")
+                    modelIdentifier=description.coSimulation.modelIdentifier, instanceName=instance_name)
     try:
         fmu.instantiate()
         fmu.setupExperiment(startTime=0.0)
         fmu.enterInitializationMode()
         set_start_values(fmu, refs, start_values)
         fmu.exitInitializationMode()
+    except Exception:
+        fmu.freeInstance()
+        shutil.rmtree(unzipped, ignore_errors=True)
+        raise
+    return fmu, refs, unzipped
+
+
+def _rollback(path, start_values, step) -> tuple[bool, bool]:
+    fmu, refs, unzipped = _initialized_slave(path, start_values, "rollback")
+    out_refs = [refs[name] for name in REAL_OUTPUTS]
+    try:
         t = 0.0
         for _ in range(5):
             fmu.doStep(t, step)
