@@ -48,6 +48,3 @@ def plot_response(trajectory: Trajectory, preset: Preset, drive: HarmonicDrive, 
     plt.close(fig)
     return path
 
-
-def finite_or_none(values: np.ndarray) -> list:
-    return [float(x) if np.isfinite(x) else None for x in np.asarray(values, dtype=float)]

@@ -11,7 +11,7 @@ import numpy as np
 
 from .errors import ParameterError
 from .memory import MemoryMethod
-from .parameters import HarmonicDrive
+from .parameters import HarmonicDrive, check_order
 from .presets import PRESETS, Preset, get_preset
 from .solver import Solver, SolverOptions, Trajectory
 
@@ -45,13 +45,9 @@ def register(subparsers) -> None:
 
 
 def preset_from_args(args: argparse.Namespace) -> Preset:
-    """The named preset with --q applied; a bad order is reported as --q."""
-    try:
-        return get_preset(args.preset, args.q)
-    except ParameterError as error:
-        if args.q is not None and error.name.endswith("order"):
-            raise ParameterError("--q", args.q, "1 < q < 2") from None
-        raise
+    """The named preset with --q applied, checked as --q where it enters."""
+    order = None if args.q is None else check_order("--q", args.q)
+    return get_preset(args.preset, order)
 
 
 def drive_from_args(preset: Preset, args: argparse.Namespace) -> HarmonicDrive:

@@ -487,11 +487,11 @@ class Solver:
                                     RunStatus.COMPLETED, "", None)
         # confirm on the fast memory, rebuilt exactly from the full history at a checkpoint
         start = max(0, done - FAST_CHUNK)
-        soe = self._exponentials()
-        decay, phi_prev, phi_next = soe.step_weights(h)
-        memory = np.zeros(soe.size)
-        kernels.accumulate_exponential_memory(ys[: n0 + start + 1], decay, phi_prev, phi_next, memory)
-        p_start = _momentum(self.beta, h, ys[: n0 + start + 1], weights, s.fractional, state.v0)
+        c = self.step_coefficients(h)
+        memory = np.zeros(c.soe.size)
+        kernels.accumulate_exponential_memory(ys[: n0 + start + 1], c.decay, c.phi_prev, c.phi_next,
+                                              memory)
+        p_start = _momentum(ys[: n0 + start + 1], weights, s.fractional, state.v0)
         origin = (start, xs[n0 + start], vs[n0 + start], p_start, memory)
         return self._escape(state, origin, result, status, h, forcing, record_every,
                             out_x, out_v, True, steps)
@@ -501,7 +501,7 @@ def _copy(value):
     return value.copy() if isinstance(value, np.ndarray) else value
 
 
-def _momentum(beta, h, ys, weights, b, v0) -> float:
+def _momentum(ys, weights, b, v0) -> float:
     """p = v + b I^beta y at the last node of a full history."""
     n = ys.size - 1
     if n == 0:

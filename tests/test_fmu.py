@@ -166,25 +166,31 @@ def test_simulate_fmu_equals_native_solver(fmu_path):
     assert np.max(np.abs(reference["midspan.deflection"])) > 1e-7  # the drive moved the beam
 
 
+def modal_displacements(fmu_path, description, internal_step, steps):
+    """modal.displacement after each of ``steps`` doSteps of DT with the sine source at F0."""
+    host = Host(fmu_path, description)
+    try:
+        host.start({"source.F0": F0, "solver.internal_step": internal_step})
+        rows = []
+        for _ in range(steps):
+            host.step()
+            rows.append(host.get("modal.displacement"))
+    finally:
+        host.close()
+    return np.array(rows)
+
+
 def test_low_level_api_equals_one_native_run(fmu_path, description):
     """Comm step = 20 internal steps exactly: the FMU's 40 doSteps and one native
     run over the whole span take the same steps, so they agree to round-off."""
     preset = get_preset("experiment-h45")
     h = DT / 20
-    host = Host(fmu_path, description)
-    try:
-        host.start({"source.F0": F0, "solver.internal_step": h})
-        rows = []
-        for _ in range(40):
-            host.step()
-            rows.append(host.get("modal.displacement"))
-    finally:
-        host.close()
+    rows = modal_displacements(fmu_path, description, h, 40)
     solver = Solver(preset.oscillator, SolverOptions(step=h))
     drive = preset.beam_system.modal_drive(F0, 350.0)
     trajectory = solver.run(solver.initial_state(), 40 * DT, drive=drive, record_every=20)
     u = trajectory.displacement
-    assert np.max(np.abs(np.array(rows) - u)) <= SAME_CALLS * np.max(np.abs(u))
+    assert np.max(np.abs(rows - u)) <= SAME_CALLS * np.max(np.abs(u))
 
 
 def test_agrees_with_full_memory_solve(fmu_path, description):
@@ -193,19 +199,11 @@ def test_agrees_with_full_memory_solve(fmu_path, description):
     its accumulation over 200 steps of a lightly damped response."""
     preset = get_preset("experiment-h45")
     h = DT / 20
-    host = Host(fmu_path, description)
-    try:
-        host.start({"source.F0": F0, "solver.internal_step": h})
-        rows = []
-        for _ in range(10):
-            host.step()
-            rows.append(host.get("modal.displacement"))
-    finally:
-        host.close()
+    rows = modal_displacements(fmu_path, description, h, 10)
     full = Solver(preset.oscillator, SolverOptions(step=h, memory=MemoryMethod.FULL))
     drive = preset.beam_system.modal_drive(F0, 350.0)
     u = full.run(full.initial_state(), 200 * h, drive=drive, record_every=20).displacement
-    assert np.max(np.abs(np.array(rows) - u)) <= 1e-7 * np.max(np.abs(u))
+    assert np.max(np.abs(rows - u)) <= 1e-7 * np.max(np.abs(u))
 
 
 def test_linear_beam_step_response_matches_closed_form(fmu_path, description):

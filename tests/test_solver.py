@@ -297,3 +297,18 @@ def test_sampled_force_escape_is_confirmed_on_the_interpolated_force():
     assert trajectory.status is RunStatus.ESCAPED and "confirmed" in trajectory.message
     # the fine run sees the linear interpolant of the samples: a second-order close escape time
     assert trajectory.t_escape == pytest.approx(reference.t_escape, rel=1e-3)
+
+
+def test_full_memory_escape_is_confirmed_on_the_rebuilt_fast_state():
+    """The full method confirms an escape on the fast memory rebuilt from its history
+    (memory and momentum at the checkpoint, after 12 000 steps of a first segment):
+    the confirmed time equals the fast method's (same fine step, kernel error 1e-10)."""
+    times = []
+    for memory in (FULL, FAST):
+        solver = Solver(validation(1.1), SolverOptions(step=0.005, memory=memory, tolerance=1e-10))
+        settled = solver.run(solver.initial_state(), 60.0, HarmonicDrive(0.3, OMEGA))
+        escape = solver.run(settled.state, 100.0, HarmonicDrive(0.6, OMEGA))
+        assert escape.status is RunStatus.ESCAPED and "confirmed" in escape.message
+        times.append(escape.t_escape)
+    assert 60.0 < times[0] < 160.0
+    assert times[0] == pytest.approx(times[1], rel=1e-6)
