@@ -367,10 +367,13 @@ def test_live_control_changes_the_logged_amplitude(tmp_path):
 def test_slow_recorder_loses_nothing(tmp_path):
     """A recorder spending 20 ms on every message is the bottleneck: the generator is
     held back by its credit window (4 blocks ahead of what is written), so the run takes
-    at least messages x 20 ms, nothing queues up beyond the window, and every block arrives."""
+    at least messages x 20 ms, nothing queues up beyond the window, and every block arrives.
+    Status at 0.1 Hz: over this few-second run each node sends only its forced first and
+    last status, which the bound counts; periodic ones at the default 2 Hz could coincide
+    with the end-of-stream burst and are not flow controlled."""
     scene = _scene(FULL_SCENE, **{"holds = [0.15, 0.15]": "holds = [0.05, 0.05]",
                                   "block_size = 500": "block_size = 100",
-                                  'prefix = "test/full"': 'prefix = "test/slow"'})
+                                  'prefix = "test/full"': 'prefix = "test/slow"\nstatus_rate = 0.1'})
     out = tmp_path / "slow.mcap"
     options = RunOptions(pacing=Pacing.FAST, recorder=RecorderOptions(message_delay=0.02), window=4)
     result = run_scene(scene, out, options)
