@@ -22,7 +22,7 @@ from fmu_model.errors import GranbeamError, ParameterError
 
 from fmu_model.fmu.interface import GAUGE_COUNT
 
-from .plant import plant_model, substeps_per_sample
+from .beam_model import plant_model, substeps_per_sample
 from .scene import GaugeSpec, PlantKind, PlantSpec
 
 
