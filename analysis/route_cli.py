@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -22,10 +23,12 @@ from fmu_model.solver import SolverOptions
 
 from .classify import ClassifierOptions, classify
 from .lyapunov import lyapunov_exponents
-from .sweep import (ControlParameter, SweepConfig, SweepMode, build_solver, levels, ramp,
+from .sweep import (ControlParameter, LevelResult, SweepConfig, SweepMode, build_solver, levels, ramp,
                     run_from_rest, run_sweep, sweep_step)
-from .thresholds import (STUDY_ORDERS, ThresholdOptions, find_threshold, plot_bifurcation,
-                         threshold_table, write_bifurcation_csv, write_json, write_route_outputs)
+from .figures.response import lyapunov_convergence, plot_lyapunov_convergence
+from .figures.route import plot_bifurcation, stopped_level, write_route_outputs
+from .thresholds import (STUDY_ORDERS, ThresholdOptions, ThresholdResult, find_threshold,
+                         melnikov_threshold, threshold_table, write_bifurcation_csv, write_json)
 
 OPTION_OF = {  # dataclass field -> command-line option, for error messages
     "order": "--q", "values": "--F1", "F1": "--F1", "omega": "--omega", "fixed": "--omega",
@@ -90,6 +93,8 @@ def register(subparsers) -> None:
     bif.add_argument("--workers", type=int, help="processes for --from-rest (default: all cores)")
     bif.add_argument("--scheduler", help="Dask scheduler address for --from-rest (needs granbeam[dask])")
     bif.add_argument("--out", type=Path, help="directory for bifurcation.png, .csv and sweep.json")
+    bif.add_argument("--reference", type=float, metavar="F1",
+                     help="a reference threshold (e.g. a published one) to mark on bifurcation.png")
     bif.set_defaults(handler=run_bifurcation)
 
     thr = subparsers.add_parser(
@@ -99,10 +104,14 @@ def register(subparsers) -> None:
     _add_common(thr)
     thr.add_argument("--orders", help="comma-separated orders q, or 'study' for 1.1 .. 1.9 (figure 6)")
     thr.add_argument("--omega", type=float, help="drive angular frequency (default: the preset's)")
-    thr.add_argument("--start", type=float, default=0.36, help="first coarse level F1 (default 0.36)")
-    thr.add_argument("--stop", type=float, default=0.6, help="last coarse level F1 (default 0.6)")
-    thr.add_argument("--coarse-step", type=float, default=0.002)
-    thr.add_argument("--fine-step", type=float, default=0.0002)
+    thr.add_argument("--start", type=float, help="first coarse level F1 (default: per preset, "
+                     "0.36 for validation; 0.4 x the Melnikov F1 in N for a physical preset)")
+    thr.add_argument("--stop", type=float, help="last coarse level F1 (default 0.6; 4 x Melnikov F1)")
+    thr.add_argument("--coarse-step", type=float, help="coarse level step (default 0.002; Melnikov F1 / 25)")
+    thr.add_argument("--fine-step", type=float, help="refinement step (default 0.0002; Melnikov F1 / 250)")
+    thr.add_argument("--fig5", metavar="LEVELS",
+                     help="figure 5 levels with --out: comma-separated labels (P1, P2, chaos) or F1 "
+                     "values (default: P1, P2, P4, P8, chaos as found)")
     thr.add_argument("--workers", type=int, help="processes for several orders (default: all cores)")
     thr.add_argument("--scheduler", help="Dask scheduler address (needs granbeam[dask])")
     thr.add_argument("--out", type=Path, help="directory for figures 3-6 and their CSV/JSON data")
@@ -124,6 +133,8 @@ def register(subparsers) -> None:
     lya.add_argument("--modes", type=int,
                      help="coupled Galerkin modes 1..12 of a physical preset's beam (default: the "
                      "single-mode model); --F1 stays the first mode's modal force, F0 = F1 / sin(pi xi/L)")
+    lya.add_argument("--plot", type=Path, metavar="FILE.png",
+                     help="also draw the exponents' convergence over the measured periods")
     lya.add_argument("--json", action="store_true", help="print JSON only")
     lya.set_defaults(handler=run_lyapunov)
 
@@ -177,8 +188,12 @@ def run_bifurcation(args: argparse.Namespace) -> int:
     }
     if args.out is not None:
         out = Path(args.out)
-        tag = "F1" if parameter is ControlParameter.AMPLITUDE else "omega"
-        plot_bifurcation(result.levels, result.order, out / "bifurcation.png", parameter=tag)
+        marks = {}
+        if parameter is ControlParameter.AMPLITUDE:
+            marks = {"threshold": result.chaos_threshold, "melnikov": melnikov_threshold(config),
+                     "reference": args.reference}
+            report["melnikov_F1"] = marks["melnikov"]
+        plot_bifurcation(result.levels, config, out / "bifurcation.png", **marks)
         write_bifurcation_csv(result.levels, out / "bifurcation.csv")
         write_json(report, out / "sweep.json")
         report["out"] = str(out)
@@ -205,41 +220,157 @@ def _orders(args) -> list[float]:
         raise ParameterError("--orders", args.orders, "comma-separated numbers in (1, 2) or 'study'") from None
 
 
+VALIDATION_RANGE = (0.36, 0.6, 0.002, 0.0002)  # F1 per unit mass around the study's 0.451
+PHYSICAL_RANGE = (0.4, 4.0, 1.0 / 25.0, 1.0 / 250.0)  # x the Melnikov F1 (N) of the first order
+
+
+def _threshold_range(args, order: float) -> tuple[float, float, float, float]:
+    """(start, stop, coarse step, fine step): the options given, else the preset's defaults; for
+    a physical preset those follow its Melnikov F1 (N) at ``order``, 2 significant digits."""
+    preset = get_preset(args.preset, order)
+    if preset.physical:
+        from .melnikov import preset_threshold
+
+        scale = preset_threshold(preset, args.omega).modal_force
+        defaults = tuple(float(f"{scale * x:.2g}") for x in PHYSICAL_RANGE)
+    else:
+        defaults = VALIDATION_RANGE
+    given = (args.start, args.stop, args.coarse_step, args.fine_step)
+    return tuple(d if g is None else g for g, d in zip(given, defaults))
+
+
+def _step_failed(result: ThresholdResult) -> LevelResult | None:
+    return stopped_level(result.all_levels())
+
+
+def _retry_finer(result: ThresholdResult, args, options: ThresholdOptions) -> tuple[ThresholdResult, dict]:
+    """The order again at half the step (a step failure is numerical: a finer step may carry the
+    continuation past it). Returns the result to report and what was tried."""
+    failed = _step_failed(result)
+    step = result.coarse.step / 2.0
+    retried = find_threshold(args.preset, result.order,
+                             replace(options, template=replace(options.template, step=step)),
+                             args.omega, progress=not args.json)
+    again = _step_failed(retried)
+    record = {"step": result.coarse.step, "failed_at_F1": failed.amplitude, "retry_step": retried.coarse.step,
+              "retry_failed_at_F1": again.amplitude if again is not None else None}
+    return retried, record
+
+
+def _unit(args) -> str:
+    return " N" if get_preset(args.preset).physical else ""
+
+
+def _verdict(result: ThresholdResult, options: ThresholdOptions, retry: dict | None, unit: str,
+             drive_factor: float | None) -> str:
+    """What happened at one order, in a sentence (console and JSON ``verdict``)."""
+    def force(f1: float) -> str:
+        if drive_factor is not None and abs(drive_factor - 1.0) > 1e-12:
+            return f"F1 = {f1:.5g}{unit} (F0 = {f1 / drive_factor:.5g}{unit})"
+        return f"F0 = {f1:.5g}{unit}" if drive_factor is not None else f"F1 = {f1:.5g}{unit}"
+
+    parts = []
+    failed = _step_failed(result)
+    if retry is not None:
+        if retry["retry_failed_at_F1"] is None:
+            parts.append(f"the step {retry['step']:.4g} failed at {force(retry['failed_at_F1'])}; "
+                         f"retried at step {retry['retry_step']:.4g}, which carried the sweep on")
+        else:
+            parts.append(f"the step failed at {force(retry['failed_at_F1'])} at step {retry['step']:.4g} "
+                         f"and again at {force(retry['retry_failed_at_F1'])} at step {retry['retry_step']:.4g}: "
+                         "the sweep stops there (marked on figure 6); try a smaller --step or a lower --stop")
+    elif failed is not None:
+        parts.append(f"the step failed at {force(failed.amplitude)}: the sweep stops there")
+    if result.threshold_F1 is not None:
+        parts.insert(0, f"chaos from {force(result.threshold_F1)}")
+    elif result.escape_F1 is not None:
+        parts.insert(0, f"no chaotic level before escape at {force(result.escape_F1)}")
+    elif failed is None:
+        parts.insert(0, f"no chaotic level and no escape up to {force(options.stop)}: raise --stop")
+    else:
+        parts.insert(0, "no chaotic level")
+    return "; ".join(parts)
+
+
 def run_threshold(args: argparse.Namespace) -> int:
     orders = _orders(args)
     template = _template(args, (0.0,), fixed=args.omega)  # levels come from ThresholdOptions
     try:
-        options = ThresholdOptions(start=args.start, stop=args.stop, coarse_step=args.coarse_step,
-                                   fine_step=args.fine_step, template=template)
         for q in orders:
             replace(template, order=q)  # validates each order before any work starts
+        start, stop, coarse, fine = _threshold_range(args, orders[0])
+        options = ThresholdOptions(start=start, stop=stop, coarse_step=coarse, fine_step=fine,
+                                   template=template)
     except ParameterError as error:
         raise _flag(error) from None
     if args.workers is not None and args.workers < 1:
         raise ParameterError("--workers", args.workers, "an integer >= 1")
-    start = time.perf_counter()
+    fig5 = _fig5_levels(args.fig5)
+    began = time.perf_counter()
     if len(orders) == 1 and args.scheduler is None:
         results = [find_threshold(args.preset, orders[0], options, args.omega, progress=not args.json)]
     else:
         results = threshold_table(args.preset, orders, options, args.omega, workers=args.workers,
                                   scheduler=args.scheduler, progress=not args.json)
-    wall = time.perf_counter() - start
-    rows = [r.summary() for r in results]
+    retries: list[dict | None] = []
+    for i, r in enumerate(results):
+        retry = None
+        if _step_failed(r) is not None:
+            if not args.json:
+                print(f"q = {r.order:g}: the step failed at F1 = {_step_failed(r).amplitude:.5g}; "
+                      f"retrying this order at step {r.coarse.step / 2:.4g}", file=sys.stderr)
+            results[i], retry = _retry_finer(r, args, options)
+        retries.append(retry)
+    wall = time.perf_counter() - began
+    preset = get_preset(args.preset)
+    factor = preset.beam_system.drive_factor if preset.physical else None
+    unit = _unit(args)
+    rows = []
+    for r, retry in zip(results, retries):
+        row = r.summary()
+        row.update(verdict=_verdict(r, options, retry, unit, factor), retry=retry,
+                   step_failed_F1=_step_failed(r).amplitude if _step_failed(r) is not None else None)
+        rows.append(row)
     report = dict(rows[0]) if len(rows) == 1 else {"preset": args.preset}
-    report.update(table=rows, wall_s=wall)
+    report.update(table=rows, wall_s=wall, range={"start": start, "stop": stop, "coarse_step": coarse,
+                                                   "fine_step": fine})
     if args.out is not None:
-        report["files"] = [str(p) for p in write_route_outputs(results, args.out, typical_order=orders[0])]
+        report["files"] = [str(p) for p in write_route_outputs(results, args.out, typical_order=orders[0],
+                                                               typical=fig5)]
     if args.json:
         print(json.dumps(report))
     else:
+        u = f" ({unit.strip()})" if unit else ""
+        print(f"{preset.name}: F1{u} from {start:g} to {stop:g} in steps of {coarse:g}, refined in {fine:g}")
         print(f"{'q':>5} {'threshold F1':>13} {'Melnikov F1':>12} {'ratio':>6} {'escape F1':>10}")
         for row in rows:
             def fmt(x, spec):
                 return format(x, spec) if x is not None else "-"
             print(f"{row['q']:5.2f} {fmt(row['threshold_F1'], '13.5f')} {fmt(row['melnikov_F1'], '12.5f')} "
                   f"{fmt(row['ratio_numerical_to_melnikov'], '6.3f')} {fmt(row['escape_F1'], '10.4f')}")
+        for row in rows:
+            print(f"q = {row['q']:g}: {row['verdict']}")
+        if args.out is not None:
+            print(f"figures and data: {len(report['files'])} files in {args.out}")
         print(f"{wall:.1f} s")
     return 0
+
+
+def _fig5_levels(text: str | None) -> list[str | float] | None:
+    """--fig5 'P1,P2,0.4505,chaos' -> ['P1', 'P2', 0.4505, 'chaos']."""
+    if text is None:
+        return None
+    items: list[str | float] = []
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        try:
+            items.append(float(part))
+        except ValueError:
+            items.append(part)
+    if not items:
+        raise ParameterError("--fig5", text, "comma-separated labels (P1, P2, chaos) or F1 values")
+    return items
 
 
 def _lyapunov_config(args, amplitude: float) -> SweepConfig:
@@ -278,6 +409,20 @@ def _midspan(solver, modal: np.ndarray) -> np.ndarray:
         return modal
     n = np.arange(1, modal.shape[1] + 1)
     return modal @ np.sin(n * math.pi / 2.0)
+
+
+def _plot_convergence(args, solver, state, drive, period: float, natural_frequency: float) -> Path:
+    """``--plot``: the exponents re-estimated over the same window in 32 consecutive chunks (or one
+    a 2 periods), drawn as the running estimate (``analysis.figures.response``)."""
+    physical = get_preset(args.preset).physical
+    convergence = lyapunov_convergence(solver, state, args.periods * period, drive, count=args.count,
+                                       chunks=max(2, min(32, args.periods // 2)))
+    force = f"F1 = {args.F1:g} N, f = {drive.frequency:.5g} Hz" if physical else \
+        f"F1 = {args.F1:g}, omega = {drive.angular_frequency:.5g}"
+    modes = "" if args.modes is None else f", {args.modes} modes"
+    title = f"Lyapunov exponents: {args.preset}, q = {solver.oscillator.order:g}, {force}{modes}"
+    return plot_lyapunov_convergence(convergence, args.plot, title, "s" if physical else "time unit",
+                                     natural_frequency)
 
 
 def run_lyapunov(args: argparse.Namespace) -> int:
@@ -331,6 +476,8 @@ def run_lyapunov(args: argparse.Namespace) -> int:
                       sum=estimate.total, dimension=estimate.dimension, zero_one=k_value,
                       label=response.label, symmetric=response.symmetric,
                       broadband_fraction=response.broadband_fraction)
+        if args.plot is not None:
+            report["plot"] = str(_plot_convergence(args, solver, state, drive, period, natural_frequency))
     report["wall_s"] = time.perf_counter() - start
     if args.json:
         print(json.dumps(report))

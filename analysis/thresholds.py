@@ -7,9 +7,8 @@ from the last non-chaotic state. The threshold is the first chaotic fine level:
 an upper bound, within ``fine_step``, of where chaos sets in along this path.
 ``threshold_table`` does this for several q in parallel and joins the Melnikov
 threshold of ``analysis.melnikov`` (the study's figure 6). The second half of
-the module writes the figures (PNG, labelled axes) and their data (CSV, JSON):
-bifurcation diagrams (figures 3-4), phase portraits and spectra of typical
-responses (figure 5), numerical against Melnikov thresholds (figure 6).
+the module writes the data of the figures (CSV, JSON) and continues the typical
+levels of figure 5; ``analysis.figures.route`` draws the figures.
 """
 
 from __future__ import annotations
@@ -164,15 +163,6 @@ def threshold_table(preset: str = "validation", orders: Sequence[float] = STUDY_
 # ----------------------------------------------------------------------------- figures and data
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _json_default(value):
     if isinstance(value, (np.floating, np.integer)):
         return value.item()
@@ -203,35 +193,6 @@ def write_table(results: Sequence[ThresholdResult], directory: Path) -> tuple[Pa
     return csv_path, write_json({"thresholds": rows}, directory / "thresholds.json")
 
 
-def plot_thresholds(results: Sequence[ThresholdResult], path: Path) -> Path:
-    """Figure 6: numerical chaos threshold and Melnikov threshold against q."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    q = [r.order for r in results]
-    numeric = [np.nan if r.threshold_F1 is None else r.threshold_F1 for r in results]
-    ax.plot(q, numeric, "o-", label="numerical (continuation, LE > 0)")
-    if any(r.melnikov_F1 is not None for r in results):
-        ax.plot(q, [np.nan if r.melnikov_F1 is None else r.melnikov_F1 for r in results], "s--",
-                label="Melnikov criterion")
-    escape = [np.nan if r.escape_F1 is None else r.escape_F1 for r in results]
-    ax.plot(q, escape, "v:", color="grey", label="escape from the well")
-    ax.set_xlabel("fractional order q")
-    ax.set_ylabel("threshold amplitude F1")
-    ax.set_title(f"chaos threshold, {results[0].preset}, omega = {results[0].angular_frequency:g}")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    return _save(fig, path)
-
-
-def _save(fig, path: Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    _plt().close(fig)
-    return path
-
-
 def write_bifurcation_csv(levels_: Sequence[LevelResult], path: Path) -> Path:
     """One row per Poincare point: F1, omega, x, v, class label, Lyapunov exponent."""
     path = Path(path)
@@ -248,33 +209,6 @@ def write_bifurcation_csv(levels_: Sequence[LevelResult], path: Path) -> Path:
                 writer.writerow([lv.drive.amplitude, lv.drive.angular_frequency, repr(float(x)),
                                  repr(float(v)), r.label, le, r.symmetric])
     return path
-
-
-def plot_bifurcation(levels_: Sequence[LevelResult], order: float, path: Path,
-                     parameter: str = "F1", title: str = "") -> Path:
-    """Figures 3-4: Poincare displacement against the control parameter, with the
-    largest Lyapunov exponent underneath."""
-    plt = _plt()
-    fig, (ax, ax_le) = plt.subplots(2, 1, figsize=(7.5, 6.2), sharex=True,
-                                    gridspec_kw={"height_ratios": [3, 1.3]})
-    values = [lv.drive.amplitude if parameter == "F1" else lv.drive.angular_frequency for lv in levels_]
-    for value, lv in zip(values, levels_):
-        if lv.section.size:
-            color = "C3" if lv.response.kind is ResponseClass.CHAOTIC else "C0"
-            ax.plot(np.full(lv.section.shape[0], value), lv.section[:, 0], ".", color=color, ms=1.5,
-                    mew=0)
-        else:
-            ax.axvline(value, color="grey", ls=":", lw=0.8)
-    ax.set_ylabel("u at forcing phase 0 (Poincare section)")
-    ax.set_title(title or f"bifurcation diagram, q = {order:g} (red: chaotic, dotted: escaped)")
-    ax.grid(alpha=0.3)
-    le = [np.nan if lv.response.lyapunov is None else lv.response.lyapunov for lv in levels_]
-    ax_le.plot(values, le, ".-", ms=3, lw=0.6)
-    ax_le.axhline(0.0, color="k", lw=0.6)
-    ax_le.set_ylabel("largest LE")
-    ax_le.set_xlabel("drive amplitude F1" if parameter == "F1" else "drive frequency omega")
-    ax_le.grid(alpha=0.3)
-    return _save(fig, path)
 
 
 TYPICAL = ("P1", "P2", "P4", "P8", "chaos")
@@ -297,20 +231,37 @@ def typical_levels(levels_: Sequence[LevelResult], labels: Sequence[str] = TYPIC
     return chosen
 
 
-def plot_typical(levels_: Sequence[LevelResult], config: SweepConfig, path: Path,
-                 periods: int = 256, samples_per_period: int = 64) -> tuple[Path, dict]:
-    """Figure 5: phase portrait and Welch spectrum of typical period-1, 2, 4, 8 and
-    chaotic responses, each continued ``periods`` forcing periods from the state at
-    the end of its level. Returns the PNG path and the data (JSON-ready)."""
-    plt = _plt()
-    chosen = typical_levels(levels_)
+@dataclass(frozen=True, eq=False)
+class TypicalResponse:
+    """A level continued ``periods`` forcing periods from its end state (figure 5): ``x``, ``v``
+    (preset units) at ``samples_per_period`` points a period, their Welch ``spectrum`` (frequency
+    in cycles per time unit) and the drive frequency ``f_drive`` (same unit)."""
+
+    label: str
+    level: LevelResult
+    x: np.ndarray
+    v: np.ndarray
+    spectrum: object
+    f_drive: float
+
+    def as_dict(self) -> dict:
+        lv = self.level
+        return {"F1": lv.drive.amplitude, "lyapunov": lv.response.lyapunov,
+                "symmetric": lv.response.symmetric,
+                "frequency_over_drive": (self.spectrum.frequency / self.f_drive).tolist(),
+                "psd": self.spectrum.power.tolist()}
+
+
+def typical_responses(chosen: dict[str, LevelResult], config: SweepConfig, periods: int = 256,
+                      samples_per_period: int = 64) -> list[TypicalResponse]:
+    """Each chosen level continued ``periods`` forcing periods from the state at its end, with
+    the Welch spectrum of the displacement (4 segments of ``periods``/2.5 periods), in the order
+    given."""
     if not chosen:
-        raise ParameterError("levels", len(levels_), "at least one level of P1, P2, P4, P8 or chaos")
+        raise ParameterError("levels", 0, "at least one level of P1, P2, P4, P8 or chaos")
     solver = build_solver(config)
-    fig, axes = plt.subplots(2, len(chosen), figsize=(3.3 * len(chosen), 6.2), squeeze=False)
-    data = {}
-    for column, label in enumerate(label for label in TYPICAL if label in chosen):
-        lv = chosen[label]
+    out = []
+    for label, lv in chosen.items():
         drive = lv.drive
         period = 2.0 * math.pi / drive.angular_frequency
         steps = round(period / solver.options.step)
@@ -318,43 +269,6 @@ def plot_typical(levels_: Sequence[LevelResult], config: SweepConfig, path: Path
         traj = solver.run(lv.state, periods * period, drive=drive, record_every=every)
         x, v = traj.displacement, traj.velocity
         rate = samples_per_period / period if steps % samples_per_period == 0 else 1.0 / (every * solver.options.step)
-        spectrum = welch_spectrum(x, rate, segments=4)
-        f_drive = 1.0 / period
-        ax = axes[0, column]
-        ax.plot(x, v, lw=0.4)
-        ax.plot(lv.section[:, 0], lv.section[:, 1], ".", color="C3", ms=3)
-        ax.set_xlabel("u")
-        ax.set_ylabel("du/dt")
-        ax.set_title(f"{label}: F1 = {drive.amplitude:.4g}")
-        ax.grid(alpha=0.3)
-        ax = axes[1, column]
-        ax.semilogy(spectrum.frequency / f_drive, spectrum.power, lw=0.7)
-        ax.set_xlim(0, 4)
-        ax.set_ylim(spectrum.power.max() * 1e-10, spectrum.power.max() * 10)
-        ax.set_xlabel("frequency / drive frequency")
-        ax.set_ylabel("PSD of u")
-        ax.grid(alpha=0.3)
-        data[label] = {"F1": drive.amplitude, "lyapunov": lv.response.lyapunov,
-                       "symmetric": lv.response.symmetric,
-                       "frequency_over_drive": (spectrum.frequency / f_drive).tolist(),
-                       "psd": spectrum.power.tolist()}
-    fig.suptitle(f"typical responses, q = {solver.oscillator.order:g} (red dots: Poincare section)")
-    return _save(fig, path), data
-
-
-def write_route_outputs(results: Sequence[ThresholdResult], directory: Path,
-                        typical_order: float = 1.1) -> list[Path]:
-    """Figures 3-6 and their data for a threshold table into ``directory``."""
-    directory = Path(directory)
-    written = list(write_table(results, directory))
-    written.append(plot_thresholds(results, directory / "fig6_thresholds.png"))
-    for r in results:
-        tag = f"q{r.order:.2f}".replace(".", "_")
-        lv = r.all_levels()
-        written.append(plot_bifurcation(lv, r.order, directory / f"fig3_4_bifurcation_{tag}.png"))
-        written.append(write_bifurcation_csv(lv, directory / f"bifurcation_{tag}.csv"))
-    typical = next((r for r in results if abs(r.order - typical_order) < 1e-9), results[0])
-    png, data = plot_typical(typical.all_levels(), typical.coarse.config, directory / "fig5_typical.png")
-    written += [png, write_json(data, directory / "fig5_typical.json")]
-    return written
-
+        out.append(TypicalResponse(label=label, level=lv, x=x, v=v,
+                                   spectrum=welch_spectrum(x, rate, segments=4), f_drive=1.0 / period))
+    return out

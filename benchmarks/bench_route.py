@@ -19,7 +19,8 @@ import time
 from pathlib import Path
 
 from analysis.sweep import SweepConfig, build_solver, levels, run_sweep
-from analysis.thresholds import STUDY_ORDERS, find_threshold, threshold_table, write_route_outputs
+from analysis.figures.route import write_route_outputs
+from analysis.thresholds import STUDY_ORDERS, find_threshold, threshold_table
 
 
 def timed(function, *args, **kwargs):

@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
         np.savez(args.out, t=trajectory.time, u=trajectory.displacement, v=trajectory.velocity)
         report["out"] = str(args.out)
     if args.plot is not None:
-        from analysis.plots import plot_response
+        from analysis.figures.response import plot_response
 
         plot_response(trajectory, preset, drive, args.plot)
         report["plot"] = str(args.plot)
