@@ -19,6 +19,7 @@ from fmu_model.errors import ParameterError, check_finite, check_positive
 from fmu_model.parameters import check_order
 from fmu_model.presets import PRESETS, Preset, get_preset
 
+from .figures.melnikov import plot_phase_portrait, plot_threshold_map, plot_threshold_maps
 from .melnikov import (
     FREQUENCY_BAND,
     ChaosThreshold,
@@ -53,6 +54,8 @@ def register(subparsers) -> None:
     parser.add_argument("--kN", type=float, help="replace the ADL cubic stiffness k_N (N/m^4; physical presets)")
     parser.add_argument("--gamma1", type=float,
                         help="replace the modal cubic stiffness gamma_1 (validation preset; < 0 = softening)")
+    parser.add_argument("--plot", type=Path, metavar="FILE.png",
+                        help="also draw the unperturbed phase portrait with the heteroclinic orbit (figure 2)")
     parser.add_argument("--json", action="store_true", help="print JSON only")
     parser.set_defaults(handler=run_threshold)
 
@@ -162,6 +165,8 @@ def run_threshold(args: argparse.Namespace) -> int:
         return 0
     threshold = preset_threshold(preset, omega)
     report = {"preset": preset.name, **threshold.as_dict()}
+    if args.plot is not None:
+        report["plot"] = str(plot_phase_portrait(preset, args.plot))
     if args.json:
         print(json.dumps(report))
         return 0
@@ -176,6 +181,8 @@ def run_threshold(args: argparse.Namespace) -> int:
     if threshold.drive_force is not None:
         print(f"  threshold F0 = {threshold.drive_force:.6g} N at the drive point "
               f"(drive factor {threshold.drive_factor:.6g})")
+    if "plot" in report:
+        print(f"wrote {report['plot']}")
     return 0
 
 
@@ -199,38 +206,6 @@ def write_map_csv(result: ThresholdMap, path: Path) -> Path:
     return path
 
 
-def write_map_png(result: ThresholdMap, path: Path, title: str) -> Path:
-    """Heat map of F0 (N, log colour scale) over frequency and parameter, with contours."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.colors import LogNorm
-
-    f0 = result.drive_force
-    fig, ax = plt.subplots(figsize=(7.2, 5.0))
-    mesh = ax.pcolormesh(result.frequencies, result.parameter_values, f0, shading="auto", cmap="viridis",
-                         norm=LogNorm(vmin=float(np.min(f0)), vmax=float(np.max(f0))))
-    decades = np.arange(math.floor(math.log10(np.min(f0))), math.ceil(math.log10(np.max(f0))) + 1)
-    levels = np.array([m * 10.0**d for d in decades for m in (1.0, 2.0, 5.0)])
-    levels = levels[(levels > np.min(f0)) & (levels < np.max(f0))]
-    if levels.size >= 2:
-        contours = ax.contour(result.frequencies, result.parameter_values, f0, levels=levels,
-                              colors="white", linewidths=0.6)
-        ax.clabel(contours, fmt="%g N", fontsize=7)
-    if result.base_frequency is not None:
-        ax.plot([result.base_frequency], [result.base_value], "r*", ms=11, label="experiment preset")
-        ax.legend(loc="upper left", fontsize=8)
-    fig.colorbar(mesh, ax=ax, label="Melnikov threshold F0 (N)")
-    ax.set_xlabel("drive frequency f (Hz)")
-    ax.set_ylabel(parameter_header(result.plane))
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
-
-
 def run_map(args: argparse.Namespace) -> int:
     preset = get_preset(args.preset)
     if not preset.physical:
@@ -249,7 +224,7 @@ def run_map(args: argparse.Namespace) -> int:
     system = preset.beam_system
     frequencies = np.linspace(f_min, f_max, args.nf)
     args.out.mkdir(parents=True, exist_ok=True)
-    written = []
+    written, results = [], []
     for plane in planes:
         base = float(getattr(system.load, plane.load_field))
         result = threshold_map(system, plane, plane.default_values(base, args.n), frequencies,
@@ -257,7 +232,12 @@ def run_map(args: argparse.Namespace) -> int:
         stem = f"melnikov_map_{plane.value}"
         title = f"{preset.name}: Melnikov threshold over {plane.symbol}-f"
         written.append(str(write_map_csv(result, args.out / f"{stem}.csv")))
-        written.append(str(write_map_png(result, args.out / f"{stem}.png", title)))
+        written.append(str(plot_threshold_map(result, args.out / f"{stem}.png", title)))
+        results.append(result)
+    if len(results) == len(MapPlane):
+        written.append(str(plot_threshold_maps(results, args.out / "melnikov_maps.png",
+                                               f"{preset.name}: Melnikov threshold F0 over four planes "
+                                               f"(q = {preset.oscillator.order:g})")))
     if args.json:
         print(json.dumps({"preset": preset.name, "files": written}))
     else:

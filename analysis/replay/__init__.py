@@ -1,8 +1,8 @@
 """Offline replay of granbeam rig logs (MCAP): read, classify each level, compare thresholds.
 
 ``read_log`` (``log``) turns a log into per-channel arrays with gaps reported;
-``analyse_run`` (``levels``) analyses each amplitude level; ``figures`` and
-``report`` write the PNGs and the page; ``granbeam analyze`` is the command
+``analyse_run`` (``levels``) analyses each amplitude level; ``report`` writes the
+page with the figures of ``analysis.figures.replay``; ``granbeam analyze`` is the command
 (``analysis.replay_cli``). See docs/replay.md.
 """
 

@@ -7,7 +7,7 @@ import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from .figures import level_figure, overview_figure, run_figure
+from ..figures.replay import level_figure, overview_figure, run_figure
 from .levels import ReplayResult
 
 _SHARED: dict = {}  # the result being drawn, inherited by forked figure workers (never pickled)
@@ -40,6 +40,34 @@ def _f(x, fmt: str = ".4g") -> str:
     return "-" if x is None else format(x, fmt)
 
 
+def _percent(x) -> str:
+    return "-" if x is None else f"{100.0 * x:.2g} %"
+
+
+def _readings(result: ReplayResult) -> list[str]:
+    """The verdict lines comparing the gauges' classes with the noise-free plant channel's."""
+    pairs = [(item.label, item.plant_response.label) for item in result.levels
+             if item.plant_response is not None and item.response is not None]
+    if not pairs:
+        return []
+    gauges = ", ".join(g for g, _ in pairs)
+    plant = ", ".join(p for _, p in pairs)
+    lines = [f"- Read from the gauges: {gauges}.",
+             f"- Read from the plant's own displacement channel (no measurement noise): {plant}."]
+    differ = [item for item in result.levels if item.plant_response is not None and item.response is not None
+              and item.plant_response.label != item.label]
+    if differ:
+        where = "; ".join(f"level {item.level.number}: gauges {item.label}, plant {item.plant_response.label} "
+                          f"(period tolerance {_percent(item.period_tolerance)} of the amplitude)"
+                          for item in differ)
+        lines.append(f"- **The readings differ** ({where}): a splitting of the stroboscopic points smaller than "
+                     "the tolerance the gauge noise allows is read as the lower period. The plant's reading is "
+                     "what the beam did; the gauges' is what the rig's instruments can tell.")
+    else:
+        lines.append("- The two readings agree on every level.")
+    return lines
+
+
 def write_report(result: ReplayResult, directory: str | Path, workers: int | None = None) -> Path:
     """Figures (PNG) and ``report.md`` into ``directory``; also ``summary.json``. Returns the page.
     ``workers``: processes drawing the level figures (see ``level_figures``)."""
@@ -65,7 +93,7 @@ def write_report(result: ReplayResult, directory: str | Path, workers: int | Non
         verdict.append("- No level of this run was chaotic.")
     if melnikov is not None:
         m = result.melnikov
-        verdict.append(f"- Melnikov threshold (MODEL.md section 5) of the recorded plant at "
+        verdict.append(f"- Melnikov threshold (docs/model.md section 5) of the recorded plant at "
                        f"f = {m.frequency:g} Hz: **F0 = {_f(melnikov)} N** "
                        f"(q = {m.order:g}, F1 = {_f(m.modal_force)} N modal).")
         if observed is not None:
@@ -81,22 +109,28 @@ def write_report(result: ReplayResult, directory: str | Path, workers: int | Non
                        "levels were analysed on their gap-free part.")
     if log.salvaged:
         verdict.append("- **The file was cut short or damaged**: only its intact part was read.")
+    readings = _readings(result)
+    if readings:
+        verdict += readings
     lines += ["## Verdict", "", *verdict, ""]
     lines += ["## Levels", "",
-              "| # | t (s) | V | F0 (N) | class | symmetric | K (0-1) | broadband (Hz) | gauges in phase | note |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "| # | t (s) | V | F0 (N) | class (gauges) | plant, noise-free | symmetric | K (0-1) | "
+              "broadband (Hz) | gauges in phase | period tolerance | note |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summary["levels"]:
         band = "-" if not s["broadband_band_hz"] else f"{s['broadband_band_hz'][0]:.0f}-{s['broadband_band_hz'][1]:.0f}"
         lines.append(f"| {s['number']} | {_f(s['start_s'], '.3g')}-{_f(s['stop_s'], '.3g')} | "
-                     f"{s['amplitude_V']:.4g} | {_f(s['F0'])} | {s['label']} | {_f(s['symmetric'], '')} | "
-                     f"{_f(s['zero_one_K'], '.2f')} | {band} | {_f(s['gauges_in_phase'], '')} | {s['note']} |")
+                     f"{s['amplitude_V']:.4g} | {_f(s['F0'])} | {s['label']} | {s['plant_label'] or '-'} | "
+                     f"{_f(s['symmetric'], '')} | {_f(s['zero_one_K'], '.2f')} | {band} | "
+                     f"{_f(s['gauges_in_phase'], '')} | {_percent(s['period_tolerance'])} | {s['note']} |")
     lines += ["", "Class: period n (Pn) or chaos from the stroboscopic section of the centre gauge "
               f"({result.centre_gauge}) with `analysis.classify`; tolerances are raised to the measured "
-              "noise (column `period_tolerance` in summary.json). Symmetric: x(t + T/2) = -x(t) on the "
+              "noise (column `period tolerance`, in % of the amplitude). Plant, noise-free: the same "
+              "classifier on the plant's `beam/displacement` channel, which has no measurement noise. Symmetric: x(t + T/2) = -x(t) on the "
               "synchronous average. K: the 0-1 test for chaos (about 1 = chaotic). Gauges in phase: each "
               f"gauge correlates with the centre one at >= {result.options.in_phase_correlation} and its "
               f"fundamental is within {result.options.in_phase_degrees:g} degrees (single-mode assumption, "
-              "MODEL.md section 3).", ""]
+              "docs/model.md section 3).", ""]
     lines += ["## Figures", "", f"![run]({run_png.name})", "", f"![levels]({overview_png.name})", ""]
     for png in level_pngs:
         lines += [f"![{png.stem}]({png.name})", ""]
