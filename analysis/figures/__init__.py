@@ -1,6 +1,7 @@
 """Every figure granbeam draws, in one place (PNG, labelled axes with units, no display).
 
-- ``base``: the pyplot import without a display, ``save`` (the one writer of a PNG) and
+- ``base``: the pyplot import without a display, ``save`` (the one writer of a PNG), ``finish``
+  (every figure function ends in it: a path writes the PNG, None returns the open Figure) and
   axis helpers (plain scaled tick labels instead of matplotlib's offset labels).
 - ``response``: one simulation (``granbeam simulate --plot``) and the convergence of a
   Lyapunov exponent (``granbeam lyapunov --plot``).

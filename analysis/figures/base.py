@@ -25,6 +25,16 @@ def save(fig, path: str | Path, dpi: int = DPI, tight: bool = True) -> Path:
     return path
 
 
+def finish(fig, path: str | Path | None, dpi: int = DPI, tight: bool = True):
+    """The end of every figure function: ``save`` to ``path``, or, with ``path`` None, the
+    open ``Figure`` itself (so its axes can be inspected; close it with ``plt.close``)."""
+    if path is None:
+        if tight:
+            fig.tight_layout()
+        return fig
+    return save(fig, path, dpi=dpi, tight=tight)
+
+
 def engineering_scale(values, unit: str) -> tuple[float, str]:
     """(factor, label unit) that brings ``values`` (in ``unit``) to a tick range of 0.1 .. 1000:
     a power of ten 10^(3k) written into the label, e.g. (1e-6, 'x 1e6 N/m^4') for 3e15 N/m^4.

@@ -15,7 +15,7 @@ from fmu_model.errors import ParameterError
 from fmu_model.presets import Preset
 
 from ..melnikov import ThresholdMap, heteroclinic_orbit
-from .base import engineering_scale, plain_ticks, plt, save
+from .base import engineering_scale, finish, plain_ticks, plt
 
 
 def portrait_units(preset: Preset) -> tuple[float, str, float, str]:
@@ -25,7 +25,7 @@ def portrait_units(preset: Preset) -> tuple[float, str, float, str]:
     return 1.0, "u (per unit mass)", 1.0, "du/dt (per unit mass)"
 
 
-def plot_phase_portrait(preset: Preset, path: Path, title: str = "") -> Path:
+def plot_phase_portrait(preset: Preset, path: Path | None, title: str = "") -> Path:
     """Figure 2: level curves of the energy u'^2/2 + omega_0^2 u^2/2 - gamma u^4/4 of the
     unperturbed oscillator, the centre, the two saddles at +-omega_0/sqrt(gamma) and the
     heteroclinic orbits joining them (``analysis.melnikov.heteroclinic_orbit``)."""
@@ -68,7 +68,7 @@ def plot_phase_portrait(preset: Preset, path: Path, title: str = "") -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower left")
     plain_ticks(ax)
-    return save(fig, path)
+    return finish(fig, path)
 
 
 def _parameter_axis(result: ThresholdMap) -> tuple[float, str]:
@@ -103,7 +103,7 @@ def _draw_map(ax, result: ThresholdMap, norm, mark_label: str | None):
     return mesh
 
 
-def plot_threshold_map(result: ThresholdMap, path: Path, title: str) -> Path:
+def plot_threshold_map(result: ThresholdMap, path: Path | None, title: str) -> Path:
     """One plane: heat map of the Melnikov F0 (N, log colour scale) over frequency and the
     parameter, contours in N, the preset's point marked."""
     f0 = result.drive_force
@@ -111,10 +111,10 @@ def plot_threshold_map(result: ThresholdMap, path: Path, title: str) -> Path:
     mesh = _draw_map(ax, result, LogNorm(vmin=float(np.min(f0)), vmax=float(np.max(f0))), "experiment preset")
     fig.colorbar(mesh, ax=ax, label="Melnikov threshold F0 (N)")
     ax.set_title(title, fontsize=10)
-    return save(fig, path)
+    return finish(fig, path)
 
 
-def plot_threshold_maps(results: Sequence[ThresholdMap], path: Path, title: str) -> Path:
+def plot_threshold_maps(results: Sequence[ThresholdMap], path: Path | None, title: str) -> Path:
     """Figure 9 as one figure: the planes in a 2 x 2 grid (in the order given), one shared
     logarithmic colour scale of F0 (N), parameter axes in scaled units named in their labels."""
     if not 1 <= len(results) <= 4:
@@ -135,4 +135,4 @@ def plot_threshold_maps(results: Sequence[ThresholdMap], path: Path, title: str)
     fig.tight_layout(rect=(0.0, 0.0, 0.9, 0.96))
     cax = fig.add_axes((0.915, 0.12, 0.018, 0.76))
     fig.colorbar(mesh, cax=cax, label="Melnikov threshold F0 (N)")
-    return save(fig, path, tight=False)
+    return finish(fig, path, tight=False)

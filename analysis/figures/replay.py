@@ -13,7 +13,7 @@ from matplotlib import ticker
 from scipy import signal
 
 from ..replay.levels import LevelAnalysis, ReplayResult
-from .base import plt, save
+from .base import finish, plt
 
 MICRO = 1e6  # strain -> microstrain
 PORTRAIT_PERIODS = 48  # drive periods drawn in a phase portrait (dense tangles draw slowly)
@@ -58,7 +58,7 @@ def period_spectrum(item: LevelAnalysis, samples_per_period: int) -> tuple[np.nd
     return frequency, power, segment
 
 
-def level_figure(result: ReplayResult, item: LevelAnalysis, path: Path) -> Path:
+def level_figure(result: ReplayResult, item: LevelAnalysis, path: Path | None) -> Path:
     """One level: the gauges' time histories together (top), then the spectrum, the phase
     portrait and the Poincare section of the centre gauge."""
     scale, s_label, r_label = strain_scale(result)
@@ -115,7 +115,7 @@ def level_figure(result: ReplayResult, item: LevelAnalysis, path: Path) -> Path:
         ax.set_title(name, fontsize=10)
         ax.grid(alpha=0.3)
     fig.subplots_adjust(left=0.06, right=0.99, bottom=0.08, top=0.88, wspace=0.28, hspace=0.42)
-    return save(fig, path, dpi=DPI, tight=False)
+    return finish(fig, path, dpi=DPI, tight=False)
 
 
 def _gauges_panel(ax, result: ReplayResult, item: LevelAnalysis, scale: float, label: str) -> None:
@@ -146,7 +146,7 @@ def _gauges_panel(ax, result: ReplayResult, item: LevelAnalysis, scale: float, l
               borderaxespad=0.1)
 
 
-def overview_figure(result: ReplayResult, path: Path) -> Path:
+def overview_figure(result: ReplayResult, path: Path | None) -> Path:
     """Section strain against F0 per level (the bifurcation diagram of the run), with the
     observed and the Melnikov thresholds."""
     scale, s_label, _ = strain_scale(result)
@@ -166,7 +166,7 @@ def overview_figure(result: ReplayResult, path: Path) -> Path:
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
     fig.subplots_adjust(left=0.12, right=0.97, bottom=0.12, top=0.92)
-    return save(fig, path, dpi=DPI, tight=False)
+    return finish(fig, path, dpi=DPI, tight=False)
 
 
 def period_extremes(t: np.ndarray, y: np.ndarray, period_samples: float) -> tuple[np.ndarray, ...]:
@@ -184,7 +184,7 @@ def period_extremes(t: np.ndarray, y: np.ndarray, period_samples: float) -> tupl
     return np.array(times), np.array(highs), np.array(lows)
 
 
-def run_figure(result: ReplayResult, path: Path) -> Path:
+def run_figure(result: ReplayResult, path: Path | None) -> Path:
     """The whole run: the centre gauge's maximum and minimum in each drive period (one line
     per branch: period 2 shows two, chaos a cloud), its spectrogram up to 3 f (subharmonics
     f/2, f/4 as bands below f), and the generator's amplitude per period."""
@@ -237,4 +237,4 @@ def run_figure(result: ReplayResult, path: Path) -> Path:
     for ax in (ax_e, ax_f):
         ax.grid(alpha=0.3)
     fig.subplots_adjust(left=0.09, right=0.98, bottom=0.07, top=0.94, hspace=0.3)
-    return save(fig, path, dpi=DPI, tight=False)
+    return finish(fig, path, dpi=DPI, tight=False)

@@ -15,7 +15,7 @@ from fmu_model.presets import Preset
 from fmu_model.solver import RunStatus, Solver, SolverState, Trajectory
 
 from ..lyapunov import lyapunov_exponents
-from .base import plain_ticks, plt, save
+from .base import finish, plain_ticks, plt
 
 
 def response_units(preset: Preset) -> tuple[str, float, str, float, str]:
@@ -32,7 +32,7 @@ def force_label(preset: Preset, drive: HarmonicDrive) -> str:
     return f"F1 = {drive.amplitude:.4g}, omega = {drive.angular_frequency:.4g} (per unit mass)"
 
 
-def plot_response(trajectory: Trajectory, preset: Preset, drive: HarmonicDrive, path: Path) -> Path:
+def plot_response(trajectory: Trajectory, preset: Preset, drive: HarmonicDrive, path: Path | None) -> Path:
     """Time history and phase portrait (last fifth of the run) of one simulation."""
     t_label, u_scale, u_label, v_scale, v_label = response_units(preset)
     fig, (ax_t, ax_p) = plt.subplots(1, 2, figsize=(11, 4.2))
@@ -52,7 +52,7 @@ def plot_response(trajectory: Trajectory, preset: Preset, drive: HarmonicDrive, 
     for ax in (ax_t, ax_p):
         ax.grid(alpha=0.3)
     plain_ticks(ax_t, ax_p)
-    return save(fig, path)
+    return finish(fig, path)
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,7 +94,7 @@ def lyapunov_convergence(solver: Solver, state: SolverState, duration: float, dr
     return Convergence(time=np.array(times), exponents=np.array(rows).reshape(-1, count), status=status)
 
 
-def plot_lyapunov_convergence(convergence: Convergence, path: Path, title: str, time_unit: str,
+def plot_lyapunov_convergence(convergence: Convergence, path: Path | None, title: str, time_unit: str,
                               natural_frequency: float | None = None) -> Path:
     """The running exponent estimates against the measured time; 0 and, if given, the chaos
     mark 0.01 omega_0 of ``analysis.classify`` drawn as references."""
@@ -115,4 +115,4 @@ def plot_lyapunov_convergence(convergence: Convergence, path: Path, title: str, 
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     plain_ticks(ax)
-    return save(fig, path)
+    return finish(fig, path)

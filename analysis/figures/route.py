@@ -21,7 +21,7 @@ from ..classify import ResponseClass
 from ..sweep import ControlParameter, LevelResult, SweepConfig
 from ..thresholds import (TYPICAL, ThresholdResult, TypicalResponse, typical_levels, typical_responses,
                           write_bifurcation_csv, write_json, write_table)
-from .base import plain_ticks, plt, save
+from .base import finish, plain_ticks, plt
 
 THRESHOLD_STYLE = {"color": "C3", "ls": "--", "lw": 1.0}
 MELNIKOV_STYLE = {"color": "k", "ls": ":", "lw": 1.2}
@@ -57,7 +57,7 @@ def stopped_level(levels_: Sequence[LevelResult]) -> LevelResult | None:
     return next((lv for lv in levels_ if lv.status is RunStatus.STEP_TOO_LARGE), None)
 
 
-def plot_bifurcation(levels_: Sequence[LevelResult], config: SweepConfig, path: Path,
+def plot_bifurcation(levels_: Sequence[LevelResult], config: SweepConfig, path: Path | None,
                      threshold: float | None = None, melnikov: float | None = None,
                      reference: float | None = None, title: str = "") -> Path:
     """Figures 3-4: the Poincare displacement of each level against the control parameter,
@@ -114,10 +114,10 @@ def plot_bifurcation(levels_: Sequence[LevelResult], config: SweepConfig, path: 
     ax_le.set_xlabel(f"drive amplitude F1{units.force}" if amplitude else f"drive frequency omega ({units.omega})")
     ax_le.grid(alpha=0.3)
     plain_ticks(ax, ax_le)
-    return save(fig, path)
+    return finish(fig, path)
 
 
-def plot_bifurcation_stack(results: Sequence[ThresholdResult], path: Path) -> Path:
+def plot_bifurcation_stack(results: Sequence[ThresholdResult], path: Path | None) -> Path:
     """Figure 3 as in the study: one bifurcation diagram per order q, stacked on a shared F1
     axis, each with its numerical (dashed) and Melnikov (dotted) threshold."""
     if not results:
@@ -146,10 +146,10 @@ def plot_bifurcation_stack(results: Sequence[ThresholdResult], path: Path) -> Pa
     fig.suptitle(f"{units.displacement} against F1, {results[0].preset}, omega = "
                  f"{results[0].angular_frequency:.5g} {units.omega}\n(red: chaotic; dashed: numerical "
                  "threshold; dotted: Melnikov; orange: step failed)", fontsize=9)
-    return save(fig, path)
+    return finish(fig, path)
 
 
-def plot_thresholds(results: Sequence[ThresholdResult], path: Path) -> Path:
+def plot_thresholds(results: Sequence[ThresholdResult], path: Path | None) -> Path:
     """Figure 6: numerical and Melnikov chaos thresholds against q, and the escape amplitude.
     An order without a numerical threshold says why at its place: escape before chaos
     (at the escape amplitude), or a failed step (at the level where the sweep stopped)."""
@@ -182,7 +182,7 @@ def plot_thresholds(results: Sequence[ThresholdResult], path: Path) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     plain_ticks(ax)
-    return save(fig, path)
+    return finish(fig, path)
 
 
 def select_levels(levels_: Sequence[LevelResult], choices: Sequence[str | float] | None = None
@@ -209,7 +209,7 @@ def select_levels(levels_: Sequence[LevelResult], choices: Sequence[str | float]
     return chosen
 
 
-def plot_typical(responses: Sequence[TypicalResponse], config: SweepConfig, path: Path) -> Path:
+def plot_typical(responses: Sequence[TypicalResponse], config: SweepConfig, path: Path | None) -> Path:
     """Figure 5: phase portrait (with the Poincare points) and Welch spectrum of each typical
     response, the frequency in multiples of the drive frequency."""
     preset = config.build_preset()
@@ -239,7 +239,7 @@ def plot_typical(responses: Sequence[TypicalResponse], config: SweepConfig, path
         ax.grid(alpha=0.3)
     fig.suptitle(_title(config, responses[0].level.drive.angular_frequency, "typical responses")
                  + "\n(red dots: Poincare section)", fontsize=10)
-    return save(fig, path)
+    return finish(fig, path)
 
 
 def write_route_outputs(results: Sequence[ThresholdResult], directory: Path, typical_order: float = 1.1,
