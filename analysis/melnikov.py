@@ -1,4 +1,4 @@
-"""Melnikov criterion of the fractional softening Duffing oscillator (MODEL.md section 5).
+"""Melnikov criterion of the fractional softening Duffing oscillator (docs/model.md section 5).
 
 The analytic reference for the chaos threshold: the Melnikov function M(tau)
 along the heteroclinic orbit of the unperturbed oscillator, and the force
@@ -14,7 +14,7 @@ The modal projection itself stays in ``BeamSystem.modal()``.
 Derivation (checked by quadrature in tests/test_melnikov.py). With
 phi = omega_0/sqrt 2 and a = omega_0/sqrt(gamma) the orbit is
 u0 = a tanh(phi t), u0' = a phi sech^2(phi t), a phi = omega_0^2/sqrt(2 gamma)
-(the MODEL.md **note**), and
+(the **correction** of docs/model.md section 5), and
 
     M(tau) = int u0'(t) [F sin(omega (t + tau)) - 2 mu u0' - beta D^q u0] dt
            = G F sin(omega tau) + D_mu + D_beta
@@ -25,7 +25,7 @@ u0 = a tanh(phi t), u0' = a phi sech^2(phi t), a phi = omega_0^2/sqrt(2 gamma)
            = 2^(1-q/2) beta omega_0^(q+2) J(q) / (gamma Gamma(2 - q))
     I3     = phi^(q-3) J(q),  J(q) = q (q^2 - 1) sec(q pi/2) zeta_R(q+1) / pi^q  (< 0)
 
-so F_c = -(D_mu + D_beta) / G, which is the printed inequality of MODEL.md
+so F_c = -(D_mu + D_beta) / G, which is the printed inequality of docs/model.md
 section 5 solved for F. (J(q) also equals -2 Gamma(2-q) Gamma(q+2) sin(q pi/2)
 zeta_R(q+1) / pi^(q+1) by Parseval; the two forms agree identically.)
 """
@@ -96,7 +96,7 @@ def _scalar_or_array(x: np.ndarray):
 
 
 def heteroclinic_orbit(t, natural_frequency: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:
-    """(u0, u0') of the upper heteroclinic orbit (MODEL.md section 5), from -a to +a.
+    """(u0, u0') of the upper heteroclinic orbit (docs/model.md section 5), from -a to +a.
 
     u0 = (omega_0/sqrt gamma) tanh(omega_0 t/sqrt2), u0' = omega_0^2/sqrt(2 gamma) sech^2(.).
     """
@@ -115,7 +115,7 @@ def order_integral(order):
 
 
 def fractional_integral(order, natural_frequency):
-    """I3 = 2^((3-q)/2) q (q^2-1) sec(q pi/2) zeta_R(q+1) / (pi^q omega_0^(3-q)) (MODEL.md section 5).
+    """I3 = 2^((3-q)/2) q (q^2-1) sec(q pi/2) zeta_R(q+1) / (pi^q omega_0^(3-q)) (docs/model.md section 5).
 
     Units s^(3-q) when omega_0 is in rad/s.
     """
@@ -126,7 +126,7 @@ def fractional_integral(order, natural_frequency):
 
 @dataclass(frozen=True)
 class MelnikovTerms:
-    """M(tau) = forcing_gain F sin(omega tau) + damping_term + fractional_term (MODEL.md section 5).
+    """M(tau) = forcing_gain F sin(omega tau) + damping_term + fractional_term (docs/model.md section 5).
 
     ``forcing_gain`` G (M per unit force per unit mass; s, so that G F is in m^2/s),
     ``damping_term`` D_mu and ``fractional_term`` D_beta (m^2/s, both <= 0),
@@ -161,7 +161,7 @@ class MelnikovTerms:
 
 
 def melnikov_terms(natural_frequency, gamma, mu, beta, order, angular_frequency) -> MelnikovTerms:
-    """The parts of M(tau) for floats or broadcasting arrays of parameters (MODEL.md section 5).
+    """The parts of M(tau) for floats or broadcasting arrays of parameters (docs/model.md section 5).
 
     omega_0 (rad/s), gamma (1/(m^2 s^2)), mu (1/s), beta (s^(q-2)), q, omega (rad/s).
     """
@@ -176,7 +176,7 @@ def melnikov_terms(natural_frequency, gamma, mu, beta, order, angular_frequency)
 
 
 def melnikov_function(tau, force, natural_frequency, gamma, mu, beta, order, angular_frequency):
-    """M(tau) (m^2/s) for force amplitude F per unit mass (MODEL.md section 5); all broadcast."""
+    """M(tau) (m^2/s) for force amplitude F per unit mass (docs/model.md section 5); all broadcast."""
     return melnikov_terms(natural_frequency, gamma, mu, beta, order, angular_frequency).evaluate(tau, force)
 
 
@@ -197,7 +197,7 @@ def oscillator_parameters(oscillators: ModalOscillator | Sequence[ModalOscillato
 
 @dataclass(frozen=True)
 class ChaosThreshold:
-    """The Melnikov chaos threshold of one oscillator at one drive frequency (MODEL.md section 5).
+    """The Melnikov chaos threshold of one oscillator at one drive frequency (docs/model.md section 5).
 
     ``force_per_unit_mass`` F_c (m/s^2), ``modal_force`` F1 = m F_c (N), ``drive_force``
     F0 = F1 / drive_factor (N; None without a beam system). Units are the preset's:
@@ -240,7 +240,7 @@ class ChaosThreshold:
 
     @property
     def fractional_integral(self) -> float:
-        """I3 of MODEL.md section 5 for this oscillator."""
+        """I3 of docs/model.md section 5 for this oscillator."""
         return float(fractional_integral(self.order, self.natural_frequency))
 
     def as_dict(self) -> dict:
@@ -315,7 +315,7 @@ class MapPlane(Enum):
 
     @property
     def unit(self) -> str:
-        """SI unit of the parameter (the ADL acts per unit beam length, MODEL.md section 1)."""
+        """SI unit of the parameter (the ADL acts per unit beam length, docs/model.md section 1)."""
         return {"q-f": "1", "beta0-f": "N s^q/m^2", "kL-f": "N/m^2", "kN-f": "N/m^4"}[self.value]
 
     def default_values(self, load_value: float, count: int = 81) -> np.ndarray:
