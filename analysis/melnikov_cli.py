@@ -19,7 +19,6 @@ from fmu_model.errors import ParameterError, check_finite, check_positive
 from fmu_model.parameters import check_order
 from fmu_model.presets import PRESETS, Preset, get_preset
 
-from .figures.melnikov import plot_phase_portrait, plot_threshold_map, plot_threshold_maps
 from .melnikov import (
     FREQUENCY_BAND,
     ChaosThreshold,
@@ -166,6 +165,8 @@ def run_threshold(args: argparse.Namespace) -> int:
     threshold = preset_threshold(preset, omega)
     report = {"preset": preset.name, **threshold.as_dict()}
     if args.plot is not None:
+        from .figures.melnikov import plot_phase_portrait  # matplotlib only when drawing
+
         report["plot"] = str(plot_phase_portrait(preset, args.plot))
     if args.json:
         print(json.dumps(report))
@@ -220,6 +221,8 @@ def run_map(args: argparse.Namespace) -> int:
             raise ParameterError(name, count, "2 .. 2001")
     if preset.oscillator.gamma <= 0.0:
         raise ParameterError("--preset", args.preset, "a softening preset (k_N < 0)")
+    from .figures.melnikov import plot_threshold_map, plot_threshold_maps
+
     planes = list(MapPlane) if args.plane == "all" else [MapPlane(args.plane)]
     system = preset.beam_system
     frequencies = np.linspace(f_min, f_max, args.nf)

@@ -19,14 +19,12 @@ import numpy as np
 from fmu_model.errors import ParameterError
 from fmu_model.modes import ModalSystemSolver, beam_modal_system
 from fmu_model.presets import PRESETS, get_preset
-from fmu_model.solver import SolverOptions
+from fmu_model.solver import RunStatus, SolverOptions
 
 from .classify import ClassifierOptions, classify
 from .lyapunov import lyapunov_exponents
 from .sweep import (ControlParameter, LevelResult, SweepConfig, SweepMode, build_solver, levels, ramp,
                     run_from_rest, run_sweep, sweep_step)
-from .figures.response import lyapunov_convergence, plot_lyapunov_convergence
-from .figures.route import plot_bifurcation, stopped_level, write_route_outputs
 from .thresholds import (STUDY_ORDERS, ThresholdOptions, ThresholdResult, find_threshold,
                          melnikov_threshold, threshold_table, write_bifurcation_csv, write_json)
 
@@ -193,6 +191,8 @@ def run_bifurcation(args: argparse.Namespace) -> int:
             marks = {"threshold": result.chaos_threshold, "melnikov": melnikov_threshold(config),
                      "reference": args.reference}
             report["melnikov_F1"] = marks["melnikov"]
+        from .figures.route import plot_bifurcation  # matplotlib only when drawing
+
         plot_bifurcation(result.levels, config, out / "bifurcation.png", **marks)
         write_bifurcation_csv(result.levels, out / "bifurcation.csv")
         write_json(report, out / "sweep.json")
@@ -240,7 +240,8 @@ def _threshold_range(args, order: float) -> tuple[float, float, float, float]:
 
 
 def _step_failed(result: ThresholdResult) -> LevelResult | None:
-    return stopped_level(result.all_levels())
+    """The first level whose step failed (the sweep stopped there), if any."""
+    return next((lv for lv in result.all_levels() if lv.status is RunStatus.STEP_TOO_LARGE), None)
 
 
 def _retry_finer(result: ThresholdResult, args, options: ThresholdOptions) -> tuple[ThresholdResult, dict]:
@@ -335,6 +336,8 @@ def run_threshold(args: argparse.Namespace) -> int:
     report.update(table=rows, wall_s=wall, range={"start": start, "stop": stop, "coarse_step": coarse,
                                                    "fine_step": fine})
     if args.out is not None:
+        from .figures.route import write_route_outputs  # matplotlib only when drawing
+
         report["files"] = [str(p) for p in write_route_outputs(results, args.out, typical_order=orders[0],
                                                                typical=fig5)]
     if args.json:
@@ -414,6 +417,8 @@ def _midspan(solver, modal: np.ndarray) -> np.ndarray:
 def _plot_convergence(args, solver, state, drive, period: float, natural_frequency: float) -> Path:
     """``--plot``: the exponents re-estimated over the same window in 32 consecutive chunks (or one
     a 2 periods), drawn as the running estimate (``analysis.figures.response``)."""
+    from .figures.response import lyapunov_convergence, plot_lyapunov_convergence
+
     physical = get_preset(args.preset).physical
     convergence = lyapunov_convergence(solver, state, args.periods * period, drive, count=args.count,
                                        chunks=max(2, min(32, args.periods // 2)))
