@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import os
 import queue
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -23,6 +24,7 @@ from .pacing import Pacing
 from .plant import make_plant
 from .recorder import Recorder, RecorderOptions
 from .scene import Scene
+from .security import CREDENTIALS_ENV, OPERATOR, Keyring, private_directory
 from .zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session
 
 READY_TIMEOUT_S = 60.0  # a recorder process must be listening within this
@@ -32,7 +34,9 @@ READY_TIMEOUT_S = 60.0  # a recorder process must be listening within this
 class RunOptions:
     """How to run a scene: ``pacing``, ``duration`` (s; None = the program's),
     ``network``, ``recorder_process`` (record in a separate process), recorder
-    options and the bounded waits (s)."""
+    options and the bounded waits (s). A rig spread over hosts (``network.router``)
+    may run only some ``nodes`` here, and ``record = False`` leaves the recorder to
+    another process."""
 
     pacing: Pacing = Pacing.FAST
     duration: float | None = None
@@ -43,8 +47,15 @@ class RunOptions:
     handshake_timeout: float = 60.0
     run_timeout: float = 3600.0
     window: int = WINDOW_BLOCKS
+    nodes: tuple[str, ...] | None = None
+    record: bool = True
 
     def __post_init__(self) -> None:
+        if self.nodes is not None:
+            object.__setattr__(self, "nodes", tuple(self.nodes))
+        if (self.nodes is not None or not self.record) and self.network.router is None:
+            raise ParameterError("nodes", self.nodes, "all nodes and the recorder in one process "
+                                 "unless the rig runs through a router (--router)")
         if not isinstance(self.window, int) or not 1 <= self.window <= 10_000:
             raise ParameterError("window", self.window, "an integer 1 .. 10000 blocks")
         if self.duration is not None and not 0.0 < self.duration <= 86400.0:
@@ -87,6 +98,11 @@ class Rig:
         self.prefix = scene.rig.prefix
         self.node_specs = layout.nodes(scene)
         peers = tuple(n.name for n in self.node_specs) + (layout.RECORDER,)
+        names = [n.name for n in self.node_specs]
+        for name in options.nodes or ():
+            if name not in names:
+                raise ParameterError("nodes", name, "nodes of this scene: " + ", ".join(names))
+        self.local_specs = [n for n in self.node_specs if options.nodes is None or n.name in options.nodes]
         self.ctx = NodeContext(scene=scene, network=options.network, pacing=options.pacing,
                                duration=self.duration, peers=peers, start_timeout=options.start_timeout,
                                handshake_timeout=options.handshake_timeout, run_timeout=options.run_timeout,
@@ -94,12 +110,29 @@ class Rig:
         self.nodes = []
         self.recorder: Recorder | None = None
         self._process: subprocess.Popen | None = None
-        self._tmp = tempfile.TemporaryDirectory(prefix="granbeam-rig-")
+        self._tmp = private_directory()  # 0700: the run's secrets live here
+        self.keyring = self._keyring(options.network)
         self.plant = None
         self.session = None
         self._started = 0.0
         self._lost_nodes: list[str] = []
         self.endpoints: tuple[str, ...] = ()
+
+    def _keyring(self, network: NetworkOptions) -> Keyring | None:
+        """The identities' passwords: fresh ones for a run of peers on 127.0.0.1, the lab's
+        (``--tls DIR``) for a run through a router, none without authentication."""
+        if not network.auth:
+            return None
+        if network.tls_dir is not None:
+            return Keyring.from_lab(network.tls_dir)
+        if network.router is not None:
+            raise ParameterError("--router", network.router, "with --tls DIR (the lab's certificates and "
+                                 "passwords, made by 'granbeam rig certs DIR') when authentication is on")
+        return Keyring.for_run(Path(self._tmp.name))
+
+    def _network(self, identity: str) -> NetworkOptions:
+        network = self.options.network
+        return network.as_identity(self.keyring.credentials(identity) if self.keyring else None)
 
     # -- start ----------------------------------------------------------------
     def start(self) -> None:
@@ -113,22 +146,26 @@ class Rig:
         extra = {"plant": self.plant.describe()}
         recorder_port = None if routed else free_port()
         recorder_listen = None if routed else loopback_endpoint(recorder_port)
-        if self.options.recorder_process:
+        if not self.options.record:
+            pass
+        elif self.options.recorder_process:
             self._start_recorder_process(recorder_listen, attachments, extra)
         else:
-            self.recorder = Recorder(self.scene, self.out, self.options.network, recorder_listen, [],
+            self.recorder = Recorder(self.scene, self.out, self._network(layout.RECORDER), recorder_listen, [],
                                      self.options.pacing, self.duration, self.options.recorder, extra,
                                      attachments)
         endpoints = [] if routed else [recorder_listen]
         factors = strain_factors(self.scene)
-        for spec in self.node_specs:
+        for spec in self.local_specs:
             listen = None if routed else loopback_endpoint(free_port())
-            node = build_node(spec, self.ctx, listen, list(endpoints),
+            ctx = dataclasses.replace(self.ctx, network=self._network(spec.name))  # same events, own identity
+            node = build_node(spec, ctx, listen, list(endpoints),
                               plant=self.plant if spec.name == "beam" else None, strain_factors=factors)
             self.nodes.append(node)
             if listen:
                 endpoints.append(listen)
         self.endpoints = tuple(endpoints)
+        self.options = dataclasses.replace(self.options, network=self._network(OPERATOR))  # live views too
         self.session = open_session(self.options.network, None, endpoints)
         self._alive_sub = self.session.liveliness().declare_subscriber(
             f"{self.prefix}/alive/*", self._on_liveliness)
@@ -153,7 +190,13 @@ class Rig:
             path = workdir / name
             path.write_bytes(data)
             command += ["--attach", f"{name}={path}"]
-        self._process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        env = dict(os.environ)
+        env.pop(CREDENTIALS_ENV, None)
+        if self.keyring is not None:  # a path to a 0600 file in the 0700 run directory, never the secret
+            credentials = self.keyring.credentials(layout.RECORDER)
+            env[CREDENTIALS_ENV] = str(credentials.to_file(workdir / "recorder.credentials"))
+        self._process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                         env=env)
         lines: queue.Queue = queue.Queue()
         threading.Thread(target=lambda: lines.put(self._process.stdout.readline()), daemon=True).start()
         try:
@@ -190,17 +233,17 @@ class Rig:
         return min((n.virtual_time for n in self.nodes), default=0.0)
 
     def status_line(self) -> str:
-        generator = self.nodes[0]
-        detail = generator.detail()
-        beam = next(n for n in self.nodes if n.name == "beam")
+        local = {n.name: n for n in self.nodes}
         wall = max(time.monotonic() - self._started, 1e-9)
         t = self.progress()
-        parts = [f"t={t:7.3f}/{self.duration:.3f} s", f"A={detail['amplitude_V']:.4g} V",
-                 f"f={detail['frequency_hz']:.5g} Hz", f"rtf={t / wall:5.2f}",
-                 f"overruns={sum(n.overruns for n in self.nodes)}"]
+        parts = [f"t={t:7.3f}/{self.duration:.3f} s"]
+        if "generator" in local:
+            detail = local["generator"].detail()
+            parts += [f"A={detail['amplitude_V']:.4g} V", f"f={detail['frequency_hz']:.5g} Hz"]
+        parts += [f"rtf={t / wall:5.2f}", f"overruns={sum(n.overruns for n in self.nodes)}"]
         if self.recorder is not None:
             parts.append(f"rec={self.recorder.status()['messages']} msg")
-        if beam.detail().get("escaped"):
+        if "beam" in local and local["beam"].detail().get("escaped"):
             parts.append("ESCAPED")
         return "  ".join(parts)
 
@@ -247,6 +290,8 @@ class Rig:
 
     def _finish_recorder(self) -> dict:
         timeout = self.options.handshake_timeout
+        if not self.options.record:
+            return {"complete": all(n.state == "finished" for n in self.nodes), "recorded_by": "another process"}
         if self.recorder is not None:
             result = self.recorder.wait(timeout)
             if result is None:

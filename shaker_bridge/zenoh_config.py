@@ -4,17 +4,31 @@ Defaults keep every session on the loopback interface: peer mode, multicast
 scouting and gossip off, each node listening on its own 127.0.0.1 port and
 connecting explicitly to the others. ``router`` switches a node to client mode
 connected to a zenoh router (a rig spread over hosts); then nothing listens.
+
+Every session authenticates (zenoh's user/password transport authentication):
+it presents its identity's password and, where it listens, admits only a peer
+whose user and password are in the run's dictionary. Without credentials a
+session is not opened at all (``NetworkOptions(auth=False)`` runs unauthenticated,
+for comparison). With ``tls_dir`` the links to a ``tls/`` router are mutually
+authenticated TLS, and ``router_config`` builds the router whose access control
+lets each identity publish and query only its own keys (``access_control``).
 """
 
 from __future__ import annotations
 
 import json
 import socket
-from dataclasses import dataclass, field
+import threading
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import zenoh
 
-from fmu_model.errors import ParameterError
+from fmu_model.errors import GranbeamError, ParameterError
+
+from . import layout
+from .scene import Scene
+from .security import CA_FILE, OPERATOR, ROUTER, Credentials, Keyring, cert_file, inherited_credentials, key_file
 
 LOOPBACK = "127.0.0.1"
 BLOCK_PATIENCE_US = 120_000_000  # 120 s
@@ -23,20 +37,47 @@ LEASE_MS = 30_000  # a silent peer is gone after 30 s (a killed one at once: its
 
 @dataclass(frozen=True)
 class NetworkOptions:
-    """How nodes find each other.
+    """How nodes find and admit each other.
 
-    ``router``: endpoint of a zenoh router ("tcp/host:7447"); None = peers on loopback.
+    ``router``: endpoint of a zenoh router ("tls/host:7447"); None = peers on loopback.
     ``connect``: extra endpoints every node connects to (e.g. a recorder elsewhere).
+    ``auth``: every session presents credentials and checks its peers' (default).
+    ``tls_dir``: a lab directory (``granbeam rig certs``): its CA, certificates and
+    passwords are used for a router run (mutual TLS on ``tls/`` endpoints).
+    ``credentials``: this session's identity and password; the run fills it in
+    (``Rig``), a child process of the run inherits it (``GRANBEAM_RIG_CREDENTIALS``).
     """
 
     router: str | None = None
     connect: tuple[str, ...] = field(default_factory=tuple)
+    auth: bool = True
+    tls_dir: Path | None = None
+    credentials: Credentials | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "connect", tuple(self.connect))
         for name, endpoint in [("router", self.router)] + [("connect", e) for e in self.connect]:
             if endpoint is not None and not _is_endpoint(endpoint):
-                raise ParameterError(name, endpoint, "a zenoh endpoint like 'tcp/127.0.0.1:7447'")
+                raise ParameterError(name, endpoint, "a zenoh endpoint like 'tls/127.0.0.1:7447'")
+        if self.tls_dir is not None:
+            object.__setattr__(self, "tls_dir", Path(self.tls_dir))
+            if not (self.tls_dir / CA_FILE).is_file():
+                raise ParameterError("--tls", str(self.tls_dir),
+                                     f"a directory holding {CA_FILE} (make one with 'granbeam rig certs DIR')")
+            if self.router is None:
+                raise ParameterError("--tls", str(self.tls_dir), "only with --router (peers on 127.0.0.1 "
+                                     "authenticate with the run's own secret)")
+            if not self.auth:
+                raise ParameterError("--tls", str(self.tls_dir), "only with authentication on")
+
+    @property
+    def tls(self) -> bool:
+        """The links are TLS (to a ``tls/`` router)."""
+        return self.router is not None and self.router.startswith("tls/")
+
+    def as_identity(self, credentials: Credentials | None) -> NetworkOptions:
+        """The same network for a session presenting ``credentials``."""
+        return replace(self, credentials=credentials)
 
 
 def _is_endpoint(endpoint: str) -> bool:
@@ -55,10 +96,32 @@ def loopback_endpoint(port: int) -> str:
     return f"tcp/{LOOPBACK}:{port}"
 
 
-def session_config(network: NetworkOptions, listen: str | None, connect: list[str]) -> zenoh.Config:
-    """A zenoh.Config for one node: listen on ``listen`` (peer mode) and connect to
-    ``connect``; with ``network.router`` a client of that router instead."""
+# the credentials a parent run handed to this process, read once at import
+_inherited_lock = threading.Lock()
+try:
+    _inherited: Credentials | None = inherited_credentials()
+    _inherited_error: str | None = None
+except GranbeamError as _error:
+    _inherited, _inherited_error = None, str(_error)
+
+
+def _credentials(network: NetworkOptions) -> Credentials | None:
+    if not network.auth:
+        return None
+    if network.credentials is not None:
+        return network.credentials
+    with _inherited_lock:
+        if _inherited_error:
+            raise GranbeamError(_inherited_error)
+        if _inherited is not None:
+            return _inherited
+    raise GranbeamError("this session has no credentials: open it through a Rig (which makes the run's "
+                        "secret) or pass NetworkOptions(auth=False) for an unauthenticated rig")
+
+
+def _base_config(mode: str) -> zenoh.Config:
     config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("scouting/gossip/enabled", "false")
     # a BLOCK publisher held back longer than this closes its transport (zenoh's default is
@@ -66,14 +129,46 @@ def session_config(network: NetworkOptions, listen: str | None, connect: list[st
     config.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
                         str(BLOCK_PATIENCE_US))
     config.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    return config
+
+
+def _insert_credentials(config: zenoh.Config, credentials: Credentials, listening: bool, tls: bool) -> None:
+    config.insert_json5("transport/auth/usrpwd/user", json.dumps(credentials.identity))
+    config.insert_json5("transport/auth/usrpwd/password", json.dumps(credentials.password))
+    if listening:  # what this session admits
+        if credentials.dictionary is None:
+            raise GranbeamError(f"{credentials.identity}: a listening session needs the run's dictionary")
+        config.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(credentials.dictionary)))
+    if tls:
+        if credentials.tls_dir is None:
+            raise GranbeamError(f"{credentials.identity}: a tls/ link needs the lab's certificates (--tls DIR)")
+        directory = credentials.tls_dir
+        config.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(directory / CA_FILE)))
+        config.insert_json5("transport/link/tls/enable_mtls", "true")
+        config.insert_json5("transport/link/tls/connect_certificate",
+                            json.dumps(str(cert_file(directory, credentials.identity))))
+        config.insert_json5("transport/link/tls/connect_private_key",
+                            json.dumps(str(key_file(directory, credentials.identity))))
+
+
+def session_config(network: NetworkOptions, listen: str | None, connect: list[str]) -> zenoh.Config:
+    """A zenoh.Config for one node: listen on ``listen`` (peer mode) and connect to
+    ``connect``; with ``network.router`` a client of that router instead."""
+    credentials = _credentials(network)
     if network.router is not None:
-        config.insert_json5("mode", json.dumps("client"))
+        config = _base_config("client")
         config.insert_json5("connect/endpoints", json.dumps([network.router, *network.connect]))
         config.insert_json5("listen/endpoints", json.dumps([]))
+        config.insert_json5("transport/link/protocols", json.dumps(["tls"] if network.tls else ["tcp"]))
+        if credentials is not None:
+            _insert_credentials(config, credentials, listening=False, tls=network.tls)
         return config
-    config.insert_json5("mode", json.dumps("peer"))
+    config = _base_config("peer")
     config.insert_json5("listen/endpoints", json.dumps([listen] if listen else []))
     config.insert_json5("connect/endpoints", json.dumps([*connect, *network.connect]))
+    config.insert_json5("transport/link/protocols", json.dumps(["tcp"]))
+    if credentials is not None:
+        _insert_credentials(config, credentials, listening=bool(listen), tls=False)
     return config
 
 
@@ -81,3 +176,123 @@ def open_session(network: NetworkOptions, listen: str | None = None,
                  connect: list[str] | None = None) -> zenoh.Session:
     """Open a session configured by ``session_config``."""
     return zenoh.open(session_config(network, listen, list(connect or [])))
+
+
+# -- the router of a rig spread over hosts ------------------------------------------------
+PUT, SUBSCRIBE, QUERY, REPLY, QUERYABLE = "put", "declare_subscriber", "query", "reply", "declare_queryable"
+TOKEN, LIVELINESS_SUB, LIVELINESS_QUERY = "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"
+
+
+def access_rights(scene: Scene) -> dict[str, dict[str, dict[str, list[str]]]]:
+    """What each identity may do on the router, from the scene's layout:
+    identity -> flow ("ingress": from it, "egress": to it) -> message -> key expressions.
+
+    A node publishes only its own channels and status, answers only its own control,
+    reads only its sources; the recorder reads everything and owns the credit and the
+    end-of-stream handshake; only the operator (and the beam, to stop the program when
+    it escapes) may query the generator's control."""
+    p = scene.rig.prefix
+    alive = [f"{p}/alive/*"]
+    rights: dict[str, dict[str, dict[str, list[str]]]] = {}
+
+    def grant(identity: str, flow: str, message: str, keys: list[str]) -> None:
+        rights.setdefault(identity, {}).setdefault(flow, {}).setdefault(message, []).extend(keys)
+
+    def member(identity: str) -> None:  # liveliness: own token, everyone's seen
+        grant(identity, "ingress", TOKEN, [layout.alive_key(p, identity)])
+        grant(identity, "ingress", LIVELINESS_SUB, alive)
+        grant(identity, "ingress", LIVELINESS_QUERY, alive)
+        grant(identity, "egress", TOKEN, alive)
+        grant(identity, "egress", REPLY, alive)
+
+    for spec in layout.nodes(scene):
+        name = spec.name
+        member(name)
+        grant(name, "ingress", PUT, [layout.data_key(p, c) for c in spec.outputs] + [layout.status_key(p, name)])
+        sources = [layout.data_key(p, c) for c in spec.sources]
+        if name == "generator":
+            sources.append(layout.progress_key(p))
+        if sources:
+            grant(name, "ingress", SUBSCRIBE, sources)
+            grant(name, "egress", PUT, sources)
+        grant(name, "ingress", QUERYABLE, [layout.control_key(p, name)])
+        grant(name, "egress", QUERY, [layout.control_key(p, name)])
+        grant(name, "ingress", REPLY, [layout.control_key(p, name)])
+        asks = [layout.eos_key(p)] + ([layout.control_key(p, "generator")] if name == "beam" else [])
+        grant(name, "ingress", QUERY, asks)
+        grant(name, "egress", REPLY, asks)
+    recorder_keys = [layout.eos_key(p), layout.control_key(p, layout.RECORDER)]
+    member(layout.RECORDER)
+    grant(layout.RECORDER, "ingress", SUBSCRIBE, [f"{p}/data/**", f"{p}/status/**"])
+    grant(layout.RECORDER, "egress", PUT, [f"{p}/data/**", f"{p}/status/**"])
+    grant(layout.RECORDER, "ingress", PUT, [layout.progress_key(p)])
+    grant(layout.RECORDER, "ingress", QUERYABLE, recorder_keys)
+    grant(layout.RECORDER, "egress", QUERY, recorder_keys)
+    grant(layout.RECORDER, "ingress", REPLY, recorder_keys)
+    member(OPERATOR)
+    grant(OPERATOR, "ingress", QUERY, [f"{p}/control/*"])
+    grant(OPERATOR, "egress", REPLY, [f"{p}/control/*"])
+    grant(OPERATOR, "ingress", SUBSCRIBE, [f"{p}/data/**", f"{p}/status/**"])
+    grant(OPERATOR, "egress", PUT, [f"{p}/data/**", f"{p}/status/**"])
+    return rights
+
+
+def access_control(scene: Scene, tls: bool) -> dict:
+    """zenoh's ``access_control`` section for a rig router: default deny, one subject per
+    identity (user name, and with TLS also the certificate's common name: both must
+    match), the rights of ``access_rights``."""
+    rules, subjects, policies = [], [], []
+    for identity, flows in access_rights(scene).items():
+        subject = {"id": identity, "usernames": [identity]}
+        if tls:
+            subject["cert_common_names"] = [identity]
+        subjects.append(subject)
+        ids = []
+        for flow, messages in flows.items():
+            for message, keys in messages.items():
+                rule_id = f"{identity}-{flow}-{message}"
+                rules.append({"id": rule_id, "permission": "allow", "flows": [flow], "messages": [message],
+                              "key_exprs": sorted(set(keys))})
+                ids.append(rule_id)
+        policies.append({"id": identity, "rules": ids, "subjects": [identity]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def router_config_dict(scene: Scene, listen: str, tls_dir: Path | None) -> dict:
+    """The router's configuration as JSON (for ``zenoh.Config.from_json5`` or ``zenohd -c``):
+    router mode on ``listen`` only, scouting off, the lab's password dictionary, mutual
+    TLS on a ``tls/`` endpoint, and ``access_control``."""
+    if not _is_endpoint(listen):
+        raise ParameterError("--listen", listen, "a zenoh endpoint like 'tls/127.0.0.1:7447'")
+    tls = listen.startswith("tls/")
+    if tls_dir is None:
+        raise ParameterError("--tls", None, "the lab directory (ca.pem, router.pem, router.key, passwords.txt)")
+    keyring = Keyring.from_lab(tls_dir)
+    config = {
+        "mode": "router",
+        "listen": {"endpoints": [listen]},
+        "connect": {"endpoints": []},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {
+            "auth": {"usrpwd": {"dictionary_file": str(keyring.dictionary)}},
+            "link": {"protocols": ["tls"] if tls else ["tcp"],
+                     "tx": {"lease": LEASE_MS,
+                            "queue": {"congestion_control": {"block": {"wait_before_close": BLOCK_PATIENCE_US}}}}},
+        },
+        "access_control": access_control(scene, tls),
+    }
+    if tls:
+        directory = Path(tls_dir)
+        config["transport"]["link"]["tls"] = {
+            "root_ca_certificate": str(directory / CA_FILE),
+            "listen_certificate": str(cert_file(directory, ROUTER)),
+            "listen_private_key": str(key_file(directory, ROUTER)),
+            "enable_mtls": True,
+        }
+    return config
+
+
+def router_config(scene: Scene, listen: str, tls_dir: Path | None) -> zenoh.Config:
+    """``router_config_dict`` as a zenoh.Config."""
+    return zenoh.Config.from_json5(json.dumps(router_config_dict(scene, listen, tls_dir)))
