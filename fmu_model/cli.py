@@ -18,6 +18,7 @@ COMMANDS = {
     "simulate": "fmu_model.simulate_cli",
     "run": "shaker_bridge.cli",
     "mcap": "shaker_bridge.cli",
+    "rig": "shaker_bridge.rig_cli",
     "fmu": "fmu_model.fmu_cli",
     "melnikov": "analysis.melnikov_cli",
     "melnikov-map": "analysis.melnikov_cli",

@@ -32,8 +32,14 @@ def register(subparsers) -> None:
                         help="as fast as possible (default; same samples)")
     run.set_defaults(pacing=Pacing.FAST)
     run.add_argument("--duration", type=float, help="seconds of signal (default: the program's length)")
-    run.add_argument("--router", help="connect every node to this zenoh router (tcp/host:port) "
+    run.add_argument("--router", help="connect every node to this zenoh router (tls/host:port) "
                      "instead of peers on 127.0.0.1")
+    run.add_argument("--tls", type=Path, metavar="DIR",
+                     help="with --router: the lab's certificates and passwords (granbeam rig certs DIR)")
+    run.add_argument("--nodes", help="with --router: run only these nodes here (comma-separated); "
+                     "the others run in another process")
+    run.add_argument("--no-record", dest="record", action="store_false",
+                     help="with --router: the recorder runs in another process")
     run.add_argument("--recorder-process", action="store_true", help="record in a separate process")
     run.add_argument("--foxglove", action="store_true",
                      help="serve decimated previews to Foxglove on ws://127.0.0.1:8765 (extra 'live')")
@@ -66,9 +72,11 @@ def run_command(args: argparse.Namespace) -> int:
         raise ParameterError("--out", str(out), "a file name ending in .mcap")
     if args.duration is not None and not args.duration > 0:
         raise ParameterError("--duration", args.duration, "> 0 s")
+    nodes = tuple(n.strip() for n in args.nodes.split(",") if n.strip()) if args.nodes else None
     options = RunOptions(pacing=args.pacing, duration=args.duration,
-                         network=NetworkOptions(router=args.router),
-                         recorder_process=args.recorder_process, recorder=RecorderOptions())
+                         network=NetworkOptions(router=args.router, tls_dir=args.tls),
+                         recorder_process=args.recorder_process, recorder=RecorderOptions(),
+                         nodes=nodes, record=args.record)
     rig = Rig(scene, out, options)
     live = None
     bar = None

@@ -234,6 +234,14 @@ def access_rights(scene: Scene) -> dict[str, dict[str, dict[str, list[str]]]]:
     grant(OPERATOR, "egress", REPLY, [f"{p}/control/*"])
     grant(OPERATOR, "ingress", SUBSCRIBE, [f"{p}/data/**", f"{p}/status/**"])
     grant(OPERATOR, "egress", PUT, [f"{p}/data/**", f"{p}/status/**"])
+    # a client sends only what it has been told someone subscribes to or answers: it must
+    # see those declarations, exact or wildcard (the recorder's P/data/**, everyone's P/alive/*)
+    watchers = {PUT: (SUBSCRIBE, [f"{p}/data/**", f"{p}/status/**"]), QUERY: (QUERYABLE, []),
+                TOKEN: (LIVELINESS_SUB, alive)}
+    for identity, flows in rights.items():
+        for sent, (declaration, wildcards) in watchers.items():
+            if sent in flows["ingress"]:
+                grant(identity, "egress", declaration, flows["ingress"][sent] + wildcards)
     return rights
 
 
