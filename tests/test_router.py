@@ -182,3 +182,57 @@ def test_admitted_identity_cannot_use_another_nodes_keys(router, lab):
     assert (first, second, extra) == (b"from the exciter", b"end", [])
     assert by_gauges == []
     assert by_operator == [b"real"]
+
+
+def _validator(definition: str):
+    jsonschema = pytest.importorskip("jsonschema")
+    schema = json.loads((ROOT / "docs" / "wire" / "granbeam-wire-1.schema.json").read_text())
+    return jsonschema.Draft202012Validator({"$ref": f"#/$defs/{definition}", "$defs": schema["$defs"]})
+
+
+def test_force_sensor_replaced_by_a_process_written_from_the_contract(router, lab, tmp_path):
+    """The force sensor is tests/contract_force_sensor.py (zenoh and numpy only, written from
+    docs/wire-contract.md), joining through the router with its own certificate; every other
+    node runs in a ``granbeam run`` process. The log holds the same samples, bit for bit, as a
+    run of the package's own nodes, and every message in it fits the contract's schemas."""
+    from mcap.reader import make_reader
+
+    endpoint, routed_file = router
+    duration = 1.0
+    # the same layout and prefix as the router's scene; a noiseless sensor, so that any
+    # implementation of v = S F gives the same numbers
+    scene_file = tmp_path / "contract.toml"
+    scene_file.write_text(routed_file.read_text().replace("noise = 1e-4", "noise = 0.0"))
+    scene = load_scene(scene_file)
+    assert scene.force_sensor.noise == 0.0
+    out = tmp_path / "contract.mcap"
+    rig = _granbeam("run", str(scene_file), "--router", endpoint, "--tls", str(lab), "--duration", repr(duration),
+                    "--nodes", "generator,amplifier,exciter,beam,gauges", "--out", str(out), "--json")
+    sensor_config = {"router": endpoint, "lab": str(lab), "prefix": PREFIX, "source": layout.force_channel(scene),
+                     "sensitivity": scene.force_sensor.sensitivity, "timeout": RUN_S}
+    sensor = subprocess.Popen([sys.executable, str(ROOT / "tests" / "contract_force_sensor.py"),
+                               json.dumps(sensor_config)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stdout, stderr = rig.communicate(timeout=RUN_S)
+    assert rig.returncode == 0, (stdout[-2000:], stderr[-2000:])
+    report = json.loads(stdout.strip().splitlines()[-1])
+    sensor_out, sensor_err = sensor.communicate(timeout=RUN_S)
+    assert sensor.returncode == 0, sensor_err[-2000:]
+    sensor_report = json.loads(sensor_out.strip().splitlines()[-1])
+    assert sensor_report == {"blocks": round(duration * scene.daq.sample_rate / scene.daq.block_size),
+                             "confirmed": True, "warnings": []}
+    assert report["complete"] and report["gaps"] == 0 and not report["errors"]
+    reference = run_scene(scene, tmp_path / "package.mcap", RunOptions(duration=duration))
+    assert reference.complete
+    replaced, package = read_signals(out, PREFIX), read_signals(tmp_path / "package.mcap", PREFIX)
+    assert set(replaced) == set(package) == {c.name for c in layout.channels(scene)}
+    for name in package:
+        assert list(replaced[name].seqs) == list(package[name].seqs), name
+        assert np.array_equal(replaced[name].samples, package[name].samples), name
+    blocks, statuses = _validator("SampleBlockV1"), _validator("NodeStatus")
+    seen = set()
+    with open(out, "rb") as stream:
+        for _, channel, message in make_reader(stream).iter_messages():
+            payload = json.loads(message.data)
+            (statuses if "/status/" in channel.topic else blocks).validate(payload)
+            seen.add(channel.topic)
+    assert f"{PREFIX}/status/force_sensor" in seen and f"{PREFIX}/data/force_sensor/voltage" in seen
