@@ -29,13 +29,14 @@ from .zenoh_config import router_config
 DEFAULT_LISTEN = "tls/127.0.0.1:7447"
 
 
-def serve(scene: Scene, listen: str, tls_dir: Path, stop: threading.Event, timeout: float = 86400.0,
-          on_ready=None) -> None:
-    """Route ``scene``'s rig on ``listen`` until ``stop`` is set or ``timeout`` s pass."""
+def serve(scene: Scene, listen: str, tls_dir: Path | None, stop: threading.Event, timeout: float = 86400.0,
+          on_ready=None, secure: bool = True) -> None:
+    """Route ``scene``'s rig on ``listen`` until ``stop`` is set or ``timeout`` s pass
+    (``secure = False``: a plain router, for benchmarks only)."""
     if not 0 < timeout <= 30 * 86400:
         raise ParameterError("--timeout", timeout, "0 < timeout <= 2592000 s")
     try:
-        session = zenoh.open(router_config(scene, listen, tls_dir))
+        session = zenoh.open(router_config(scene, listen, tls_dir, secure))
     except zenoh.ZError as error:
         raise GranbeamError(f"router: cannot listen on {listen}: {error}") from None
     try:
@@ -50,13 +51,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m shaker_bridge.router", description=__doc__.split("\n")[0])
     parser.add_argument("--scene", type=Path, help="scene TOML file (default: the embedded one)")
     parser.add_argument("--listen", default=DEFAULT_LISTEN)
-    parser.add_argument("--tls", type=Path, required=True, help="lab directory (granbeam rig certs)")
+    parser.add_argument("--tls", type=Path, help="lab directory (granbeam rig certs)")
     parser.add_argument("--timeout", type=float, default=86400.0)
+    parser.add_argument("--insecure", action="store_true",
+                        help="no authentication or access control (benchmarks only)")
     args = parser.parse_args(argv)
-    return run(load_scene(args.scene) if args.scene else default_scene(), args.listen, args.tls, args.timeout)
+    return run(load_scene(args.scene) if args.scene else default_scene(), args.listen, args.tls, args.timeout,
+               secure=not args.insecure)
 
 
-def run(scene: Scene, listen: str, tls_dir: Path, timeout: float) -> int:
+def run(scene: Scene, listen: str, tls_dir: Path | None, timeout: float, secure: bool = True) -> int:
     """Serve with signal handling and the ready line (the CLI and ``main``)."""
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda signum, frame: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -66,7 +70,7 @@ def run(scene: Scene, listen: str, tls_dir: Path, timeout: float) -> int:
                           "prefix": scene.rig.prefix}), flush=True)
 
     try:
-        serve(scene, listen, tls_dir, stop, timeout, ready)
+        serve(scene, listen, tls_dir, stop, timeout, ready, secure)
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)

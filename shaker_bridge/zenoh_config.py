@@ -267,13 +267,20 @@ def access_control(scene: Scene, tls: bool) -> dict:
             "policies": policies}
 
 
-def router_config_dict(scene: Scene, listen: str, tls_dir: Path | None) -> dict:
+def router_config_dict(scene: Scene, listen: str, tls_dir: Path | None, secure: bool = True) -> dict:
     """The router's configuration as JSON (for ``zenoh.Config.from_json5`` or ``zenohd -c``):
     router mode on ``listen`` only, scouting off, the lab's password dictionary, mutual
-    TLS on a ``tls/`` endpoint, and ``access_control``."""
+    TLS on a ``tls/`` endpoint, and ``access_control``. ``secure = False`` (a plain tcp/
+    router admitting anyone: only to measure what security costs) drops all three."""
     if not _is_endpoint(listen):
         raise ParameterError("--listen", listen, "a zenoh endpoint like 'tls/127.0.0.1:7447'")
     tls = listen.startswith("tls/")
+    if not secure:
+        if tls:
+            raise ParameterError("--listen", listen, "a tcp/ endpoint for an unauthenticated router")
+        return {"mode": "router", "listen": {"endpoints": [listen]}, "connect": {"endpoints": []},
+                "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+                "transport": {"link": {"protocols": ["tcp"], "tx": _router_tx()}}}
     if tls_dir is None:
         raise ParameterError("--tls", None, "the lab directory (ca.pem, router.pem, router.key, passwords.txt)")
     keyring = Keyring.from_lab(tls_dir)
@@ -284,9 +291,7 @@ def router_config_dict(scene: Scene, listen: str, tls_dir: Path | None) -> dict:
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "transport": {
             "auth": {"usrpwd": {"dictionary_file": str(keyring.dictionary)}},
-            "link": {"protocols": ["tls"] if tls else ["tcp"],
-                     "tx": {"lease": LEASE_MS,
-                            "queue": {"congestion_control": {"block": {"wait_before_close": BLOCK_PATIENCE_US}}}}},
+            "link": {"protocols": ["tls"] if tls else ["tcp"], "tx": _router_tx()},
         },
         "access_control": access_control(scene, tls),
     }
@@ -301,6 +306,10 @@ def router_config_dict(scene: Scene, listen: str, tls_dir: Path | None) -> dict:
     return config
 
 
-def router_config(scene: Scene, listen: str, tls_dir: Path | None) -> zenoh.Config:
+def _router_tx() -> dict:
+    return {"lease": LEASE_MS, "queue": {"congestion_control": {"block": {"wait_before_close": BLOCK_PATIENCE_US}}}}
+
+
+def router_config(scene: Scene, listen: str, tls_dir: Path | None, secure: bool = True) -> zenoh.Config:
     """``router_config_dict`` as a zenoh.Config."""
-    return zenoh.Config.from_json5(json.dumps(router_config_dict(scene, listen, tls_dir)))
+    return zenoh.Config.from_json5(json.dumps(router_config_dict(scene, listen, tls_dir, secure)))
