@@ -15,7 +15,11 @@ shared machine's load falls on all alike:
 
 For each: the real-time run (gaps, overruns, lateness, end-to-end latency from the
 generator's release to the recorder) and the fast run's throughput (real-time
-factor, best of the repeats), plus the start-up time (opening every session).
+factor, best of the repeats), plus the start-up time (opening every session); and
+the transport alone, three sessions in one process with the rig's identities and
+keys (exciter -> beam -> recorder, one 1000-sample JSON block a message): latency
+of the two hops (median over ``--pings``) and throughput (``--blocks`` blocks
+pushed as fast as the BLOCK congestion control lets them).
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import orjson
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -38,8 +43,9 @@ sys.path.insert(0, str(ROOT))
 from shaker_bridge.pacing import Pacing  # noqa: E402
 from shaker_bridge.rig import Rig, RunOptions  # noqa: E402
 from shaker_bridge.scene import load_scene  # noqa: E402
-from shaker_bridge.security import make_lab  # noqa: E402
-from shaker_bridge.zenoh_config import NetworkOptions, free_port  # noqa: E402
+from shaker_bridge.nodes import publisher  # noqa: E402
+from shaker_bridge.security import Keyring, make_lab, private_directory  # noqa: E402
+from shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session  # noqa: E402
 
 SCENE = ROOT / "scenes" / "bench-20k.toml"
 SETUPS = ("peers, no auth", "peers, secret", "tcp router, no auth", "tcp router, auth + ACL",
@@ -49,21 +55,26 @@ SETUPS = ("peers, no auth", "peers, secret", "tcp router, no auth", "tcp router,
 class RouterProcess:
     """``python -m shaker_bridge.router`` on a free loopback port, until ``close``."""
 
-    def __init__(self, proto: str, lab: Path | None, secure: bool) -> None:
-        self.endpoint = f"{proto}/127.0.0.1:{free_port()}"
-        command = [sys.executable, "-m", "shaker_bridge.router", "--scene", str(SCENE), "--listen",
-                   self.endpoint, "--timeout", "7200"]
-        command += ["--tls", str(lab)] if secure else ["--insecure"]
-        self.process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        lines: queue.Queue = queue.Queue()
-        threading.Thread(target=lambda: lines.put(self.process.stdout.readline()), daemon=True).start()
-        try:
-            line = lines.get(timeout=180)
-        except queue.Empty:
-            line = ""
-        if not line.startswith("{"):
+    def __init__(self, proto: str, lab: Path | None, secure: bool, attempts: int = 3) -> None:
+        for _ in range(attempts):  # another job may take the free port before the router binds it
+            self.endpoint = f"{proto}/127.0.0.1:{free_port()}"
+            command = [sys.executable, "-m", "shaker_bridge.router", "--scene", str(SCENE), "--listen",
+                       self.endpoint, "--timeout", "7200"]
+            command += ["--tls", str(lab)] if secure else ["--insecure"]
+            self.process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            lines: queue.Queue = queue.Queue()
+            threading.Thread(target=lambda: lines.put(self.process.stdout.readline()), daemon=True).start()
+            try:
+                line = lines.get(timeout=180)
+            except queue.Empty:
+                line = ""
+            if line.startswith("{"):
+                return
             self.process.kill()
-            raise RuntimeError(f"router did not start: {self.process.stderr.read()[-2000:]}")
+            error = self.process.stderr.read()[-2000:]
+            if "Address already in use" not in error:
+                break
+        raise RuntimeError(f"router did not start: {error}")
 
     def close(self) -> None:
         self.process.terminate()
@@ -91,9 +102,61 @@ def run_once(scene, network: NetworkOptions, pacing: Pacing, seconds: float, out
             "latency_max_ms": 1e3 * latency.get("max", float("nan"))}
 
 
-def bench(realtime_s: float, fast_s: float, repeats: int) -> dict:
+def transport(network: NetworkOptions, keyring: Keyring | None, pings: int, blocks: int) -> dict:
+    """Exciter -> beam -> recorder on the rig's keys: two-hop latency and throughput."""
+    prefix = "granbeam/rig"  # the bench scene's prefix (the routers' access control)
+    force, displacement = f"{prefix}/data/exciter/force", f"{prefix}/data/beam/displacement"
+    routed = network.router is not None
+    ports = {name: None if routed else loopback_endpoint(free_port()) for name in ("recorder", "beam")}
+
+    def session(identity: str, listen: str | None, connect: list[str]):
+        credentials = keyring.credentials(identity) if keyring else None
+        return open_session(network.as_identity(credentials), listen, connect)
+
+    recorder = session("recorder", ports["recorder"], [])
+    beam = session("beam", ports["beam"], [] if routed else [ports["recorder"]])
+    exciter = session("exciter", None, [] if routed else [ports["recorder"], ports["beam"]])
+    arrived: queue.Queue = queue.Queue()
+    try:
+        out = publisher(beam, displacement)
+        forward = beam.declare_subscriber(force, lambda s: out.put(s.payload.to_bytes()))
+        sink = recorder.declare_subscriber(displacement, lambda s: arrived.put(time.perf_counter()))
+        send = publisher(exciter, force)
+        payload = orjson.dumps({"samples": np.linspace(-1.0, 1.0, 1000)}, option=orjson.OPT_SERIALIZE_NUMPY)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # until the path is up
+            send.put(payload)
+            try:
+                arrived.get(timeout=0.2)
+                break
+            except queue.Empty:
+                continue
+        while not arrived.empty():
+            arrived.get_nowait()
+        latency = []
+        for _ in range(pings):
+            sent = time.perf_counter()
+            send.put(payload)
+            latency.append(arrived.get(timeout=30) - sent)
+        started = time.perf_counter()
+        for _ in range(blocks):
+            send.put(payload)
+        for _ in range(blocks):
+            last = arrived.get(timeout=60)
+        elapsed = last - started
+        forward.undeclare(), sink.undeclare()
+    finally:
+        for s in (exciter, beam, recorder):
+            s.close()
+    return {"latency_median_ms": 1e3 * float(np.median(latency)),
+            "latency_p99_ms": 1e3 * float(np.quantile(latency, 0.99)),
+            "blocks_per_s": blocks / elapsed, "MB_per_s": blocks * len(payload) / elapsed / 1e6,
+            "payload_bytes": len(payload)}
+
+
+def bench(realtime_s: float, fast_s: float, repeats: int, pings: int = 300, blocks: int = 2000) -> dict:
     scene = load_scene(SCENE)
-    results: dict[str, dict[str, list[dict]]] = {s: {"realtime": [], "fast": []} for s in SETUPS}
+    results: dict[str, dict[str, list[dict]]] = {s: {"realtime": [], "fast": [], "transport": []} for s in SETUPS}
     with tempfile.TemporaryDirectory(prefix="bench-security-") as tmp:
         workdir = Path(tmp)
         lab = workdir / "lab"
@@ -108,10 +171,17 @@ def bench(realtime_s: float, fast_s: float, repeats: int) -> dict:
                                                              tls_dir=lab),
                     "tls router, mTLS + auth + ACL": NetworkOptions(
                         router=routers["tls router, mTLS + auth + ACL"].endpoint, tls_dir=lab)}
+        secret = private_directory()
+        keyrings = {"peers, no auth": None, "peers, secret": Keyring.for_run(Path(secret.name)),
+                    "tcp router, no auth": None, "tcp router, auth + ACL": Keyring.from_lab(lab),
+                    "tls router, mTLS + auth + ACL": Keyring.from_lab(lab)}
         try:
             run_once(scene, networks["peers, no auth"], Pacing.FAST, 0.5, workdir / "warm.mcap")  # compile
             for k in range(repeats):
                 for setup in SETUPS:
+                    row = transport(networks[setup], keyrings[setup], pings, blocks)
+                    results[setup]["transport"].append(row)
+                    print(f"{setup:32s} transport #{k}: {json.dumps(row)}", file=sys.stderr, flush=True)
                     for pacing, seconds, kind in ((Pacing.REALTIME, realtime_s, "realtime"),
                                                   (Pacing.FAST, fast_s, "fast")):
                         row = run_once(scene, networks[setup], pacing, seconds, workdir / f"{kind}.mcap")
@@ -120,6 +190,7 @@ def bench(realtime_s: float, fast_s: float, repeats: int) -> dict:
         finally:
             for router in routers.values():
                 router.close()
+            secret.cleanup()
     return results
 
 
@@ -150,6 +221,22 @@ def markdown(results: dict, command: str, realtime_s: float, fast_s: float, repe
         best = max(r["rtf"] for r in results[setup]["fast"])
         lines.append(f"| {setup} | {best:.2f} | {best / base_fast:.2f} | "
                      f"{np.median([r['startup_s'] for r in rows]):.2f} |")
+    base = results[SETUPS[0]]["transport"]
+    base_latency = np.median([r["latency_median_ms"] for r in base])
+    base_rate = max(r["blocks_per_s"] for r in base)
+    payload = base[0]["payload_bytes"]
+    lines += ["", f"### Transport alone: exciter -> beam -> recorder, {payload / 1e3:.1f} kB JSON blocks", "",
+              "| set-up | two-hop latency median (ms) | p99 (ms) | / peers without auth | blocks/s, best | MB/s | "
+              "/ peers without auth |", "|---|---|---|---|---|---|---|"]
+    for setup in SETUPS:
+        rows = results[setup]["transport"]
+        latency = np.median([r["latency_median_ms"] for r in rows])
+        rate = max(r["blocks_per_s"] for r in rows)
+        lines.append(f"| {setup} | {latency:.3f} | {np.median([r['latency_p99_ms'] for r in rows]):.2f} | "
+                     f"{latency / base_latency:.2f} | {rate:.0f} | {rate * payload / 1e6:.0f} | "
+                     f"{rate / base_rate:.2f} |")
+    lines += ["", "The rig at 20 kHz needs 7 channels x 20 blocks/s = 140 blocks/s on its busiest link (the "
+              "recorder's)."]
     return "\n".join(lines) + "\n"
 
 
@@ -158,9 +245,11 @@ def main() -> None:
     parser.add_argument("--realtime-s", type=float, default=10.0)
     parser.add_argument("--fast-s", type=float, default=10.0)
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--pings", type=int, default=300)
+    parser.add_argument("--blocks", type=int, default=2000)
     parser.add_argument("--write", type=Path, help="write the Markdown here")
     args = parser.parse_args()
-    results = bench(args.realtime_s, args.fast_s, args.repeats)
+    results = bench(args.realtime_s, args.fast_s, args.repeats, args.pings, args.blocks)
     command = "python benchmarks/bench_security.py " + " ".join(sys.argv[1:])
     text = markdown(results, command.strip(), args.realtime_s, args.fast_s, args.repeats)
     print(text)

@@ -54,19 +54,23 @@ def lab(tmp_path_factory):
 def router(lab, tmp_path_factory):
     """(endpoint, scene file) of a router process serving the routed scene."""
     scene_file = _scene_file(tmp_path_factory.mktemp("scene"))
-    endpoint = f"tls/127.0.0.1:{free_port()}"
-    process = subprocess.Popen([sys.executable, "-m", "shaker_bridge.router", "--scene", str(scene_file),
-                                "--listen", endpoint, "--tls", str(lab), "--timeout", "1800"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    lines: queue.Queue = queue.Queue()
-    threading.Thread(target=lambda: lines.put(process.stdout.readline()), daemon=True).start()
-    try:
-        line = lines.get(timeout=READY_S)
-    except queue.Empty:
-        line = ""
-    if not line.startswith("{"):
+    for attempt in range(3):  # another job may take the free port before the router binds it
+        endpoint = f"tls/127.0.0.1:{free_port()}"
+        process = subprocess.Popen([sys.executable, "-m", "shaker_bridge.router", "--scene", str(scene_file),
+                                    "--listen", endpoint, "--tls", str(lab), "--timeout", "1800"],
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        lines: queue.Queue = queue.Queue()
+        threading.Thread(target=lambda: lines.put(process.stdout.readline()), daemon=True).start()
+        try:
+            line = lines.get(timeout=READY_S)
+        except queue.Empty:
+            line = ""
+        if line.startswith("{"):
+            break
         process.kill()
-        pytest.fail(f"router did not start: {process.stderr.read()[-2000:]}")
+        error = process.stderr.read()[-2000:]
+        if "Address already in use" not in error or attempt == 2:
+            pytest.fail(f"router did not start: {error}")
     assert json.loads(line)["ready"] is True
     yield endpoint, scene_file
     process.terminate()
