@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
 import subprocess
 import sys
@@ -194,10 +195,12 @@ def bench(realtime_s: float, fast_s: float, repeats: int, pings: int = 300, bloc
     return results
 
 
-def markdown(results: dict, command: str, realtime_s: float, fast_s: float, repeats: int) -> str:
+def markdown(results: dict, command: str, realtime_s: float, fast_s: float, repeats: int,
+             load: tuple[float, float]) -> str:
     base_fast = max(r["rtf"] for r in results[SETUPS[0]]["fast"])
     lines = ["## Security: what authentication, TLS and access control cost (issue 15)", "",
-             f"Command: `{command}` (2-core machine shared with other jobs; numbers vary with their load).",
+             f"Command: `{command}` (2-core machine shared with other jobs; numbers vary with their load: "
+             f"1-minute load average {load[0]:.1f} at the start, {load[1]:.1f} at the end).",
              f"Scene scenes/bench-20k.toml (20 kHz, 7 channels, blocks of 1000 samples = 50 ms). Each set-up "
              f"ran {repeats} x ({realtime_s:g} s real time + {fast_s:g} s fast), interleaved with the others "
              "in the same run; the routers are separate processes on 127.0.0.1.", "",
@@ -249,9 +252,11 @@ def main() -> None:
     parser.add_argument("--blocks", type=int, default=2000)
     parser.add_argument("--write", type=Path, help="write the Markdown here")
     args = parser.parse_args()
+    load_start = os.getloadavg()[0]
     results = bench(args.realtime_s, args.fast_s, args.repeats, args.pings, args.blocks)
     command = "python benchmarks/bench_security.py " + " ".join(sys.argv[1:])
-    text = markdown(results, command.strip(), args.realtime_s, args.fast_s, args.repeats)
+    text = markdown(results, command.strip(), args.realtime_s, args.fast_s, args.repeats,
+                    (load_start, os.getloadavg()[0]))
     print(text)
     print(json.dumps(results), file=sys.stderr)
     if args.write:

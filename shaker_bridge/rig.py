@@ -54,8 +54,10 @@ class RunOptions:
         if self.nodes is not None:
             object.__setattr__(self, "nodes", tuple(self.nodes))
         if (self.nodes is not None or not self.record) and self.network.router is None:
-            raise ParameterError("nodes", self.nodes, "all nodes and the recorder in one process "
-                                 "unless the rig runs through a router (--router)")
+            raise ParameterError("nodes" if self.nodes is not None else "record",
+                                 self.nodes if self.nodes is not None else self.record,
+                                 "all nodes and the recorder in one process unless the rig runs "
+                                 "through a router (--router)")
         if not isinstance(self.window, int) or not 1 <= self.window <= 10_000:
             raise ParameterError("window", self.window, "an integer 1 .. 10000 blocks")
         if self.duration is not None and not 0.0 < self.duration <= 86400.0:
@@ -146,11 +148,9 @@ class Rig:
         extra = {"plant": self.plant.describe()}
         recorder_port = None if routed else free_port()
         recorder_listen = None if routed else loopback_endpoint(recorder_port)
-        if not self.options.record:
-            pass
-        elif self.options.recorder_process:
+        if self.options.record and self.options.recorder_process:
             self._start_recorder_process(recorder_listen, attachments, extra)
-        else:
+        elif self.options.record:
             self.recorder = Recorder(self.scene, self.out, self._network(layout.RECORDER), recorder_listen, [],
                                      self.options.pacing, self.duration, self.options.recorder, extra,
                                      attachments)
