@@ -33,6 +33,9 @@ from .security import CA_FILE, OPERATOR, ROUTER, Credentials, Keyring, cert_file
 LOOPBACK = "127.0.0.1"
 BLOCK_PATIENCE_US = 120_000_000  # 120 s
 LEASE_MS = 30_000  # a silent peer is gone after 30 s (a killed one at once: its TCP closes)
+# a peer session waits this long for peers to show up before open returns (zenoh: 500 ms); the
+# rig's peers are dialled explicitly and every node waits for all liveliness tokens anyway
+SCOUTING_DELAY_MS = 50
 
 
 @dataclass(frozen=True)
@@ -124,6 +127,7 @@ def _base_config(mode: str) -> zenoh.Config:
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("scouting/gossip/enabled", "false")
+    config.insert_json5("scouting/delay", str(SCOUTING_DELAY_MS))
     # a BLOCK publisher held back longer than this closes its transport (zenoh's default is
     # 5 s): a slow peer must slow the rig, never cut a link
     config.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
