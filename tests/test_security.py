@@ -244,3 +244,50 @@ def test_lab_passwords_must_be_private(tmp_path):
     os.chmod(lab / PASSWORDS_FILE, 0o644)
     with pytest.raises(ParameterError, match="chmod 600"):
         Keyring.from_lab(lab)
+
+
+def test_default_session_config_is_authenticated_peers_on_loopback():
+    directory = private_directory()
+    try:
+        keyring = Keyring.for_run(Path(directory.name))
+        network = NetworkOptions().as_identity(keyring.credentials("beam"))
+        config = session_config(network, "tcp/127.0.0.1:7001", ["tcp/127.0.0.1:7002"])
+        get = lambda key: json.loads(config.get_json(key))  # noqa: E731
+        assert get("mode") == "peer"
+        assert get("scouting/multicast/enabled") is False and get("scouting/gossip/enabled") is False
+        assert get("listen/endpoints") == ["tcp/127.0.0.1:7001"]
+        assert get("connect/endpoints") == ["tcp/127.0.0.1:7002"]
+        assert get("transport/link/protocols") == ["tcp"]
+        assert get("transport/auth/usrpwd/user") == "beam"
+        assert get("transport/auth/usrpwd/dictionary_file") == str(keyring.dictionary)
+    finally:
+        directory.cleanup()
+
+
+def test_access_rights_give_each_key_to_its_owner_only():
+    """From the layout alone: a channel is published only by its node, a control answered only
+    by its node and queried by the operator (the generator's also by the beam, to stop on an
+    escape), a liveliness token declared only by its owner."""
+    import zenoh
+
+    from shaker_bridge.zenoh_config import PUT, QUERY, QUERYABLE, TOKEN, access_rights
+
+    scene = load_scene(ROOT / "scenes" / "bench-20k.toml")
+    rights = access_rights(scene)
+    p = scene.rig.prefix
+
+    def allowed(message: str, key: str, flow: str = "ingress") -> set[str]:
+        return {who for who, flows in rights.items()
+                if any(zenoh.KeyExpr(rule).includes(zenoh.KeyExpr(key))
+                       for rule in flows.get(flow, {}).get(message, []))}
+
+    for channel in layout.channels(scene):
+        assert allowed(PUT, f"{p}/data/{channel.name}") == {channel.node}, channel.name
+    assert allowed(PUT, f"{p}/recorder/progress") == {"recorder"}
+    assert allowed(PUT, f"{p}/data/x") == set()
+    for node in [n.name for n in layout.nodes(scene)] + ["recorder"]:
+        assert allowed(QUERYABLE, f"{p}/control/{node}") == {node}
+        assert allowed(TOKEN, f"{p}/alive/{node}") == {node}
+    assert allowed(QUERY, f"{p}/control/generator") == {"operator", "beam"}
+    assert allowed(QUERY, f"{p}/control/exciter") == {"operator"}
+    assert allowed(QUERYABLE, f"{p}/recorder/eos") == {"recorder"}
