@@ -21,7 +21,6 @@ from fmu_model.cli import main as cli_main
 from fmu_model.errors import GranbeamError, ParameterError
 from shaker_bridge import layout
 from shaker_bridge.mcap_tools import read_signals
-from shaker_bridge.pacing import Pacing
 from shaker_bridge.rig import Rig, RunOptions
 from shaker_bridge.scene import load_scene
 from shaker_bridge.security import (CA_FILE, IDENTITIES, PASSWORDS_FILE, ROUTER, Credentials, Keyring,
@@ -140,38 +139,65 @@ def _intruder(endpoints, prefix, seconds, user=None, password=None) -> subproces
                             stderr=subprocess.PIPE, text=True)
 
 
+def _listening_ports(pid: int) -> list[int]:
+    """The 127.0.0.1 TCP ports process ``pid`` listens on (what ``ss -ltnp`` shows)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            link = os.readlink(fd)
+        except OSError:
+            continue
+        if link.startswith("socket:["):
+            inodes.add(link[len("socket:["):-1])
+    ports = []
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        fields = line.split()
+        if fields[3] == "0A" and fields[9] in inodes and fields[1].startswith("0100007F:"):
+            ports.append(int(fields[1].split(":")[1], 16))
+    return sorted(ports)
+
+
 @pytest.mark.integration
 def test_local_process_without_the_secret_can_do_nothing(tmp_path):
-    """Two hostile local processes, one without credentials and one with a guessed
-    password, connect to every port of a real-time run and try what issue 15 did:
-    the transport refuses them (no peer, nothing read, no query answered), and the run
-    records its whole duration complete, without gaps, errors or a live change."""
+    """``granbeam run --realtime`` while two hostile local processes, one without credentials
+    and one with a guessed password, find its ports as issue 15's attacker did and try what
+    it did: the transport refuses them (no peer, nothing read, no query answered), and the run
+    records its whole duration, exit code 0, complete, without gaps, errors or a live change."""
     duration = 4.0
     scene = _scene(tmp_path, "bench-20k.toml", "test/intruded")
+    scene_file = tmp_path / "bench-20k.toml"
     out = tmp_path / "intruded.mcap"
-    rig = Rig(scene, out, RunOptions(pacing=Pacing.REALTIME, duration=duration))
-    try:
-        rig.start()
-        prefix = scene.rig.prefix
-        intruders = [_intruder(rig.endpoints, prefix, 2.5),
-                     _intruder(rig.endpoints, prefix, 2.5, user="operator", password="guessed-" + "x" * 24)]
-        reports = []
-        for intruder in intruders:
-            stdout, stderr = intruder.communicate(timeout=60)
-            assert intruder.returncode == 0, stderr[-2000:]
-            reports.append(json.loads(stdout.strip().splitlines()[-1]))
-        result = rig.wait()
-    finally:
-        rig.close()
+    run = subprocess.Popen([sys.executable, "-m", "fmu_model.cli", "run", str(scene_file), "--realtime",
+                            "--duration", repr(duration), "--out", str(out), "--json"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    listeners = len(layout.nodes(scene)) + 1  # every node and the recorder
+    deadline = time.monotonic() + 120
+    ports: list[int] = []
+    while len(ports) < listeners and time.monotonic() < deadline and run.poll() is None:
+        time.sleep(0.05)  # polling another process's sockets: there is nothing to wait on
+        ports = _listening_ports(run.pid)
+    assert len(ports) == listeners, (ports, run.poll())
+    endpoints = [f"tcp/127.0.0.1:{port}" for port in ports]
+    prefix = scene.rig.prefix
+    intruders = [_intruder(endpoints, prefix, 2.5),
+                 _intruder(endpoints, prefix, 2.5, user="operator", password="guessed-" + "x" * 24)]
+    reports = []
+    for intruder in intruders:
+        stdout, stderr = intruder.communicate(timeout=60)
+        assert intruder.returncode == 0, stderr[-2000:]
+        reports.append(json.loads(stdout.strip().splitlines()[-1]))
+    stdout, stderr = run.communicate(timeout=300)
+    assert run.returncode == 0, (stdout[-2000:], stderr[-2000:])
+    result = json.loads(stdout.strip().splitlines()[-1])
     for report in reports:
         assert report["rounds"] >= 2  # it kept trying during the run
         assert {k: report[k] for k in ("peers", "data", "alive", "replies", "liveliness_replies")} == \
             dict.fromkeys(("peers", "data", "alive", "replies", "liveliness_replies"), 0)
-    assert result.complete and result.gaps == 0 and not result.errors, result.as_dict()
-    assert result.duration_s == pytest.approx(duration)
+    assert result["complete"] and result["gaps"] == 0 and not result["errors"], result
+    assert result["duration_s"] == pytest.approx(duration)
     fs = scene.daq.sample_rate
-    assert set(result.recorder["channels"]) == {c.name for c in layout.channels(scene)}  # no data/x
-    for name, channel in result.recorder["channels"].items():
+    assert set(result["recorder"]["channels"]) == {c.name for c in layout.channels(scene)}  # no data/x
+    for name, channel in result["recorder"]["channels"].items():
         assert channel["samples"] == round(duration * fs) and channel["gaps"] == 0, name
     s = read_signals(out, prefix)
     force = s["exciter/force"]
