@@ -190,13 +190,8 @@ class Rig:
             path = workdir / name
             path.write_bytes(data)
             command += ["--attach", f"{name}={path}"]
-        env = dict(os.environ)
-        env.pop(CREDENTIALS_ENV, None)
-        if self.keyring is not None:  # a path to a 0600 file in the 0700 run directory, never the secret
-            credentials = self.keyring.credentials(layout.RECORDER)
-            env[CREDENTIALS_ENV] = str(credentials.to_file(workdir / "recorder.credentials"))
         self._process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                         env=env)
+                                         env=self.child_environment(layout.RECORDER))
         lines: queue.Queue = queue.Queue()
         threading.Thread(target=lambda: lines.put(self._process.stdout.readline()), daemon=True).start()
         try:
@@ -206,6 +201,17 @@ class Rig:
         if not line.startswith("{"):
             self._process.kill()
             raise GranbeamError(f"recorder process did not start: {self._process.stderr.read()[-2000:]}")
+
+    def child_environment(self, identity: str) -> dict[str, str]:
+        """The environment for a child process of this run that joins as ``identity``: the
+        path of a 0600 file in the run's 0700 directory holding that identity's credentials
+        only (never the secret itself; ``zenoh_config`` reads it once at import)."""
+        env = dict(os.environ)
+        env.pop(CREDENTIALS_ENV, None)
+        if self.keyring is not None:
+            path = Path(self._tmp.name) / f"{identity}.credentials"
+            env[CREDENTIALS_ENV] = str(self.keyring.credentials(identity).to_file(path))
+        return env
 
     @property
     def recorder_pid(self) -> int | None:
