@@ -13,114 +13,95 @@ import math
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
-from fmu_model.errors import ParameterError, check_finite, check_positive
-from fmu_model.parameters import check_order
-from fmu_model.presets import PRESETS, Preset, get_preset
-
-from .melnikov import (
-    FREQUENCY_BAND,
-    ChaosThreshold,
-    MapPlane,
-    ThresholdMap,
-    order_table,
-    preset_threshold,
-    threshold_map,
-)
+from fmu_model import options as opt
+from fmu_model.errors import ParameterError
 
 TABLE_ORDERS = tuple(round(1.1 + 0.1 * i, 1) for i in range(9))  # q = 1.1 .. 1.9 (figure 6)
 TABLE_CSV = "melnikov_q_table.csv"
 TABLE_JSON = "melnikov_q_table.json"
+MAP_PLANES = ("q-f", "beta0-f", "kL-f", "kN-f")  # analysis.melnikov.MapPlane values (numpy-free here)
+MAP_BAND = (200.0, 600.0)  # Hz, analysis.melnikov.FREQUENCY_BAND
+MAX_AXIS = 2001  # values on a map axis
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "melnikov",
+    parser = opt.add_command(
+        subparsers, "melnikov", handler="analysis.melnikov_cli:run_threshold",
         help="Melnikov chaos threshold of a preset",
         description="Melnikov threshold amplitude of a preset (MODEL.md section 5): Fc per unit mass, "
         "F1 (modal force) and, for physical presets, F0 (N) at the drive point. "
         "With --q-table DIR, write the thresholds over q = 1.1 .. 1.9 as CSV and JSON instead.",
-    )
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="validation")
+        examples=["granbeam melnikov                                  # validation preset, q = 1.1",
+                  "granbeam melnikov --preset experiment-h45 --frequency 300",
+                  "granbeam melnikov --q 1.5 --gamma1 -0.5 --json",
+                  "granbeam melnikov --preset experiment-h45 --q-table tables/"])
+    opt.add_preset(parser)
     order = parser.add_mutually_exclusive_group()
-    order.add_argument("--q", type=float, help="order of the Caputo derivative, 1 < q < 2")
+    opt.add_order(parser, order)
     order.add_argument("--q-table", type=Path, metavar="DIR",
                        help=f"write {TABLE_CSV} and {TABLE_JSON} (q = 1.1 .. 1.9) into DIR")
-    frequency = parser.add_mutually_exclusive_group()
-    frequency.add_argument("--omega", type=float, help="drive angular frequency (rad/s, or per unit time)")
-    frequency.add_argument("--frequency", type=float, help="drive frequency (Hz; physical presets only)")
-    parser.add_argument("--kN", type=float, help="replace the ADL cubic stiffness k_N (N/m^4; physical presets)")
-    parser.add_argument("--gamma1", type=float,
-                        help="replace the modal cubic stiffness gamma_1 (validation preset; < 0 = softening)")
-    parser.add_argument("--json", action="store_true", help="print JSON only")
-    parser.set_defaults(handler=run_threshold)
+    opt.add_frequency(parser)
+    parser.add_argument("--kN", type=opt.number,
+                        help="replace the ADL cubic stiffness k_N (N/m^4, < 0; 'experiment-h45' only)")
+    parser.add_argument("--gamma1", type=opt.number,
+                        help="replace the modal cubic stiffness gamma_1 (< 0 = softening; 'validation' only)")
+    opt.add_json(parser)
 
-    mapper = subparsers.add_parser(
-        "melnikov-map",
+    mapper = opt.add_command(
+        subparsers, "melnikov-map", handler="analysis.melnikov_cli:run_map",
         help="Melnikov threshold maps over q-f, beta0-f, kL-f, kN-f",
         description="Heat maps (PNG) and tables (CSV) of the Melnikov threshold F0 (N) over a "
         "granular-load parameter and the drive frequency, around a physical preset (figure 9 of the study).",
-    )
-    mapper.add_argument("--preset", choices=sorted(PRESETS), default="experiment-h45")
-    mapper.add_argument("--plane", choices=[p.value for p in MapPlane] + ["all"], default="all")
-    mapper.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
-    mapper.add_argument("--f-min", type=float, default=FREQUENCY_BAND[0], help="lowest frequency (Hz)")
-    mapper.add_argument("--f-max", type=float, default=FREQUENCY_BAND[1], help="highest frequency (Hz)")
-    mapper.add_argument("--nf", type=int, default=161, help="frequencies on the axis (>= 2)")
-    mapper.add_argument("--n", type=int, default=121, help="parameter values on the axis (>= 2)")
+        examples=["granbeam melnikov-map --out maps/",
+                  "granbeam melnikov-map --plane q-f --f-min 250 --f-max 450 --nf 81 --n 61 --out maps/"])
+    mapper.add_argument("--preset", choices=opt.PHYSICAL_PRESETS, default=opt.PHYSICAL_PRESETS[0],
+                        help="physical parameter set whose granular load the maps vary")
+    mapper.add_argument("--plane", choices=list(MAP_PLANES) + ["all"], default="all",
+                        help="parameter-frequency plane")
+    mapper.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")
+    mapper.add_argument("--f-min", type=opt.number, default=MAP_BAND[0], help="lowest frequency (Hz)")
+    mapper.add_argument("--f-max", type=opt.number, default=MAP_BAND[1], help="highest frequency (Hz)")
+    mapper.add_argument("--nf", type=opt.count, default=161, help=f"frequencies on the axis (2 .. {MAX_AXIS})")
+    mapper.add_argument("--n", type=opt.count, default=121, help=f"parameter values on the axis (2 .. {MAX_AXIS})")
     mapper.add_argument("--json", action="store_true", help="print the written files as JSON")
-    mapper.set_defaults(handler=run_map)
 
 
 # ----------------------------------------------------------------------------- melnikov
 
 
-def preset_from_args(args: argparse.Namespace) -> Preset:
+def melnikov_preset(args: argparse.Namespace):
     """The preset with --q, --kN or --gamma1 applied, validated where they enter."""
-    preset = get_preset(args.preset)
-    if args.q is not None:
-        preset = preset.with_order(check_order("--q", args.q))
+    preset = opt.preset_from_args(args)
     if args.kN is not None:
         if not preset.physical:
-            raise ParameterError("--kN", args.kN, "only with a physical preset; use --gamma1")
-        check_finite("--kN", args.kN)
+            raise opt.OptionError("--kN", f"= {args.kN:g} needs a physical preset; '{preset.name}' "
+                                  "is per unit mass: use --gamma1")
         if not args.kN < 0.0:
-            raise ParameterError("--kN", args.kN, "< 0 (a softening cubic)",
+            raise ParameterError("--kN", args.kN, "< 0 N/m^4 (a softening cubic)",
                                  "the Melnikov criterion needs the saddles of a softening cubic")
         system = preset.beam_system
-        system = replace(system, load=replace(system.load, cubic_stiffness=args.kN))
-        preset = replace(preset, beam_system=system, oscillator=system.modal())
+        with opt.named(cubic_stiffness="--kN"):
+            system = replace(system, load=replace(system.load, cubic_stiffness=args.kN))
+            preset = replace(preset, beam_system=system, oscillator=system.modal())
     if args.gamma1 is not None:
         if preset.physical:
-            raise ParameterError("--gamma1", args.gamma1, "only with the validation preset; use --kN")
-        check_finite("--gamma1", args.gamma1)
+            raise opt.OptionError("--gamma1", f"= {args.gamma1:g} needs the validation preset; "
+                                  f"'{preset.name}' has a beam: use --kN")
         if not args.gamma1 < 0.0:
             raise ParameterError("--gamma1", args.gamma1, "< 0 (a softening cubic)",
                                  "the Melnikov criterion needs the saddles of a softening cubic")
-        preset = replace(preset, oscillator=replace(preset.oscillator, cubic_stiffness=args.gamma1))
+        with opt.named(cubic_stiffness="--gamma1"):
+            preset = replace(preset, oscillator=replace(preset.oscillator, cubic_stiffness=args.gamma1))
     if preset.oscillator.gamma <= 0.0:
-        raise ParameterError("gamma_1", preset.oscillator.cubic_stiffness, "< 0 (a softening cubic)",
-                             "the Melnikov criterion needs the saddles of a softening cubic")
+        raise opt.OptionError("--preset", f"{preset.name}: its cubic stiffness is not softening; the "
+                              "Melnikov criterion needs the saddles of a softening cubic")
     return preset
-
-
-def omega_from_args(preset: Preset, args: argparse.Namespace) -> float:
-    """The drive angular frequency: --omega, --frequency (Hz, physical presets) or the preset's."""
-    if args.frequency is not None:
-        if not preset.physical:
-            raise ParameterError("--frequency", args.frequency,
-                                 "only with a physical preset (experiment-h45); use --omega")
-        return 2.0 * math.pi * check_positive("--frequency", args.frequency)
-    if args.omega is not None:
-        return check_positive("--omega", args.omega)
-    return preset.drive.angular_frequency
 
 
 def write_order_table(rows: tuple[ChaosThreshold, ...], directory: Path, preset: Preset) -> list[Path]:
     """The q-table as CSV (one row per q) and JSON (preset, units and the rows)."""
     directory.mkdir(parents=True, exist_ok=True)
-    records = [row.as_dict() for row in rows]
+    records = [opt.json_ready(row.as_dict()) for row in rows]
     keys = list(records[0])
     csv_path = directory / TABLE_CSV
     with csv_path.open("w", newline="") as handle:
@@ -128,7 +109,8 @@ def write_order_table(rows: tuple[ChaosThreshold, ...], directory: Path, preset:
         writer.writeheader()
         writer.writerows(records)
     json_path = directory / TABLE_JSON
-    json_path.write_text(json.dumps({"preset": preset.name, "units": units(preset), "rows": records}, indent=1))
+    json_path.write_text(json.dumps({"preset": preset.name, "units": units(preset), "rows": records},
+                                    indent=1, allow_nan=False))
     return [csv_path, json_path]
 
 
@@ -142,20 +124,27 @@ def units(preset: Preset) -> dict:
 
 
 def run_threshold(args: argparse.Namespace) -> int:
-    preset = preset_from_args(args)
-    omega = omega_from_args(preset, args)
+    preset = melnikov_preset(args)
+    omega = opt.omega_from_args(preset, args)
+    if args.q_table is not None:
+        opt.output_dir(args.q_table, "--q-table")
+    from .melnikov import order_table, preset_threshold
+
+    force = "N" if preset.physical else "(per unit mass)"
+    wunit = "rad/s" if preset.physical else "(dimensionless)"
     if args.q_table is not None:
         rows = order_table(preset, TABLE_ORDERS, omega)
         paths = write_order_table(rows, args.q_table, preset)
         if args.json:
-            print(json.dumps({"preset": preset.name, "omega": omega, "files": [str(p) for p in paths],
-                              "rows": [r.as_dict() for r in rows]}))
+            print(json.dumps(opt.json_ready({"preset": preset.name, "omega": omega,
+                                             "files": [str(p) for p in paths],
+                                             "rows": [r.as_dict() for r in rows]})))
         else:
-            print(f"{preset.name}: Melnikov thresholds at omega = {omega:.6g}")
+            print(f"{preset.name}: Melnikov thresholds at omega = {opt.fmt(omega, wunit)}")
             for row in rows:
-                line = f"  q = {row.order:.1f}: F1 = {row.modal_force:.6g}"
+                line = f"  q = {row.order:.1f}: F1 = {_threshold(row.modal_force, force)}"
                 if row.drive_force is not None:
-                    line += f" N, F0 = {row.drive_force:.6g} N"
+                    line += f", F0 = {_threshold(row.drive_force, 'N')}"
                 print(line)
             for path in paths:
                 print(f"wrote {path}")
@@ -163,20 +152,29 @@ def run_threshold(args: argparse.Namespace) -> int:
     threshold = preset_threshold(preset, omega)
     report = {"preset": preset.name, **threshold.as_dict()}
     if args.json:
-        print(json.dumps(report))
+        print(json.dumps(opt.json_ready(report)))
         return 0
-    unit = " N" if preset.physical else ""
-    print(f"{preset.name}: q = {threshold.order:.6g}, omega = {omega:.6g} "
-          f"({'rad/s, f = %.6g Hz' % threshold.frequency if preset.physical else 'per unit time'}), "
-          f"omega_0 = {threshold.natural_frequency:.6g}")
-    print(f"  M(tau) = G F sin(omega tau) + D_mu + D_beta with G = {report['forcing_gain']:.6g}, "
-          f"D_mu = {report['damping_term']:.6g}, D_beta = {report['fractional_term']:.6g} (I3 = {report['I3']:.6g})")
-    print(f"  threshold Fc = {threshold.force_per_unit_mass:.6g} per unit mass, "
-          f"F1 = {threshold.modal_force:.6g}{unit}")
+    if preset.physical:
+        drive = f"omega = {opt.fmt(omega, 'rad/s')} (f = {opt.fmt(threshold.frequency, 'Hz')})"
+        natural = opt.fmt(threshold.natural_frequency, "rad/s")
+    else:
+        drive = f"omega = {opt.fmt(omega)} (dimensionless)"
+        natural = opt.fmt(threshold.natural_frequency)
+    print(f"{preset.name}: q = {opt.fmt(threshold.order)}, {drive}, omega_0 = {natural}")
+    print(f"  M(tau) = G F sin(omega tau) + D_mu + D_beta with G = {opt.fmt(report['forcing_gain'])}, "
+          f"D_mu = {opt.fmt(report['damping_term'])}, D_beta = {opt.fmt(report['fractional_term'])} "
+          f"(I3 = {opt.fmt(report['I3'])})" + ("" if preset.physical else " (per unit mass)"))
+    per_mass = "m/s^2" if preset.physical else "(per unit mass)"
+    print(f"  threshold Fc = {_threshold(threshold.force_per_unit_mass, per_mass)}, "
+          f"F1 = {_threshold(threshold.modal_force, force)}")
     if threshold.drive_force is not None:
-        print(f"  threshold F0 = {threshold.drive_force:.6g} N at the drive point "
-              f"(drive factor {threshold.drive_factor:.6g})")
+        print(f"  threshold F0 = {_threshold(threshold.drive_force, 'N')} at the drive point "
+              f"(drive factor {opt.fmt(threshold.drive_factor)})")
     return 0
+
+
+def _threshold(value: float, unit: str) -> str:
+    return opt.fmt(value, unit) if math.isfinite(value) else "none (no finite threshold at this drive)"
 
 
 # ----------------------------------------------------------------------------- melnikov-map
@@ -205,6 +203,7 @@ def write_map_png(result: ThresholdMap, path: Path, title: str) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import numpy as np
     from matplotlib.colors import LogNorm
 
     f0 = result.drive_force
@@ -232,23 +231,24 @@ def write_map_png(result: ThresholdMap, path: Path, title: str) -> Path:
 
 
 def run_map(args: argparse.Namespace) -> int:
-    preset = get_preset(args.preset)
-    if not preset.physical:
-        raise ParameterError("--preset", args.preset, "a physical preset (experiment-h45)",
-                             "the maps vary the granular load of the beam")
-    f_min = check_positive("--f-min", args.f_min)
-    f_max = check_positive("--f-max", args.f_max)
+    preset = opt.preset_from_args(args)
+    f_min = opt.check_range("--f-min", args.f_min, 0.0, low_open=True, unit="Hz")
+    f_max = opt.check_range("--f-max", args.f_max, 0.0, low_open=True, unit="Hz")
     if not f_max > f_min:
-        raise ParameterError("--f-max", f_max, f"> --f-min = {f_min} Hz")
+        raise ParameterError("--f-max", f_max, f"> --f-min = {f_min:g} Hz")
     for name, count in (("--nf", args.nf), ("--n", args.n)):
-        if count < 2 or count > 2001:
-            raise ParameterError(name, count, "2 .. 2001")
+        opt.check_count(name, count, 2, MAX_AXIS)
     if preset.oscillator.gamma <= 0.0:
-        raise ParameterError("--preset", args.preset, "a softening preset (k_N < 0)")
+        raise opt.OptionError("--preset", f"{preset.name}: not softening (k_N >= 0)")
+    out = opt.output_dir(args.out, "--out")
+
+    import numpy as np
+
+    from .melnikov import MapPlane, threshold_map
+
     planes = list(MapPlane) if args.plane == "all" else [MapPlane(args.plane)]
     system = preset.beam_system
     frequencies = np.linspace(f_min, f_max, args.nf)
-    args.out.mkdir(parents=True, exist_ok=True)
     written = []
     for plane in planes:
         base = float(getattr(system.load, plane.load_field))
@@ -256,8 +256,8 @@ def run_map(args: argparse.Namespace) -> int:
                                base_frequency=preset.drive.frequency)
         stem = f"melnikov_map_{plane.value}"
         title = f"{preset.name}: Melnikov threshold over {plane.symbol}-f"
-        written.append(str(write_map_csv(result, args.out / f"{stem}.csv")))
-        written.append(str(write_map_png(result, args.out / f"{stem}.png", title)))
+        written.append(str(write_map_csv(result, out / f"{stem}.csv")))
+        written.append(str(write_map_png(result, out / f"{stem}.png", title)))
     if args.json:
         print(json.dumps({"preset": preset.name, "files": written}))
     else:

@@ -2,40 +2,47 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
 
-from fmu_model.errors import ParameterError
+from fmu_model import options as opt
 
-from .replay import ReplayOptions, analyse_run, read_log
+MAX_WORKERS = 64
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "analyze",
+    parser = opt.add_command(
+        subparsers, "analyze", handler="analysis.replay_cli:run",
         help="replay a recorded rig run (MCAP): classify each level, compare the chaos threshold",
         description="Read a granbeam MCAP log, analyse every amplitude level (spectrum, phase portrait, "
         "Poincare section, class, symmetry, gauges in phase) and compare the first chaotic F0 with "
         "the Melnikov threshold of the recorded plant. See docs/replay.md.",
-    )
+        examples=["granbeam analyze rig.mcap",
+                  "granbeam analyze rig.mcap --report report/ --settle 0.6",
+                  "granbeam analyze rig.mcap --json > summary.json"])
     parser.add_argument("file", type=Path, metavar="FILE.mcap", help="log written by 'granbeam run'")
-    parser.add_argument("--report", type=Path, metavar="DIR", help="write report.md, PNG figures and summary.json here")
+    parser.add_argument("--report", type=Path, metavar="DIR",
+                        help="write report.md, PNG figures and summary.json into this folder (created)")
     parser.add_argument("--json", action="store_true", help="print the JSON summary (default: a short table)")
-    parser.add_argument("--settle", type=float, default=0.5,
-                        help="fraction of each level left to the transient (0 .. 1, default 0.5)")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="processes decoding the JSON blocks (default 1)")
-    parser.set_defaults(handler=run)
+    parser.add_argument("--settle", type=opt.number, default=0.5,
+                        help="fraction of each level left to the transient (0 .. 1)")
+    parser.add_argument("--workers", type=opt.count, default=1,
+                        help=f"processes decoding the JSON blocks (1 .. {MAX_WORKERS})")
 
 
-def run(args) -> int:
-    if args.workers is not None and args.workers < 1:
-        raise ParameterError("--workers", args.workers, "an integer >= 1")
-    try:
+def run(args: argparse.Namespace) -> int:
+    opt.check_count("--workers", args.workers, 1, MAX_WORKERS)
+    opt.check_range("--settle", args.settle, 0.0, 1.0, high_open=True)
+    opt.input_file(args.file, "FILE.mcap", "log file")
+    if args.report is not None:
+        opt.output_dir(args.report, "--report")
+
+    from .replay import ReplayOptions, analyse_run, read_log
+
+    with opt.named(settle_fraction="--settle"):
         options = ReplayOptions(settle_fraction=args.settle)
-    except ParameterError as error:
-        raise ParameterError("--settle", args.settle, error.allowed) from None
     log = read_log(args.file, workers=args.workers)
     result = analyse_run(log, options)
     summary = result.summary()
@@ -46,17 +53,18 @@ def run(args) -> int:
     for warning in result.warnings:
         print(f"granbeam analyze: warning: {warning}", file=sys.stderr)
     if args.json:
-        print(json.dumps(summary, indent=1))
+        print(json.dumps(opt.json_ready(summary), indent=1))
         return 0
+    yes_no = {True: "yes", False: "no", None: "-"}
     print(f"{'#':>3} {'F0 (N)':>9} {'class':>12} {'sym':>5} {'K':>5} {'in phase':>8}  note")
     for s in summary["levels"]:
         k = "-" if s["zero_one_K"] is None else f"{s['zero_one_K']:.2f}"
         f0 = "-" if s["F0"] is None else f"{s['F0']:.4g}"
-        print(f"{s['number']:>3} {f0:>9} {s['label']:>12} {str(s['symmetric']):>5} {k:>5} "
-              f"{str(s['gauges_in_phase']):>8}  {s['note']}")
+        print(f"{s['number']:>3} {f0:>9} {s['label']:>12} {yes_no.get(s['symmetric'], '-'):>5} {k:>5} "
+              f"{yes_no.get(s['gauges_in_phase'], '-'):>8}  {s['note'] or ''}")
     observed, melnikov = summary["observed_threshold_F0"], summary["melnikov_threshold_F0"]
-    print(f"observed threshold F0: {'none' if observed is None else f'{observed:.4g} N'}; "
-          f"Melnikov threshold F0: {'none' if melnikov is None else f'{melnikov:.4g} N'}; "
+    print(f"observed threshold F0: {opt.fmt(observed, 'N', 4, 'none (no chaotic level)')}; "
+          f"Melnikov threshold F0: {opt.fmt(melnikov, 'N', 4, 'none')}; "
           f"gaps: {len(summary['gaps'])}")
     if "report" in summary:
         print(f"report: {summary['report']}")

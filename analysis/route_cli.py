@@ -13,37 +13,14 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
+from fmu_model import options as opt
 from fmu_model.errors import ParameterError
-from fmu_model.modes import ModalSystemSolver, beam_modal_system
-from fmu_model.presets import PRESETS, get_preset
-from fmu_model.solver import SolverOptions
 
-from .classify import ClassifierOptions, classify
-from .lyapunov import lyapunov_exponents
-from .sweep import (ControlParameter, SweepConfig, SweepMode, build_solver, levels, ramp,
-                    run_from_rest, run_sweep, sweep_step)
-from .thresholds import (STUDY_ORDERS, ThresholdOptions, find_threshold, plot_bifurcation,
-                         threshold_table, write_bifurcation_csv, write_json, write_route_outputs)
+# The numerics (sweep, thresholds, lyapunov, classify, modes) load inside the handlers:
+# building the parser must not import numba. Keep this module's top imports light.
 
-OPTION_OF = {  # dataclass field -> command-line option, for error messages
-    "order": "--q", "values": "--F1", "F1": "--F1", "omega": "--omega", "fixed": "--omega",
-    "hold_periods": "--hold", "analysis_periods": "--window", "samples_per_period": "--samples",
-    "step": "--step", "ramp_levels": "--ramp-levels", "ramp_periods": "--ramp-periods",
-    "preset": "--preset", "amplitude": "--F1", "angular_frequency": "--omega",
-    "start": "--start", "stop": "--stop", "coarse_step": "--coarse-step", "fine_step": "--fine-step",
-    "workers": "--workers", "count": "--count", "duration": "--periods", "renorm_every": "--renorm",
-    "n_modes": "--modes",
-}
-
-
-def _flag(error: ParameterError) -> ParameterError:
-    """The same error, named by its command-line option."""
-    name = OPTION_OF.get(error.name, error.name)
-    if name.startswith("--"):
-        return ParameterError(name, error.value, error.allowed)
-    return error
+STUDY_ORDER_COUNT = 9  # analysis.thresholds.STUDY_ORDERS: q = 1.1 .. 1.9
+MAX_LEVELS = 10_000  # levels of one sweep (a range's START:STOP:STEP)
 
 
 def parse_range(text: str, option: str) -> tuple[float, ...]:
@@ -52,11 +29,19 @@ def parse_range(text: str, option: str) -> tuple[float, ...]:
     try:
         numbers = [float(p) for p in parts]
     except ValueError:
-        raise ParameterError(option, text, "a number or START:STOP:STEP") from None
+        raise opt.OptionError(option, f": expected a number or START:STOP:STEP, got {text!r}") from None
+    if not all(math.isfinite(x) for x in numbers):
+        raise opt.OptionError(option, f": expected finite numbers, got {text!r}")
     if len(numbers) == 1:
         return (numbers[0],)
     if len(numbers) != 3:
-        raise ParameterError(option, text, "a number or START:STOP:STEP")
+        raise opt.OptionError(option, f": expected a number or START:STOP:STEP, got {text!r}")
+    start, stop, step = numbers
+    if step > 0 and stop >= start and (stop - start) / step + 1 > MAX_LEVELS:
+        raise opt.OptionError(option, f"= {text}: {(stop - start) / step + 1:.3g} levels is more than the "
+                              f"limit of {MAX_LEVELS}; use a larger STEP")
+    from .sweep import levels
+
     try:
         return levels(*numbers)
     except ParameterError as error:
@@ -64,165 +49,291 @@ def parse_range(text: str, option: str) -> tuple[float, ...]:
 
 
 def _add_common(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="validation")
-    parser.add_argument("--q", type=float, help="order of the Caputo derivative, 1 < q < 2")
-    parser.add_argument("--hold", type=int, default=200, help="forcing periods a level (default 200)")
-    parser.add_argument("--window", type=int, default=64,
-                        help="last periods of a level that are classified (default 64)")
-    parser.add_argument("--samples", type=int, default=32, help="samples a period (even, default 32)")
-    parser.add_argument("--step", type=float, help="target time step (default: the preset's)")
-    parser.add_argument("--no-lyapunov", action="store_true", help="skip the exponent (0-1 test decides)")
-    parser.add_argument("--json", action="store_true", help="print JSON only")
+    opt.add_preset(parser)
+    opt.add_order(parser)
+    parser.add_argument("--hold", type=opt.count, default=200,
+                        help=f"forcing periods a level (> --window, <= {opt.MAX_PERIODS})")
+    parser.add_argument("--window", type=opt.count, default=64,
+                        help="last periods of a level that are classified (>= 16, < --hold)")
+    parser.add_argument("--samples", type=opt.count, default=32,
+                        help=f"samples a period (even, 8 .. {opt.MAX_SAMPLES_PER_PERIOD})")
+    opt.add_step(parser)
+    parser.add_argument("--no-lyapunov", action="store_true", help="skip the exponent (the 0-1 test decides)")
+    opt.add_json(parser)
 
 
 def register(subparsers) -> None:
-    bif = subparsers.add_parser(
-        "bifurcation", help="continuation (or from-rest) sweep of F1 or omega, classified",
+    bif = opt.add_command(
+        subparsers, "bifurcation", handler="analysis.route_cli:run_bifurcation",
+        help="continuation (or from-rest) sweep of F1 or omega, classified",
         description="Sweep the drive amplitude F1 (or omega) level by level, carrying the full "
-        "state and memory across levels, and classify each level (period-n, chaotic, escaped).")
+        "state and memory across levels, and classify each level (period-n, chaotic, escaped). "
+        "Units are the preset's (per unit mass and dimensionless for 'validation').",
+        examples=["granbeam bifurcation --F1 0.30:0.40:0.01 --out route/",
+                  "granbeam bifurcation --F1 0.35 --omega 0.6:1.0:0.02 --no-lyapunov",
+                  "granbeam bifurcation --F1 0.2:0.5:0.05 --from-rest --workers 2 --json"])
     _add_common(bif)
-    bif.add_argument("--F1", required=True, help="START:STOP:STEP (or one value with --omega START:STOP:STEP)")
-    bif.add_argument("--omega", help="drive angular frequency, or START:STOP:STEP to sweep it")
+    bif.add_argument("--F1", required=True, metavar="F1|START:STOP:STEP",
+                     help="drive amplitude, or a range to sweep (one value with an --omega range)")
+    bif.add_argument("--omega", metavar="OMEGA|START:STOP:STEP",
+                     help="drive angular frequency, or a range to sweep (default: the preset's)")
     bif.add_argument("--from-rest", action="store_true", help="start every level from rest (parallel)")
-    bif.add_argument("--ramp-levels", type=int, default=8,
+    bif.add_argument("--ramp-levels", type=opt.count, default=8,
                      help="unanalysed steps raising F1 from 0 to the first level (continuation)")
-    bif.add_argument("--ramp-periods", type=int, default=50, help="periods of each ramp step")
-    bif.add_argument("--workers", type=int, help="processes for --from-rest (default: all cores)")
-    bif.add_argument("--scheduler", help="Dask scheduler address for --from-rest (needs granbeam[dask])")
-    bif.add_argument("--out", type=Path, help="directory for bifurcation.png, .csv and sweep.json")
-    bif.set_defaults(handler=run_bifurcation)
+    bif.add_argument("--ramp-periods", type=opt.count, default=50,
+                     help=f"periods of each ramp step (<= {opt.MAX_PERIODS})")
+    bif.add_argument("--workers", type=opt.count, help="processes for --from-rest (default: all cores)")
+    bif.add_argument("--scheduler", metavar="ADDRESS",
+                     help="Dask scheduler tcp://HOST:PORT for --from-rest (needs granbeam[dask]; default: local)")
+    bif.add_argument("--out", type=Path, metavar="DIR", help="folder for bifurcation.png, .csv and sweep.json")
 
-    thr = subparsers.add_parser(
-        "threshold", help="chaos threshold by continuation and refinement, against Melnikov",
+    thr = opt.add_command(
+        subparsers, "threshold", handler="analysis.route_cli:run_threshold",
+        help="chaos threshold by continuation and refinement, against Melnikov",
         description="Find the first chaotic F1 by a coarse continuation sweep refined around the "
-        "first chaotic level; compare with the Melnikov threshold (MODEL.md section 5).")
+        "first chaotic level; compare with the Melnikov threshold (MODEL.md section 5).",
+        examples=["granbeam threshold --q 1.3",
+                  "granbeam threshold --orders 1.2,1.5 --start 0.3 --stop 0.5 --coarse-step 0.005",
+                  "granbeam threshold --orders study --out fig6/"])
     _add_common(thr)
-    thr.add_argument("--orders", help="comma-separated orders q, or 'study' for 1.1 .. 1.9 (figure 6)")
-    thr.add_argument("--omega", type=float, help="drive angular frequency (default: the preset's)")
-    thr.add_argument("--start", type=float, default=0.36, help="first coarse level F1 (default 0.36)")
-    thr.add_argument("--stop", type=float, default=0.6, help="last coarse level F1 (default 0.6)")
-    thr.add_argument("--coarse-step", type=float, default=0.002)
-    thr.add_argument("--fine-step", type=float, default=0.0002)
-    thr.add_argument("--workers", type=int, help="processes for several orders (default: all cores)")
-    thr.add_argument("--scheduler", help="Dask scheduler address (needs granbeam[dask])")
-    thr.add_argument("--out", type=Path, help="directory for figures 3-6 and their CSV/JSON data")
-    thr.set_defaults(handler=run_threshold)
+    thr.add_argument("--orders", help="comma-separated orders q, or 'study' for 1.1 .. 1.9 (figure 6) "
+                     "(default: --q or the preset's)")
+    thr.add_argument("--omega", type=opt.number, help="drive angular frequency (default: the preset's)")
+    thr.add_argument("--start", type=opt.number, default=0.36, help="first coarse level F1")
+    thr.add_argument("--stop", type=opt.number, default=0.6, help="last coarse level F1")
+    thr.add_argument("--coarse-step", type=opt.number, default=0.002, help="F1 step of the coarse sweep")
+    thr.add_argument("--fine-step", type=opt.number, default=0.0002, help="F1 step of the refinement")
+    thr.add_argument("--workers", type=opt.count, help="processes for several orders (default: all cores)")
+    thr.add_argument("--scheduler", metavar="ADDRESS",
+                     help="Dask scheduler tcp://HOST:PORT (needs granbeam[dask]; default: local)")
+    thr.add_argument("--out", type=Path, metavar="DIR", help="folder for figures 3-6 and their CSV/JSON data")
 
-    lya = subparsers.add_parser(
-        "lyapunov", help="Lyapunov exponents and the 0-1 test at one drive",
+    lya = opt.add_command(
+        subparsers, "lyapunov", handler="analysis.route_cli:run_lyapunov",
+        help="Lyapunov exponents and the 0-1 test at one drive",
         description="Ramp the drive up to F1 (or start from rest), settle, then estimate the largest "
-        "Lyapunov exponents (Benettin on the solver's tangent map) and the 0-1 test on the section.")
-    lya.add_argument("--preset", choices=sorted(PRESETS), default="validation")
-    lya.add_argument("--q", type=float, help="order of the Caputo derivative, 1 < q < 2")
-    lya.add_argument("--F1", type=float, required=True, help="drive amplitude")
-    lya.add_argument("--omega", type=float, help="drive angular frequency (default: the preset's)")
-    lya.add_argument("--settle", type=int, default=200, help="forcing periods before measuring")
-    lya.add_argument("--periods", type=int, default=400, help="forcing periods measured")
-    lya.add_argument("--count", type=int, default=1, help="number of exponents (default 1)")
+        "Lyapunov exponents (Benettin on the solver's tangent map) and the 0-1 test on the section.",
+        examples=["granbeam lyapunov --F1 0.45",
+                  "granbeam lyapunov --F1 0.3 --q 1.5 --count 2 --periods 800 --json",
+                  "granbeam lyapunov --preset experiment-h45 --F1 5 --modes 3"])
+    opt.add_preset(lya)
+    opt.add_order(lya)
+    lya.add_argument("--F1", type=opt.number, required=True,
+                     help="drive amplitude (N; per unit mass for 'validation')")
+    lya.add_argument("--omega", type=opt.number, help="drive angular frequency (default: the preset's)")
+    lya.add_argument("--settle", type=opt.count, default=200, help="forcing periods before measuring")
+    lya.add_argument("--periods", type=opt.count, default=400,
+                     help=f"forcing periods measured (64 .. {opt.MAX_PERIODS})")
+    lya.add_argument("--count", type=opt.count, default=1, help="number of exponents (1 .. 2 x modes)")
     lya.add_argument("--from-rest", action="store_true", help="no ramp: F1 applied from rest")
-    lya.add_argument("--step", type=float, help="target time step (default: the preset's)")
-    lya.add_argument("--modes", type=int,
+    opt.add_step(lya)
+    lya.add_argument("--modes", type=opt.count,
                      help="coupled Galerkin modes 1..12 of a physical preset's beam (default: the "
                      "single-mode model); --F1 stays the first mode's modal force, F0 = F1 / sin(pi xi/L)")
-    lya.add_argument("--json", action="store_true", help="print JSON only")
-    lya.set_defaults(handler=run_lyapunov)
+    opt.add_json(lya)
 
 
-def _template(args, values, parameter=ControlParameter.AMPLITUDE, fixed=None, mode=SweepMode.CONTINUATION,
-              **extra) -> SweepConfig:
+def _check_scheduler(address: str | None) -> None:
+    """A Dask scheduler must answer now, not after the sweep has been set up."""
+    if address is None:
+        return
+    import socket
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(address if "://" in address else f"tcp://{address}")
     try:
-        return SweepConfig(preset=args.preset, order=args.q, parameter=parameter, values=values,
-                           fixed=fixed, mode=mode, hold_periods=args.hold, analysis_periods=args.window,
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        host = port = None
+    if parts.scheme not in ("tcp", "tls") or not host or port is None:
+        raise opt.OptionError("--scheduler", f"= {address!r}: expected tcp://HOST:PORT")
+    try:
+        with socket.create_connection((host, port), timeout=3.0):
+            pass
+    except OSError as error:
+        raise opt.OptionError("--scheduler", f"{address}: no Dask scheduler answers there "
+                              f"({error.strerror or error}); start one or leave --scheduler out") from None
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise opt.OptionError("--scheduler", "needs the Dask extra: pip install 'granbeam[dask]'") from None
+
+
+def _check_counts(args: argparse.Namespace) -> None:
+    if args.hold > opt.MAX_PERIODS:
+        raise ParameterError("--hold", args.hold, f"<= {opt.MAX_PERIODS} periods")
+    if args.samples > opt.MAX_SAMPLES_PER_PERIOD:
+        raise ParameterError("--samples", args.samples, f"<= {opt.MAX_SAMPLES_PER_PERIOD}")
+    if getattr(args, "ramp_periods", 0) > opt.MAX_PERIODS:
+        raise ParameterError("--ramp-periods", args.ramp_periods, f"<= {opt.MAX_PERIODS} periods")
+    if getattr(args, "ramp_levels", 0) > 1000:
+        raise ParameterError("--ramp-levels", args.ramp_levels, "<= 1000")
+    if args.workers is not None and args.workers < 1:
+        raise ParameterError("--workers", args.workers, "an integer >= 1")
+    if args.step is not None:
+        opt.check_range("--step", args.step, 0.0, low_open=True)
+
+
+def _steps_per_period(args: argparse.Namespace, omega: float | None) -> float:
+    """Integration steps a forcing period at the step the sweep will use."""
+    preset = opt.preset_from_args(args)
+    omega = preset.drive.angular_frequency if omega is None else omega
+    step = preset.step if args.step is None else args.step
+    if not omega > 0.0:
+        return 1.0
+    return max(1.0, 2.0 * math.pi / omega / step)
+
+
+def _template(args, values, parameter=None, fixed=None, mode=None, **extra):
+    from .sweep import ControlParameter, SweepConfig, SweepMode
+
+    with opt.named():
+        return SweepConfig(preset=args.preset, order=args.q, parameter=parameter or ControlParameter.AMPLITUDE,
+                           values=values, fixed=fixed, mode=mode or SweepMode.CONTINUATION,
+                           hold_periods=args.hold, analysis_periods=args.window,
                            samples_per_period=args.samples, step=args.step,
                            lyapunov=not args.no_lyapunov, **extra)
-    except ParameterError as error:
-        raise _flag(error) from None
+
+
+def _sweep_cost(args, levels: int, omega: float | None, ramp: int = 0) -> None:
+    periods = levels * args.hold + ramp
+    opt.check_steps(periods * _steps_per_period(args, omega), opt.MAX_SWEEP_STEPS,
+                    f"granbeam {args.command}",
+                    "sweep fewer levels, shorten --hold or --ramp-periods, or raise --step")
 
 
 def run_bifurcation(args: argparse.Namespace) -> int:
+    _check_counts(args)
     amplitudes = parse_range(args.F1, "--F1")
     omegas = parse_range(args.omega, "--omega") if args.omega is not None else None
-    if omegas is not None and len(omegas) > 1:
-        if len(amplitudes) > 1:
-            raise ParameterError("--omega", args.omega, "one value when --F1 is a range (sweep one parameter)")
+    sweep_omega = omegas is not None and len(omegas) > 1
+    if sweep_omega and len(amplitudes) > 1:
+        raise opt.OptionError("--omega", f"= {args.omega}: one value when --F1 is a range (sweep one parameter)")
+    for value in amplitudes:
+        opt.check_range("--F1", value, 0.0)
+    for value in omegas or ():
+        opt.check_range("--omega", value, 0.0, low_open=True)
+    if args.out is not None:
+        opt.output_dir(args.out, "--out")
+    _check_scheduler(args.scheduler)
+    ramp = 0 if args.from_rest else args.ramp_levels * args.ramp_periods
+    _sweep_cost(args, len(omegas if sweep_omega else amplitudes), min(omegas) if omegas else None, ramp)
+
+    from .sweep import ControlParameter, SweepMode, run_from_rest, run_sweep
+    from .thresholds import plot_bifurcation, write_bifurcation_csv, write_json
+
+    if sweep_omega:
         parameter, values, fixed = ControlParameter.FREQUENCY, omegas, amplitudes[0]
     else:
         parameter, values = ControlParameter.AMPLITUDE, amplitudes
         fixed = omegas[0] if omegas else None
-    if fixed is not None and not fixed >= 0:
-        raise ParameterError("--F1" if parameter is ControlParameter.FREQUENCY else "--omega", fixed, ">= 0")
     mode = SweepMode.FROM_REST if args.from_rest else SweepMode.CONTINUATION
     config = _template(args, values, parameter, fixed, mode, ramp_levels=args.ramp_levels,
                        ramp_periods=args.ramp_periods)
-    if args.workers is not None and args.workers < 1:
-        raise ParameterError("--workers", args.workers, "an integer >= 1")
     start = time.perf_counter()
-    try:
+    progress = opt.progress_enabled(args)
+    with opt.named():
         if mode is SweepMode.FROM_REST:
-            result = run_from_rest(config, workers=args.workers, scheduler=args.scheduler,
-                                   progress=not args.json)
+            result = run_from_rest(config, workers=args.workers, scheduler=args.scheduler, progress=progress)
         else:
-            result = run_sweep(config, progress=not args.json)
-    except ParameterError as error:
-        raise _flag(error) from None
+            result = run_sweep(config, progress=progress)
     wall = time.perf_counter() - start
+    amplitude = parameter is ControlParameter.AMPLITUDE
     report = {
         "preset": args.preset, "q": result.order, "parameter": parameter.value, "mode": mode.value,
         "step": result.step, "hold_periods": config.hold_periods, "window_periods": config.analysis_periods,
         "levels": [lv.summary() for lv in result.levels],
-        "chaos_threshold_F1": result.chaos_threshold if parameter is ControlParameter.AMPLITUDE else None,
-        "chaos_threshold_omega": result.chaos_threshold if parameter is ControlParameter.FREQUENCY else None,
-        "escape_F1": result.escape_value if parameter is ControlParameter.AMPLITUDE else None,
+        "chaos_threshold_F1": result.chaos_threshold if amplitude else None,
+        "chaos_threshold_omega": None if amplitude else result.chaos_threshold,
+        "escape_F1": result.escape_value if amplitude else None,
         "wall_s": wall,
     }
     if args.out is not None:
         out = Path(args.out)
-        tag = "F1" if parameter is ControlParameter.AMPLITUDE else "omega"
+        tag = "F1" if amplitude else "omega"
         plot_bifurcation(result.levels, result.order, out / "bifurcation.png", parameter=tag)
         write_bifurcation_csv(result.levels, out / "bifurcation.csv")
         write_json(report, out / "sweep.json")
         report["out"] = str(out)
     if args.json:
-        print(json.dumps(report))
+        print(json.dumps(opt.json_ready(report)))
+        return 0
+    preset = opt.preset_from_args(args)
+    force, _, wunit = ("N", "s", "rad/s") if preset.physical else ("", "", "")
+    rate = "1/s" if preset.physical else "per time unit"
+    print(f"{args.preset}, q = {opt.fmt(result.order)}"
+          + ("" if preset.physical else " (per unit mass, dimensionless time)"))
+    for level in report["levels"]:
+        le = "" if level["lyapunov"] is None else f"  LE = {level['lyapunov']:+.4f} {rate}"
+        sym = {True: "symmetric", False: "asymmetric", None: ""}[level["symmetric"]]
+        print(f"F1 = {opt.fmt(level['F1'], force)}  omega = {opt.fmt(level['omega'], wunit)}  "
+              f"{level['label']:<12}{sym:<11}{le}")
+    if amplitude:
+        found = f"chaos threshold F1 = {opt.fmt(result.chaos_threshold, force, none='none (no chaotic level)')}"
+        found += f"; escape F1 = {opt.fmt(result.escape_value, force, none='none (no level escaped)')}"
     else:
-        for level in report["levels"]:
-            le = "" if level["lyapunov"] is None else f"  LE = {level['lyapunov']:+.4f}"
-            sym = {True: "symmetric", False: "asymmetric", None: ""}[level["symmetric"]]
-            print(f"F1 = {level['F1']:.6g}  omega = {level['omega']:.6g}  {level['label']:<12}{sym:<11}{le}")
-        print(f"chaos threshold: {report['chaos_threshold_F1'] or report['chaos_threshold_omega']}; "
-              f"escape: {report['escape_F1']}; {wall:.1f} s")
+        found = f"chaos threshold omega = {opt.fmt(result.chaos_threshold, wunit, none='none (no chaotic level)')}"
+    print(f"{found}; {wall:.1f} s")
     return 0
 
 
 def _orders(args) -> list[float]:
     if args.orders is None:
-        return [args.q if args.q is not None else get_preset(args.preset).oscillator.order]
+        return [args.q if args.q is not None else opt.preset_from_args(args).oscillator.order]
     if args.orders.strip() == "study":
+        from .thresholds import STUDY_ORDERS
+
         return list(STUDY_ORDERS)
     try:
-        return [float(x) for x in args.orders.split(",") if x.strip()]
+        orders = [float(x) for x in args.orders.split(",") if x.strip()]
     except ValueError:
-        raise ParameterError("--orders", args.orders, "comma-separated numbers in (1, 2) or 'study'") from None
+        raise opt.OptionError("--orders", f": expected comma-separated numbers in (1, 2) or 'study', "
+                              f"got {args.orders!r}") from None
+    if not orders:
+        raise opt.OptionError("--orders", ": expected at least one order, got ''")
+    from fmu_model.parameters import check_order
+
+    return [check_order("--orders", q) for q in orders]
 
 
 def run_threshold(args: argparse.Namespace) -> int:
+    _check_counts(args)
     orders = _orders(args)
+    if args.omega is not None:
+        opt.check_range("--omega", args.omega, 0.0, low_open=True)
+    for name, value in (("--start", args.start), ("--coarse-step", args.coarse_step),
+                        ("--fine-step", args.fine_step)):
+        opt.check_range(name, value, 0.0, low_open=True)
+    if not args.stop > args.start:
+        raise ParameterError("--stop", args.stop, f"> --start = {args.start:g}")
+    if not args.fine_step < args.coarse_step:
+        raise ParameterError("--fine-step", args.fine_step, f"< --coarse-step = {args.coarse_step:g}")
+    coarse = (args.stop - args.start) / args.coarse_step + 1
+    fine = args.coarse_step / args.fine_step + 1
+    for name, levels in (("--start/--stop/--coarse-step", coarse), ("--coarse-step/--fine-step", fine)):
+        if levels > MAX_LEVELS:
+            raise opt.OptionError(name, f": {levels:.3g} levels is more than the limit of {MAX_LEVELS}")
+    if args.out is not None:
+        opt.output_dir(args.out, "--out")
+    _check_scheduler(args.scheduler)
+    _sweep_cost(args, round(len(orders) * (coarse + fine)), args.omega, 8 * 50 * len(orders))
+
+    from .thresholds import ThresholdOptions, find_threshold, threshold_table, write_route_outputs
+
     template = _template(args, (0.0,), fixed=args.omega)  # levels come from ThresholdOptions
-    try:
+    with opt.named():
         options = ThresholdOptions(start=args.start, stop=args.stop, coarse_step=args.coarse_step,
                                    fine_step=args.fine_step, template=template)
         for q in orders:
             replace(template, order=q)  # validates each order before any work starts
-    except ParameterError as error:
-        raise _flag(error) from None
-    if args.workers is not None and args.workers < 1:
-        raise ParameterError("--workers", args.workers, "an integer >= 1")
     start = time.perf_counter()
-    if len(orders) == 1 and args.scheduler is None:
-        results = [find_threshold(args.preset, orders[0], options, args.omega, progress=not args.json)]
-    else:
-        results = threshold_table(args.preset, orders, options, args.omega, workers=args.workers,
-                                  scheduler=args.scheduler, progress=not args.json)
+    progress = opt.progress_enabled(args)
+    with opt.named():
+        if len(orders) == 1 and args.scheduler is None:
+            results = [find_threshold(args.preset, orders[0], options, args.omega, progress=progress)]
+        else:
+            results = threshold_table(args.preset, orders, options, args.omega, workers=args.workers,
+                                      scheduler=args.scheduler, progress=progress)
     wall = time.perf_counter() - start
     rows = [r.summary() for r in results]
     report = dict(rows[0]) if len(rows) == 1 else {"preset": args.preset}
@@ -230,61 +341,102 @@ def run_threshold(args: argparse.Namespace) -> int:
     if args.out is not None:
         report["files"] = [str(p) for p in write_route_outputs(results, args.out, typical_order=orders[0])]
     if args.json:
-        print(json.dumps(report))
-    else:
-        print(f"{'q':>5} {'threshold F1':>13} {'Melnikov F1':>12} {'ratio':>6} {'escape F1':>10}")
-        for row in rows:
-            def fmt(x, spec):
-                return format(x, spec) if x is not None else "-"
-            print(f"{row['q']:5.2f} {fmt(row['threshold_F1'], '13.5f')} {fmt(row['melnikov_F1'], '12.5f')} "
-                  f"{fmt(row['ratio_numerical_to_melnikov'], '6.3f')} {fmt(row['escape_F1'], '10.4f')}")
-        print(f"{wall:.1f} s")
+        print(json.dumps(opt.json_ready(report)))
+        return 0
+    physical = opt.preset_from_args(args).physical
+    unit = "(N)" if physical else "(per unit mass)"
+    print(f"{args.preset}: thresholds F1 {unit}")
+    print(f"{'q':>5} {'threshold F1':>13} {'Melnikov F1':>12} {'ratio':>6} {'escape F1':>10}  note")
+    for row in rows:
+        def cell(x, spec):
+            return format(x, spec) if x is not None else format("-", spec.split(".")[0].rstrip("f") or "")
+        print(f"{row['q']:5.2f} {cell(row['threshold_F1'], '13.5f')} {cell(row['melnikov_F1'], '12.5f')} "
+              f"{cell(row['ratio_numerical_to_melnikov'], '6.3f')} {cell(row['escape_F1'], '10.4f')}  "
+              f"{row.get('note') or ''}")
+    print(f"{wall:.1f} s")
     return 0
 
 
-def _lyapunov_config(args, amplitude: float) -> SweepConfig:
-    try:
+def _lyapunov_config(args, amplitude: float):
+    from .sweep import SweepConfig
+
+    with opt.named():
         return SweepConfig(preset=args.preset, order=args.q, values=(amplitude,), fixed=args.omega,
                            step=args.step, hold_periods=max(args.settle, 65),
                            ramp_levels=0 if args.from_rest else 8)
-    except ParameterError as error:
-        raise _flag(error) from None
 
 
-def _modal_lyapunov_setup(args, config: SweepConfig):
+def _modal_lyapunov_setup(args, config):
     """``--modes N``: the first N coupled sine modes of the preset's beam (MODEL.md section 3,
     several modes) on the sweep's step; the drive is the point force F0 = F1 / sin(pi xi / L)
     at the rig's drive position. Returns (solver, config whose levels are F0)."""
+    from fmu_model.modes import ModalSystemSolver, beam_modal_system
+    from fmu_model.solver import SolverOptions
+
+    from .sweep import sweep_step
+
     preset = config.build_preset()
     if not preset.physical:
-        physical = ", ".join(name for name in sorted(PRESETS) if get_preset(name).physical)
-        raise ParameterError("--modes", args.modes,
-                             f"only with a physical preset ({physical}); '{args.preset}' has no beam")
+        raise opt.OptionError("--modes", f"= {args.modes} needs a physical preset "
+                              f"({', '.join(opt.PHYSICAL_PRESETS)}); '{args.preset}' has no beam")
     if preset.beam_system.mode != 1:
-        raise ParameterError("--modes", args.modes, "a preset projected on the first mode")
-    try:
+        raise opt.OptionError("--modes", f"= {args.modes} needs a preset projected on the first mode")
+    with opt.named():
         system = beam_modal_system(preset.beam_system, args.modes)
-    except ParameterError as error:
-        raise _flag(error) from None
     point_force = args.F1 / preset.beam_system.drive_factor
     config = _lyapunov_config(args, point_force)
     solver = ModalSystemSolver(system, SolverOptions(step=sweep_step(config), tolerance=config.tolerance))
     return solver, config
 
 
-def _midspan(solver, modal: np.ndarray) -> np.ndarray:
+def _midspan(solver, modal):
     """w(L/2) = sum_n sin(n pi / 2) U_n (m) from modal amplitudes (samples, N); U itself for one mode."""
+    import numpy as np
+
     if modal.ndim == 1:
         return modal
     n = np.arange(1, modal.shape[1] + 1)
     return modal @ np.sin(n * math.pi / 2.0)
 
 
+def _check_lyapunov(args: argparse.Namespace) -> None:
+    """Every lyapunov option, before the numerics load."""
+    opt.preset_from_args(args)
+    opt.check_range("--F1", args.F1, 0.0)
+    if args.omega is not None:
+        opt.check_range("--omega", args.omega, 0.0, low_open=True)
+    if args.step is not None:
+        opt.check_range("--step", args.step, 0.0, low_open=True)
+    opt.check_count("--settle", args.settle, 0, opt.MAX_PERIODS)
+    opt.check_count("--periods", args.periods, 64, opt.MAX_PERIODS)
+    opt.check_count("--count", args.count, 1, 24)
+    if args.modes is not None:
+        opt.check_count("--modes", args.modes, 1, 12)
+    ramp = 0 if args.from_rest else 8 * 50
+    periods = args.settle + 2 * args.periods + ramp  # the measurement runs twice: exponents, then the section
+    opt.check_steps(periods * _steps_per_period(args, args.omega) * (args.modes or 1), opt.MAX_SWEEP_STEPS,
+                    "--settle/--periods/--step", "measure fewer periods or raise --step")
+
+
+def _lyapunov_ramp(solver, state, config, args):
+    """The ramp up to --F1, its escape named as what the user can change."""
+    from .sweep import ramp
+
+    try:
+        return ramp(solver, state, config)
+    except ParameterError as error:
+        if error.name != "ramp_levels":
+            raise opt.as_option(error) from None
+        raise opt.OptionError("--F1", f"= {args.F1:g}: the ramp up to it left the well ({error.allowed}); "
+                              "lower --F1, or pass --from-rest") from None
+
+
 def run_lyapunov(args: argparse.Namespace) -> int:
-    for name, value, least in (("--settle", args.settle, 0), ("--periods", args.periods, 64),
-                               ("--count", args.count, 1)):
-        if value < least:
-            raise ParameterError(name, value, f"an integer >= {least}")
+    _check_lyapunov(args)
+    from .classify import ClassifierOptions, classify
+    from .lyapunov import lyapunov_exponents
+    from .sweep import build_solver
+
     config = _lyapunov_config(args, args.F1)
     if args.modes is None:
         solver = build_solver(config)
@@ -297,7 +449,7 @@ def run_lyapunov(args: argparse.Namespace) -> int:
     state = solver.initial_state()
     start = time.perf_counter()
     if not args.from_rest:
-        state = ramp(solver, state, config)
+        state = _lyapunov_ramp(solver, state, config, args)
     escaped = False
     if args.settle:
         traj = solver.run(state, args.settle * period, drive=drive,
@@ -312,11 +464,11 @@ def run_lyapunov(args: argparse.Namespace) -> int:
     if escaped:
         report.update(status="escaped", exponents=None, zero_one=None, label="escaped")
     else:
-        try:
+        import numpy as np
+
+        with opt.named():
             estimate = lyapunov_exponents(solver, state, args.periods * period, drive=drive,
                                           count=args.count, renorm_every=64)
-        except ParameterError as error:
-            raise _flag(error) from None
         steps = round(period / solver.options.step)
         sp = config.samples_per_period
         traj = solver.run(state, args.periods * period, drive=drive, record_every=steps // sp)
@@ -332,14 +484,23 @@ def run_lyapunov(args: argparse.Namespace) -> int:
                       label=response.label, symmetric=response.symmetric,
                       broadband_fraction=response.broadband_fraction)
     report["wall_s"] = time.perf_counter() - start
-    if args.json:
-        print(json.dumps(report))
-    else:
-        if report["exponents"] is None:
-            print(f"F1 = {args.F1:g}: escaped before the measurement")
-        else:
-            modes = "" if args.modes is None else f", {args.modes} modes (F0 = {drive.amplitude:g})"
-            print(f"F1 = {args.F1:g}{modes}, q = {report['q']:g}: exponents "
-                  + ", ".join(f"{x:+.5f}" for x in report["exponents"])
-                  + f" (1/time unit), 0-1 test K = {report['zero_one']}, class {report['label']}")
+    print_lyapunov(report, args)
     return 0
+
+
+def print_lyapunov(report: dict, args: argparse.Namespace) -> None:
+    if args.json:
+        print(json.dumps(opt.json_ready(report)))
+        return
+    physical = opt.preset_from_args(args).physical
+    force = "N" if physical else "(per unit mass)"
+    rate = "1/s" if physical else "per time unit"
+    if report["exponents"] is None:
+        print(f"F1 = {opt.fmt(args.F1, force)}: escaped over the saddle before the measurement")
+        return
+    modes = "" if args.modes is None else f", {args.modes} modes (F0 = {opt.fmt(report['F0'], 'N')})"
+    k_value = report["zero_one"]
+    k_text = "not computed (periodic section)" if k_value is None or not math.isfinite(k_value) else f"{k_value:.3f}"
+    print(f"F1 = {opt.fmt(args.F1, force)}{modes}, q = {opt.fmt(report['q'])}: exponents "
+          + ", ".join(f"{x:+.5f}" for x in report["exponents"])
+          + f" ({rate}), 0-1 test K = {k_text}, class {report['label']}")

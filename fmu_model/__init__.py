@@ -1,22 +1,37 @@
-"""granbeam model core: parameters, presets and the fractional solver (MODEL.md sections 2-4)."""
+"""granbeam model core: parameters, presets and the fractional solver (MODEL.md sections 2-4).
 
-from .errors import GranbeamError, ParameterError, SolverError
-from .memory import MemoryMethod, SumOfExponentials, sum_of_exponentials
-from .parameters import (
-    Beam,
-    BeamSystem,
-    Damping,
-    GranularLoad,
-    HarmonicDrive,
-    ModalOscillator,
-    ScaledOscillator,
-)
-from .presets import PRESETS, Preset, get_preset
-from .solver import RunStatus, Solver, SolverOptions, SolverState, Trajectory
+The public names load on first use (PEP 562), so ``import fmu_model.options`` or
+``fmu_model.errors`` does not import numba and scipy: the command line starts at once.
+"""
 
-__all__ = [
-    "Beam", "BeamSystem", "Damping", "GranbeamError", "GranularLoad", "HarmonicDrive",
-    "MemoryMethod", "ModalOscillator", "PRESETS", "ParameterError", "Preset", "RunStatus",
-    "ScaledOscillator", "Solver", "SolverError", "SolverOptions", "SolverState",
-    "SumOfExponentials", "Trajectory", "get_preset", "sum_of_exponentials",
-]
+from __future__ import annotations
+
+import importlib
+
+__version__ = "0.2.0"
+
+_EXPORTS = {
+    "GranbeamError": "errors", "ParameterError": "errors", "SolverError": "errors",
+    "MemoryMethod": "memory", "SumOfExponentials": "memory", "sum_of_exponentials": "memory",
+    "Beam": "parameters", "BeamSystem": "parameters", "Damping": "parameters",
+    "GranularLoad": "parameters", "HarmonicDrive": "parameters", "ModalOscillator": "parameters",
+    "ScaledOscillator": "parameters",
+    "PRESETS": "presets", "Preset": "presets", "get_preset": "presets",
+    "RunStatus": "solver", "Solver": "solver", "SolverOptions": "solver", "SolverState": "solver",
+    "Trajectory": "solver",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'fmu_model' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

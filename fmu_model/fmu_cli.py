@@ -6,28 +6,32 @@ import argparse
 import json
 from pathlib import Path
 
-from .errors import ParameterError
+from . import options as opt
 
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "fmu", help="build or check the FMI 2.0 co-simulation FMU",
         description="FMI 2.0 co-simulation FMU of the buried beam (pythonfmu). The FMU imports the "
-        "installed granbeam package: the importing Python needs granbeam installed.")
-    commands = parser.add_subparsers(dest="fmu_command", metavar="ACTION")
+        "installed granbeam package: the importing Python needs granbeam installed.",
+        epilog="examples:\n  granbeam fmu build --out GranularBeam.fmu\n  granbeam fmu check GranularBeam.fmu")
+    commands = parser.add_subparsers(dest="fmu_command", metavar="ACTION", parser_class=opt.Parser)
     commands.required = True
-    build = commands.add_parser("build", help="build the FMU",
-                                description="Build GranularBeam.fmu (defaults: the experiment-h45 beam).")
-    build.add_argument("--out", type=Path, default=Path("GranularBeam.fmu"), help="FMU file to write (.fmu)")
+    build = opt.add_command(commands, "build", handler="fmu_model.fmu_cli:run_build", help="build the FMU",
+                            description="Build GranularBeam.fmu (defaults: the experiment-h45 beam).",
+                            examples=["granbeam fmu build",
+                                      "granbeam fmu build --out beam3.fmu --set modes=3 --set source.F0=2"])
+    build.add_argument("--out", type=Path, default=Path("GranularBeam.fmu"), metavar="FILE.fmu",
+                       help="FMU file to write (.fmu)")
     build.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                        help="replace a start value, e.g. --set source.F0=2 or --set modes=3 (repeatable; SI units)")
-    build.set_defaults(handler=run_build)
-    check = commands.add_parser("check", help="validate an FMU and compare it with the native solver",
-                                description="fmpy validation, a short fmpy run against the native fast "
-                                "solver, and a state roll-back.")
-    check.add_argument("path", type=Path, help="the .fmu file")
-    check.add_argument("--json", action="store_true", help="print a JSON report only")
-    check.set_defaults(handler=run_check)
+    check = opt.add_command(commands, "check", handler="fmu_model.fmu_cli:run_check",
+                            help="validate an FMU and compare it with the native solver",
+                            description="fmpy validation, a short fmpy run against the native fast "
+                            "solver, and a state roll-back.",
+                            examples=["granbeam fmu check GranularBeam.fmu --json"])
+    check.add_argument("path", type=Path, metavar="FILE.fmu", help="the .fmu file")
+    opt.add_json(check)
 
 
 def parse_settings(items: list[str]) -> dict:
@@ -36,8 +40,11 @@ def parse_settings(items: list[str]) -> dict:
     values = {}
     for item in items:
         name, sep, text = item.partition("=")
-        if not sep or name not in BY_NAME:
-            raise ParameterError("--set", item, "NAME=VALUE with NAME a parameter or input of the FMU")
+        if not sep:
+            raise opt.OptionError("--set", f"= {item!r}: expected NAME=VALUE")
+        if name not in BY_NAME:
+            raise opt.OptionError("--set", f"{name}: no such parameter or input of the FMU; "
+                                  f"valid names: {', '.join(sorted(BY_NAME))}")
         kind = BY_NAME[name].kind
         try:
             if kind is Kind.BOOLEAN:
@@ -47,26 +54,31 @@ def parse_settings(items: list[str]) -> dict:
             elif kind is Kind.INTEGER:
                 values[name] = int(text)
             else:
-                values[name] = float(text)
-        except ValueError:
-            raise ParameterError(name, text, f"a {kind.value} value") from None
+                values[name] = opt.number(text)
+        except (ValueError, argparse.ArgumentTypeError):
+            raise opt.OptionError("--set", f"{name}: expected a {kind.value} value, got {text!r}") from None
     return values
 
 
 def run_build(args: argparse.Namespace) -> int:
+    settings = parse_settings(args.set)
+    opt.output_file(args.out, "--out", suffixes=(".fmu",))
     from .fmu.builder import build_fmu
 
-    path = build_fmu(args.out, parse_settings(args.set))
+    path = build_fmu(args.out, settings)
     print(f"built {path} ({path.stat().st_size / 1024:.0f} KiB); it needs granbeam installed in the "
           "importing Python")
     return 0
 
 
 def run_check(args: argparse.Namespace) -> int:
+    import zipfile
+
+    opt.input_file(args.path, "FILE.fmu", "FMU file")
+    if not zipfile.is_zipfile(args.path):
+        raise opt.OptionError("FILE.fmu", f"{args.path}: not an FMU (an FMU is a zip archive)")
     from .fmu.checks import CHECK_TOLERANCE, check_fmu
 
-    if not args.path.is_file():
-        raise ParameterError("path", str(args.path), "an existing .fmu file")
     report = check_fmu(args.path)
     if args.json:
         print(json.dumps({"problems": list(report.problems), "steps": report.steps,

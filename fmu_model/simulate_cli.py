@@ -1,80 +1,108 @@
-"""``granbeam simulate``: one run of a preset from rest, with the speed-accuracy options."""
+"""``granbeam simulate``: one run of a preset from rest, with the speed-accuracy options.
+
+Everything the user typed is checked before the solver (and numba) is imported.
+The figure of ``--plot`` is drawn by a function the caller passes in (the top
+package's plotting home): this module imports nothing above fmu_model.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-
-from .errors import ParameterError
-from .memory import MemoryMethod
-from .parameters import HarmonicDrive, check_order
-from .presets import PRESETS, Preset, get_preset
-from .solver import Solver, SolverOptions, Trajectory
+from . import options as opt
 
 PROGRESS_MIN_STEPS = 100_000  # shorter runs finish before a bar is worth drawing
+DATA_SUFFIXES = (".npz", ".csv")
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "simulate",
+    parser = opt.add_command(
+        subparsers, "simulate", handler="fmu_model.simulate_cli:run",
         help="integrate a preset from rest",
-        description="Integrate a preset from rest and report the response "
-        "(units of the preset: per unit mass for 'validation', SI for 'experiment-h45').",
-    )
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="validation")
-    parser.add_argument("--q", type=float, help="order of the Caputo derivative, 1 < q < 2")
-    amplitude = parser.add_mutually_exclusive_group()
-    amplitude.add_argument("--F1", type=float, help="modal force amplitude (N, or per unit mass)")
-    amplitude.add_argument("--F0", type=float, help="point force amplitude at the drive (N; physical presets)")
-    frequency = parser.add_mutually_exclusive_group()
-    frequency.add_argument("--omega", type=float, help="drive angular frequency (rad/s)")
-    frequency.add_argument("--frequency", type=float, help="drive frequency (Hz)")
-    parser.add_argument("--t-final", type=float, help="end time (s, or the preset's time unit)")
-    parser.add_argument("--step", type=float, help="time step (s, or the preset's time unit)")
-    parser.add_argument("--memory", choices=[m.value for m in MemoryMethod], default="fast")
-    parser.add_argument("--tolerance", type=float, default=1e-10,
+        description="Integrate a preset from rest and report the response (units of the preset: "
+        "per unit mass and dimensionless time for 'validation', SI for 'experiment-h45').",
+        examples=["granbeam simulate                                  # validation preset, 5e5 steps",
+                  "granbeam simulate --q 1.3 --F1 0.3 --t-final 200 --out run.csv",
+                  "granbeam simulate --preset experiment-h45 --F0 1.5 --frequency 300 --plot run.png",
+                  "granbeam simulate --memory full --step 0.01 --json"])
+    opt.add_preset(parser)
+    opt.add_order(parser)
+    opt.add_drive(parser)
+    parser.add_argument("--t-final", type=opt.number,
+                        help="end time (s; dimensionless for 'validation'; default: the preset's)")
+    opt.add_step(parser)
+    parser.add_argument("--memory", choices=opt.MEMORY_METHODS, default="fast",
+                        help="Caputo history: 'fast' (sum of exponentials) or 'full' (every past step)")
+    parser.add_argument("--tolerance", type=opt.number, default=1e-10,
                         help="relative error of the fast memory kernel (1e-15 .. 1e-2)")
-    parser.add_argument("--out", type=Path, help="write t, u, v to this .npz file")
-    parser.add_argument("--plot", type=Path, help="write a time history and phase portrait PNG")
-    parser.add_argument("--json", action="store_true", help="print a JSON summary only")
-    parser.set_defaults(handler=run)
+    parser.add_argument("--out", type=Path, metavar="FILE",
+                        help="write t, u, v; the suffix names the format: .npz or .csv")
+    parser.add_argument("--plot", type=Path, metavar="FILE",
+                        help="write a time history and phase portrait (.png, .pdf or .svg)")
+    opt.add_json(parser)
 
 
-def preset_from_args(args: argparse.Namespace) -> Preset:
-    """The named preset with --q applied, checked as --q where it enters."""
-    order = None if args.q is None else check_order("--q", args.q)
-    return get_preset(args.preset, order)
+def run(args: argparse.Namespace, plot: Callable | None = None) -> int:
+    """The subcommand; ``plot(trajectory, preset, drive, path)`` draws ``--plot``."""
+    preset = opt.preset_from_args(args)
+    drive = opt.drive_from_args(preset, args)
+    t_final = preset.t_final if args.t_final is None else opt.check_range("--t-final", args.t_final, 0.0,
+                                                                          low_open=True)
+    step = preset.step if args.step is None else opt.check_range("--step", args.step, 0.0, low_open=True)
+    opt.check_range("--tolerance", args.tolerance, 1e-15, 1e-2)
+    steps = t_final / step
+    if steps < 1.0:
+        raise opt.OptionError("--step", f"= {step:g} is longer than --t-final = {t_final:g}")
+    opt.check_steps(steps, opt.MAX_SIMULATE_STEPS, "--t-final/--step",
+                    "raise --step or shorten --t-final")
+    if args.out is not None:
+        opt.output_file(args.out, "--out", suffixes=DATA_SUFFIXES)
+    if args.plot is not None:
+        if plot is None:
+            raise opt.OptionError("--plot", "needs granbeam's command line (analysis.cli) to draw the figure")
+        opt.output_file(args.plot, "--plot", suffixes=FIGURE_SUFFIXES)
 
+    from .memory import MemoryMethod
+    from .solver import Solver, SolverOptions
 
-def drive_from_args(preset: Preset, args: argparse.Namespace) -> HarmonicDrive:
-    """The preset's drive with the amplitude and frequency given on the command line."""
-    drive = preset.drive
-    if (args.F0 is not None or args.frequency is not None) and not preset.physical:
-        name = "--F0" if args.F0 is not None else "--frequency"
-        raise ParameterError(name, args.F0 if args.F0 is not None else args.frequency,
-                             "only with a physical preset (experiment-h45); use --F1/--omega")
-    omega = drive.angular_frequency
-    if args.omega is not None:
-        omega = args.omega
-    elif args.frequency is not None:
-        omega = 2.0 * np.pi * args.frequency
-    amplitude = drive.amplitude
-    if args.F1 is not None:
-        amplitude = args.F1
-    elif args.F0 is not None:
-        amplitude = args.F0 * preset.beam_system.drive_factor
+    with opt.named():
+        options = SolverOptions(step=step, memory=MemoryMethod(args.memory), tolerance=args.tolerance)
+    solver = Solver(preset.oscillator, options)
+    bar = None
+    if opt.progress_enabled(args) and steps >= PROGRESS_MIN_STEPS:
+        from tqdm import tqdm
+
+        bar = tqdm(total=round(steps), unit="step", unit_scale=True, desc="simulate", leave=False)
+    start = time.perf_counter()
     try:
-        return HarmonicDrive(amplitude=amplitude, angular_frequency=omega)
-    except ParameterError as error:
-        flag = {"amplitude": "--F1/--F0", "angular_frequency": "--omega/--frequency"}[error.name]
-        raise ParameterError(flag, error.value, error.allowed) from None
+        trajectory = solver.run(solver.initial_state(), t_final, drive,
+                                progress=bar.update if bar else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - start
+    report = summary(trajectory, wall, solver)
+    report.update(preset=preset.name, q=preset.oscillator.order, F1=drive.amplitude,
+                  omega=drive.angular_frequency, step=options.step, t_final=t_final)
+    if args.out is not None:
+        report["out"] = str(write_data(trajectory, args.out, preset.physical))
+    if args.plot is not None:
+        report["plot"] = str(plot(trajectory, preset, drive, args.plot))
+    if args.json:
+        print(json.dumps(opt.json_ready(report)))
+    else:
+        print_report(report, preset, trajectory)
+    return 0 if trajectory.status.value != "step too large" else 3
 
 
-def summary(trajectory: Trajectory, wall: float, solver: Solver) -> dict:
+def summary(trajectory, wall: float, solver) -> dict:
+    import numpy as np
+
     u = trajectory.displacement
     return {
         "steps": trajectory.steps,
@@ -91,54 +119,38 @@ def summary(trajectory: Trajectory, wall: float, solver: Solver) -> dict:
     }
 
 
-def run(args: argparse.Namespace) -> int:
-    preset = preset_from_args(args)
-    drive = drive_from_args(preset, args)
-    t_final = preset.t_final if args.t_final is None else args.t_final
-    try:
-        options = SolverOptions(step=preset.step if args.step is None else args.step,
-                                memory=MemoryMethod(args.memory), tolerance=args.tolerance)
-    except ParameterError as error:
-        raise ParameterError(f"--{error.name}", error.value, error.allowed) from None
-    if not t_final > 0:
-        raise ParameterError("--t-final", t_final, "> 0")
-    solver = Solver(preset.oscillator, options)
-    steps = round(t_final / options.step)
-    bar = None
-    if not args.json and steps >= PROGRESS_MIN_STEPS:
-        from tqdm import tqdm
+def write_data(trajectory, path: Path, physical: bool) -> Path:
+    """t, u, v as .npz (arrays t, u, v) or .csv (a header line with units, then one row a sample)."""
+    import numpy as np
 
-        bar = tqdm(total=steps, unit="step", unit_scale=True, desc="simulate", leave=False)
-    start = time.perf_counter()
-    trajectory = solver.run(solver.initial_state(), t_final, drive,
-                            progress=bar.update if bar else None)
-    wall = time.perf_counter() - start
-    if bar is not None:
-        bar.close()
-    report = summary(trajectory, wall, solver)
-    report.update(preset=preset.name, q=preset.oscillator.order, F1=drive.amplitude,
-                  omega=drive.angular_frequency, step=options.step, t_final=t_final)
-    if args.out is not None:
-        np.savez(args.out, t=trajectory.time, u=trajectory.displacement, v=trajectory.velocity)
-        report["out"] = str(args.out)
-    if args.plot is not None:
-        from analysis.plots import plot_response
-
-        plot_response(trajectory, preset, drive, args.plot)
-        report["plot"] = str(args.plot)
-    if args.json:
-        print(json.dumps(report))
+    path = Path(path)
+    if path.suffix.lower() == ".csv":
+        header = "t (s),u (m),v (m/s)" if physical else "t,u,v (per unit mass, dimensionless time)"
+        data = np.column_stack([trajectory.time, trajectory.displacement, trajectory.velocity])
+        np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.17g")
     else:
-        print(f"{preset.name}: q = {preset.oscillator.order}, F1 = {drive.amplitude:.6g}, "
-              f"omega = {drive.angular_frequency:.6g} rad/s, {report['steps']} steps "
-              f"({options.memory.value} memory, {solver.memory_terms or 'all'} terms) "
-              f"in {wall:.3f} s")
-        print(f"status: {report['status']}" + (f" ({report['message']})" if report["message"] else ""))
-        if trajectory.escaped:
-            print(f"escaped over the saddle at t = {trajectory.t_escape:.6g}")
-        print(f"max |u| = {report['u_max']:.6g}, u(t_final) = {report['u_final']:.6g}, "
-              f"v(t_final) = {report['v_final']:.6g}")
-        for key in ("out", "plot"):
-            if key in report:
-                print(f"{key}: {report[key]}")
-    return 0 if trajectory.status.value != "step too large" else 3
+        with path.open("wb") as handle:  # a file object: numpy adds no second suffix
+            np.savez(handle, t=trajectory.time, u=trajectory.displacement, v=trajectory.velocity)
+    return path
+
+
+def print_report(report: dict, preset, trajectory) -> None:
+    physical = preset.physical
+    force, tunit, wunit = ("N", "s", "rad/s") if physical else ("", "", "")
+    u_unit, v_unit = ("m", "m/s") if physical else ("", "")
+    units = "" if physical else " (per unit mass, dimensionless time)"
+    terms = f"{report['memory_terms']} terms" if report["memory_terms"] else "every past step"
+    omega = opt.fmt(report["omega"], wunit)
+    if physical:
+        omega += f" ({opt.fmt(report['omega'] / 6.283185307179586, 'Hz')})"
+    print(f"{preset.name}{units}: q = {opt.fmt(report['q'])}, F1 = {opt.fmt(report['F1'], force)}, "
+          f"omega = {omega}, step = {opt.fmt(report['step'], tunit)}, {report['steps']} steps "
+          f"({report['memory']} memory, {terms}) in {report['wall_s']:.3f} s")
+    print(f"status: {report['status']}" + (f" ({report['message']})" if report["message"] else ""))
+    if trajectory.escaped:
+        print(f"escaped over the saddle at t = {opt.fmt(report['t_escape'], tunit)}")
+    print(f"max |u| = {opt.fmt(report['u_max'], u_unit)}, u(t_final) = {opt.fmt(report['u_final'], u_unit)}, "
+          f"v(t_final) = {opt.fmt(report['v_final'], v_unit)}")
+    for key in ("out", "plot"):
+        if key in report:
+            print(f"{key}: {report[key]}")

@@ -8,67 +8,157 @@ import signal
 import time
 from pathlib import Path
 
-from fmu_model.errors import ParameterError
+from fmu_model import options as opt
+from fmu_model.errors import GranbeamError
 
-from .pacing import Pacing
-from .recorder import RecorderOptions
-from .rig import Rig, RunOptions
-from .scene import default_scene, load_scene
-from .zenoh_config import NetworkOptions
+LOOPBACK = "127.0.0.1"  # shaker_bridge.zenoh_config.LOOPBACK (zenoh-free here)
+FOXGLOVE_PORT = 8765
+MAX_DURATION_S = 86400.0  # RunOptions' limit
 
 
 def register(subparsers) -> None:
-    run = subparsers.add_parser(
-        "run", help="run a scene on the virtual shaker rig (Zenoh nodes, MCAP log)",
+    run = opt.add_command(
+        subparsers, "run", handler="shaker_bridge.cli:run_command",
+        help="run a scene on the virtual shaker rig (Zenoh nodes, MCAP log)",
         description="Run a scene on the virtual shaker rig: every instrument a Zenoh node on "
         "127.0.0.1, every signal recorded to MCAP. Without SCENE the embedded default "
-        "(the route to chaos) runs.")
-    run.add_argument("scene", nargs="?", type=Path, help="scene TOML file (default: embedded route to chaos)")
-    run.add_argument("--out", type=Path, help="MCAP file to write (default: ./<scene>-<UTC time>.mcap)")
+        "(the route to chaos) runs.",
+        examples=["granbeam run                                       # default scene, ./<scene>-<UTC time>.mcap",
+                  "granbeam run scenes/offcentre.toml --out off.mcap --force",
+                  "granbeam run --realtime --foxglove --foxglove-port 8766 --duration 5"])
+    run.add_argument("scene", nargs="?", type=Path, help="scene TOML file (default: the embedded route to chaos)")
+    run.add_argument("--out", type=Path, metavar="FILE.mcap",
+                     help="MCAP file to write (default: ./<scene>-<UTC time>.mcap, never an existing file)")
+    run.add_argument("--force", action="store_true", help="replace an existing --out file")
     pacing = run.add_mutually_exclusive_group()
-    pacing.add_argument("--realtime", dest="pacing", action="store_const", const=Pacing.REALTIME,
+    pacing.add_argument("--realtime", dest="pacing", action="store_const", const="realtime",
                         help="tie the virtual clock to the wall clock (reports overruns)")
-    pacing.add_argument("--fast", dest="pacing", action="store_const", const=Pacing.FAST,
-                        help="as fast as possible (default; same samples)")
-    run.set_defaults(pacing=Pacing.FAST)
-    run.add_argument("--duration", type=float, help="seconds of signal (default: the program's length)")
-    run.add_argument("--router", help="connect every node to this zenoh router (tcp/host:port) "
-                     "instead of peers on 127.0.0.1")
+    pacing.add_argument("--fast", dest="pacing", action="store_const", const="fast",
+                        help="as fast as possible (the default; the same samples)")
+    run.set_defaults(pacing="fast")
+    run.add_argument("--duration", type=opt.number,
+                     help=f"seconds of signal, 0 < s <= {MAX_DURATION_S:g} (default: the program's length)")
+    run.add_argument("--router", metavar="tcp/HOST:PORT",
+                     help="connect every node to this zenoh router (default: peers on 127.0.0.1)")
     run.add_argument("--recorder-process", action="store_true", help="record in a separate process")
     run.add_argument("--foxglove", action="store_true",
-                     help="serve decimated previews to Foxglove on ws://127.0.0.1:8765 (extra 'live')")
-    run.add_argument("--json", action="store_true", help="print a JSON summary only")
-    run.set_defaults(handler=run_command)
+                     help="serve decimated previews to Foxglove over WebSocket (extra 'live')")
+    run.add_argument("--foxglove-host", default=LOOPBACK, metavar="HOST",
+                     help="address the Foxglove server listens on")
+    run.add_argument("--foxglove-port", type=opt.count, default=FOXGLOVE_PORT, metavar="PORT",
+                     help="TCP port of the Foxglove server (1 .. 65535)")
+    opt.add_json(run)
 
     mcap = subparsers.add_parser("mcap", help="inspect or salvage rig logs",
-                                 description="Inspect or salvage MCAP logs of the virtual rig.")
-    actions = mcap.add_subparsers(dest="action", metavar="ACTION")
+                                 description="Inspect or salvage MCAP logs of the virtual rig.",
+                                 epilog="examples:\n  granbeam mcap info rig.mcap\n"
+                                 "  granbeam mcap salvage broken.mcap recovered.mcap")
+    actions = mcap.add_subparsers(dest="action", metavar="ACTION", parser_class=opt.Parser)
     actions.required = True
-    info = actions.add_parser("info", help="channels, counts, metadata, recorder summary")
-    info.add_argument("file", type=Path)
-    info.add_argument("--json", action="store_true")
-    info.set_defaults(handler=info_command)
-    salvage = actions.add_parser("salvage", help="recover every complete chunk of an unfinished file")
-    salvage.add_argument("input", type=Path, metavar="IN")
-    salvage.add_argument("output", type=Path, metavar="OUT")
-    salvage.add_argument("--json", action="store_true")
-    salvage.set_defaults(handler=salvage_command)
+    info = opt.add_command(actions, "info", handler="shaker_bridge.cli:info_command",
+                           help="channels, counts, metadata, recorder summary",
+                           description="Channels, message counts, metadata and the recorder's summary of a log.",
+                           examples=["granbeam mcap info rig.mcap", "granbeam mcap info rig.mcap --json"])
+    info.add_argument("file", type=Path, metavar="FILE.mcap", help="the log")
+    opt.add_json(info)
+    salvage = opt.add_command(actions, "salvage", handler="shaker_bridge.cli:salvage_command",
+                              help="recover every complete chunk of an unfinished file",
+                              description="Copy every intact chunk of a damaged or unfinished log into a "
+                              "new, finished file.",
+                              examples=["granbeam mcap salvage broken.mcap recovered.mcap"])
+    salvage.add_argument("input", type=Path, metavar="IN", help="the damaged log (only read)")
+    salvage.add_argument("output", type=Path, metavar="OUT", help="the new log (.mcap)")
+    salvage.add_argument("--force", action="store_true", help="replace an existing OUT")
+    opt.add_json(salvage)
 
 
 def _default_out(name: str) -> Path:
-    return Path(f"{name}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}.mcap")
+    """./<scene>-<UTC time>.mcap, with -2, -3 ... if that name is taken."""
+    stem = f"{name}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
+    path, n = Path(f"{stem}.mcap"), 1
+    while path.exists():
+        n += 1
+        path = Path(f"{stem}-{n}.mcap")
+    return path
+
+
+def _tcp_endpoint(text: str, option: str, scheme: str) -> tuple[str, int]:
+    """HOST and PORT of '<scheme>HOST:PORT'."""
+    body = text[len(scheme):] if text.startswith(scheme) else None
+    host, sep, port = (body or "").rpartition(":")
+    if body is None or not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise opt.OptionError(option, f"= {text!r}: expected {scheme}HOST:PORT")
+    return host.strip("[]"), int(port)
+
+
+def _check_reachable(host: str, port: int, option: str, what: str) -> None:
+    import socket
+
+    try:
+        with socket.create_connection((host, port), timeout=3.0):
+            pass
+    except OSError as error:
+        raise opt.OptionError(option, f"{host}:{port}: no {what} answers there ({error.strerror or error})") from None
+
+
+def _check_port_free(host: str, port: int) -> None:
+    """The Foxglove server's port must be free before the rig starts (nothing half-written)."""
+    import socket
+
+    try:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as probe:
+            probe.bind((host, port))
+    except OSError as error:
+        raise opt.OptionError("--foxglove-port", f"= {port}: cannot listen on {host}:{port} "
+                              f"({error.strerror or error}); choose another --foxglove-port") from None
+
+
+def _check_run(args: argparse.Namespace):
+    """Every run option and path, before a node starts. Returns (scene, out)."""
+    from .scene import default_scene, load_scene
+
+    if args.duration is not None:
+        opt.check_range("--duration", args.duration, 0.0, MAX_DURATION_S, low_open=True, unit="s")
+    if args.router is not None:
+        _check_reachable(*_tcp_endpoint(args.router, "--router", "tcp/"), "--router", "zenoh router")
+    if args.foxglove:
+        opt.check_count("--foxglove-port", args.foxglove_port, 1, 65535)
+        try:
+            import foxglove  # noqa: F401
+        except ImportError:
+            raise opt.OptionError("--foxglove", "needs the 'live' extra: pip install 'granbeam[live]'") from None
+        _check_port_free(args.foxglove_host, args.foxglove_port)
+    if args.scene is not None:
+        opt.input_file(args.scene, "SCENE", "scene file")
+        try:
+            args.scene.read_bytes().decode("utf-8")
+        except UnicodeDecodeError as error:
+            raise opt.OptionError("SCENE", f"{args.scene}: not UTF-8 text (byte {error.start}); "
+                                  "a scene is a TOML file") from None
+        scene = load_scene(args.scene)
+    else:
+        scene = default_scene()
+    if args.out is None:
+        out = _default_out(scene.name)
+        opt.output_file(out, "--out", suffixes=(".mcap",), force=False)
+    else:
+        out = opt.output_file(args.out, "--out", suffixes=(".mcap",), force=args.force)
+    return scene, out
 
 
 def run_command(args: argparse.Namespace) -> int:
-    scene = load_scene(args.scene) if args.scene else default_scene()
-    out = args.out or _default_out(scene.name)
-    if out.suffix != ".mcap":
-        raise ParameterError("--out", str(out), "a file name ending in .mcap")
-    if args.duration is not None and not args.duration > 0:
-        raise ParameterError("--duration", args.duration, "> 0 s")
-    options = RunOptions(pacing=args.pacing, duration=args.duration,
-                         network=NetworkOptions(router=args.router),
-                         recorder_process=args.recorder_process, recorder=RecorderOptions())
+    scene, out = _check_run(args)
+    from .pacing import Pacing
+    from .recorder import RecorderOptions
+    from .rig import Rig, RunOptions
+    from .zenoh_config import NetworkOptions
+
+    with opt.named(duration="--duration", router="--router"):
+        options = RunOptions(pacing=Pacing(args.pacing), duration=args.duration,
+                             network=NetworkOptions(router=args.router),
+                             recorder_process=args.recorder_process, recorder=RecorderOptions())
+    if out.exists() and args.force:
+        out.unlink()
     rig = Rig(scene, out, options)
     live = None
     bar = None
@@ -86,10 +176,10 @@ def run_command(args: argparse.Namespace) -> int:
         if args.foxglove:
             from .live import FoxgloveView
 
-            live = FoxgloveView(rig)
+            live = FoxgloveView(rig, host=args.foxglove_host, port=args.foxglove_port)
             if not args.json:
                 print(f"Foxglove: open {live.url} (Open connection -> Foxglove WebSocket)")
-        if not args.json:
+        if opt.progress_enabled(args):
             from tqdm import tqdm
 
             bar = tqdm(total=round(rig.duration, 3), unit="s", desc=scene.name, leave=False,
@@ -126,34 +216,64 @@ def run_command(args: argparse.Namespace) -> int:
     return 0 if result.complete and not result.errors else 1
 
 
+def _unreadable(path: Path, error: Exception, option: str) -> GranbeamError:
+    detail = str(error) or type(error).__name__
+    return opt.OptionError(option, f"{path}: not a readable MCAP log ({detail.splitlines()[0]}); "
+                           "'granbeam mcap salvage' recovers what is intact")
+
+
 def info_command(args: argparse.Namespace) -> int:
+    opt.input_file(args.file, "FILE.mcap", "log file")
+    import struct
+
+    from mcap.exceptions import McapError
+
     from .mcap_tools import info
 
-    report = info(args.file)
+    try:
+        report = info(args.file)
+    except GranbeamError:
+        raise
+    except (McapError, struct.error, EOFError, ValueError, KeyError, IndexError) as error:
+        raise _unreadable(args.file, error, "FILE.mcap") from None
     if args.json:
-        print(json.dumps(report, default=str))
+        print(json.dumps(opt.json_ready(report), default=str))
         return 0
     print(f"{report['file']}: {report['messages']} messages in {report['chunks']} chunks, "
-          f"t = {report['start_s']:.4f} .. {report['end_s']:.4f} s")
+          f"t = {opt.fmt(report['start_s'], 's')} .. {opt.fmt(report['end_s'], 's')}")
     for topic, channel in sorted(report["channels"].items()):
         unit = channel.get("unit", "")
         rate = channel.get("sample_rate_hz", "")
         print(f"  {topic:40s} {channel['messages']:7d} msg  {unit:3s} {rate and rate + ' Hz'}")
-    print(f"  metadata: {', '.join(report['metadata'])}")
-    print(f"  attachments: {', '.join(report['attachments'])}")
+    print(f"  metadata: {', '.join(report['metadata']) or 'none'}")
+    print(f"  attachments: {', '.join(report['attachments']) or 'none'}")
     recorder = report["recorder"]
     if recorder:
-        print(f"  recorder: {recorder.get('samples')} samples, {recorder.get('gaps')} gaps, "
-              f"complete = {recorder.get('complete')}, finished by {recorder.get('finished_by')}")
+        complete = {True: "yes", False: "no"}.get(recorder.get("complete"), "unknown")
+        print(f"  recorder: {recorder.get('samples', 'unknown')} samples, {recorder.get('gaps', 'unknown')} gaps, "
+              f"complete: {complete}, finished by {recorder.get('finished_by') or 'unknown'}")
     return 0
 
 
 def salvage_command(args: argparse.Namespace) -> int:
+    opt.input_file(args.input, "IN", "log file")
+    if args.output.exists() and args.input.exists() and args.input.samefile(args.output):
+        raise opt.OptionError("OUT", f"{args.output}: is the input file itself; salvage writes a new file")
+    opt.output_file(args.output, "OUT", suffixes=(".mcap",), force=args.force)
+    import struct
+
+    from mcap.exceptions import McapError
+
     from .mcap_tools import salvage
 
-    result = salvage(args.input, args.output)
+    try:
+        result = salvage(args.input, args.output)
+    except GranbeamError:
+        raise
+    except (McapError, struct.error, EOFError, ValueError, KeyError, IndexError) as error:
+        raise _unreadable(args.input, error, "IN") from None
     if args.json:
-        print(json.dumps(result.as_dict()))
+        print(json.dumps(opt.json_ready(result.as_dict())))
     else:
         print(f"salvaged {result.messages} messages from {result.chunks} complete chunks "
               f"({result.bad_chunks} bad), {result.channels} channels, {result.metadata} metadata, "

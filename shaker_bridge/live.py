@@ -30,7 +30,8 @@ IDLE_S = 0.01
 class FoxgloveView:
     """Serves decimated previews of ``rig`` until ``close``."""
 
-    def __init__(self, rig, port: int = 8765, preview_rate: float = 1000.0, context=None) -> None:
+    def __init__(self, rig, port: int = 8765, preview_rate: float = 1000.0, context=None,
+                 host: str = LOOPBACK) -> None:
         try:
             import foxglove
         except ImportError:
@@ -43,8 +44,9 @@ class FoxgloveView:
         self.prefix = rig.prefix
         self.stride = max(1, round(rig.scene.daq.sample_rate / preview_rate))
         self.context = context or foxglove.Context()
-        self.server = foxglove.start_server(name=f"granbeam rig {rig.scene.name}", host=LOOPBACK, port=port,
+        self.server = foxglove.start_server(name=f"granbeam rig {rig.scene.name}", host=host, port=port,
                                             context=self.context)
+        self.host = host
         self._channels: dict[str, object] = {}
         self.previews = 0
         self._stop = threading.Event()
@@ -57,7 +59,7 @@ class FoxgloveView:
 
     @property
     def url(self) -> str:
-        return f"ws://{LOOPBACK}:{self.server.port}"
+        return f"ws://{self.host}:{self.server.port}"
 
     def _channel(self, topic: str, schema: dict):
         if topic not in self._channels:

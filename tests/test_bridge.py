@@ -441,7 +441,7 @@ def test_recorder_process_signals(tmp_path, signum):
 def test_cli_run_sigterm_finishes_the_file(tmp_path):
     scene_file = _realtime_scene_file(tmp_path, "test/cli")
     out = tmp_path / "cli.mcap"
-    process = subprocess.Popen([sys.executable, "-m", "fmu_model.cli", "run", str(scene_file), "--realtime",
+    process = subprocess.Popen([sys.executable, "-m", "analysis.cli", "run", str(scene_file), "--realtime",
                                 "--out", str(out), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True)
     ready = threading.Event()
@@ -471,7 +471,7 @@ def test_default_run_shows_the_route_to_chaos(tmp_path):
     from analysis.classify import section_period
 
     out = tmp_path / "default.mcap"
-    completed = subprocess.run([sys.executable, "-m", "fmu_model.cli", "run", "--out", str(out), "--json"],
+    completed = subprocess.run([sys.executable, "-m", "analysis.cli", "run", "--out", str(out), "--json"],
                                capture_output=True, text=True, timeout=120)
     assert completed.returncode == 0, completed.stderr
     report = json.loads(completed.stdout.strip().splitlines()[-1])

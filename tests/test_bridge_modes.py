@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from fmu_model import SolverOptions, get_preset
-from fmu_model.cli import main
+from analysis.cli import main
 from fmu_model.errors import ParameterError
 from fmu_model.modes import ModalProjection, ModalSystemSolver, beam_modal_system
 from shaker_bridge.chain import bridge_strain

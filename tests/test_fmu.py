@@ -767,7 +767,7 @@ def test_importing_python_without_granbeam_gets_a_clear_error(fmu_path, tmp_path
 
 # -- the command line -----------------------------------------------------------------------
 def test_cli_builds_and_checks(tmp_path, capsys):
-    from fmu_model.cli import main
+    from analysis.cli import main
 
     out = tmp_path / "cli.fmu"
     assert main(["fmu", "build", "--out", str(out), "--set", "source.F0=1.5"]) == 0

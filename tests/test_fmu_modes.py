@@ -307,7 +307,7 @@ def test_bad_mode_counts_are_refused_with_name_and_range(modes_fmu):
 
 
 def test_cli_builds_and_checks_a_three_mode_fmu(tmp_path, capsys):
-    from fmu_model.cli import main
+    from analysis.cli import main
 
     out = tmp_path / "cli.fmu"
     assert main(["fmu", "build", "--out", str(out), "--set", "modes=3", "--set", "drive_position=0.06"]) == 0

@@ -310,7 +310,7 @@ def test_lyapunov_cli_with_one_mode_reproduces_the_single_mode_model(capsys):
     """granbeam lyapunov --modes 1 on the rig preset: the same run (ramp, settle, window) on the
     one-mode ModalSystemSolver; F0 = F1 at the midspan drive (sin(pi/2) = 1). Not chaotic at
     F1 = 14 N (P1), so the two differ by rounding only."""
-    from fmu_model.cli import main
+    from analysis.cli import main
 
     argv = ["lyapunov", "--preset", "experiment-h45", "--F1", "14", "--count", "2", "--settle", "20",
             "--periods", "100", "--json"]
@@ -327,7 +327,7 @@ def test_lyapunov_cli_with_one_mode_reproduces_the_single_mode_model(capsys):
 @pytest.mark.parametrize("argv, allowed", [(["--modes", "2"], "physical preset"),
                                            (["--preset", "experiment-h45", "--modes", "0"], "1 .. 12")])
 def test_lyapunov_cli_refuses_bad_modes(argv, allowed, capsys):
-    from fmu_model.cli import main
+    from analysis.cli import main
 
     with pytest.raises(SystemExit) as exit_info:
         main(["lyapunov", "--F1", "14", "--settle", "0", "--periods", "64"] + argv)

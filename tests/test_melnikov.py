@@ -31,7 +31,7 @@ from analysis.melnikov import (
     threshold_map,
 )
 from fmu_model import ModalOscillator, ParameterError, get_preset
-from fmu_model.cli import main
+from analysis.cli import main
 
 pytestmark = pytest.mark.filterwarnings(
     # QAWS at epsrel 1e-13 is at the edge of double precision and says so; the values are

@@ -28,7 +28,7 @@ from analysis.replay.direct_log import write_direct_log
 from analysis.replay.levels import broadband_band, delay_section, fit_sine, noise_density
 from analysis.spectra import welch_spectrum
 from fmu_model import HarmonicDrive, Solver, SolverOptions
-from fmu_model.cli import main
+from analysis.cli import main
 from fmu_model.errors import ParameterError
 from fmu_model.solver import RunStatus
 from shaker_bridge.chain import Amplifier

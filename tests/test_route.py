@@ -14,7 +14,7 @@ from analysis.spectra import harmonic_content, welch_spectrum
 from analysis.sweep import (SweepConfig, SweepMode, build_solver, levels, map_parallel, run_from_rest,
                             run_sweep, sweep_step)
 from fmu_model import ParameterError
-from fmu_model.cli import main
+from analysis.cli import main
 
 SP = 32  # samples a forcing period in the synthetic signals
 

@@ -1,7 +1,6 @@
-"""``granbeam simulate`` end to end: the installed console script and the library agree."""
+"""``granbeam simulate`` end to end: the command line and the library agree."""
 
 import json
-import shutil
 import subprocess
 import sys
 
@@ -9,13 +8,12 @@ import numpy as np
 import pytest
 
 from fmu_model import HarmonicDrive, MemoryMethod, Solver, SolverOptions, get_preset
-from fmu_model.cli import main
+from analysis.cli import main
 
 
 def granbeam(*args):
-    executable = shutil.which("granbeam")
-    command = [executable] if executable else [sys.executable, "-m", "fmu_model.cli"]
-    return subprocess.run(command + list(args), capture_output=True, text=True, timeout=300)
+    return subprocess.run([sys.executable, "-m", "analysis.cli", *args], capture_output=True, text=True,
+                          timeout=300)
 
 
 def test_json_summary_and_npz_match_the_library(tmp_path):
@@ -70,3 +68,46 @@ def test_bad_input_exits_2_naming_the_parameter(args, name):
     result = granbeam("simulate", *args)
     assert result.returncode == 2
     assert name in result.stderr
+
+
+def test_csv_by_suffix_matches_the_npz(tmp_path):
+    """--out writes the format its suffix names: the CSV holds the npz's numbers (repr precision)."""
+    args = ["simulate", "--F1", "0.3", "--t-final", "5", "--step", "0.01", "--json"]
+    assert main(args + ["--out", str(tmp_path / "run.npz")]) == 0
+    assert main(args + ["--out", str(tmp_path / "run.csv")]) == 0
+    data = np.load(tmp_path / "run.npz")
+    lines = (tmp_path / "run.csv").read_text().splitlines()
+    assert lines[0].startswith("t,u,v")
+    table = np.loadtxt(tmp_path / "run.csv", delimiter=",", skiprows=1)
+    assert table.shape == (data["t"].size, 3)
+    assert np.array_equal(table[:, 1], data["u"]) and np.array_equal(table[:, 2], data["v"])
+    assert not (tmp_path / "run.csv.npz").exists()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--out", "run.txt"], "--out run.txt: the file name must end in .npz or .csv"),
+    (["--plot", "/proc/x.png"], "--plot /proc/x.png: cannot write here"),
+    (["--out", "missing/run.csv"], "folder missing does not exist"),
+    (["--t-final", "1e12"], "--t-final/--step: 1e+15 steps is more than the limit"),
+    (["--step", "1e300"], "--step = 1e+300 is longer than --t-final = 500"),
+    (["--t-final", "inf"], "argument --t-final: expected a finite number, got 'inf'"),
+    (["--F1", "abc"], "argument --F1: expected a number, got 'abc'"),
+    (["--preset", "experiment-h45", "--frequency", "-300"], "--frequency = -300.0 is out of range: allowed > 0 Hz"),
+])
+def test_refused_before_the_run_in_one_line(args, words, tmp_path):
+    """Paths, suffixes and step budgets are checked before the solver starts: one line, exit 2."""
+    result = subprocess.run([sys.executable, "-m", "analysis.cli", "simulate", *args], capture_output=True,
+                            text=True, timeout=120, cwd=tmp_path)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1 and words in result.stderr
+    assert result.stdout == "" and list(tmp_path.iterdir()) == []
+
+
+def test_console_report_has_units_and_no_python_none(capsys):
+    assert main(["simulate", "--preset", "experiment-h45", "--F0", "1", "--t-final", "0.005"]) == 0
+    out = capsys.readouterr().out
+    assert "None" not in out
+    assert " N, omega = " in out and "rad/s (350 Hz)" in out and "max |u| = " in out and " m, " in out
+    assert main(["simulate", "--F1", "0.3", "--t-final", "5", "--step", "0.01"]) == 0
+    out = capsys.readouterr().out
+    assert "(per unit mass, dimensionless time)" in out and "None" not in out

@@ -1,0 +1,113 @@
+"""The ``granbeam`` command line: one entry point, a subcommand per job.
+
+Each subcommand's parser lives with the package that owns the job (a module with
+``register(subparsers)``, built on fmu_model.options) and names its handler as
+'module:function', imported only when that subcommand runs: building the parser
+loads no numpy, numba or scipy. The entry point sits in the top package, so no
+package imports one above it.
+
+Exit status: 0 done, 2 a value the user can change (one line on stderr), 130
+interrupted, 1 a bug (one line; ``GRANBEAM_DEBUG=1`` shows the traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+
+from fmu_model.errors import GranbeamError
+from fmu_model.options import Parser
+
+# modules that register subcommands, in the order of `granbeam --help`
+COMMAND_MODULES = (
+    "fmu_model.simulate_cli",
+    "analysis.melnikov_cli",
+    "analysis.route_cli",
+    "shaker_bridge.cli",
+    "analysis.replay_cli",
+    "fmu_model.fmu_cli",
+)
+
+
+class _Version(argparse.Action):
+    """``--version``: read when asked, so start-up does not pay for it."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from fmu_model import __version__
+
+        parser.exit(0, f"granbeam {__version__}\n")
+
+
+def build_parser() -> Parser:
+    parser = Parser(
+        prog="granbeam",
+        description="Fractional-order softening Duffing beam in granular media: simulation, "
+        "Melnikov threshold, route to chaos, virtual shaker rig, replay, FMU.",
+        epilog="examples:\n  granbeam simulate --q 1.3 --F1 0.3\n  granbeam melnikov --preset experiment-h45\n"
+        "  granbeam run --out rig.mcap && granbeam analyze rig.mcap --report report\n"
+        "'granbeam COMMAND --help' shows each command's options, defaults and examples.",
+    )
+    parser.add_argument("--version", action=_Version, help="print the version and exit")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    subparsers.required = True
+    for module in COMMAND_MODULES:
+        importlib.import_module(module).register(subparsers)
+    subparsers.choices["simulate"].set_defaults(handler=simulate)
+    return parser
+
+
+def simulate(args: argparse.Namespace) -> int:
+    """``granbeam simulate`` with its figure drawn here, in the top package's plotting home."""
+    from fmu_model.simulate_cli import run
+
+    def plot(trajectory, preset, drive, path):
+        from analysis.plots import plot_response
+
+        return plot_response(trajectory, preset, drive, path)
+
+    return run(args, plot=plot)
+
+
+def _handler(spec):
+    if callable(spec):
+        return spec
+    module, _, function = spec.partition(":")
+    return getattr(importlib.import_module(module), function)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand; returns its exit status, or raises SystemExit (2 for a value the
+    user can change, 130 on Ctrl-C, 1 for a bug) after one line on stderr."""
+    parser = build_parser()
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    prog = getattr(args, "prog", f"granbeam {args.command}")
+    try:
+        return int(_handler(args.handler)(args) or 0)
+    except GranbeamError as error:
+        _fail(prog, f"error: {error}", 2)
+    except OSError as error:
+        where = f" {error.filename}:" if error.filename else ""
+        _fail(prog, f"error:{where} {error.strerror or error}", 2)
+    except KeyboardInterrupt:
+        _fail(prog, "interrupted", 130)
+    except Exception as error:  # a bug: one line for a user, the traceback on request
+        if os.environ.get("GRANBEAM_DEBUG") == "1":
+            raise
+        _fail(prog, f"internal error: {type(error).__name__}: {error} (a bug in granbeam; "
+              "rerun with GRANBEAM_DEBUG=1 for the traceback)", 1)
+    return 0
+
+
+def _fail(prog: str, message: str, status: int):
+    text = " ".join(message.split())  # one line, whatever the message held
+    print(f"{prog}: {text}", file=sys.stderr)
+    raise SystemExit(status)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,386 @@
+"""Command-line options shared by every granbeam subcommand, checked where they enter.
+
+One home for the model options (``--preset``, ``--q``, ``--F1``/``--F0``,
+``--omega``/``--frequency``, ``--step``), the number and path checks, the
+renaming of a library ``ParameterError`` into the option the user typed, and the
+parser class whose errors are one line. Every CLI module of every package imports
+this one (it sits in the bottom package, so no import goes upward), and it imports
+only the standard library and the light parts of fmu_model: building the parser
+costs no numpy, numba or scipy.
+
+Wording of errors: a value that is not what the option takes (``'abc'``, ``nan``)
+is "expected ..."; a number outside its range is a ``ParameterError`` ("is out
+of range: allowed ..."); a path is "``--out PATH``: what is wrong with it"; a
+run too long to start is "... steps is more than the limit ...".
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import os
+import sys
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+from .errors import GranbeamError, ParameterError
+
+# The simulate step budget: every step is recorded (t, u, v: 24 bytes), 2e7 steps
+# are about 0.5 GB and half a minute; longer runs need a coarser --step.
+MAX_SIMULATE_STEPS = 20_000_000
+# Integration steps of one sweep, ramp included (bifurcation, threshold, lyapunov):
+# about 1.5 us a step with the exponent, so 2e8 steps are several minutes.
+MAX_SWEEP_STEPS = 200_000_000
+MAX_PERIODS = 1_000_000  # forcing periods of a level, a ramp step or a measurement
+MAX_SAMPLES_PER_PERIOD = 4096
+MEMORY_METHODS = ("fast", "full")  # fmu_model.memory.MemoryMethod values (numpy-free here)
+PHYSICAL_PRESETS = ("experiment-h45",)  # presets in SI units with a beam (Preset.physical)
+
+
+class OptionError(GranbeamError, ValueError):
+    """A command-line value that cannot be used; the message names the option and the fix."""
+
+    def __init__(self, option: str, message: str) -> None:
+        self.option = option
+        super().__init__(f"{option} {message}" if not message.startswith(":") else option + message)
+
+
+# ----------------------------------------------------------------------------- parser
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Help that shows every default (except None and flags) and keeps the examples' layout."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if ("%(default)" in text or "default" in text or default is None or default is argparse.SUPPRESS
+                or action.nargs == 0 or not action.option_strings):
+            return text
+        shown = ",".join(map(str, default)) if isinstance(default, (list, tuple)) else str(default)
+        if not shown:
+            return text
+        return f"{text} (default: {shown.replace('%', '%%')})" if text else f"default: {shown}"
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``granbeam CMD: error: ... (see 'granbeam CMD --help')``."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def add_command(subparsers, name: str, *, help: str, description: str, examples: Sequence[str],
+                handler: str) -> Parser:
+    """A subcommand parser with an examples section; ``handler`` is 'module:function',
+    imported only when the subcommand runs (so ``--help`` loads no numerics)."""
+    epilog = "examples:\n" + "\n".join(f"  {line}" for line in examples)
+    parser = subparsers.add_parser(name, help=help, description=description, epilog=epilog)
+    parser.set_defaults(handler=handler, prog=parser.prog)
+    return parser
+
+
+# ----------------------------------------------------------------------------- numbers
+
+
+def number(text: str) -> float:
+    """argparse type: a finite real number."""
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def count(text: str) -> int:
+    """argparse type: a whole number (``200``; ``2e3`` is accepted when it is whole)."""
+    try:
+        return int(text)
+    except (TypeError, ValueError):
+        pass
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not math.isfinite(value) or value != math.floor(value):
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}")
+    return int(value)
+
+
+def check_range(option: str, value: float, low: float | None = None, high: float | None = None, *,
+                low_open: bool = False, high_open: bool = False, unit: str = "") -> float:
+    """``value`` within [low, high] (open ends on request), else a ParameterError naming ``option``."""
+    below = low is not None and (value <= low if low_open else value < low)
+    above = high is not None and (value >= high if high_open else value > high)
+    if below or above:
+        unit_text = f" {unit}" if unit else ""
+        parts = []
+        if low is not None:
+            parts.append(f"{'>' if low_open else '>='} {low:g}{unit_text}")
+        if high is not None:
+            parts.append(f"{'<' if high_open else '<='} {high:g}{unit_text}")
+        raise ParameterError(option, value, " and ".join(parts))
+    return value
+
+
+def check_count(option: str, value: int, low: int, high: int) -> int:
+    if not low <= value <= high:
+        raise ParameterError(option, value, f"an integer {low} .. {high}")
+    return value
+
+
+def check_steps(steps: float, limit: int, options: str, fix: str) -> int:
+    """Refuse a run of more than ``limit`` steps before it starts, saying what it would cost."""
+    if not steps <= limit:
+        raise OptionError(options, f": {steps:.3g} steps is more than the limit of {limit:.3g}; {fix}")
+    return int(steps)
+
+
+# ----------------------------------------------------------------------------- renaming
+
+# library field -> command-line option; one table for every subcommand
+OPTION_OF = {
+    "order": "--q", "q": "--q", "preset": "--preset",
+    "amplitude": "--F1", "F1": "--F1", "values": "--F1",
+    "angular_frequency": "--omega", "omega": "--omega",
+    "step": "--step", "tolerance": "--tolerance", "memory": "--memory",
+    "hold_periods": "--hold", "analysis_periods": "--window", "samples_per_period": "--samples",
+    "ramp_levels": "--ramp-levels", "ramp_periods": "--ramp-periods",
+    "start": "--start", "stop": "--stop", "coarse_step": "--coarse-step", "fine_step": "--fine-step",
+    "workers": "--workers", "count": "--count", "duration": "--periods", "renorm_every": "--renorm",
+    "n_modes": "--modes", "settle_fraction": "--settle",
+}
+
+
+def as_option(error: ParameterError, **names: str) -> ParameterError:
+    """The same error named by its command-line option (``names`` override the table)."""
+    name = names.get(error.name) or OPTION_OF.get(error.name)
+    if name is None or name == error.name:
+        return error
+    renamed = ParameterError(name, error.value, error.allowed)
+    renamed.args = (str(error).replace(f"{error.name} = ", f"{name} = ", 1),)
+    return renamed
+
+
+@contextlib.contextmanager
+def named(**names: str) -> Iterator[None]:
+    """Re-raise a ParameterError from the block under its option's name."""
+    try:
+        yield
+    except ParameterError as error:
+        renamed = as_option(error, **names)
+        if renamed is error:
+            raise
+        raise renamed from None
+
+
+# ----------------------------------------------------------------------------- model options
+
+
+def add_preset(parser: argparse.ArgumentParser, presets: Sequence[str] | None = None,
+               default: str = "validation") -> None:
+    from .presets import PRESETS
+
+    choices = sorted(presets if presets is not None else PRESETS)
+    parser.add_argument("--preset", choices=choices, default=default,
+                        help="parameter set: 'validation' is the study's per-unit-mass model (time and "
+                        "omega dimensionless), 'experiment-h45' the rig's beam in SI units")
+
+
+def add_order(parser: argparse.ArgumentParser, group=None) -> None:
+    (group or parser).add_argument("--q", type=number,
+                                   help="order of the Caputo derivative, 1 < q < 2 (default: the preset's)")
+
+
+def add_drive(parser: argparse.ArgumentParser, *, point_force: bool = True) -> None:
+    """``--F1 | --F0`` and ``--omega | --frequency``."""
+    amplitude = parser.add_mutually_exclusive_group()
+    amplitude.add_argument("--F1", type=number,
+                           help="modal force amplitude (N; per unit mass for 'validation'; default: the preset's)")
+    if point_force:
+        amplitude.add_argument("--F0", type=number,
+                               help="point force amplitude at the drive (N; 'experiment-h45' only)")
+    add_frequency(parser)
+
+
+def add_frequency(parser: argparse.ArgumentParser) -> None:
+    frequency = parser.add_mutually_exclusive_group()
+    frequency.add_argument("--omega", type=number,
+                           help="drive angular frequency (rad/s; dimensionless for 'validation'; "
+                           "default: the preset's)")
+    frequency.add_argument("--frequency", type=number, help="drive frequency (Hz; 'experiment-h45' only)")
+
+
+def add_step(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--step", type=number,
+                        help="time step (s; dimensionless for 'validation'; default: the preset's)")
+
+
+def add_json(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print a JSON summary only")
+
+
+def preset_from_args(args: argparse.Namespace):
+    """The named preset with ``--q`` applied (checked as ``--q``)."""
+    from .parameters import check_order
+    from .presets import get_preset
+
+    order = getattr(args, "q", None)
+    with named():
+        return get_preset(args.preset, None if order is None else check_order("--q", order))
+
+
+def _only_physical(preset, option: str, value: float, instead: str) -> None:
+    if not preset.physical:
+        raise OptionError(option, f"= {value:g} needs a physical preset ({', '.join(PHYSICAL_PRESETS)}); "
+                          f"'{preset.name}' is per unit mass: use {instead}")
+
+
+def omega_from_args(preset, args: argparse.Namespace) -> float:
+    """The drive angular frequency: ``--omega``, ``--frequency`` (Hz, physical presets) or the preset's."""
+    frequency = getattr(args, "frequency", None)
+    if frequency is not None:
+        _only_physical(preset, "--frequency", frequency, "--omega")
+        return 2.0 * math.pi * check_range("--frequency", frequency, 0.0, low_open=True, unit="Hz")
+    if getattr(args, "omega", None) is not None:
+        return check_range("--omega", args.omega, 0.0, low_open=True)
+    return preset.drive.angular_frequency
+
+
+def amplitude_from_args(preset, args: argparse.Namespace) -> float:
+    """The modal force F1: ``--F1``, ``--F0`` times the drive factor (physical presets) or the preset's."""
+    point = getattr(args, "F0", None)
+    if point is not None:
+        _only_physical(preset, "--F0", point, "--F1")
+        return check_range("--F0", point, 0.0, unit="N") * preset.beam_system.drive_factor
+    if getattr(args, "F1", None) is not None:
+        return check_range("--F1", args.F1, 0.0)
+    return preset.drive.amplitude
+
+
+def drive_from_args(preset, args: argparse.Namespace):
+    """The preset's drive with the amplitude and frequency given on the command line."""
+    from .parameters import HarmonicDrive
+
+    with named():
+        return HarmonicDrive(amplitude=amplitude_from_args(preset, args),
+                             angular_frequency=omega_from_args(preset, args))
+
+
+def units(preset) -> tuple[str, str, str]:
+    """(force, time, angular frequency) units of a preset for console lines."""
+    if preset.physical:
+        return "N", "s", "rad/s"
+    return "(per unit mass)", "(dimensionless)", "(dimensionless)"
+
+
+# ----------------------------------------------------------------------------- paths
+
+
+def _probe_write(path: Path, option: str) -> None:
+    """Create (then remove) or append-open ``path`` to learn now whether the run could write it."""
+    existed = path.exists()
+    try:
+        with open(path, "ab" if existed else "xb"):
+            pass
+    except OSError as error:
+        raise OptionError(option, f"{path}: cannot write here ({error.strerror or error})") from None
+    if not existed:
+        with contextlib.suppress(OSError):
+            path.unlink()
+
+
+def output_file(path: Path | str, option: str, *, suffixes: Sequence[str] | None = None,
+                force: bool | None = None) -> Path:
+    """A file the command will write, checked before the work starts.
+
+    ``suffixes``: the accepted endings (the format follows the suffix); ``force``:
+    None where overwriting is normal, else whether an existing file may be replaced.
+    """
+    path = Path(path)
+    if not str(path):
+        raise OptionError(option, ": expected a file name, got ''")
+    if suffixes is not None and path.suffix.lower() not in suffixes:
+        raise OptionError(option, f"{path}: the file name must end in {' or '.join(suffixes)} "
+                          f"(the suffix names the format)")
+    if path.is_dir():
+        raise OptionError(option, f"{path}: is a folder; give a file name")
+    parent = path.parent
+    if not parent.exists():
+        raise OptionError(option, f"{path}: folder {parent} does not exist")
+    if not parent.is_dir():
+        raise OptionError(option, f"{path}: {parent} is not a folder")
+    if path.exists() and force is False:
+        raise OptionError(option, f"{path}: exists; pass --force to replace it, or choose another name")
+    _probe_write(path, option)
+    return path
+
+
+def output_dir(path: Path | str, option: str) -> Path:
+    """A folder the command writes into: created now (with its parents), checked writable."""
+    path = Path(path)
+    if not str(path):
+        raise OptionError(option, ": expected a folder name, got ''")
+    if path.exists() and not path.is_dir():
+        raise OptionError(option, f"{path}: is a file, not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise OptionError(option, f"{path}: cannot create the folder ({error.strerror or error})") from None
+    probe = path / f".granbeam-write-test-{os.getpid()}"
+    _probe_write(probe, option)
+    return path
+
+
+def input_file(path: Path | str, option: str, what: str = "file") -> Path:
+    """A file the command reads: it exists, is a file and can be opened."""
+    path = Path(path)
+    if not str(path):
+        raise OptionError(option, f": expected a {what} name, got ''")
+    if not path.exists():
+        raise OptionError(option, f"{path}: no such {what}")
+    if path.is_dir():
+        raise OptionError(option, f"{path}: is a folder, not a {what}")
+    try:
+        with open(path, "rb"):
+            pass
+    except OSError as error:
+        raise OptionError(option, f"{path}: cannot read it ({error.strerror or error})") from None
+    return path
+
+
+# ----------------------------------------------------------------------------- console
+
+
+def progress_enabled(args: argparse.Namespace) -> bool:
+    """Progress bars only for a person watching a terminal (not with --json or a redirected stderr)."""
+    return not getattr(args, "json", False) and sys.stderr.isatty()
+
+
+def fmt(value: float | None, unit: str = "", digits: int = 6, none: str = "none") -> str:
+    """A number for the console: ``digits`` significant digits and its unit; ``none`` for None."""
+    if value is None:
+        return none
+    text = f"{value:.{digits}g}"
+    return f"{text} {unit}" if unit else text
+
+
+def json_ready(value):
+    """``value`` with every non-finite float replaced by None, so ``json.dumps`` writes JSON
+    (``Infinity`` and ``NaN`` are not JSON): a threshold that does not exist is ``null``."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: json_ready(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_ready(item) for item in value]
+    if hasattr(value, "dtype") and hasattr(value, "tolist"):  # numpy scalar or array
+        return json_ready(value.tolist())
+    return value
