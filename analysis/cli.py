@@ -40,7 +40,8 @@ class _Version(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):
         from fmu_model import __version__
 
-        parser.exit(0, f"granbeam {__version__}\n")
+        print(f"granbeam {__version__}")
+        parser.exit(0)
 
 
 def build_parser() -> Parser:

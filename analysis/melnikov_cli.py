@@ -22,6 +22,7 @@ TABLE_JSON = "melnikov_q_table.json"
 MAP_PLANES = ("q-f", "beta0-f", "kL-f", "kN-f")  # analysis.melnikov.MapPlane values (numpy-free here)
 MAP_BAND = (200.0, 600.0)  # Hz, analysis.melnikov.FREQUENCY_BAND
 MAX_AXIS = 2001  # values on a map axis
+MAX_MAP_FREQUENCY = 10_000.0  # Hz; far above the first modes the threshold grows as exp(pi omega / 2 omega_0)
 
 
 def register(subparsers) -> None:
@@ -39,12 +40,13 @@ def register(subparsers) -> None:
     order = parser.add_mutually_exclusive_group()
     opt.add_order(parser, order)
     order.add_argument("--q-table", type=Path, metavar="DIR",
-                       help=f"write {TABLE_CSV} and {TABLE_JSON} (q = 1.1 .. 1.9) into DIR")
+                       help=f"write {TABLE_CSV} and {TABLE_JSON} (q = 1.1 .. 1.9) into DIR (default: one q, no files)")
     opt.add_frequency(parser)
     parser.add_argument("--kN", type=opt.number,
-                        help="replace the ADL cubic stiffness k_N (N/m^4, < 0; 'experiment-h45' only)")
+                        help="replace the ADL cubic stiffness k_N (N/m^4, < 0; 'experiment-h45' only; default: the preset's)")
     parser.add_argument("--gamma1", type=opt.number,
-                        help="replace the modal cubic stiffness gamma_1 (< 0 = softening; 'validation' only)")
+                        help="replace the modal cubic stiffness gamma_1 (< 0 = softening; 'validation' only; "
+                        "default: the preset's)")
     opt.add_json(parser)
 
     mapper = opt.add_command(
@@ -59,8 +61,10 @@ def register(subparsers) -> None:
     mapper.add_argument("--plane", choices=list(MAP_PLANES) + ["all"], default="all",
                         help="parameter-frequency plane")
     mapper.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")
-    mapper.add_argument("--f-min", type=opt.number, default=MAP_BAND[0], help="lowest frequency (Hz)")
-    mapper.add_argument("--f-max", type=opt.number, default=MAP_BAND[1], help="highest frequency (Hz)")
+    mapper.add_argument("--f-min", type=opt.number, default=MAP_BAND[0],
+                        help=f"lowest frequency (Hz, 0 < f <= {MAX_MAP_FREQUENCY:g})")
+    mapper.add_argument("--f-max", type=opt.number, default=MAP_BAND[1],
+                        help=f"highest frequency (Hz, > --f-min, <= {MAX_MAP_FREQUENCY:g})")
     mapper.add_argument("--nf", type=opt.count, default=161, help=f"frequencies on the axis (2 .. {MAX_AXIS})")
     mapper.add_argument("--n", type=opt.count, default=121, help=f"parameter values on the axis (2 .. {MAX_AXIS})")
     mapper.add_argument("--json", action="store_true", help="print the written files as JSON")
@@ -232,8 +236,8 @@ def write_map_png(result: ThresholdMap, path: Path, title: str) -> Path:
 
 def run_map(args: argparse.Namespace) -> int:
     preset = opt.preset_from_args(args)
-    f_min = opt.check_range("--f-min", args.f_min, 0.0, low_open=True, unit="Hz")
-    f_max = opt.check_range("--f-max", args.f_max, 0.0, low_open=True, unit="Hz")
+    f_min = opt.check_range("--f-min", args.f_min, 0.0, MAX_MAP_FREQUENCY, low_open=True, unit="Hz")
+    f_max = opt.check_range("--f-max", args.f_max, 0.0, MAX_MAP_FREQUENCY, low_open=True, unit="Hz")
     if not f_max > f_min:
         raise ParameterError("--f-max", f_max, f"> --f-min = {f_min:g} Hz")
     for name, count in (("--nf", args.nf), ("--n", args.n)):

@@ -24,7 +24,7 @@ def register(subparsers) -> None:
                   "granbeam analyze rig.mcap --json > summary.json"])
     parser.add_argument("file", type=Path, metavar="FILE.mcap", help="log written by 'granbeam run'")
     parser.add_argument("--report", type=Path, metavar="DIR",
-                        help="write report.md, PNG figures and summary.json into this folder (created)")
+                        help="write report.md, PNG figures and summary.json into this folder (created; default: no report)")
     parser.add_argument("--json", action="store_true", help="print the JSON summary (default: a short table)")
     parser.add_argument("--settle", type=opt.number, default=0.5,
                         help="fraction of each level left to the transient (0 .. 1)")

@@ -85,7 +85,7 @@ def register(subparsers) -> None:
     bif.add_argument("--workers", type=opt.count, help="processes for --from-rest (default: all cores)")
     bif.add_argument("--scheduler", metavar="ADDRESS",
                      help="Dask scheduler tcp://HOST:PORT for --from-rest (needs granbeam[dask]; default: local)")
-    bif.add_argument("--out", type=Path, metavar="DIR", help="folder for bifurcation.png, .csv and sweep.json")
+    bif.add_argument("--out", type=Path, metavar="DIR", help="folder for bifurcation.png, .csv and sweep.json (default: no files)")
 
     thr = opt.add_command(
         subparsers, "threshold", handler="analysis.route_cli:run_threshold",
@@ -106,7 +106,7 @@ def register(subparsers) -> None:
     thr.add_argument("--workers", type=opt.count, help="processes for several orders (default: all cores)")
     thr.add_argument("--scheduler", metavar="ADDRESS",
                      help="Dask scheduler tcp://HOST:PORT (needs granbeam[dask]; default: local)")
-    thr.add_argument("--out", type=Path, metavar="DIR", help="folder for figures 3-6 and their CSV/JSON data")
+    thr.add_argument("--out", type=Path, metavar="DIR", help="folder for figures 3-6 and their CSV/JSON data (default: no files)")
 
     lya = opt.add_command(
         subparsers, "lyapunov", handler="analysis.route_cli:run_lyapunov",
@@ -472,6 +472,11 @@ def run_lyapunov(args: argparse.Namespace) -> int:
         steps = round(period / solver.options.step)
         sp = config.samples_per_period
         traj = solver.run(state, args.periods * period, drive=drive, record_every=steps // sp)
+    if not escaped and (traj.escaped or traj.status.value != "completed"):
+        escaped = True  # left the well (or the step failed) during the measurement
+        report.update(status=traj.status.value, exponents=None, zero_one=None,
+                      label="escaped" if traj.escaped else "not settled")
+    elif not escaped:
         x = _midspan(solver, traj.displacement)  # U, or w(L/2) over several modes
         section = np.column_stack([x[sp - 1::sp], _midspan(solver, traj.velocity)[sp - 1::sp]])
         comparable = section / np.array([1.0, drive.angular_frequency])
@@ -496,7 +501,8 @@ def print_lyapunov(report: dict, args: argparse.Namespace) -> None:
     force = "N" if physical else "(per unit mass)"
     rate = "1/s" if physical else "per time unit"
     if report["exponents"] is None:
-        print(f"F1 = {opt.fmt(args.F1, force)}: escaped over the saddle before the measurement")
+        what = "escaped over the saddle" if report["label"] == "escaped" else f"stopped ({report['status']})"
+        print(f"F1 = {opt.fmt(args.F1, force)}: {what}; no exponent measured")
         return
     modes = "" if args.modes is None else f", {args.modes} modes (F0 = {opt.fmt(report['F0'], 'N')})"
     k_value = report["zero_one"]

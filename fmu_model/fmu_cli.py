@@ -24,7 +24,8 @@ def register(subparsers) -> None:
     build.add_argument("--out", type=Path, default=Path("GranularBeam.fmu"), metavar="FILE.fmu",
                        help="FMU file to write (.fmu)")
     build.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                       help="replace a start value, e.g. --set source.F0=2 or --set modes=3 (repeatable; SI units)")
+                       help="replace a start value, e.g. --set source.F0=2 or --set modes=3 (repeatable; SI units; "
+                       "default: the start values of the interface)")
     check = opt.add_command(commands, "check", handler="fmu_model.fmu_cli:run_check",
                             help="validate an FMU and compare it with the native solver",
                             description="fmpy validation, a short fmpy run against the native fast "
@@ -77,6 +78,9 @@ def run_check(args: argparse.Namespace) -> int:
     opt.input_file(args.path, "FILE.fmu", "FMU file")
     if not zipfile.is_zipfile(args.path):
         raise opt.OptionError("FILE.fmu", f"{args.path}: not an FMU (an FMU is a zip archive)")
+    with zipfile.ZipFile(args.path) as archive:
+        if "modelDescription.xml" not in archive.namelist():
+            raise opt.OptionError("FILE.fmu", f"{args.path}: not an FMU (no modelDescription.xml in the archive)")
     from .fmu.checks import CHECK_TOLERANCE, check_fmu
 
     report = check_fmu(args.path)

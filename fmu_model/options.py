@@ -206,7 +206,7 @@ def add_drive(parser: argparse.ArgumentParser, *, point_force: bool = True) -> N
                            help="modal force amplitude (N; per unit mass for 'validation'; default: the preset's)")
     if point_force:
         amplitude.add_argument("--F0", type=number,
-                               help="point force amplitude at the drive (N; 'experiment-h45' only)")
+                               help="point force amplitude at the drive (N; 'experiment-h45' only; default: --F1)")
     add_frequency(parser)
 
 
@@ -215,7 +215,7 @@ def add_frequency(parser: argparse.ArgumentParser) -> None:
     frequency.add_argument("--omega", type=number,
                            help="drive angular frequency (rad/s; dimensionless for 'validation'; "
                            "default: the preset's)")
-    frequency.add_argument("--frequency", type=number, help="drive frequency (Hz; 'experiment-h45' only)")
+    frequency.add_argument("--frequency", type=number, help="drive frequency (Hz; 'experiment-h45' only; default: --omega)")
 
 
 def add_step(parser: argparse.ArgumentParser) -> None:

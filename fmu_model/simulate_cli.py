@@ -41,9 +41,9 @@ def register(subparsers) -> None:
     parser.add_argument("--tolerance", type=opt.number, default=1e-10,
                         help="relative error of the fast memory kernel (1e-15 .. 1e-2)")
     parser.add_argument("--out", type=Path, metavar="FILE",
-                        help="write t, u, v; the suffix names the format: .npz or .csv")
+                        help="write t, u, v; the suffix names the format: .npz or .csv (default: not written)")
     parser.add_argument("--plot", type=Path, metavar="FILE",
-                        help="write a time history and phase portrait (.png, .pdf or .svg)")
+                        help="write a time history and phase portrait (.png, .pdf or .svg; default: none)")
     opt.add_json(parser)
 
 
@@ -97,7 +97,9 @@ def run(args: argparse.Namespace, plot: Callable | None = None) -> int:
         print(json.dumps(opt.json_ready(report)))
     else:
         print_report(report, preset, trajectory)
-    return 0 if trajectory.status.value != "step too large" else 3
+    if trajectory.status.value == "step too large":  # the data up to the failure are written
+        raise opt.OptionError("--step", f"= {options.step:g}: {trajectory.message}")
+    return 0
 
 
 def summary(trajectory, wall: float, solver) -> dict:

@@ -121,8 +121,8 @@ def _check_run(args: argparse.Namespace):
         opt.check_range("--duration", args.duration, 0.0, MAX_DURATION_S, low_open=True, unit="s")
     if args.router is not None:
         _check_reachable(*_tcp_endpoint(args.router, "--router", "tcp/"), "--router", "zenoh router")
+    opt.check_count("--foxglove-port", args.foxglove_port, 1, 65535)
     if args.foxglove:
-        opt.check_count("--foxglove-port", args.foxglove_port, 1, 65535)
         try:
             import foxglove  # noqa: F401
         except ImportError:

@@ -1,0 +1,233 @@
+"""The ``granbeam`` entry point: help, version, start-up imports, the error guard, wordings."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from analysis import cli
+from analysis.cli import build_parser, main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def granbeam(*args, timeout=120, cwd=None):
+    return subprocess.run([sys.executable, "-m", "analysis.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=cwd, stdin=subprocess.DEVNULL)
+
+
+def _subparsers(parser: argparse.ArgumentParser, prefix=()):
+    """(name path, parser) of every leaf subcommand."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _subparsers(sub, prefix + (name,))
+            return
+    yield prefix, parser
+
+
+LEAVES = list(_subparsers(build_parser()))
+
+
+def test_every_subcommand_is_reachable():
+    names = {" ".join(path) for path, _ in LEAVES}
+    assert names == {"simulate", "melnikov", "melnikov-map", "bifurcation", "threshold", "lyapunov", "run",
+                     "mcap info", "mcap salvage", "analyze", "fmu build", "fmu check"}
+
+
+@pytest.mark.parametrize("path, parser", LEAVES, ids=[" ".join(p) for p, _ in LEAVES])
+def test_help_shows_every_default_and_examples(path, parser):
+    text = parser.format_help()
+    assert "examples:\n  granbeam " + " ".join(path) in text
+    assert "None" not in text
+    for action in parser._actions:
+        if not action.option_strings or action.help is argparse.SUPPRESS or action.dest == "help":
+            continue
+        if action.nargs == 0:  # flags: off unless given
+            continue
+        line = parser._get_formatter()._get_help_string(action)
+        assert "default" in line or action.required, f"{' '.join(path)} {action.option_strings[0]}: {line}"
+
+
+def test_help_and_version_import_no_numerics():
+    """Building the whole parser loads no numpy, numba, scipy, zenoh, mcap or matplotlib."""
+    code = ("import sys; from analysis.cli import build_parser; build_parser().format_help(); "
+            "heavy = sorted({m.split('.')[0] for m in sys.modules} & "
+            "{'numpy', 'numba', 'scipy', 'zenoh', 'mcap', 'matplotlib', 'tqdm', 'fmpy'}); print(heavy)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.stdout.strip() == "[]", result.stderr
+
+
+def test_version_matches_the_package():
+    from fmu_model import __version__
+
+    result = granbeam("--version")
+    assert result.returncode == 0 and result.stdout.strip() == f"granbeam {__version__}"
+
+
+def test_console_script_is_the_top_package_main():
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    module, _, name = project["project"]["scripts"]["granbeam"].partition(":")
+    assert module == "analysis.cli" and getattr(importlib.import_module(module), name) is main
+    assert project["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "fmu_model.__version__"}
+
+
+def test_no_package_imports_a_package_above_it():
+    """fmu_model (bottom) <- shaker_bridge <- analysis (top): the CLI modules keep the order."""
+    order = {"fmu_model": 0, "shaker_bridge": 1, "analysis": 2}
+    for package, rank in order.items():
+        for source in (ROOT / package).rglob("*.py"):
+            text = source.read_text()
+            for other, other_rank in order.items():
+                if other_rank > rank:
+                    assert f"from {other}" not in text and f"import {other}" not in text, (source, other)
+
+
+def test_melnikov_map_offers_only_presets_it_accepts():
+    parser = dict(LEAVES)[("melnikov-map",)]
+    preset = next(a for a in parser._actions if a.dest == "preset")
+    from fmu_model.presets import get_preset
+
+    assert preset.choices and all(get_preset(name).physical for name in preset.choices)
+
+
+def test_light_constants_agree_with_the_library():
+    from analysis.melnikov import FREQUENCY_BAND, MapPlane
+    from analysis.melnikov_cli import MAP_BAND, MAP_PLANES
+    from fmu_model import PRESETS, MemoryMethod, get_preset
+    from fmu_model.options import MEMORY_METHODS, PHYSICAL_PRESETS
+    from shaker_bridge.cli import LOOPBACK
+    from shaker_bridge.zenoh_config import LOOPBACK as ZENOH_LOOPBACK
+
+    assert MAP_PLANES == tuple(p.value for p in MapPlane) and MAP_BAND == FREQUENCY_BAND
+    assert sorted(MEMORY_METHODS) == sorted(m.value for m in MemoryMethod)
+    assert PHYSICAL_PRESETS == tuple(n for n in sorted(PRESETS) if get_preset(n).physical)
+    assert LOOPBACK == ZENOH_LOOPBACK
+
+
+# ----------------------------------------------------------------------------- the guard
+
+
+def _failing(error):
+    def handler(args):
+        raise error
+    return handler
+
+
+@pytest.mark.parametrize("error, status, words", [
+    (RuntimeError("boom"), 1, "internal error: RuntimeError: boom (a bug in granbeam; rerun with GRANBEAM_DEBUG=1"),
+    (KeyboardInterrupt(), 130, "granbeam melnikov: interrupted"),
+    (FileNotFoundError(2, "No such file or directory", "/x/y"), 2, "error: /x/y: No such file or directory"),
+])
+def test_guard_turns_any_exception_into_one_line(error, status, words, monkeypatch, capsys):
+    monkeypatch.setattr(cli, "_handler", lambda spec: _failing(error))
+    monkeypatch.delenv("GRANBEAM_DEBUG", raising=False)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["melnikov"])
+    assert exit_info.value.code == status
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and words in err
+
+
+def test_granbeam_debug_shows_the_traceback(monkeypatch):
+    monkeypatch.setattr(cli, "_handler", lambda spec: _failing(RuntimeError("boom")))
+    monkeypatch.setenv("GRANBEAM_DEBUG", "1")
+    with pytest.raises(RuntimeError, match="boom"):
+        main(["melnikov"])
+
+
+# ----------------------------------------------------------------------------- wordings
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["lyapunov", "--F1", "abc"], "argument --F1: expected a number, got 'abc'"),
+    (["simulate", "--q", "2"], "--q = 2.0 is out of range: allowed 1.0 < --q < 2.0"),
+    (["simulate", "--preset", "experiment-h45", "--frequency", "-3"], "--frequency = -3.0 is out of range"),
+    (["analyze", "missing.mcap"], "FILE.mcap missing.mcap: no such log file"),
+    (["fmu", "build", "--set", "nonsense=1"], "--set nonsense: no such parameter or input of the FMU; valid names:"),
+    (["lyapunov", "--F1", "0.3", "--count", "abc"], "argument --count: expected a whole number, got 'abc'"),
+    (["melnikov", "--omega", "0"], "--omega = 0.0 is out of range: allowed > 0"),
+])
+def test_each_kind_of_error_has_its_wording(argv, words, tmp_path):
+    result = granbeam(*argv, cwd=tmp_path)
+    assert result.returncode == 2 and words in result.stderr, result.stderr
+    if "out of range" not in words:
+        assert "out of range" not in result.stderr
+
+
+def test_lyapunov_ramp_escape_names_the_option_the_user_typed():
+    result = granbeam("lyapunov", "--F1", "0.9", "--settle", "0", "--periods", "64")
+    assert result.returncode == 2
+    assert "--F1 = 0.9: the ramp up to it left the well" in result.stderr
+    assert "ramp_levels" not in result.stderr and "--from-rest" in result.stderr
+
+
+def test_melnikov_json_is_json_at_any_drive():
+    """At omega = 1e6 the forcing gain underflows: no finite threshold, written as null (not Infinity)."""
+    result = granbeam("melnikov", "--omega", "1e6", "--json")
+    assert result.returncode == 0
+    report = json.loads(result.stdout, parse_constant=lambda name: pytest.fail(f"{name} is not JSON"))
+    assert report["threshold_F1"] is None and report["forcing_gain"] == 0.0
+    text = granbeam("melnikov", "--omega", "1e6").stdout
+    assert "none (no finite threshold at this drive)" in text and "inf" not in text
+
+
+def test_no_progress_bar_off_a_terminal(tmp_path):
+    result = granbeam("simulate", "--t-final", "2000", "--step", "0.01", cwd=tmp_path)
+    assert result.returncode == 0 and result.stderr == ""
+
+
+# ----------------------------------------------------------------------------- the rig's options
+
+
+def test_foxglove_port_taken_exits_2_at_once_and_writes_nothing(tmp_path):
+    pytest.importorskip("foxglove")
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        start = time.perf_counter()
+        result = granbeam("run", "--foxglove", "--foxglove-port", str(port), "--out", str(tmp_path / "x.mcap"),
+                          timeout=30)
+        wall = time.perf_counter() - start
+    assert result.returncode == 2 and wall < 10
+    assert f"--foxglove-port = {port}: cannot listen on 127.0.0.1:{port}" in result.stderr
+    assert result.stderr.count("\n") == 1 and list(tmp_path.iterdir()) == []
+
+
+def test_run_never_overwrites_a_log_without_force(tmp_path):
+    existing = tmp_path / "old.mcap"
+    existing.write_bytes(b"recording")
+    result = granbeam("run", "--out", str(existing))
+    assert result.returncode == 2 and "exists; pass --force to replace it" in result.stderr
+    assert existing.read_bytes() == b"recording"
+
+
+def test_default_log_names_never_collide(tmp_path, monkeypatch):
+    from shaker_bridge.cli import _default_out
+
+    monkeypatch.chdir(tmp_path)
+    first = _default_out("scene")
+    first.write_bytes(b"")
+    second = _default_out("scene")
+    assert second != first and not second.exists() and second.suffix == ".mcap"
+
+
+def test_options_module_is_the_only_home_of_the_model_options():
+    """--preset/--q/--omega/--frequency are defined once, in fmu_model/options.py."""
+    for source in [ROOT / "fmu_model" / "simulate_cli.py", ROOT / "analysis" / "melnikov_cli.py",
+                   ROOT / "analysis" / "route_cli.py"]:
+        text = source.read_text()
+        for option in ('"--q"', '"--frequency"', "def preset_from_args", "def omega_from_args"):
+            assert option not in text, (source.name, option)
+    assert os.path.exists(ROOT / "fmu_model" / "options.py")
