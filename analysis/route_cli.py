@@ -349,7 +349,7 @@ def run_threshold(args: argparse.Namespace) -> int:
     print(f"{'q':>5} {'threshold F1':>13} {'Melnikov F1':>12} {'ratio':>6} {'escape F1':>10}  note")
     for row in rows:
         def cell(x, spec):
-            return format(x, spec) if x is not None else format("-", spec.split(".")[0].rstrip("f") or "")
+            return format(x, spec) if x is not None else format("-", ">" + spec.split(".")[0])
         print(f"{row['q']:5.2f} {cell(row['threshold_F1'], '13.5f')} {cell(row['melnikov_F1'], '12.5f')} "
               f"{cell(row['ratio_numerical_to_melnikov'], '6.3f')} {cell(row['escape_F1'], '10.4f')}  "
               f"{row.get('note') or ''}")

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # 291 processes: about 2 CPU-minutes
+
 TIMEOUT_S = 120  # a case that runs longer hangs, as far as a user is concerned
 NUMBERS = ["nan", "inf", "1e300", "1e-300", "-1", "", "abc"]
 COUNTS = ["1e9", "-1", "", "abc", "2.5"]
