@@ -7,10 +7,8 @@ writes JSON, CSV and PNG files.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
-from dataclasses import replace
 from pathlib import Path
 
 from fmu_model import options as opt
@@ -75,6 +73,8 @@ def register(subparsers) -> None:
 
 def melnikov_preset(args: argparse.Namespace):
     """The preset with --q, --kN or --gamma1 applied, validated where they enter."""
+    from dataclasses import replace
+
     preset = opt.preset_from_args(args)
     if args.kN is not None:
         if not preset.physical:
@@ -104,6 +104,8 @@ def melnikov_preset(args: argparse.Namespace):
 
 def write_order_table(rows: tuple[ChaosThreshold, ...], directory: Path, preset: Preset) -> list[Path]:
     """The q-table as CSV (one row per q) and JSON (preset, units and the rows)."""
+    import csv
+
     directory.mkdir(parents=True, exist_ok=True)
     records = [opt.json_ready(row.as_dict()) for row in rows]
     keys = list(records[0])
@@ -190,6 +192,8 @@ def parameter_header(plane: MapPlane) -> str:
 
 def write_map_csv(result: ThresholdMap, path: Path) -> Path:
     """Long table: one row per (parameter, frequency) with F0 and F1 (N)."""
+    import csv
+
     with path.open("w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow([parameter_header(result.plane), "frequency (Hz)", "threshold_F0 (N)",

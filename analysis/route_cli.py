@@ -10,7 +10,6 @@ import argparse
 import json
 import math
 import time
-from dataclasses import replace
 from pathlib import Path
 
 from fmu_model import options as opt
@@ -317,6 +316,8 @@ def run_threshold(args: argparse.Namespace) -> int:
         opt.output_dir(args.out, "--out")
     _check_scheduler(args.scheduler)
     _sweep_cost(args, round(len(orders) * (coarse + fine)), args.omega, 8 * 50 * len(orders))
+
+    from dataclasses import replace
 
     from .thresholds import ThresholdOptions, find_threshold, threshold_table, write_route_outputs
 

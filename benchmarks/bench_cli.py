@@ -61,7 +61,7 @@ def main() -> None:
         times, out = measure(command, args.repeat)
         goal = f"<= {TARGETS[target]}" if target else ""
         print(f"| `{label}` | {statistics.median(times):.3f} | {min(times):.3f} | {goal} |")
-        if label.startswith("granbeam simulate"):
+        if command[-1] == "--json":
             report = json.loads(out)
             print(f"|   of which the solver's run (wall_s, {report['steps']} steps) | {report['wall_s']:.3f} | | |")
     print(f"load average (1 min) at end: {os.getloadavg()[0]:.1f}")

@@ -35,6 +35,7 @@ MAX_SWEEP_STEPS = 200_000_000
 MAX_PERIODS = 1_000_000  # forcing periods of a level, a ramp step or a measurement
 MAX_SAMPLES_PER_PERIOD = 4096
 MEMORY_METHODS = ("fast", "full")  # fmu_model.memory.MemoryMethod values (numpy-free here)
+PRESET_NAMES = ("experiment-h45", "validation")  # fmu_model.presets.PRESETS (a test holds them equal)
 PHYSICAL_PRESETS = ("experiment-h45",)  # presets in SI units with a beam (Preset.physical)
 
 
@@ -186,9 +187,7 @@ def named(**names: str) -> Iterator[None]:
 
 def add_preset(parser: argparse.ArgumentParser, presets: Sequence[str] | None = None,
                default: str = "validation") -> None:
-    from .presets import PRESETS
-
-    choices = sorted(presets if presets is not None else PRESETS)
+    choices = sorted(presets if presets is not None else PRESET_NAMES)
     parser.add_argument("--preset", choices=choices, default=default,
                         help="parameter set: 'validation' is the study's per-unit-mass model (time and "
                         "omega dimensionless), 'experiment-h45' the rig's beam in SI units")

@@ -63,9 +63,10 @@ def test_help_and_version_import_no_numerics():
     """Building the whole parser loads no numpy, numba, scipy, zenoh, mcap or matplotlib."""
     code = ("import sys; from analysis.cli import build_parser; build_parser().format_help(); "
             "heavy = sorted({m.split('.')[0] for m in sys.modules} & "
-            "{'numpy', 'numba', 'scipy', 'zenoh', 'mcap', 'matplotlib', 'tqdm', 'fmpy'}); print(heavy)")
+            "{'numpy', 'numba', 'scipy', 'zenoh', 'mcap', 'matplotlib', 'tqdm', 'fmpy'}); "
+            "print(heavy, 'fmu_model.presets' in sys.modules)")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    assert result.stdout.strip() == "[]", result.stderr
+    assert result.stdout.strip() == "[] False", result.stderr  # not even the presets' dataclasses
 
 
 def test_version_matches_the_package():
@@ -105,12 +106,13 @@ def test_light_constants_agree_with_the_library():
     from analysis.melnikov import FREQUENCY_BAND, MapPlane
     from analysis.melnikov_cli import MAP_BAND, MAP_PLANES
     from fmu_model import PRESETS, MemoryMethod, get_preset
-    from fmu_model.options import MEMORY_METHODS, PHYSICAL_PRESETS
+    from fmu_model.options import MEMORY_METHODS, PHYSICAL_PRESETS, PRESET_NAMES
     from shaker_bridge.cli import LOOPBACK
     from shaker_bridge.zenoh_config import LOOPBACK as ZENOH_LOOPBACK
 
     assert MAP_PLANES == tuple(p.value for p in MapPlane) and MAP_BAND == FREQUENCY_BAND
     assert sorted(MEMORY_METHODS) == sorted(m.value for m in MemoryMethod)
+    assert PRESET_NAMES == tuple(sorted(PRESETS))
     assert PHYSICAL_PRESETS == tuple(n for n in sorted(PRESETS) if get_preset(n).physical)
     assert LOOPBACK == ZENOH_LOOPBACK
 
