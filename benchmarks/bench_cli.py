@@ -4,9 +4,11 @@
 
 Each command runs ``--repeat`` times in a fresh ``python -m analysis.cli`` process
 (hyperfine's method, by hand: ``time.perf_counter`` around ``subprocess.run``) after
-one warm-up run (numba's cache and the OS file cache warm); the table gives the
-median and the fastest. Floors measured in the same run: an empty Python, and the
-imports a numerical subcommand cannot avoid (numpy; numba for the solver).
+one warm-up run (numba's cache and the OS file cache warm); the rounds go through
+all commands in turn, so a change of the machine's load touches every row alike. The
+table gives the median and fastest wall time and the median CPU time (user + system
+of the child: what the wall time is on an idle core). Floors measured in the same
+run: an empty Python, and the imports a numerical subcommand cannot avoid.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -27,7 +30,10 @@ COMMANDS = [
     ("python -c pass (floor)", [PY, "-c", "pass"], None),
     ("python -c 'import numpy' (floor)", [PY, "-c", "import numpy"], None),
     ("python -c 'import numba' (floor)", [PY, "-c", "import numba"], None),
+    ("python -c 'import scipy.special' (floor of melnikov)", [PY, "-c", "import scipy.special"], None),
+    ("python -c 'import scipy.fft'", [PY, "-c", "import scipy.fft"], None),
     ("python -c 'import fmu_model.solver'", [PY, "-c", "import fmu_model.solver"], None),
+    ("python -c 'import analysis.melnikov'", [PY, "-c", "import analysis.melnikov"], None),
     ("granbeam --help", CLI + ["--help"], "granbeam --help"),
     ("granbeam --version", CLI + ["--version"], "any --help"),
 ] + [(f"granbeam {name} --help", CLI + name.split() + ["--help"], "any --help")
@@ -38,32 +44,43 @@ COMMANDS = [
 ]
 
 
-def measure(command: list[str], repeat: int) -> tuple[list[float], str]:
-    subprocess.run(command, capture_output=True, check=True)  # warm-up
-    times, out = [], ""
-    for _ in range(repeat):
-        start = time.perf_counter()
-        result = subprocess.run(command, capture_output=True, text=True, check=True)
-        times.append(time.perf_counter() - start)
-        out = result.stdout
-    return times, out
+def run_once(command: list[str]) -> tuple[float, float, str]:
+    """(wall s, CPU s of the child, stdout) of one process."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    result = subprocess.run(command, capture_output=True, text=True, check=True)
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu, result.stdout
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=7)
     args = parser.parse_args()
-    load = os.getloadavg()[0]
-    print(f"load average (1 min) at start: {load:.1f} on {os.cpu_count()} cores; repeat {args.repeat}")
-    print(f"| command | median (s) | fastest (s) | target (s) |")
-    print(f"|---|---|---|---|")
+    print(f"load average (1 min) at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; "
+          f"repeat {args.repeat}")
+    walls = {label: [] for label, _, _ in COMMANDS}
+    cpus = {label: [] for label, _, _ in COMMANDS}
+    outputs = {}
+    for label, command, _ in COMMANDS:
+        run_once(command)  # warm-up
+    for _ in range(args.repeat):
+        for label, command, _ in COMMANDS:
+            wall, cpu, out = run_once(command)
+            walls[label].append(wall)
+            cpus[label].append(cpu)
+            outputs[label] = out
+    print("| command | wall median (s) | wall fastest (s) | CPU median (s) | target (s) |")
+    print("|---|---|---|---|---|")
     for label, command, target in COMMANDS:
-        times, out = measure(command, args.repeat)
         goal = f"<= {TARGETS[target]}" if target else ""
-        print(f"| `{label}` | {statistics.median(times):.3f} | {min(times):.3f} | {goal} |")
+        print(f"| `{label}` | {statistics.median(walls[label]):.3f} | {min(walls[label]):.3f} | "
+              f"{statistics.median(cpus[label]):.3f} | {goal} |")
         if command[-1] == "--json":
-            report = json.loads(out)
-            print(f"|   of which the solver's run (wall_s, {report['steps']} steps) | {report['wall_s']:.3f} | | |")
+            report = json.loads(outputs[label])
+            print(f"| of which the solver's run ({report['steps']} steps, wall_s) | {report['wall_s']:.3f} | | | |")
     print(f"load average (1 min) at end: {os.getloadavg()[0]:.1f}")
 
 
