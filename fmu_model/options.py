@@ -284,16 +284,18 @@ def units(preset) -> tuple[str, str, str]:
 
 
 def _probe_write(path: Path, option: str) -> None:
-    """Create (then remove) or append-open ``path`` to learn now whether the run could write it."""
+    """Learn now whether the run could write ``path``: append-open it if it exists, else create
+    and remove a sibling (the path itself never appears before the command writes it)."""
     existed = path.exists()
+    probe = path if existed else path.parent / f".{path.name}.granbeam-probe-{os.getpid()}"
     try:
-        with open(path, "ab" if existed else "xb"):
+        with open(probe, "ab" if existed else "xb"):
             pass
     except OSError as error:
         raise OptionError(option, f"{path}: cannot write here ({error.strerror or error})") from None
     if not existed:
         with contextlib.suppress(OSError):
-            path.unlink()
+            probe.unlink()
 
 
 def output_file(path: Path | str, option: str, *, suffixes: Sequence[str] | None = None,
@@ -333,8 +335,7 @@ def output_dir(path: Path | str, option: str) -> Path:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise OptionError(option, f"{path}: cannot create the folder ({error.strerror or error})") from None
-    probe = path / f".granbeam-write-test-{os.getpid()}"
-    _probe_write(probe, option)
+    _probe_write(path / "granbeam-write-test", option)
     return path
 
 
