@@ -24,7 +24,7 @@ def register(subparsers) -> None:
         "127.0.0.1, every signal recorded to MCAP. Without SCENE the embedded default "
         "(the route to chaos) runs.",
         examples=["granbeam run                                       # default scene, ./<scene>-<UTC time>.mcap",
-                  "granbeam run scenes/offcentre.toml --out off.mcap --force",
+                  "granbeam run scenes/off-centre-modes.toml --out off.mcap --force",
                   "granbeam run --realtime --foxglove --foxglove-port 8766 --duration 5"])
     run.add_argument("scene", nargs="?", type=Path, help="scene TOML file (default: the embedded route to chaos)")
     run.add_argument("--out", type=Path, metavar="FILE.mcap",
@@ -217,8 +217,10 @@ def run_command(args: argparse.Namespace) -> int:
 
 
 def _unreadable(path: Path, error: Exception, option: str) -> GranbeamError:
-    detail = str(error) or type(error).__name__
-    return opt.OptionError(option, f"{path}: not a readable MCAP log ({detail.splitlines()[0]}); "
+    detail = (str(error) or type(error).__name__).splitlines()[0]
+    if "magic" in detail or path.stat().st_size < 8:
+        return opt.OptionError(option, f"{path}: not an MCAP file ({detail})")
+    return opt.OptionError(option, f"{path}: a damaged MCAP log ({detail}); "
                            "'granbeam mcap salvage' recovers what is intact")
 
 
