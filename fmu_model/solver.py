@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-from scipy import fft
 
 from . import kernels
 from .errors import ParameterError, check_finite, check_positive
@@ -512,6 +511,8 @@ def _momentum(ys, weights, b, v0) -> float:
 
 def _add_lagged(accumulated, ys, weights, lo, mid, hi) -> None:
     """accumulated[n] += sum_{j=lo}^{mid-1} weights[n-j] ys[j] for mid <= n < hi (FFT)."""
+    from scipy import fft  # here, not at the top: scipy.fft (with scipy.special) is ~40 % of the import
+
     size = fft.next_fast_len(mid - lo + hi - lo - 1, real=True)
     z = fft.irfft(fft.rfft(ys[lo:mid], size) * fft.rfft(weights[: hi - lo], size), size)
     accumulated[mid:hi] += z[mid - lo: hi - lo]
