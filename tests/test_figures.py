@@ -32,7 +32,7 @@ from analysis.route_cli import _threshold_range, _verdict
 from analysis.sweep import SweepConfig, _escaped, build_solver, levels, ramp, run_sweep
 from analysis.thresholds import ThresholdOptions, find_threshold, melnikov_threshold
 from fmu_model import HarmonicDrive, get_preset
-from fmu_model.cli import main
+from analysis.cli import main
 from fmu_model.solver import RunStatus
 
 PNG = b"\x89PNG\r\n\x1a\n"

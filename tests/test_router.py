@@ -81,7 +81,7 @@ def router(lab, tmp_path_factory):
 
 
 def _granbeam(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "fmu_model.cli", *args], stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-m", "analysis.cli", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
 

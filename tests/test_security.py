@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmu_model.cli import main as cli_main
+from analysis.cli import main as cli_main
 from fmu_model.errors import GranbeamError, ParameterError
 from shaker_bridge import layout
 from shaker_bridge.mcap_tools import read_signals
@@ -167,7 +167,7 @@ def test_local_process_without_the_secret_can_do_nothing(tmp_path):
     scene = _scene(tmp_path, "bench-20k.toml", "test/intruded")
     scene_file = tmp_path / "bench-20k.toml"
     out = tmp_path / "intruded.mcap"
-    run = subprocess.Popen([sys.executable, "-m", "fmu_model.cli", "run", str(scene_file), "--realtime",
+    run = subprocess.Popen([sys.executable, "-m", "analysis.cli", "run", str(scene_file), "--realtime",
                             "--duration", repr(duration), "--out", str(out), "--json"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     listeners = len(layout.nodes(scene)) + 1  # every node and the recorder
