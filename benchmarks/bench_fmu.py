@@ -33,7 +33,7 @@ from pathlib import Path
 from fmu_model import HarmonicDrive, Solver, SolverOptions, get_preset
 from fmu_model.fmu import build_fmu
 from fmu_model.fmu.checks import REAL_OUTPUTS, default_values, native_outputs
-from fmu_model.fmu.slave import NO_RECORDING
+from fmu_model.fmu.model import NO_RECORDING
 from fmu_model.modes import ModalSystemSolver, beam_modal_system
 
 MODES = 3  # the several-mode rows

@@ -1,4 +1,4 @@
-"""The co-simulation FMU, built into tmp_path and run by real importers (fmpy, libcosim).
+"""The pythonfmu FMU (``--runtime python``), built into tmp_path and run by real importers (fmpy, libcosim).
 
 References: the native fast solver called directly (``checks.native_outputs``,
 the same ``Solver.run`` calls the FMU promises to make, so agreement is to
@@ -31,7 +31,7 @@ from fmu_model.fmu.checks import (
     run_fmpy,
 )
 from fmu_model.fmu.interface import BY_NAME, OUTPUTS, VARIABLES
-from fmu_model.fmu.slave import BeamModel
+from fmu_model.fmu.model import BeamModel
 
 pytestmark = pytest.mark.integration
 
@@ -42,7 +42,7 @@ F0 = 2.0  # N: the experiment preset's drive, periodic response at 350 Hz
 
 @pytest.fixture(scope="session")
 def fmu_path(tmp_path_factory):
-    return build_fmu(tmp_path_factory.mktemp("fmu") / "GranularBeam.fmu")
+    return build_fmu(tmp_path_factory.mktemp("fmu") / "GranularBeam.fmu", runtime="python")
 
 
 @pytest.fixture(scope="session")
@@ -260,8 +260,8 @@ def test_bead_force_closes_the_momentum_balance(fmu_path, description):
     rows = np.array(rows)
     col = {name: rows[:, i] for i, name in enumerate(REAL_OUTPUTS)}
     modal = model.system.modal()
-    xi = model.drive_factor
-    u, v = col["modal.displacement"], col["midspan.velocity"] / model.midspan_factor
+    xi = model.system.drive_factor
+    u, v = col["modal.displacement"], col["midspan.velocity"] / model.system.midspan_factor
     t = np.arange(rows.shape[0]) * h
     drive = F0 * xi * np.sin(2 * np.pi * 350.0 * t)
     elastic = modal.modal_damping * v + modal.modal_stiffness * u + modal.cubic_stiffness * u**3
@@ -394,7 +394,7 @@ def test_two_builds_in_one_process_keep_their_own_defaults(fmu_path, description
     """Each build has its own slave module name: the wrapper caches modules by name."""
     from fmpy import read_model_description
 
-    second = build_fmu(tmp_path / "Second.fmu", {"source.F0": 1.25, "drive_position": 0.1})
+    second = build_fmu(tmp_path / "Second.fmu", {"source.F0": 1.25, "drive_position": 0.1}, runtime="python")
     second_description = read_model_description(str(second))
     a, b = Host(fmu_path, description, "a"), Host(second, second_description, "b")
     try:
@@ -770,7 +770,7 @@ def test_cli_builds_and_checks(tmp_path, capsys):
     from fmu_model.cli import main
 
     out = tmp_path / "cli.fmu"
-    assert main(["fmu", "build", "--out", str(out), "--set", "source.F0=1.5"]) == 0
+    assert main(["fmu", "build", "--runtime", "python", "--out", str(out), "--set", "source.F0=1.5"]) == 0
     assert main(["fmu", "check", str(out), "--json"]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["ok"] and report["problems"] == [] and report["max_deviation"] <= SAME_CALLS

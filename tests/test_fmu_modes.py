@@ -1,4 +1,4 @@
-"""The FMU with several Galerkin modes (``modes`` parameter), built into tmp_path and run in fmpy.
+"""The pythonfmu FMU with several Galerkin modes (``modes`` parameter), built into tmp_path and run in fmpy.
 
 References: ``ModalSystemSolver`` called directly with the outputs projected
 here by the formulas of MODEL.md section 3 (written out, not the FMU's
@@ -19,7 +19,7 @@ from test_fmu import HOST_SOURCE, redo_after_rollback
 from fmu_model import HarmonicDrive, ParameterError, RunStatus, Solver, SolverOptions, get_preset
 from fmu_model.fmu import build_fmu
 from fmu_model.fmu.checks import REAL_OUTPUTS, check_fmu, default_values, max_deviation, run_fmpy
-from fmu_model.fmu.slave import Snapshot
+from fmu_model.fmu.snapshot import Snapshot
 from fmu_model.modes import ModalSystemSolver, beam_modal_system
 
 pytestmark = pytest.mark.integration
@@ -37,7 +37,7 @@ N_MODES = 3
 @pytest.fixture(scope="module")
 def modes_fmu(tmp_path_factory):
     return build_fmu(tmp_path_factory.mktemp("fmu_modes") / "Modes.fmu",
-                     {"modes": N_MODES, "drive_position": XI})
+                     {"modes": N_MODES, "drive_position": XI}, runtime="python")
 
 
 @pytest.fixture(scope="module")
@@ -310,7 +310,8 @@ def test_cli_builds_and_checks_a_three_mode_fmu(tmp_path, capsys):
     from fmu_model.cli import main
 
     out = tmp_path / "cli.fmu"
-    assert main(["fmu", "build", "--out", str(out), "--set", "modes=3", "--set", "drive_position=0.06"]) == 0
+    assert main(["fmu", "build", "--runtime", "python", "--out", str(out), "--set", "modes=3",
+                 "--set", "drive_position=0.06"]) == 0
     assert main(["fmu", "check", str(out), "--json"]) == 0  # against a 3-mode native run
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["ok"] and report["max_deviation"] <= SAME_CALLS

@@ -1,6 +1,11 @@
-"""Builds the co-simulation FMU with pythonfmu and completes its modelDescription.
+"""``granbeam fmu build``: the native FMU (default) or the pythonfmu FMU, one interface.
 
-The FMU carries a two-line slave script, not the model: it imports the
+Both FMUs get the same modelDescription.xml interface (``model_description``, from
+``interface``), so a master swaps one for the other. ``Runtime.NATIVE``: the beam in
+C, compiled at build time (``native_build``); no Python on the importing machine.
+``Runtime.PYTHON``: pythonfmu's wrapper around ``slave.GranularBeamSlave``.
+
+The pythonfmu FMU carries a two-line slave script, not the model: it imports the
 installed granbeam package (``fmu_model``), so the importing Python needs
 granbeam installed. That keeps one copy of the solver, lets numba reuse its
 on-disk cache of the kernels (a bundled copy would be unpacked to a new
@@ -14,6 +19,7 @@ share the first one's class.
 
 from __future__ import annotations
 
+import enum
 import shutil
 import sys
 import tempfile
@@ -23,12 +29,14 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
-from ..errors import GranbeamError, ParameterError
-from . import model_description
-from .interface import BY_NAME, VARIABLES, Role
-from .slave import NO_RECORDING, BeamModel, check_value
+from ..errors import ParameterError
+from .interface import MODEL_NAME, REFERENCE
+from .model import NO_RECORDING, BeamModel
+from .model_description import model_description
+from .native_build import BuildError, build_native
+from .validation import resolve
 
-MODEL_NAME = "GranularBeam"
+__all__ = ["BuildError", "Runtime", "build_fmu", "resolve_defaults"]
 TESTED_PYTHONFMU = ("0.7.0",)  # wrapper behaviour the slave relies on (see slave.py)
 
 _SCRIPT = '''"""granbeam co-simulation slave, build {build_id} (written by `granbeam fmu build`).
@@ -59,8 +67,11 @@ class {model_name}(_Slave):
 '''
 
 
-class BuildError(GranbeamError):
-    """The FMU could not be built."""
+class Runtime(enum.Enum):
+    """What runs the model inside the FMU."""
+
+    NATIVE = "native"  # C, compiled at build time: any FMI 2.0 master, no Python
+    PYTHON = "python"  # pythonfmu: a Python with granbeam installed
 
 
 def granbeam_version() -> str:
@@ -71,34 +82,39 @@ def granbeam_version() -> str:
 
 
 def resolve_defaults(defaults: dict[str, Any] | None) -> dict[str, Any]:
-    """Start values for the build: the interface's, with ``defaults`` applied and
-    checked as the FMU checks them (ParameterError naming the variable)."""
-    values = {v.name: v.start for v in VARIABLES if v.start is not None}
-    for name, value in (defaults or {}).items():
-        if name not in BY_NAME or BY_NAME[name].role not in (Role.FIXED, Role.TUNABLE, Role.INPUT):
-            settable = ", ".join(v.name for v in VARIABLES if v.role in (Role.FIXED, Role.TUNABLE, Role.INPUT))
-            raise ParameterError("default", name, f"one of {settable}")
-        values[name] = check_value(name, value, values)
-    model = BeamModel.from_values(values)  # the checks across parameters
-    # compile (or load) the numba kernels now, so the cache is warm for the importer
-    model.solver.run(model.solver.initial_state(), model.solver.options.step, record_every=NO_RECORDING)
-    return {name: values[name] for name in (defaults or {})}
+    """Start values of every settable variable for the build: the interface's, with
+    ``defaults`` applied and checked as the FMU checks them (ParameterError naming the variable)."""
+    return resolve(defaults)
 
 
-def build_fmu(out: str | Path | None = None, defaults: dict[str, Any] | None = None) -> Path:
+def build_fmu(out: str | Path | None = None, defaults: dict[str, Any] | None = None,
+              runtime: Runtime | str = Runtime.NATIVE) -> Path:
     """Build the FMU at ``out`` (default ./GranularBeam.fmu); ``defaults`` replaces
     start values (FMU variable names). Returns the path of the FMU."""
+    try:
+        runtime = Runtime(runtime)
+    except ValueError:
+        raise ParameterError("--runtime", runtime, "native or python") from None
+    out = Path(out) if out is not None else Path(f"{MODEL_NAME}.fmu")
+    if out.suffix != ".fmu":
+        raise ParameterError("--out", str(out), "a file name ending in .fmu")
+    values = resolve_defaults(defaults)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if runtime is Runtime.NATIVE:
+        return build_native(out, values, granbeam_version())
+    return _build_python(out, values, {name: values[name] for name in (defaults or {})})
+
+
+def _build_python(out: Path, values: dict[str, Any], overrides: dict[str, Any]) -> Path:
     import pythonfmu
     from pythonfmu.builder import FmuBuilder
 
     if pythonfmu.__version__ not in TESTED_PYTHONFMU:
         raise BuildError(f"pythonfmu {pythonfmu.__version__} is installed; the slave relies on the "
                          f"wrapper of pythonfmu {' or '.join(TESTED_PYTHONFMU)} (see docs/fmu.md)")
-    out = Path(out) if out is not None else Path(f"{MODEL_NAME}.fmu")
-    if out.suffix != ".fmu":
-        raise ParameterError("--out", str(out), "a file name ending in .fmu")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    overrides = resolve_defaults(defaults)
+    # compile (or load) the numba kernels now, so the cache is warm for the importer
+    model = BeamModel.from_values(values)
+    model.solver.run(model.solver.initial_state(), model.solver.options.step, record_every=NO_RECORDING)
     build_id = uuid.uuid4().hex[:12]
     module = f"granbeam_fmu_{build_id}"
     release = granbeam_version()
@@ -115,17 +131,29 @@ def build_fmu(out: str | Path | None = None, defaults: dict[str, Any] | None = N
             sys.modules.pop(module, None)  # the builder imported it; the name is never reused
             if str(script.parent) in sys.path:
                 sys.path.remove(str(script.parent))
-        _finish(Path(built), out, release)
+        _finish(Path(built), out, release, values)
     return out
 
 
-def _finish(built: Path, out: Path, release: str) -> None:
-    """Copy ``built`` to ``out`` with the completed modelDescription.xml."""
+def _finish(built: Path, out: Path, release: str, values: dict[str, Any]) -> None:
+    """Copy ``built`` to ``out`` with the modelDescription.xml of ``model_description``
+    (pythonfmu's GUID; its variables checked against the table, name by reference)."""
+    import pythonfmu
+    from xml.etree import ElementTree
+
     partial = out.with_suffix(".fmu.part")
     with zipfile.ZipFile(built) as source, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as target:
         for info in source.infolist():
             data = source.read(info)
             if info.filename == "modelDescription.xml":
-                data = model_description.finish(data, release)
+                root = ElementTree.fromstring(data)
+                registered = {e.get("name"): int(e.get("valueReference"))
+                              for e in root.iter("ScalarVariable")}
+                if registered != REFERENCE:
+                    raise BuildError("the pythonfmu slave registered other variables or references than "
+                                     "fmu/interface.py lists")
+                data = model_description(guid=root.get("guid"), version=release,
+                                         generation_tool=f"granbeam {release} (PythonFMU {pythonfmu.__version__})",
+                                         start_values=values, needs_execution_tool=True)
             target.writestr(info, data)
     shutil.move(partial, out)

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..solver import RunStatus
 from .interface import BY_NAME, OUTPUTS, VARIABLES, Kind
-from .slave import NO_RECORDING, BeamModel
+from .model import NO_RECORDING, BeamModel
 
 REAL_OUTPUTS = tuple(name for name in OUTPUTS if BY_NAME[name].kind is Kind.REAL)
 CHECK_TOLERANCE = 1e-9  # relative to each output's peak: the FMU runs the same solver calls

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from ..presets import EXPERIMENT_FREQUENCY, experiment_h45
 from ..solver import SolverOptions
 
+MODEL_NAME = "GranularBeam"  # modelName and modelIdentifier of both FMUs
 GAUGE_COUNT = 3
 MAX_MODES = 5  # Galerkin modes the FMU may carry (the cubic coupling costs N^4 per step)
 
@@ -172,6 +173,13 @@ def _variables() -> tuple[Variable, ...]:
 
 VARIABLES: tuple[Variable, ...] = _variables()
 BY_NAME: dict[str, Variable] = {v.name: v for v in VARIABLES}
+REFERENCE: dict[str, int] = {v.name: i for i, v in enumerate(VARIABLES)}  # value reference = position
+SETTABLE = tuple(v.name for v in VARIABLES if v.role in (Role.FIXED, Role.TUNABLE, Role.INPUT))
 OUTPUTS = tuple(v.name for v in VARIABLES if v.role in (Role.OUTPUT, Role.OUTPUT_FLAG))
 DEFAULT_STOP_TIME = experiment_h45().t_final  # s
 DEFAULT_COMMUNICATION_STEP = 5e-5  # s: 20 kHz, the rate of a strain-gauge analyser
+
+
+def start_values() -> dict[str, float | int | bool]:
+    """The interface's start value of every settable variable, by name (a new dict)."""
+    return {v.name: v.start for v in VARIABLES if v.start is not None}
