@@ -1,48 +1,48 @@
-"""The beam played by the granbeam FMU (fmu_model.fmu) through fmpy.
+"""The beam played by the granbeam FMU (fmu_model.fmu) through fmpy: the native FMU unless
+the scene names another (``plant.fmu``, e.g. one built with ``--runtime python``).
 
-One co-simulation step per DAQ interval: the FMU holds its input ``F_d`` over
-the step, so the plant feeds the mean of the force at the interval's two
-samples (the same area as the native plant's linear hold) and reads
-``modal.displacement`` at the step's end (``plant.modes`` > 1: the FMU's
-``modes`` is set and the plant reads ``midspan.deflection`` and ``strain[i]``,
-the FMU's own sums over the modes, as the native plant publishes them). The parameters the scene sets are
-written in initialization mode, so a prebuilt FMU (``plant.fmu``) plays the
+One co-simulation step per DAQ interval: the FMU holds its input ``F_d`` over the
+step, so the plant feeds the mean of the force at the interval's two samples (the
+same area as the native plant's linear hold) and reads, at the step's end, the
+FMU's own physical outputs for every number of modes: ``midspan.deflection``,
+``strain[i]`` at each gauge and ``bead_force`` (``PlantOutputs``). The parameters
+the scene sets (modes, order, damping, bead coefficient, drive and gauge positions,
+step, tolerance) are written in initialization mode, so a prebuilt FMU plays the
 same beam as one built for the run.
 """
 
 from __future__ import annotations
 
-import shutil
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from fmu_model.errors import GranbeamError, ParameterError
-
+from fmu_model.fmu.host import FmuCallError, FmuHost
 from fmu_model.fmu.interface import GAUGE_COUNT
 
 from .beam_model import plant_model, substeps_per_sample
+from .plant_protocol import PlantOutputs
 from .scene import GaugeSpec, PlantKind, PlantSpec
+
+REQUIRED = ("F_d", "modes", "midspan.deflection", "bead_force", "escaped")
 
 
 class FmuPlant:
-    """The beam as an FMU (FMI 2 co-simulation) loaded by fmpy."""
+    """The beam as an FMU (FMI 2 co-simulation) loaded by fmpy (``Plant``)."""
 
     kind = PlantKind.FMU
 
     def __init__(self, spec: PlantSpec, sample_rate: float, gauges: GaugeSpec | None = None,
                  workdir: Path | None = None) -> None:
-        from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Slave
-
         self.spec = spec
         self.n_modes = spec.modes
         self.oscillator, self.system = plant_model(spec, gauges)
         self.gauge_count = len(gauges.positions) if gauges is not None else 0
-        if self.n_modes > 1 and self.gauge_count > GAUGE_COUNT:
+        if self.gauge_count > GAUGE_COUNT:
             raise ParameterError("gauges.positions", list(gauges.positions),
-                                 f"at most {GAUGE_COUNT} gauges with plant.kind = fmu and plant.modes > 1 "
+                                 f"at most {GAUGE_COUNT} gauges with plant.kind = fmu "
                                  f"(the FMU outputs strain[1 .. {GAUGE_COUNT}])")
         self.sample_rate = sample_rate
         self.dt = 1.0 / sample_rate
@@ -59,30 +59,28 @@ class FmuPlant:
         self.path = path
         with zipfile.ZipFile(path) as archive:
             self.model_description = archive.read("modelDescription.xml")
-        description = read_model_description(str(path))
-        self._refs = {v.name: v.valueReference for v in description.modelVariables}
-        for name in ("F_d", "modal.displacement", "escaped"):
-            if name not in self._refs:
-                raise GranbeamError(f"{path}: no variable {name}: not a granbeam FMU")
-        self._unzipped = extract(str(path), unzipdir=str(workdir / "fmu-unzipped"))
-        self.fmu = FMU2Slave(guid=description.guid, unzipDirectory=self._unzipped,
-                             modelIdentifier=description.coSimulation.modelIdentifier,
-                             instanceName="beam")
-        self.fmu.instantiate()
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        self._set_parameters()
-        self.fmu.exitInitializationMode()
-        self.time = 0.0
+        self.host = FmuHost(path, "beam", unzip_dir=workdir / "fmu-unzipped")
+        try:
+            missing = [name for name in REQUIRED if name not in self.host.refs]
+            if missing:
+                raise GranbeamError(f"{path}: no variable {', '.join(missing)}: not a granbeam FMU of this "
+                                    "version (rebuild it with granbeam fmu build)")
+            self.host.start(self._parameters())
+        except Exception:
+            self.host.close()
+            raise
+        self._outputs = ["midspan.deflection", "bead_force"] + [f"strain[{i + 1}]" for i in range(self.gauge_count)]
         self._last_force: float | None = None
         self.escaped = False
         self.t_escape: float | None = None
         self.steps = 0
 
-    def _set_parameters(self) -> None:
+    def _parameters(self) -> dict:
         o, beam = self.oscillator, self.system.beam
-        reals = {
+        values = {
+            "modes": self.n_modes,
             "load.order": o.order,
+            "damping.measured": True,
             "damping.modal": o.modal_damping,
             "load.viscous_coefficient": 2.0 * o.fractional_coefficient / beam.length,  # beta_1 = beta_0 L / 2
             "drive_position": self.system.drive_position,
@@ -90,68 +88,48 @@ class FmuPlant:
             "solver.tolerance": self.spec.tolerance,
             "source.F0": 0.0,
         }
-        self.fmu.setReal([self._refs[k] for k in reals], list(reals.values()))
-        self.fmu.setBoolean([self._refs["damping.measured"]], [True])
-        if self.n_modes > 1:
-            if "modes" not in self._refs:
-                raise GranbeamError(f"{self.path}: no parameter modes: rebuild the FMU for plant.modes > 1")
-            self.fmu.setInteger([self._refs["modes"]], [self.n_modes])
-            names = [f"gauge_positions[{i + 1}]" for i in range(self.gauge_count)]
-            self.fmu.setReal([self._refs[k] for k in names], list(self.system.gauge_positions))
-            self._outputs = [self._refs["midspan.deflection"]] + [
-                self._refs[f"strain[{i + 1}]"] for i in range(self.gauge_count)]
-
-    @property
-    def drive_factor(self) -> float:
-        return self.system.drive_factor
+        for i in range(self.gauge_count):
+            values[f"gauge_positions[{i + 1}]"] = self.system.gauge_positions[i]
+        return values
 
     def describe(self) -> dict:
-        return {"kind": self.kind.value, "fmu": str(self.path), "solver_step_s": self.dt / self.substeps,
-                "substeps_per_sample": self.substeps, "tolerance": self.spec.tolerance,
+        generation = self.host.description.generationTool or ""
+        return {"kind": self.kind.value, "fmu": str(self.path), "fmu_generation_tool": generation,
+                "solver_step_s": self.dt / self.substeps, "substeps_per_sample": self.substeps,
+                "tolerance": self.spec.tolerance,
                 "force_hold": "F_d = mean of the two samples, held over each DAQ interval",
                 "modes": self.n_modes}
 
-    def _step(self, force: float) -> float:
-        from fmpy.fmi1 import FMICallException
+    def _read(self) -> list[float]:
+        """[w(L/2) (m), bead force (N), strain at each gauge (m/m)] now."""
+        return self.host.real(self._outputs)
 
-        self.fmu.setReal([self._refs["F_d"]], [force])
+    def _step(self, force: float) -> list[float] | None:
+        """One DAQ interval with ``force`` held; None once the beam has escaped."""
+        self.host.set({"F_d": force})
         try:
-            self.fmu.doStep(currentCommunicationPoint=self.time, communicationStepSize=self.dt)
-        except FMICallException:
-            escaped = self.fmu.getBoolean([self._refs["escaped"]])[0]
-            if not escaped:
-                raise GranbeamError(f"FMU doStep failed at t = {self.time:.6g} s") from None
-            self.escaped, self.t_escape = True, self.time
-            return float("nan") if self.n_modes == 1 else [float("nan")] * len(self._outputs)
-        self.time += self.dt
+            self.host.step(self.dt)
+        except FmuCallError as error:
+            if not self.host.boolean("escaped"):
+                raise GranbeamError(f"FMU doStep failed at t = {self.host.time:.6g} s: {error}") from None
+            self.escaped, self.t_escape = True, self.host.time
+            return None
         self.steps += self.substeps
         return self._read()
 
-    def _read(self):
-        """One mode: U (m); several: [w(L/2) (m), strain at each gauge (m/m)]."""
-        if self.n_modes == 1:
-            return self.fmu.getReal([self._refs["modal.displacement"]])[0]
-        return self.fmu.getReal(self._outputs)
-
-    def process(self, force: np.ndarray) -> np.ndarray | list[np.ndarray]:
-        """At the sample times of ``force`` (point force F0, N): modal displacement U (m);
-        several modes: [midspan deflection (m), strain at each gauge (m/m)]."""
+    def process(self, force: np.ndarray) -> PlantOutputs:
+        """The beam at the sample times of ``force`` (point force F0, N); NaN after an escape."""
         force = np.asarray(force, dtype=float)
-        shape = (force.size,) if self.n_modes == 1 else (force.size, len(self._outputs))
-        out = np.full(shape, np.nan)
+        out = np.full((force.size, len(self._outputs)), np.nan)
         for k, value in enumerate(force):
             if self.escaped:
                 break
-            if self._last_force is None:
-                out[k] = self._read()
-            else:
-                out[k] = self._step(0.5 * (self._last_force + value))
+            row = self._read() if self._last_force is None else self._step(0.5 * (self._last_force + value))
+            if row is not None:
+                out[k] = row
             self._last_force = float(value)
-        return out if self.n_modes == 1 else list(out.T)
+        return PlantOutputs(midspan=out[:, 0], strains=tuple(out[:, 2 + i] for i in range(self.gauge_count)),
+                            bead_force=out[:, 1])
 
     def close(self) -> None:
-        try:
-            self.fmu.terminate()
-            self.fmu.freeInstance()
-        finally:
-            shutil.rmtree(self._unzipped, ignore_errors=True)
+        self.host.close()

@@ -1,15 +1,14 @@
-"""Checks of a built FMU against the native solver (``granbeam fmu check``).
+"""Checks of a built FMU (native or pythonfmu) against the Python solver (``granbeam fmu check``).
 
 ``native_outputs`` is the reference: the fast solver called directly, one
 ``Solver.run`` per communication step with the drive force held, which is
 what the FMU promises to do (one or several modes, ``BeamModel``); ``check_fmu``
 runs it with the start values the FMU was built with. ``run_fmpy`` drives the FMU through fmpy's
-low-level FMU2Slave API the same way.
+low-level FMU2Slave API the same way (``host.FmuHost``).
 """
 
 from __future__ import annotations
 
-import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from ..solver import RunStatus
-from .interface import BY_NAME, OUTPUTS, VARIABLES, Kind
+from .host import FmuHost
+from .interface import BY_NAME, OUTPUTS, Kind, start_values
 from .model import NO_RECORDING, BeamModel
 
 REAL_OUTPUTS = tuple(name for name in OUTPUTS if BY_NAME[name].kind is Kind.REAL)
@@ -26,9 +26,7 @@ CHECK_TOLERANCE = 1e-9  # relative to each output's peak: the FMU runs the same 
 
 
 def default_values(overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    values = {v.name: v.start for v in VARIABLES if v.start is not None}
-    values.update(overrides or {})
-    return values
+    return {**start_values(), **(overrides or {})}
 
 
 def fmu_start_values(path: str | Path) -> dict[str, Any]:
@@ -74,35 +72,17 @@ def native_outputs(values: dict[str, Any], steps: Sequence[float],
 
 def run_fmpy(path: str | Path, start_values: dict[str, Any], steps: Sequence[float],
              forces: Sequence[float] | None = None, instance_name: str = "beam") -> dict[str, np.ndarray]:
-    """The FMU's real outputs after each step, driven through fmpy's FMU2Slave."""
-    fmu, refs, unzipped = _initialized_slave(path, start_values, instance_name)
-    try:
-        out_refs = [refs[name] for name in REAL_OUTPUTS]
-        rows, t = [], 0.0
+    """The FMU's real outputs after each step, driven through fmpy's FMU2Slave (``FmuHost``)."""
+    rows = []
+    with FmuHost(path, instance_name) as host:
+        host.start(start_values)
         for k, step in enumerate(steps):
             if forces is not None:
-                fmu.setReal([refs["F_d"]], [forces[k]])
-            fmu.doStep(currentCommunicationPoint=t, communicationStepSize=step)
-            t += step
-            rows.append(fmu.getReal(out_refs))
-        fmu.terminate()
-    finally:
-        fmu.freeInstance()
-        shutil.rmtree(unzipped, ignore_errors=True)
+                host.set({"F_d": forces[k]})
+            host.step(step)
+            rows.append(host.real(REAL_OUTPUTS))
     table = np.array(rows, dtype=float).reshape(len(rows), len(REAL_OUTPUTS))
     return {name: table[:, i] for i, name in enumerate(REAL_OUTPUTS)}
-
-
-def set_start_values(fmu, refs: dict[str, int], values: dict[str, Any]) -> None:
-    """Set values on an fmpy FMU2Slave by variable name, with the right setter per type."""
-    for name, value in values.items():
-        kind = BY_NAME[name].kind
-        if kind is Kind.REAL:
-            fmu.setReal([refs[name]], [float(value)])
-        elif kind is Kind.INTEGER:
-            fmu.setInteger([refs[name]], [int(value)])
-        else:
-            fmu.setBoolean([refs[name]], [bool(value)])
 
 
 def max_deviation(result: dict[str, np.ndarray], reference: dict[str, np.ndarray]) -> float:
@@ -151,53 +131,26 @@ def check_fmu(path: str | Path, duration: float = 2e-3, step: float = 5e-5,
                        rollback_identical=rollback, serialized_identical=serialized)
 
 
-def _initialized_slave(path, start_values: dict[str, Any], instance_name: str):
-    """An fmpy FMU2Slave of ``path``, instantiated and initialised with ``start_values``:
-    (slave, value references by name, unzip folder to remove after freeInstance)."""
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
-
-    description = read_model_description(str(path))
-    refs = {v.name: v.valueReference for v in description.modelVariables}
-    unzipped = extract(str(path))
-    fmu = FMU2Slave(guid=description.guid, unzipDirectory=unzipped,
-                    modelIdentifier=description.coSimulation.modelIdentifier, instanceName=instance_name)
-    try:
-        fmu.instantiate()
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        set_start_values(fmu, refs, start_values)
-        fmu.exitInitializationMode()
-    except Exception:
-        fmu.freeInstance()
-        shutil.rmtree(unzipped, ignore_errors=True)
-        raise
-    return fmu, refs, unzipped
-
-
 def _rollback(path, start_values, step) -> tuple[bool, bool]:
-    fmu, refs, unzipped = _initialized_slave(path, start_values, "rollback")
-    out_refs = [refs[name] for name in REAL_OUTPUTS]
-    try:
-        t = 0.0
+    with FmuHost(path, "rollback") as host:
+        host.start(start_values)
+        fmu = host.fmu
         for _ in range(5):
-            fmu.doStep(t, step)
-            t += step
+            host.step(step)
         saved = fmu.getFMUstate()
         blob = fmu.serializeFMUstate(saved)
-        fmu.doStep(t, step)
-        first = fmu.getReal(out_refs)
+        t = host.time
+        host.step(step)
+        first = host.real(REAL_OUTPUTS)
         fmu.setFMUstate(saved)
-        fmu.doStep(t, step)
-        again = fmu.getReal(out_refs)
+        host.time = t
+        host.step(step)
+        again = host.real(REAL_OUTPUTS)
         restored = fmu.deSerializeFMUstate(blob)
         fmu.setFMUstate(restored)
-        fmu.doStep(t, step)
-        thawed = fmu.getReal(out_refs)
+        host.time = t
+        host.step(step)
+        thawed = host.real(REAL_OUTPUTS)
         fmu.freeFMUstate(saved)
         fmu.freeFMUstate(restored)
-        fmu.terminate()
-    finally:
-        fmu.freeInstance()
-        shutil.rmtree(unzipped, ignore_errors=True)
     return first == again, first == thawed
