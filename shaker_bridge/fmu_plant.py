@@ -29,6 +29,27 @@ from .scene import GaugeSpec, PlantKind, PlantSpec
 REQUIRED = ("F_d", "modes", "midspan.deflection", "bead_force", "escaped")
 
 
+def fmu_parameters(spec: PlantSpec, sample_rate: float, gauges: GaugeSpec | None = None) -> dict:
+    """The FMU variable values that make the granbeam FMU play the scene's beam (``plant_model``)
+    with one FMU step per DAQ interval of ``sample_rate`` (Hz)."""
+    oscillator, system = plant_model(spec, gauges)
+    values = {
+        "modes": spec.modes,
+        "load.order": oscillator.order,
+        "damping.measured": True,
+        "damping.modal": oscillator.modal_damping,
+        # beta_1 = beta_0 L / 2
+        "load.viscous_coefficient": 2.0 * oscillator.fractional_coefficient / system.beam.length,
+        "drive_position": system.drive_position,
+        "solver.internal_step": 1.0 / sample_rate / substeps_per_sample(spec, sample_rate),
+        "solver.tolerance": spec.tolerance,
+        "source.F0": 0.0,
+    }
+    for i in range(len(gauges.positions) if gauges is not None else 0):
+        values[f"gauge_positions[{i + 1}]"] = system.gauge_positions[i]
+    return values
+
+
 class FmuPlant:
     """The beam as an FMU (FMI 2 co-simulation) loaded by fmpy (``Plant``)."""
 
@@ -65,7 +86,7 @@ class FmuPlant:
             if missing:
                 raise GranbeamError(f"{path}: no variable {', '.join(missing)}: not a granbeam FMU of this "
                                     "version (rebuild it with granbeam fmu build)")
-            self.host.start(self._parameters())
+            self.host.start(fmu_parameters(spec, sample_rate, gauges))
         except Exception:
             self.host.close()
             raise
@@ -74,23 +95,6 @@ class FmuPlant:
         self.escaped = False
         self.t_escape: float | None = None
         self.steps = 0
-
-    def _parameters(self) -> dict:
-        o, beam = self.oscillator, self.system.beam
-        values = {
-            "modes": self.n_modes,
-            "load.order": o.order,
-            "damping.measured": True,
-            "damping.modal": o.modal_damping,
-            "load.viscous_coefficient": 2.0 * o.fractional_coefficient / beam.length,  # beta_1 = beta_0 L / 2
-            "drive_position": self.system.drive_position,
-            "solver.internal_step": self.dt / self.substeps,
-            "solver.tolerance": self.spec.tolerance,
-            "source.F0": 0.0,
-        }
-        for i in range(self.gauge_count):
-            values[f"gauge_positions[{i + 1}]"] = self.system.gauge_positions[i]
-        return values
 
     def describe(self) -> dict:
         generation = self.host.description.generationTool or ""

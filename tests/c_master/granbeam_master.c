@@ -5,7 +5,8 @@
  *   granbeam_master run   LIB GUID STEPS DT F0 [MODES]  outputs after each step, F_d = F0 sin(2 pi 350 t)
  *   granbeam_master check LIB GUID                      life-cycle checks, one "PASS name" line each
  *   granbeam_master bench LIB GUID STEPS DT [MODES]     wall time of instantiate..first step and of the run
- *   granbeam_master cycles LIB GUID COUNT               COUNT instantiate/initialize/step/free cycles
+ *   granbeam_master cycles LIB GUID COUNT               COUNT instantiate/initialize/step/free cycles,
+ *                                                       RSS after the first 100 and at the end
  *
  * Value references are those of beam_model.h (the FMU's sources/), the interface's table.
  * Exit status 0 when every check passed.
@@ -18,6 +19,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#include <unistd.h>
 
 #include "fmi2Functions.h"
 #include "beam_model.h"
@@ -290,9 +292,26 @@ static int bench(const api *a, const char *guid, long steps, double dt, int mode
     return 0;
 }
 
+/* Resident set size of this process (KiB), from /proc/self/statm; -1 where there is none. */
+static long rss_kib(void) {
+    long size = 0, resident = -1;
+    FILE *f = fopen("/proc/self/statm", "r");
+    if (f == NULL) {
+        return -1;
+    }
+    if (fscanf(f, "%ld %ld", &size, &resident) != 2) {
+        resident = -1;
+    }
+    fclose(f);
+    return resident < 0 ? -1 : resident * (sysconf(_SC_PAGESIZE) / 1024);
+}
+
 static int cycles(const api *a, const char *guid, long count) {
     long k;
     for (k = 0; k < count; k++) {
+        if (k == 100) {
+            printf("rss_warm_kib %ld\n", rss_kib());
+        }
         fmi2Component c = start(a, "cycle", guid, 1 + (int)(k % 3));
         fmi2FMUstate state = NULL;
         step(a, c, 0.0, 5e-5, 1.0);
@@ -301,7 +320,7 @@ static int cycles(const api *a, const char *guid, long count) {
         a->terminate(c);
         a->free_instance(c);
     }
-    printf("%ld cycles\n", count);
+    printf("rss_after_kib %ld\n%ld cycles\n", rss_kib(), count);
     return 0;
 }
 

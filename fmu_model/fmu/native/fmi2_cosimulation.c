@@ -69,17 +69,34 @@ static const char *category_of(fmi2Status status) {
     }
 }
 
+/* The message goes as the logger's format with every % doubled: a host that formats it
+ * (printf-like, as the standard says) and one that cannot (fmpy's ctypes callback) both
+ * show the text. */
+static void emit(fmi2CallbackLogger logger, fmi2ComponentEnvironment environment, const char *name,
+                 fmi2Status status, const char *category, const char *message) {
+    char text[1024];
+    size_t i = 0;
+    for (; *message != '\0' && i + 2 < sizeof text; message++) {
+        if (*message == '%') {
+            text[i++] = '%';
+        }
+        text[i++] = *message;
+    }
+    text[i] = '\0';
+    logger(environment, name, status, category, text);
+}
+
 /* Warnings and worse reach the host whatever fmi2SetDebugLogging said (FMI makes only
  * debug logging optional); information only with debug logging on. */
 static void log_message(const instance *fmu, fmi2Status status, const char *category, const char *message) {
     if (fmu->logger == NULL || (status == fmi2OK && !fmu->debug_logging)) {
         return;
     }
-    fmu->logger(fmu->environment, fmu->name, status, category, "%s", message);
+    emit(fmu->logger, fmu->environment, fmu->name, status, category, message);
 }
 
 static void logf_status(const instance *fmu, fmi2Status status, const char *format, ...) {
-    char text[512];
+    char text[1024];
     va_list args;
     va_start(args, format);
     vsnprintf(text, sizeof text, format, args);
@@ -180,12 +197,16 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     (void)visible;
     if (fmuType != fmi2CoSimulation || fmuGUID == NULL || strcmp(fmuGUID, GB_BUILD_GUID) != 0) {
         if (logger != NULL) {
-            logger(environment, name, fmi2Error, "logStatusError",
-                   fmuType != fmi2CoSimulation
-                       ? "fmi2Instantiate: this FMU is for co-simulation only (fmuType = fmi2CoSimulation)"
-                       : "fmi2Instantiate: GUID %s is not this FMU's (%s): the binary and the "
-                         "modelDescription.xml come from different builds",
-                   fmuGUID == NULL ? "NULL" : fmuGUID, GB_BUILD_GUID);
+            char text[512];
+            if (fmuType != fmi2CoSimulation) {
+                snprintf(text, sizeof text, "fmi2Instantiate: fmuType = %d is out of range: allowed "
+                         "fmi2CoSimulation (this FMU is for co-simulation only)", (int)fmuType);
+            } else {
+                snprintf(text, sizeof text, "fmi2Instantiate: GUID %s is not this FMU's (%s): the binary and "
+                         "the modelDescription.xml come from different builds",
+                         fmuGUID == NULL ? "NULL" : fmuGUID, GB_BUILD_GUID);
+            }
+            emit(logger, environment, name, fmi2Error, "logStatusError", text);
         }
         return NULL;
     }
