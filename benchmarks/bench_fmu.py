@@ -1,20 +1,21 @@
-"""Cost of the co-simulation FMU against the native solver, measured side by side.
+"""Cost of the native and the pythonfmu FMU against the solver alone, measured side by side.
 
-For the experiment-h45 preset (2 N at 350 Hz, delivered as F_d set by the
-master before every step), over ``--duration`` s of simulated time:
+For the experiment-h45 preset (2 N at 350 Hz, delivered as F_d set by the master before
+every step), over ``--duration`` s of simulated time, one and three modes:
 
-- native: one ``Solver.run`` over the whole span (the floor), and one
-  ``Solver.run`` per communication step (what the FMU does inside);
-- fmpy (FMU2Slave: setReal, doStep, getReal each step) and libcosim (override
-  manipulator + last-value observer) at 1 kHz and 20 kHz communication;
-- per-doStep overhead = (importer wall - native single-run wall) / steps;
-  real-time factor = simulated time / wall time (> 1: faster than real time);
-- instantiation (instantiate .. first doStep) in fresh processes with an empty
-  numba cache (cold: the kernels compile) and with that cache filled (warm);
-- the same native and fmpy runs with ``modes`` = 3 (issue 8: three coupled
-  Galerkin modes, ``ModalSystemSolver``), against the one-mode runs of the same run.
+- the solver alone: one ``Solver.run`` over the whole span (the floor), and one run per
+  communication step (what the pythonfmu FMU does inside);
+- the native FMU and the pythonfmu FMU in fmpy (FMU2Slave: setReal, doStep, getReal of
+  the seven real outputs each step), in libcosim (override manipulator + last-value
+  observer), and the native FMU in the C master of tests/c_master (no Python in its process),
+  at 1 kHz and 20 kHz communication;
+- real-time factor = simulated time / wall time (> 1: faster than real time);
+- instantiation (instantiate .. end of the first doStep): the native FMU in the C master and in
+  a fresh fmpy process; the pythonfmu FMU in a fresh process with an empty and a filled numba cache.
 
-    .venv/bin/python benchmarks/bench_fmu.py [--duration 0.1] [--write benchmarks/RESULTS-fmu.md]
+Then the targets of issue 11 against these numbers (20 kHz, one mode unless said).
+
+    .venv/bin/python benchmarks/bench_fmu.py [--duration 0.2] [--write benchmarks/RESULTS-fmu.md]
 """
 
 from __future__ import annotations
@@ -24,11 +25,14 @@ import json
 import math
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
 import time
+import zipfile
 from pathlib import Path
+from xml.etree import ElementTree
 
 from fmu_model import HarmonicDrive, Solver, SolverOptions, get_preset
 from fmu_model.fmu import build_fmu
@@ -36,19 +40,19 @@ from fmu_model.fmu.checks import REAL_OUTPUTS, default_values, native_outputs
 from fmu_model.fmu.model import NO_RECORDING
 from fmu_model.modes import ModalSystemSolver, beam_modal_system
 
-MODES = 3  # the several-mode rows
-
+MODES = (1, 3)
 RATES = (1_000.0, 20_000.0)  # Hz
 REPEATS = 3  # best of: the machine is shared, so the minimum is the least disturbed run
 F0 = 2.0  # N
 FREQUENCY = 350.0  # Hz
+MASTER = Path(__file__).resolve().parent.parent / "tests" / "c_master" / "granbeam_master.c"
 
 
 def force_at(t: float) -> float:
     return F0 * math.sin(2.0 * math.pi * FREQUENCY * t)
 
 
-def native_single(duration: float, n_modes: int = 1) -> float:
+def solver_single(duration: float, n_modes: int) -> float:
     preset = get_preset("experiment-h45")
     if n_modes == 1:
         solver = Solver(preset.oscillator, SolverOptions(step=preset.step))
@@ -62,7 +66,7 @@ def native_single(duration: float, n_modes: int = 1) -> float:
     return time.perf_counter() - start
 
 
-def native_per_step(duration: float, dt: float, n_modes: int = 1) -> float:
+def solver_per_step(duration: float, dt: float, n_modes: int) -> float:
     n = round(duration / dt)
     forces = [force_at(k * dt) for k in range(n)]
     start = time.perf_counter()
@@ -70,36 +74,50 @@ def native_per_step(duration: float, dt: float, n_modes: int = 1) -> float:
     return time.perf_counter() - start
 
 
-def fmpy_run(path: Path, duration: float, dt: float, n_modes: int = 1) -> float:
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
+def fmpy_run(path: Path, duration: float, dt: float, n_modes: int) -> float:
+    from fmu_model.fmu.host import FmuHost
 
-    description = read_model_description(str(path))
-    refs = {v.name: v.valueReference for v in description.modelVariables}
-    unzipped = extract(str(path))
-    fmu = FMU2Slave(guid=description.guid, unzipDirectory=unzipped, modelIdentifier="GranularBeam",
-                    instanceName="bench")
-    fmu.instantiate()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.setInteger([refs["modes"]], [n_modes])
-    fmu.exitInitializationMode()
-    out = [refs[n] for n in REAL_OUTPUTS]
-    n = round(duration / dt)
-    start = time.perf_counter()
-    t = 0.0
-    for k in range(n):
-        fmu.setReal([refs["F_d"]], [force_at(t)])
-        fmu.doStep(t, dt)
-        t += dt
-        fmu.getReal(out)
-    wall = time.perf_counter() - start
-    fmu.terminate()
-    fmu.freeInstance()
-    return wall
+    with FmuHost(path, "bench") as host:
+        host.start({"modes": n_modes})
+        fmu, f_d, out = host.fmu, [host.refs["F_d"]], [host.refs[n] for n in REAL_OUTPUTS]
+        n = round(duration / dt)
+        start = time.perf_counter()
+        t = 0.0
+        for _ in range(n):
+            fmu.setReal(f_d, [force_at(t)])
+            fmu.doStep(t, dt)
+            t += dt
+            fmu.getReal(out)
+        return time.perf_counter() - start
 
 
-def libcosim_run(path: Path, duration: float, dt: float) -> float:
+def fmpy_lean_run(path: Path, duration: float, dt: float, n_modes: int) -> float:
+    """The same loop through fmpy's ctypes functions with arrays made once (what a master
+    that cares can do with fmpy): what is left is the ctypes calls and the FMU."""
+    from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+    from fmu_model.fmu.host import FmuHost
+
+    with FmuHost(path, "bench") as host:
+        host.start({"modes": n_modes})
+        fmu = host.fmu
+        c, set_real, do_step, get_real = fmu.component, fmu.fmi2SetReal, fmu.fmi2DoStep, fmu.fmi2GetReal
+        f_d, force = (fmi2ValueReference * 1)(host.refs["F_d"]), (fmi2Real * 1)()
+        out = (fmi2ValueReference * len(REAL_OUTPUTS))(*(host.refs[n] for n in REAL_OUTPUTS))
+        values = (fmi2Real * len(REAL_OUTPUTS))()
+        n = round(duration / dt)
+        start = time.perf_counter()
+        t = 0.0
+        for _ in range(n):
+            force[0] = force_at(t)
+            set_real(c, f_d, 1, force)
+            do_step(c, t, dt, 1)
+            t += dt
+            get_real(c, out, len(REAL_OUTPUTS), values)
+        return time.perf_counter() - start
+
+
+def libcosim_run(path: Path, duration: float, dt: float, n_modes: int) -> float:
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimManipulator import CosimManipulator
@@ -110,6 +128,7 @@ def libcosim_run(path: Path, duration: float, dt: float) -> float:
     execution = CosimExecution.from_step_size(step_size=round(dt * 1e9))
     beam = execution.add_local_slave(CosimLocalSlave(fmu_path=str(path), instance_name="bench"))
     refs = {v.name.decode(): v.reference for v in execution.slave_variables(beam)}
+    execution.integer_initial_value(beam, refs["modes"], n_modes)
     manipulator = CosimManipulator.create_override()
     execution.add_manipulator(manipulator)
     observer = CosimObserver.create_last_value()
@@ -123,13 +142,32 @@ def libcosim_run(path: Path, duration: float, dt: float) -> float:
         manipulator.slave_real_values(beam, [refs["F_d"]], [force_at(k * dt)])
         execution.step()
         observer.last_real_values(beam, out)
-    wall = time.perf_counter() - start
-    return wall
+    return time.perf_counter() - start
+
+
+class CMaster:
+    """The C master of the tests, compiled against the native FMU's own sources/."""
+
+    def __init__(self, path: Path, folder: Path) -> None:
+        with zipfile.ZipFile(path) as archive:
+            archive.extractall(folder / "fmu")
+        self.library = folder / "fmu" / "binaries" / "linux64" / "GranularBeam.so"
+        self.guid = ElementTree.parse(folder / "fmu" / "modelDescription.xml").getroot().get("guid")
+        self.exe = folder / "granbeam_master"
+        compiler = shutil.which("cc") or shutil.which("gcc")
+        subprocess.run([compiler, "-std=c99", "-O2", f"-I{folder / 'fmu' / 'sources'}", "-o", str(self.exe),
+                        str(MASTER), "-ldl", "-lm"], check=True)
+
+    def bench(self, duration: float, dt: float, n_modes: int) -> dict[str, float]:
+        steps = round(duration / dt) + 1  # the first step is timed with the instantiation
+        done = subprocess.run([str(self.exe), "bench", str(self.library), self.guid, str(steps), repr(dt),
+                               str(n_modes)], env={}, capture_output=True, text=True, check=True, timeout=600)
+        values = dict(line.split()[:2] for line in done.stdout.splitlines())
+        return {"run": float(values["run_s"]), "instantiate": float(values["instantiate_to_first_step_s"])}
 
 
 INSTANTIATE = """
 import json, sys, time
-t0 = time.perf_counter()
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 path = sys.argv[1]
@@ -152,51 +190,17 @@ print(json.dumps(times))
 """
 
 
-IMPORT_ONLY = """
-import time
-start = time.perf_counter()
-import fmu_model.fmu.slave
-print(time.perf_counter() - start)
-"""
-
-
-def instantiation(path: Path) -> dict[str, float]:
-    """Seconds from instantiate to the end of the first doStep in fresh processes,
-    and the import of the slave's modules alone."""
+def instantiation(path: Path, cold_cache: bool) -> list[list[float]]:
+    """[first, second instance] seconds from instantiate to the end of the first doStep, in two
+    fresh processes (with an empty numba cache shared by the two when ``cold_cache``)."""
     with tempfile.TemporaryDirectory(prefix="numba_cache_") as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache) if cold_cache else dict(os.environ)
         runs = []
         for _ in range(2):
             done = subprocess.run([sys.executable, "-c", INSTANTIATE, str(path)], env=env, capture_output=True,
                                   text=True, timeout=600, check=True)
             runs.append(json.loads(done.stdout.strip().splitlines()[-1]))
-        imports = subprocess.run([sys.executable, "-c", IMPORT_ONLY], env=env, capture_output=True, text=True,
-                                 timeout=600, check=True)
-    return {"cold": runs[0][0], "warm": runs[1][0], "second_in_process": runs[1][1],
-            "imports": float(imports.stdout.strip().splitlines()[-1])}
-
-
-def step_weights_cost() -> tuple[float, float]:
-    """Microseconds per Solver.run over one 20 kHz step, and per computation of
-    the memory's step weights (what each call would pay without the solver's cache per step)."""
-    from fmu_model.fmu.slave import BeamModel
-
-    model = BeamModel.from_values(default_values())
-    solver = model.solver
-    drive = model.system.modal_drive(F0, FREQUENCY)
-    state = solver.initial_state()
-    n = 500
-    best_run = best_weights = math.inf
-    for _ in range(REPEATS):
-        start = time.perf_counter()
-        for _ in range(n):
-            state = solver.run(state, 5e-5, drive=drive, record_every=NO_RECORDING).state
-        best_run = min(best_run, (time.perf_counter() - start) / n)
-        start = time.perf_counter()
-        for k in range(n):
-            solver.memory_quadrature.step_weights(2.4e-6 + k * 1e-12)  # distinct h: not cached
-        best_weights = min(best_weights, (time.perf_counter() - start) / n)
-    return best_run * 1e6, best_weights * 1e6
+    return runs
 
 
 def best(function, *args) -> float:
@@ -205,82 +209,98 @@ def best(function, *args) -> float:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=0.1, help="simulated time per run (s)")
+    parser.add_argument("--duration", type=float, default=0.2, help="simulated time per run (s)")
     parser.add_argument("--write", type=Path, help="write the Markdown section to this file")
     args = parser.parse_args()
+    duration = args.duration
+    rows = []  # (modes, rate, host, wall)
     with tempfile.TemporaryDirectory() as tmp:
-        path = build_fmu(Path(tmp) / "GranularBeam.fmu")
-        floor = best(native_single, args.duration)
-        steps_total = round(args.duration / get_preset("experiment-h45").step)
-        rows = []
-        for rate in RATES:
-            dt = 1.0 / rate
-            n = round(args.duration / dt)
-            walls = {"native, one run per step": best(native_per_step, args.duration, dt),
-                     "fmpy": best(fmpy_run, path, args.duration, dt),
-                     "libcosim": best(libcosim_run, path, args.duration, dt)}
-            for name, wall in walls.items():
-                rows.append((rate, name, n, wall, (wall - floor) / n * 1e6, args.duration / wall, wall / floor))
-        floor_modes = best(native_single, args.duration, MODES)
-        mode_rows = []
-        for rate in RATES:
-            dt = 1.0 / rate
-            n = round(args.duration / dt)
-            one = {"native, one run per step": next(r[3] for r in rows if r[:2] == (rate, "native, one run per step")),
-                   "fmpy": next(r[3] for r in rows if r[:2] == (rate, "fmpy"))}
-            for name, wall in (("native, one run per step", best(native_per_step, args.duration, dt, MODES)),
-                               ("fmpy", best(fmpy_run, path, args.duration, dt, MODES))):
-                mode_rows.append((rate, name, n, wall, args.duration / wall, wall / one[name]))
-        cache = instantiation(path)
-        run_us, weights_us = step_weights_cost()
+        tmp = Path(tmp)
+        native = build_fmu(tmp / "Native.fmu")
+        python = build_fmu(tmp / "Python.fmu", runtime="python")
+        master = CMaster(native, tmp / "master")
+        floors = {n: best(solver_single, duration, n) for n in MODES}
+        master_instantiate = []
+        for n_modes in MODES:
+            for rate in RATES:
+                dt = 1.0 / rate
+                rows.append((n_modes, rate, "solver alone, one run per step", best(solver_per_step, duration, dt,
+                                                                                   n_modes)))
+                rows.append((n_modes, rate, "native FMU, fmpy", best(fmpy_run, native, duration, dt, n_modes)))
+                rows.append((n_modes, rate, "native FMU, fmpy (arrays made once)",
+                             best(fmpy_lean_run, native, duration, dt, n_modes)))
+                rows.append((n_modes, rate, "pythonfmu FMU, fmpy", best(fmpy_run, python, duration, dt, n_modes)))
+                rows.append((n_modes, rate, "native FMU, libcosim", best(libcosim_run, native, duration, dt,
+                                                                         n_modes)))
+                if n_modes == 1:
+                    rows.append((n_modes, rate, "pythonfmu FMU, libcosim",
+                                 best(libcosim_run, python, duration, dt, n_modes)))
+                runs = [master.bench(duration, dt, n_modes) for _ in range(REPEATS)]
+                rows.append((n_modes, rate, "native FMU, C master", min(r["run"] for r in runs)))
+                master_instantiate += [r["instantiate"] for r in runs if n_modes == 1]
+        native_fresh = instantiation(native, cold_cache=False)
+        python_cold = instantiation(python, cold_cache=True)
+        python_warm = instantiation(python, cold_cache=False)
+
+    def wall(n_modes, rate, host):
+        return next(r[3] for r in rows if r[:3] == (n_modes, rate, host))
+
     lines = [
-        "## FMU (issue 5): doStep overhead and real-time factor",
+        "## FMU (issues 5, 11): native FMU, pythonfmu FMU and the solver alone",
         "",
-        f"Command: `.venv/bin/python benchmarks/bench_fmu.py --duration {args.duration:g}` "
-        f"({platform.processor() or platform.machine()}, {os.cpu_count()} cores, shared machine).",
+        f"Command: `.venv/bin/python benchmarks/bench_fmu.py --duration {duration:g}` "
+        f"({platform.processor() or platform.machine()}, {os.cpu_count()} cores, shared machine), "
+        "all rows in one run.",
         "",
-        f"experiment-h45, 2 N at 350 Hz as F_d set by the master each step, {args.duration:g} s simulated, "
-        f"best of {REPEATS}; "
-        f"native single run (floor): {floor * 1e3:.1f} ms for {steps_total} internal steps "
-        f"(real-time factor {args.duration / floor:.1f}).",
+        f"experiment-h45, 2 N at 350 Hz as F_d set by the master each step (the seven real outputs read "
+        f"each step), {duration:g} s simulated, best of {REPEATS}. Solver alone, one run over the whole span "
+        f"(the floor): {floors[1] * 1e3:.1f} ms with one mode (real-time factor {duration / floors[1]:.1f}), "
+        f"{floors[3] * 1e3:.1f} ms with three ({duration / floors[3]:.1f}).",
         "",
-        "| comm. rate | host | doSteps | wall (ms) | overhead per doStep (us) | real-time factor | wall / native run |",
-        "|---:|---|---:|---:|---:|---:|---:|",
+        "| modes | comm. rate | host | doSteps | wall (ms) | real-time factor | wall / solver floor |",
+        "|---:|---:|---|---:|---:|---:|---:|",
     ]
-    for rate, name, n, wall, overhead, rtf, ratio in rows:
-        lines.append(f"| {rate / 1000:g} kHz | {name} | {n} | {wall * 1e3:.1f} | {overhead:.0f} | {rtf:.2f} | "
-                     f"{ratio:.1f} |")
+    for n_modes, rate, host, w in rows:
+        lines.append(f"| {n_modes} | {rate / 1000:g} kHz | {host} | {round(duration * rate)} | {w * 1e3:.1f} | "
+                     f"{duration / w:.2f} | {w / floors[n_modes]:.2f} |")
+    inst_master = min(master_instantiate)
     lines += [
         "",
-        "Overhead per doStep is measured from the native single run, so it includes what one `Solver.run` "
-        "call costs by itself (the 'native, one run per step' rows); the FMU's own share (fmpy's ctypes "
-        "calls, the pythonfmu wrapper, the slave) is the difference between the fmpy and native rows. "
-        "libcosim adds its own per-step work (manipulator, observer, its slave wrapper). Real-time factor "
-        "> 1 is faster than real time.",
+        "Real-time factor > 1 is faster than real time. 'fmpy' is FMU2Slave's setReal, doStep and getReal "
+        "(each builds its ctypes arrays and checks the status in Python); 'arrays made once' calls fmpy's "
+        "ctypes functions with arrays built before the loop. The difference between a native fmpy row and "
+        "the C master row is the Python host's own cost per step. The pythonfmu FMU's 'solver alone, one run per step' "
+        "row is what it does inside (one `Solver.run` per doStep); the native FMU runs the same algorithm in C "
+        "(tests/test_native_model.py holds it to the solver).",
         "",
-        "Instantiation to the end of the first doStep, fresh processes (fmpy):",
+        "Instantiation to the end of the first doStep (one mode):",
         "",
-        "| numba cache | time (s) |",
-        "|---|---:|",
-        f"| cold (empty NUMBA_CACHE_DIR: kernels compile) | {cache['cold']:.2f} |",
-        f"| warm (same cache, new process) | {cache['warm']:.2f} |",
-        f"| second instance in the same process | {cache['second_in_process']:.3f} |",
-        f"| (import of numpy, scipy, numba and granbeam alone, warm) | {cache['imports']:.2f} |",
+        "| FMU, host | first instance (ms) | second in the same process (ms) |",
+        "|---|---:|---:|",
+        f"| native, C master (best of {REPEATS}) | {inst_master * 1e3:.1f} | |",
+        f"| native, fmpy in a fresh process | {native_fresh[1][0] * 1e3:.1f} | {native_fresh[1][1] * 1e3:.1f} |",
+        f"| pythonfmu, fresh process, empty numba cache | {python_cold[0][0] * 1e3:.0f} | "
+        f"{python_cold[0][1] * 1e3:.1f} |",
+        f"| pythonfmu, fresh process, warm numba cache | {python_warm[1][0] * 1e3:.0f} | "
+        f"{python_warm[1][1] * 1e3:.1f} |",
         "",
-        f"One `Solver.run` over a 20 kHz step: {run_us:.0f} us, with the step weights cached per step "
-        f"size by the solver; computing them for a new step size costs {weights_us:.0f} us.",
+        "Targets (issue 11; 20 kHz):",
         "",
-        f"### modes = {MODES} (issue 8)",
-        "",
-        f"The same FMU with `modes = {MODES}` (`ModalSystemSolver`, {MODES} coupled modes), same drive and "
-        f"duration; native single run (floor): {floor_modes * 1e3:.1f} ms = {floor_modes / floor:.1f} x the "
-        "one-mode floor.",
-        "",
-        "| comm. rate | host | doSteps | wall (ms) | real-time factor | wall / same row with modes = 1 |",
-        "|---:|---|---:|---:|---:|---:|",
+        "| target | measured | met |",
+        "|---|---:|---|",
     ]
-    for rate, name, n, wall, rtf, ratio in mode_rows:
-        lines.append(f"| {rate / 1000:g} kHz | {name} | {n} | {wall * 1e3:.1f} | {rtf:.2f} | {ratio:.2f} |")
+    fast = 20_000.0
+    rtf_fmpy = duration / wall(1, fast, "native FMU, fmpy")
+    speedup = wall(1, fast, "pythonfmu FMU, fmpy") / wall(1, fast, "native FMU, fmpy")
+    master_ratio = wall(1, fast, "native FMU, C master") / floors[1]
+    rtf_modes = duration / wall(3, fast, "native FMU, fmpy")
+    for text, value, ok in (
+            ("one mode, real-time factor in fmpy >= 15", f"{rtf_fmpy:.1f}", rtf_fmpy >= 15),
+            ("one mode, native >= 25 x the pythonfmu FMU in fmpy", f"{speedup:.1f} x", speedup >= 25),
+            ("one mode, C master within 1.5 x of the solver's own run", f"{master_ratio:.2f} x", master_ratio <= 1.5),
+            ("instantiation under 20 ms (C master)", f"{inst_master * 1e3:.1f} ms", inst_master < 0.02),
+            ("three modes, real-time factor in fmpy >= 3", f"{rtf_modes:.1f}", rtf_modes >= 3)):
+        lines.append(f"| {text} | {value} | {'yes' if ok else 'no'} |")
     lines.append("")
     text = "\n".join(lines)
     print(text)
