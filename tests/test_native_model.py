@@ -343,3 +343,378 @@ def test_route_to_period_doubling_equals_python_solver(lib, q, modes):
     assert mean_3 > 0.1 and period_3 == 2
     worst = deviations(np.array(got), np.array(ref))
     assert max(worst.values()) < EQUALITY, worst
+
+
+def rig_force(steps: int, dt: float, amplitude: float, frequency: float) -> list[float]:
+    """F_d of each step as the rig's FMU plant holds it: the mean of the sine's samples at the
+    step's ends, its amplitude ramped from 0 over the first half."""
+    t = np.arange(steps + 1) * dt
+    envelope = np.minimum(1.0, t / (0.5 * steps * dt))
+    force = amplitude * envelope * np.sin(2.0 * math.pi * frequency * t)
+    return list(0.5 * (force[:-1] + force[1:]))
+
+
+@pytest.mark.parametrize("modes", [1, 3])
+def test_held_input_at_20_khz_equals_python_solver(lib, modes):
+    values = scene_values(1.5, modes)
+    dt = 5e-5  # the scene's DAQ interval: 20 internal steps a segment
+    forces = rig_force(2000, dt, 6.0, values["source.frequency"])
+    got, ref, statuses, _, _ = run_both(lib, values, dt, [{"F_d": f} for f in forces])
+    assert statuses == [GB_OK] * len(forces)
+    worst = deviations(got, ref)
+    assert max(worst.values()) < EQUALITY, worst
+
+
+@pytest.mark.parametrize("refinement", [4, 2])  # 2: too few for the shrunk step, not confirmed
+@pytest.mark.parametrize("modes", [1, 3])
+def test_escape_is_the_python_escape(lib, modes, refinement):
+    values = {**start_values(), "modes": modes, "source.F0": 20.0, "solver.escape_refinement": refinement}
+    dt = 5e-5
+    native, reference = NativeBeam(lib, values), PythonBeam(values)
+    assert native.initialize() == GB_OK
+    got, ref, t = [], [], 0.0
+    try:
+        for _ in range(200):
+            status = native.step(t, dt)
+            model = reference.model
+            trajectory = model.solver.run(reference.state, dt, drive=model.drive(20.0, values["source.frequency"]),
+                                          record_every=NO_RECORDING)
+            reference.state = trajectory.state
+            ref.append([model.outputs(trajectory.state, trajectory.bead_force)[n] for n in REAL_OUTPUTS])
+            got.append(native.outputs())
+            t += dt
+            if trajectory.status is not RunStatus.COMPLETED:
+                break
+            assert status == GB_OK
+        assert trajectory.status is RunStatus.ESCAPED and status == GB_ESCAPED
+        assert native.get("escaped") is True and lib.gb_stopped(native.model) == 1
+        assert native.messages[-1][:2] == (GB_DISCARD, "logStatusDiscard")
+        t_escape = f"{trajectory.t_escape:.9g}"
+        assert native.messages[-1][2] == (f"the beam escaped from the potential well at t = {t_escape} s "
+                                          f"({trajectory.message})")
+        assert lib.gb_time(native.model) == pytest.approx(t)
+        worst = deviations(np.array(got), np.array(ref))
+        assert max(worst.values()) < EQUALITY, worst  # the escaped state's outputs too
+        before = native.outputs()
+        assert native.step(t, dt) == GB_DISCARD  # the run stays stopped
+        assert "refused" in native.message and native.outputs() == before
+    finally:
+        native.close()
+
+
+def test_refused_steps_change_nothing(lib):
+    values = {**start_values(), "source.F0": 5.0}
+    dt = 5e-5
+    native, reference = NativeBeam(lib, values), PythonBeam(values)
+    assert native.initialize() == GB_OK
+    try:
+        min_step = native.get("solver.min_step")
+        assert min_step == values["solver.internal_step"] / values["solver.escape_refinement"]
+        assert native.step(0.0, dt) == GB_OK
+        reference.step(dt)
+        state = native.outputs()
+        assert native.step(dt, 0.5 * min_step) == GB_DISCARD
+        assert native.message.startswith(f"doStep at t = {dt!r}: communicationStepSize = {0.5 * min_step!r} is "
+                                         f"out of range: allowed >= solver.min_step = {min_step:.6g} s")
+        assert native.step(3 * dt, dt) == GB_DISCARD
+        assert "currentCommunicationPoint = 0.00015" in native.message and "the FMU's time 5e-05" in native.message
+        assert native.step(dt, math.nan) == GB_DISCARD
+        assert native.outputs() == state and lib.gb_time(native.model) == dt
+        assert native.step(dt, min_step) == GB_OK  # the smallest step is taken
+        got = native.outputs()
+        ref = reference.step(min_step)
+        assert max(deviations(np.array([got]), np.array([ref])).values()) < 1e-12
+    finally:
+        native.close()
+
+
+def test_rolled_back_and_serialized_states_redo_steps_bit_for_bit(lib):
+    values = {**scene_values(1.5, 3), "source.F0": 6.0}
+    dt = 5e-5
+    first, second = NativeBeam(lib, values), NativeBeam(lib)  # the second keeps the start values
+    assert first.initialize() == GB_OK
+    state = restored = None
+    try:
+        t = 0.0
+        for _ in range(50):
+            assert first.step(t, dt) == GB_OK
+            t += dt
+        state = first.get_state()
+        saved_time = t
+        redo = []
+        for _ in range(30):
+            assert first.step(t, dt) == GB_OK
+            redo.append(first.outputs())
+            t += dt
+        assert lib.gb_set_state(first.model, state) == GB_OK
+        assert lib.gb_time(first.model) == saved_time
+        again = []
+        for k in range(30):
+            assert first.step(saved_time + k * dt, dt) == GB_OK
+            again.append(first.outputs())
+        assert again == redo  # bit for bit
+        data = first.serialize(state)
+        assert first.serialize(state) == data
+        status, restored = second.deserialize(data)
+        assert status == GB_OK, second.messages
+        assert lib.gb_set_state(second.model, restored) == GB_OK
+        assert second.get("modes") == 3 and second.get("source.F0") == 6.0
+        elsewhere = []
+        for k in range(30):
+            assert second.step(saved_time + k * dt, dt) == GB_OK
+            elsewhere.append(second.outputs())
+        assert elsewhere == redo
+        # a state copied over an existing one
+        assert first.get_state(state) == state
+    finally:
+        lib.gb_state_free(state)
+        lib.gb_state_free(restored)
+        first.close()
+        second.close()
+
+
+def _fnv(data: bytes) -> bytes:
+    value = 1469598103934665603
+    for byte in data:
+        value = ((value ^ byte) * 1099511628211) % 2**64
+    return value.to_bytes(8, "little")
+
+
+def _resealed(data: bytes, offset: int, replacement: bytes) -> bytes:
+    body = data[:offset] + replacement + data[offset + len(replacement):-8]
+    return body + _fnv(body)
+
+
+def test_damaged_foreign_or_other_version_bytes_are_refused(lib):
+    native = NativeBeam(lib, {**start_values(), "source.F0": 5.0})
+    assert native.initialize() == GB_OK
+    state = native.get_state()
+    try:
+        data = native.serialize(state)
+        assert _resealed(data, 0, b"") == data  # the layout: checksum = fnv-1a 64 of the rest
+        values_at = 8 + 4 * 7 + 8
+        tolerance_at = values_at + 8 * VR["solver.tolerance"]
+        cases = {
+            "damaged": data[:100] + bytes([data[100] ^ 1]) + data[101:],
+            "truncated": data[:-9],
+            "version": _resealed(data, 8, (2).to_bytes(4, "little")),
+            # the parameters rebuild another memory than the one the state holds
+            "parameters": _resealed(data, tolerance_at, np.float64(1e-6).tobytes()),
+        }
+        for case, bytes_ in cases.items():
+            status, handle = native.deserialize(bytes_)
+            assert status == GB_ERROR and handle is None, case
+            assert native.message.startswith("FMU state = "), native.message
+        assert "solver" in native.message and "memory these parameters build" in native.message
+        assert native.step(0.0, 5e-5) == GB_OK  # the instance goes on
+    finally:
+        lib.gb_state_free(state)
+        native.close()
+
+
+BAD_VALUES = [("beam.length", -0.2), ("beam.width", 0.0), ("beam.density", math.nan),
+              ("load.order", 2.0), ("load.order", 1.0), ("load.linear_stiffness", -1.0),
+              ("load.cubic_stiffness", math.inf), ("load.viscous_coefficient", -47.0), ("damping.modal", -1.0),
+              ("damping.kelvin_voigt", -1e-3), ("mode", 0), ("modes", 6), ("modes", 0), ("drive_position", -0.1),
+              ("gauge_positions[2]", -1e-3), ("solver.internal_step", 0.0), ("solver.tolerance", 1e-16),
+              ("solver.tolerance", 0.1), ("solver.escape_refinement", 65), ("solver.escape_refinement", 0),
+              ("solver.memory_horizon_steps", 5.0), ("source.F0", -1.0), ("source.frequency", -350.0),
+              ("F_d", math.nan)]
+
+
+@pytest.mark.parametrize("name, value", BAD_VALUES)
+def test_bad_value_is_refused_with_the_python_message(lib, name, value):
+    native = NativeBeam(lib)
+    try:
+        before = native.get(name)
+        assert native.set(name, value) == GB_ERROR
+        with pytest.raises(ParameterError) as python:
+            check_value(name, value, start_values())
+        assert native.message == str(python.value)
+        assert native.messages[-1][:2] == (GB_ERROR, "logStatusError")
+        assert native.get(name) == before
+        assert native.initialize() == GB_OK  # the instance goes on
+    finally:
+        native.close()
+
+
+def test_read_only_fixed_and_mistyped_variables_are_refused(lib):
+    native = NativeBeam(lib)
+    try:
+        assert native.set("midspan.deflection", 1.0) == GB_ERROR
+        assert "midspan.deflection = 1.0 is out of range: allowed nothing" in native.message
+        assert native.set("solver.min_step", 1e-6) == GB_ERROR
+        assert lib.gb_set_integer(native.model, VR["beam.length"], 1) == GB_ERROR
+        assert "valueReference = 0" in native.message and "Integer" in native.message
+        assert lib.gb_set_real(native.model, len(VARIABLES), 1.0) == GB_ERROR
+        assert native.initialize() == GB_OK
+        assert native.set("load.order", 1.2) == GB_ERROR
+        assert native.message == ("load.order = 1.2 is out of range: allowed the value set before initialization "
+                                  "(1.493); fixed parameters change only with fmi2Reset")
+        assert native.set("source.F0", 2.0) == GB_OK and native.set("F_d", -1.0) == GB_OK  # tunable, input
+    finally:
+        native.close()
+
+
+@pytest.mark.parametrize("changes", [
+    {"drive_position": 0.3}, {"gauge_positions[3]": 0.25}, {"mode": 2, "modes": 3},
+    {"mode": 2},  # the drive at midspan sits on the node of mode 2
+])
+def test_initialization_errors_are_the_python_ones_and_can_be_corrected(lib, changes):
+    native = NativeBeam(lib, changes)
+    try:
+        assert native.initialize() == GB_ERROR
+        with pytest.raises(ParameterError) as python:
+            BeamModel.from_values({**start_values(), **changes})
+        assert native.message == str(python.value)
+        assert lib.gb_initialized(native.model) == 0
+        for name in changes:
+            assert native.set(name, start_values()[name]) == GB_OK
+        assert native.initialize() == GB_OK
+    finally:
+        native.close()
+
+
+def test_two_instances_are_independent_and_reset_starts_again(lib):
+    dt = 5e-5
+    a_values = {**start_values(), "source.F0": 5.0}
+    b_values = {**scene_values(1.95, 3), "source.F0": 3.0}
+
+    def alone(values):
+        got, _, _, _, _ = run_both(lib, values, dt, [{}] * 40)
+        return got.tolist()
+
+    a, b = NativeBeam(lib, a_values), NativeBeam(lib, b_values)
+    try:
+        assert a.initialize() == GB_OK and b.initialize() == GB_OK
+        rows_a, rows_b = [], []
+        for k in range(40):
+            assert a.step(k * dt, dt) == GB_OK
+            assert b.step(k * dt, dt) == GB_OK
+            rows_a.append(a.outputs())
+            rows_b.append(b.outputs())
+        assert rows_a == alone(a_values) and rows_b == alone(b_values)
+        lib.gb_reset(a.model)
+        assert lib.gb_initialized(a.model) == 0 and a.get("source.F0") == 0.0 and a.get("midspan.deflection") == 0.0
+        for name, value in a_values.items():
+            if VARIABLES[VR[name]].role in (Role.FIXED, Role.TUNABLE, Role.INPUT):
+                assert a.set(name, value) == GB_OK
+        assert a.initialize() == GB_OK
+        again = []
+        for k in range(40):
+            assert a.step(k * dt, dt) == GB_OK
+            again.append(a.outputs())
+        assert again == rows_a
+    finally:
+        a.close()
+        b.close()
+
+
+DRIVER = r"""
+/* test-only driver of beam_model.h: every path that allocates or frees */
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include "beam_model.h"
+
+static int messages = 0;
+static void logger(void *user, gb_status status, const char *category, const char *message)
+{
+    (void)user; (void)status; (void)category; (void)message;
+    ++messages;
+}
+
+#define CHECK(x) do { if (!(x)) { fprintf(stderr, "failed: %s (line %d)\n", #x, __LINE__); return 1; } } while (0)
+
+static int run(int modes, double force, int steps)
+{
+    gb_model *a = gb_create(logger, NULL), *b = gb_create(NULL, NULL);
+    CHECK(a && b);
+    CHECK(gb_set_real(a, GB_VR_LOAD_ORDER, 2.5) == GB_ERROR);
+    CHECK(gb_set_real(a, GB_VR_MIDSPAN_DEFLECTION, 1.0) == GB_ERROR);
+    CHECK(gb_set_integer(a, GB_VR_MODES, modes) == GB_OK);
+    CHECK(gb_set_integer(a, GB_VR_MODE, 2) == GB_OK);
+    CHECK(gb_initialize(a) == GB_ERROR);   /* the drive on a node, or modes > 1 with mode 2 */
+    CHECK(gb_set_integer(a, GB_VR_MODE, 1) == GB_OK);
+    CHECK(gb_set_real(a, GB_VR_SOURCE_F0, force) == GB_OK);
+    CHECK(gb_set_real(a, GB_VR_SOLVER_MEMORY_HORIZON_STEPS, 1e5) == GB_OK);  /* a quicker build */
+    CHECK(gb_setup_experiment(a, 0.0) == GB_OK);
+    CHECK(gb_initialize(a) == GB_OK);
+    CHECK(gb_initialize(a) == GB_OK);      /* again: the first memory is released */
+    gb_state *saved = NULL, *copy = NULL, *read = NULL;
+    double t = 0.0, dt = 5e-5;
+    CHECK(gb_do_step(a, t, 1e-9) == GB_DISCARD);
+    for (int k = 0; k < steps; ++k) {
+        if (k == 10) {
+            CHECK(gb_get_state(a, &saved) == GB_OK);
+            CHECK(gb_get_state(a, &saved) == GB_OK);  /* overwritten in place */
+        }
+        gb_status status = gb_do_step(a, t, dt);
+        t += dt;
+        if (status != GB_OK) break;
+    }
+    CHECK(gb_get_state(a, &copy) == GB_OK);
+    size_t size = gb_serialized_size(copy);
+    unsigned char *bytes = malloc(size);
+    CHECK(bytes && gb_serialize(a, copy, bytes, size) == GB_OK);
+    CHECK(gb_deserialize(b, bytes, size, &read) == GB_OK);
+    CHECK(gb_set_state(b, read) == GB_OK);
+    bytes[size / 2] ^= 1;
+    gb_state *bad = NULL;
+    CHECK(gb_deserialize(b, bytes, size, &bad) == GB_ERROR && bad == NULL);
+    CHECK(gb_set_state(a, saved) == GB_OK);
+    CHECK(gb_do_step(a, gb_time(a), dt) != GB_ERROR);
+    gb_reset(b);
+    CHECK(gb_set_state(b, saved) == GB_OK);  /* rebuilds the model from the state's parameters */
+    free(bytes);
+    gb_state_free(saved);
+    gb_state_free(copy);
+    gb_state_free(read);
+    gb_state_free(NULL);
+    gb_free(a);
+    gb_free(b);
+    gb_free(NULL);
+    return 0;
+}
+
+int main(void)
+{
+    for (int repeat = 0; repeat < 1; ++repeat) {
+        if (run(1, 5.0, 60) || run(3, 5.0, 60) || run(1, 20.0, 200) || run(3, 20.0, 200)) return 1;
+    }
+    printf("ok %d messages\n", messages);
+    return 0;
+}
+"""
+
+
+def _driver(tmp_path: Path, flags: list[str]) -> Path:
+    source = tmp_path / "driver.c"
+    source.write_text(DRIVER)
+    binary = tmp_path / ("driver" + "".join(f.replace("=", "_").replace(",", "_") for f in flags))
+    subprocess.run([CC, "-std=c99", "-g", "-O1", *flags, "-Wall", "-Werror", f"-I{NATIVE}", "-o", str(binary),
+                    str(source), *map(str, SOURCES), "-lm"], check=True)
+    return binary
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="no valgrind")
+def test_every_allocation_is_freed_under_valgrind(tmp_path):
+    binary = _driver(tmp_path, [])
+    result = subprocess.run(["valgrind", "--error-exitcode=3", "--leak-check=full", "--show-leak-kinds=all",
+                             "--errors-for-leak-kinds=all", str(binary)], capture_output=True, text=True, env={})
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.stdout.startswith("ok ")
+    assert "ERROR SUMMARY: 0 errors" in result.stderr and "All heap blocks were freed" in result.stderr
+
+
+@pytest.mark.slow
+def test_sanitizers_find_nothing(tmp_path):
+    flags = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all"]
+    try:
+        binary = _driver(tmp_path, flags)
+    except subprocess.CalledProcessError:
+        pytest.skip("the compiler cannot build with -fsanitize=address,undefined")
+    result = subprocess.run([str(binary)], capture_output=True, text=True, env={"ASAN_OPTIONS": "detect_leaks=1"})
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.stdout.startswith("ok ")
