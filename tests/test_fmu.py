@@ -1,4 +1,5 @@
-"""The pythonfmu FMU (``--runtime python``), built into tmp_path and run by real importers (fmpy, libcosim).
+"""Both FMUs (``--runtime python`` and ``native``), built into tmp_path and run by real importers
+(fmpy, libcosim); tests of the pythonfmu wrapper's own traps run on that runtime only.
 
 References: the native fast solver called directly (``checks.native_outputs``,
 the same ``Solver.run`` calls the FMU promises to make, so agreement is to
@@ -40,9 +41,19 @@ SAME_CALLS = 1e-9  # FMU vs the same native calls: only round-off may differ
 F0 = 2.0  # N: the experiment preset's drive, periodic response at 350 Hz
 
 
+@pytest.fixture(scope="session", params=["python", "native"])
+def runtime(request):
+    return request.param
+
+
 @pytest.fixture(scope="session")
-def fmu_path(tmp_path_factory):
-    return build_fmu(tmp_path_factory.mktemp("fmu") / "GranularBeam.fmu", runtime="python")
+def fmu_path(tmp_path_factory, runtime):
+    return build_fmu(tmp_path_factory.mktemp(f"fmu_{runtime}") / "GranularBeam.fmu", runtime=runtime)
+
+
+def pythonfmu_only(runtime):
+    if runtime != "python":
+        pytest.skip("the pythonfmu wrapper's behaviour; the native FMU's is in tests/test_fmu_native.py")
 
 
 @pytest.fixture(scope="session")
@@ -390,8 +401,9 @@ def test_two_instances_in_one_process_stay_independent(fmu_path, description):
         assert max_deviation({n: rows[:, i] for i, n in enumerate(REAL_OUTPUTS)}, ref) <= SAME_CALLS
 
 
-def test_two_builds_in_one_process_keep_their_own_defaults(fmu_path, description, tmp_path):
+def test_two_builds_in_one_process_keep_their_own_defaults(fmu_path, description, tmp_path, runtime):
     """Each build has its own slave module name: the wrapper caches modules by name."""
+    pythonfmu_only(runtime)
     from fmpy import read_model_description
 
     second = build_fmu(tmp_path / "Second.fmu", {"source.F0": 1.25, "drive_position": 0.1}, runtime="python")
@@ -437,9 +449,10 @@ print(json.dumps(report))
 """
 
 
-def test_bad_parameter_is_named_in_the_log_and_the_host_survives(fmu_path):
+def test_bad_parameter_is_named_in_the_log_and_the_host_survives(fmu_path, runtime):
     """Run in a separate host process that loads the FMU without importing
     granbeam first; it must log, refuse, go on and exit cleanly."""
+    pythonfmu_only(runtime)
     script = HOST_SCRIPT.format(host=HOST_SOURCE, path=str(fmu_path))
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
@@ -455,7 +468,8 @@ def test_bad_parameter_is_named_in_the_log_and_the_host_survives(fmu_path):
     assert report["second_instance"] != 0.0
 
 
-def test_fixed_parameter_cannot_change_after_initialization(fmu_path, description):
+def test_fixed_parameter_cannot_change_after_initialization(fmu_path, description, runtime):
+    pythonfmu_only(runtime)
     from fmpy.fmi1 import FMICallException
 
     host = Host(fmu_path, description, logging_on=True)
@@ -477,7 +491,8 @@ def test_fixed_parameter_cannot_change_after_initialization(fmu_path, descriptio
         host.close()
 
 
-def test_unreadable_serialized_state_is_refused_and_the_instance_goes_on(fmu_path, description):
+def test_unreadable_serialized_state_is_refused_and_the_instance_goes_on(fmu_path, description, runtime):
+    pythonfmu_only(runtime)
     from fmpy.fmi1 import FMICallException
 
     host = Host(fmu_path, description)
@@ -495,7 +510,7 @@ def test_unreadable_serialized_state_is_refused_and_the_instance_goes_on(fmu_pat
         host.close()
 
 
-def test_escape_discards_and_sets_escaped(fmu_path, description):
+def test_escape_discards_and_sets_escaped(fmu_path, description, runtime):
     """A held 10 N is above the largest softening restoring force at the drive
     (about 6.4 N): the beam leaves the well within a fraction of a period."""
     from fmpy.fmi1 import FMICallException
@@ -518,7 +533,8 @@ def test_escape_discards_and_sets_escaped(fmu_path, description):
         saddle = BeamModel.from_values(default_values()).system.modal().saddle_amplitude
         assert abs(host.get("modal.displacement")) > saddle
         assert any("escaped" in m for _, _, m in host.messages)
-        with pytest.raises(FMICallException, match="discard"):  # stays stopped
+        # stays stopped: the native FMU is in the FMI state stepFailed, where doStep is an error
+        with pytest.raises(FMICallException, match="discard" if runtime == "python" else "error"):
             host.fmu.doStep(host.t, DT)
     finally:
         host.close()
@@ -628,10 +644,11 @@ print(json.dumps(stats))
 """
 
 
-def test_instances_load_cached_kernels_and_the_host_exits_cleanly(fmu_path):
+def test_instances_load_cached_kernels_and_the_host_exits_cleanly(fmu_path, runtime):
     """A fresh host process (no granbeam imported beforehand) with three instances:
     the kernels come from numba's cache (the build warmed it), the three
     instances agree, and the process exits with status 0 (no abort at exit)."""
+    pythonfmu_only(runtime)
     script = CACHE_SCRIPT.format(host=HOST_SOURCE, path=str(fmu_path))
     for _ in range(3):  # the exit trap showed in about one run in two before the fix
         done = subprocess.run([sys.executable, "-c", textwrap.dedent(script)], capture_output=True,
@@ -750,9 +767,10 @@ except Exception as error:
 """
 
 
-def test_importing_python_without_granbeam_gets_a_clear_error(fmu_path, tmp_path):
+def test_importing_python_without_granbeam_gets_a_clear_error(fmu_path, tmp_path, runtime):
     """The FMU imports the installed granbeam: a Python without it (here: site
     processing off, so the editable install is not on the path) is told so."""
+    pythonfmu_only(runtime)
     import sysconfig
 
     script = MISSING_SCRIPT.format(host=HOST_SOURCE, path=str(fmu_path))
@@ -766,11 +784,11 @@ def test_importing_python_without_granbeam_gets_a_clear_error(fmu_path, tmp_path
 
 
 # -- the command line -----------------------------------------------------------------------
-def test_cli_builds_and_checks(tmp_path, capsys):
+def test_cli_builds_and_checks(tmp_path, capsys, runtime):
     from fmu_model.cli import main
 
     out = tmp_path / "cli.fmu"
-    assert main(["fmu", "build", "--runtime", "python", "--out", str(out), "--set", "source.F0=1.5"]) == 0
+    assert main(["fmu", "build", "--runtime", runtime, "--out", str(out), "--set", "source.F0=1.5"]) == 0
     assert main(["fmu", "check", str(out), "--json"]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["ok"] and report["problems"] == [] and report["max_deviation"] <= SAME_CALLS

@@ -1,4 +1,4 @@
-"""The pythonfmu FMU with several Galerkin modes (``modes`` parameter), built into tmp_path and run in fmpy.
+"""Both FMUs with several Galerkin modes (``modes`` parameter), built into tmp_path and run in fmpy.
 
 References: ``ModalSystemSolver`` called directly with the outputs projected
 here by the formulas of MODEL.md section 3 (written out, not the FMU's
@@ -34,10 +34,15 @@ XI = 0.06  # m: off-centre drive, so the antisymmetric mode 2 is driven (Phi_2(x
 N_MODES = 3
 
 
+@pytest.fixture(scope="module", params=["python", "native"])
+def runtime(request):
+    return request.param
+
+
 @pytest.fixture(scope="module")
-def modes_fmu(tmp_path_factory):
-    return build_fmu(tmp_path_factory.mktemp("fmu_modes") / "Modes.fmu",
-                     {"modes": N_MODES, "drive_position": XI}, runtime="python")
+def modes_fmu(tmp_path_factory, runtime):
+    return build_fmu(tmp_path_factory.mktemp(f"fmu_modes_{runtime}") / "Modes.fmu",
+                     {"modes": N_MODES, "drive_position": XI}, runtime=runtime)
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +97,7 @@ def test_check_uses_the_build_defaults_and_passes(modes_fmu):
     assert report.ok, report
 
 
-def test_three_mode_state_round_trip(modes_fmu, modes_description):
+def test_three_mode_state_round_trip(modes_fmu, modes_description, runtime):
     host = Host(modes_fmu, modes_description)  # noqa: F821 (HOST_SOURCE)
     other = Host(modes_fmu, modes_description, name="other")  # noqa: F821
     try:
@@ -102,6 +107,8 @@ def test_three_mode_state_round_trip(modes_fmu, modes_description):
         other.close()
     assert np.array_equal(first, again)
     assert np.array_equal(first, thawed)
+    if runtime == "native":
+        return  # the native state bytes are the C model's (tests/test_native_model.py)
     snapshot = Snapshot.from_bytes(bytes(blob))  # every mode's memory and state is in the bytes
     solver_state = snapshot.solver_state
     assert snapshot.values["modes"] == N_MODES
@@ -114,9 +121,11 @@ def test_three_mode_state_round_trip(modes_fmu, modes_description):
     assert np.max(np.abs(direct.memory - solver_state.memory)) <= SAME_CALLS * np.max(np.abs(direct.memory))
 
 
-def test_state_saved_before_modes_existed_resumes_as_one_mode(modes_fmu, modes_description):
+def test_state_saved_before_modes_existed_resumes_as_one_mode(modes_fmu, modes_description, runtime):
     """A serialized state whose variables lack ``modes`` (an FMU built before issue 8)
-    continues, in this 3-mode build, as the single mode it was."""
+    continues, in this 3-mode build, as the single mode it was (pythonfmu states only)."""
+    if runtime != "python":
+        pytest.skip("the pythonfmu FMU's state format; the native FMU had no earlier format")
     import io
 
     host = Host(modes_fmu, modes_description)  # noqa: F821 (HOST_SOURCE)
@@ -149,9 +158,10 @@ def test_state_saved_before_modes_existed_resumes_as_one_mode(modes_fmu, modes_d
     assert np.array_equal(np.array(first), np.array(resumed))
 
 
-def test_modes_one_is_the_single_mode_fmu(modes_fmu):
+def test_modes_one_is_the_single_mode_fmu(modes_fmu, runtime):
     """modes = 1 on the 3-mode build: the single-mode Solver on BeamSystem.modal() and the
-    single-mode outputs (u Phi(L/2), -(T_h/2)(pi/L)^2 sin(pi x/L) u, -B/Phi(xi)), bit for bit."""
+    single-mode outputs (u Phi(L/2), -(T_h/2)(pi/L)^2 sin(pi x/L) u, -B/Phi(xi)), bit for bit
+    in the pythonfmu FMU (the same calls), to round-off (1e-10 of the peak) in C."""
     steps, forces = [DT] * 30, [0.3 * math.cos(0.2 * k) for k in range(30)]
     got = run_fmpy(modes_fmu, {"modes": 1, "source.F0": F0}, steps, forces)
     system = beam()
@@ -167,7 +177,10 @@ def test_modes_one_is_the_single_mode_fmu(modes_fmu):
                      *(f * u for f in system.strain_factors()), -trajectory.bead_force / system.drive_factor])
     rows = np.array(rows)
     for i, name in enumerate(REAL_OUTPUTS):
-        assert np.array_equal(got[name], rows[:, i]), name
+        if runtime == "python":
+            assert np.array_equal(got[name], rows[:, i]), name
+        else:
+            assert np.max(np.abs(got[name] - rows[:, i])) <= 1e-10 * np.max(np.abs(rows[:, i])), name
     # the same as a 1-mode ModalSystemSolver up to the summation order of the cubic (test_modes)
     one = modal_reference(system, 1, steps, forces)[0]
     assert max_deviation(got, one) <= 1e-11
@@ -285,7 +298,8 @@ print(json.dumps(report))
 """
 
 
-def test_bad_mode_counts_are_refused_with_name_and_range(modes_fmu):
+def test_bad_mode_counts_are_refused_with_name_and_range(modes_fmu, runtime):
+    """Refused with fmi2Fatal by the pythonfmu FMU (its wrapper has no fmi2Error), fmi2Error natively."""
     import subprocess
     import sys
 
@@ -293,7 +307,8 @@ def test_bad_mode_counts_are_refused_with_name_and_range(modes_fmu):
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
     report = json.loads(done.stdout.strip().splitlines()[-1])
-    assert "fatal" in report["0"] and "fatal" in report["9"] and "fatal" in report["mode 2"]
+    status = "fatal" if runtime == "python" else "error"
+    assert status in report["0"] and status in report["9"] and status in report["mode 2"]
     text = " | ".join(m for _, _, m in report["messages"])
     assert "modes = 0 is out of range: allowed an integer 1 .. 5" in text
     assert "modes = 9 is out of range: allowed an integer 1 .. 5" in text
@@ -306,11 +321,11 @@ def test_bad_mode_counts_are_refused_with_name_and_range(modes_fmu):
         build_fmu(modes_fmu.parent / "bad.fmu", {"modes": 2, "mode": 3})
 
 
-def test_cli_builds_and_checks_a_three_mode_fmu(tmp_path, capsys):
+def test_cli_builds_and_checks_a_three_mode_fmu(tmp_path, capsys, runtime):
     from fmu_model.cli import main
 
     out = tmp_path / "cli.fmu"
-    assert main(["fmu", "build", "--runtime", "python", "--out", str(out), "--set", "modes=3",
+    assert main(["fmu", "build", "--runtime", runtime, "--out", str(out), "--set", "modes=3",
                  "--set", "drive_position=0.06"]) == 0
     assert main(["fmu", "check", str(out), "--json"]) == 0  # against a 3-mode native run
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
