@@ -17,16 +17,15 @@ static double restoring(double x, double kappa)
     return x + kappa * x * x * x;
 }
 
-/* kernels.implicit_step */
+/* kernels.implicit_step; e = 1 + b w_self + h zeta and stiff = h^2 / (4 e), the same every
+ * step of a run, come from the caller */
 static int implicit_step(double x, double v, double p, double dv, double force_now, double force_next,
-                         double memory_other, double h, double zeta, double kappa, double b, double w_self,
-                         double v0, double *x_out, double *v_out, double *p_out)
+                         double memory_other, double h, double zeta, double kappa, double b, double e,
+                         double stiff, double v0, double *x_out, double *v_out, double *p_out)
 {
     double f_now = force_now - 2.0 * zeta * v - restoring(x, kappa);
-    double e = 1.0 + b * w_self + h * zeta;
     double q = p + 0.5 * h * (f_now + force_next) - v0 - b * memory_other - h * zeta * v0;
     double x_base = x + 0.5 * h * (v + v0) + 0.5 * h * q / e;
-    double stiff = 0.25 * h * h / e;
     double guess = x + h * v + 0.5 * h * dv;
     int converged = 0;
     for (int it = 0; it < NEWTON_ITERATIONS; ++it) {
@@ -126,6 +125,8 @@ int gb_run_fast(double *x, double *v, double *p, double *dv, double *dp, double 
 {
     double history = fresh ? memory_history(memory_in, c->history_weight, size) : *history_io;
     double w_prev = c->w_prev, w_self = c->w_self;
+    double e = 1.0 + b * w_self + h * zeta;
+    double stiff = 0.25 * h * h / e;
     double xs = *x, vs = *v, ps = *p, dvs = *dv, dps = 0.0;
     const double *source = memory_in;
     int status = GB_KERNEL_OK;
@@ -133,7 +134,7 @@ int gb_run_fast(double *x, double *v, double *p, double *dv, double *dp, double 
     for (long n = 0; n < nodes - 1; ++n) {
         double y = vs - v0, x1, v1, p1;
         status = implicit_step(xs, vs, ps, dvs, force[n], force[n + 1], history + w_prev * y, h, zeta, kappa,
-                               b, w_self, v0, &x1, &v1, &p1);
+                               b, e, stiff, v0, &x1, &v1, &p1);
         if (status != GB_KERNEL_OK) break;
         history = advance_memory(source, memory, y, v1 - v0, c, size);
         source = memory;
@@ -205,26 +206,24 @@ static int solve_small(double *matrix, double *rhs, double *out, int n)
     return 1;
 }
 
-/* kernels.implicit_step_modes; the force on mode i is a(tau) d_i */
+/* kernels.implicit_step_modes; the force on mode i is a(tau) d_i; e_i and stiff_i as implicit_step */
 static int implicit_step_modes(const double *x, const double *v, const double *p, const double *dv,
                                double force_now, double force_next, const double *memory_other, double h,
-                               const gb_system *sys, double w_self, const double *v0, double *x1, double *v1,
-                               double *p1)
+                               const gb_system *sys, const double *e, const double *stiff, const double *v0,
+                               double *x1, double *v1, double *p1)
 {
     int n = sys->n;
     const double *zeta = sys->damping_ratio, *stiffness = sys->stiffness, *b = sys->fractional;
     const double *coupling = sys->coupling;
-    double f_now[GB_MAX_MODES], fn_next[GB_MAX_MODES], q[GB_MAX_MODES], e[GB_MAX_MODES];
-    double x_base[GB_MAX_MODES], stiff[GB_MAX_MODES], residual[GB_MAX_MODES], delta[GB_MAX_MODES];
+    double f_now[GB_MAX_MODES], fn_next[GB_MAX_MODES], q[GB_MAX_MODES];
+    double x_base[GB_MAX_MODES], residual[GB_MAX_MODES], delta[GB_MAX_MODES];
     double jacobian[GB_MAX_MODES * GB_MAX_MODES];
     for (int i = 0; i < n; ++i) {
         double fi_now = force_now * sys->drive[i];
         fn_next[i] = force_next * sys->drive[i];
         f_now[i] = fi_now - 2.0 * zeta[i] * v[i] - modal_restoring(x, stiffness, coupling, n, i);
-        e[i] = 1.0 + b[i] * w_self + h * zeta[i];
         q[i] = p[i] + 0.5 * h * (f_now[i] + fn_next[i]) - v0[i] - b[i] * memory_other[i] - h * zeta[i] * v0[i];
         x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] / e[i];
-        stiff[i] = 0.25 * h * h / e[i];
         x1[i] = x[i] + h * v[i] + 0.5 * h * dv[i];
     }
     int converged = 0;
@@ -275,16 +274,19 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
 {
     int n = sys->n;
     double other[GB_MAX_MODES], x1[GB_MAX_MODES], v1[GB_MAX_MODES], p1[GB_MAX_MODES];
+    double e[GB_MAX_MODES], stiff[GB_MAX_MODES];
     const double *source = memory_in;
     for (int i = 0; i < n; ++i) {
         if (fresh) history[i] = memory_history(memory_in + (long)i * size, c->history_weight, size);
         dp[i] = 0.0;
+        e[i] = 1.0 + sys->fractional[i] * c->w_self + h * sys->damping_ratio[i];
+        stiff[i] = 0.25 * h * h / e[i];
     }
     int status = GB_KERNEL_OK;
     long done = 0;
     for (long step = 0; step < nodes - 1; ++step) {
         for (int i = 0; i < n; ++i) other[i] = history[i] + c->w_prev * (v[i] - v0[i]);
-        status = implicit_step_modes(x, v, p, dv, force[step], force[step + 1], other, h, sys, c->w_self, v0,
+        status = implicit_step_modes(x, v, p, dv, force[step], force[step + 1], other, h, sys, e, stiff, v0,
                                      x1, v1, p1);
         if (status != GB_KERNEL_OK) break;
         double largest = 0.0;
