@@ -48,6 +48,17 @@ FREQUENCY = 350.0  # Hz
 MASTER = Path(__file__).resolve().parent.parent / "tests" / "c_master" / "granbeam_master.c"
 
 
+def clocks() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def since(start: tuple[float, float]) -> tuple[float, float]:
+    """(wall, CPU) seconds since ``start``: on a shared machine the process's CPU time is
+    what an idle machine's wall time would be; both are reported."""
+    wall, cpu = clocks()
+    return wall - start[0], cpu - start[1]
+
+
 def force_at(t: float) -> float:
     return F0 * math.sin(2.0 * math.pi * FREQUENCY * t)
 
@@ -61,17 +72,17 @@ def solver_single(duration: float, n_modes: int) -> float:
         solver = ModalSystemSolver(beam_modal_system(preset.beam_system, n_modes), SolverOptions(step=preset.step))
         drive = HarmonicDrive(F0, 2.0 * math.pi * FREQUENCY)
     solver.run(solver.initial_state(), preset.step * 10, drive=drive)  # kernels loaded
-    start = time.perf_counter()
+    start = clocks()
     solver.run(solver.initial_state(), duration, drive=drive, record_every=NO_RECORDING)
-    return time.perf_counter() - start
+    return since(start)
 
 
 def solver_per_step(duration: float, dt: float, n_modes: int) -> float:
     n = round(duration / dt)
     forces = [force_at(k * dt) for k in range(n)]
-    start = time.perf_counter()
+    start = clocks()
     native_outputs(default_values({"modes": n_modes}), [dt] * n, forces)
-    return time.perf_counter() - start
+    return since(start)
 
 
 def fmpy_run(path: Path, duration: float, dt: float, n_modes: int) -> float:
@@ -81,14 +92,14 @@ def fmpy_run(path: Path, duration: float, dt: float, n_modes: int) -> float:
         host.start({"modes": n_modes})
         fmu, f_d, out = host.fmu, [host.refs["F_d"]], [host.refs[n] for n in REAL_OUTPUTS]
         n = round(duration / dt)
-        start = time.perf_counter()
+        start = clocks()
         t = 0.0
         for _ in range(n):
             fmu.setReal(f_d, [force_at(t)])
             fmu.doStep(t, dt)
             t += dt
             fmu.getReal(out)
-        return time.perf_counter() - start
+        return since(start)
 
 
 def fmpy_lean_run(path: Path, duration: float, dt: float, n_modes: int) -> float:
@@ -106,7 +117,7 @@ def fmpy_lean_run(path: Path, duration: float, dt: float, n_modes: int) -> float
         out = (fmi2ValueReference * len(REAL_OUTPUTS))(*(host.refs[n] for n in REAL_OUTPUTS))
         values = (fmi2Real * len(REAL_OUTPUTS))()
         n = round(duration / dt)
-        start = time.perf_counter()
+        start = clocks()
         t = 0.0
         for _ in range(n):
             force[0] = force_at(t)
@@ -114,7 +125,7 @@ def fmpy_lean_run(path: Path, duration: float, dt: float, n_modes: int) -> float
             do_step(c, t, dt, 1)
             t += dt
             get_real(c, out, len(REAL_OUTPUTS), values)
-        return time.perf_counter() - start
+        return since(start)
 
 
 def libcosim_run(path: Path, duration: float, dt: float, n_modes: int) -> float:
@@ -137,12 +148,12 @@ def libcosim_run(path: Path, duration: float, dt: float, n_modes: int) -> float:
     n = round(duration / dt)
     manipulator.slave_real_values(beam, [refs["F_d"]], [0.0])
     execution.step()  # initialization happens in the first step: keep it out of the timing
-    start = time.perf_counter()
+    start = clocks()
     for k in range(1, n + 1):
         manipulator.slave_real_values(beam, [refs["F_d"]], [force_at(k * dt)])
         execution.step()
         observer.last_real_values(beam, out)
-    return time.perf_counter() - start
+    return since(start)
 
 
 class CMaster:
@@ -163,7 +174,8 @@ class CMaster:
         done = subprocess.run([str(self.exe), "bench", str(self.library), self.guid, str(steps), repr(dt),
                                str(n_modes)], env={}, capture_output=True, text=True, check=True, timeout=600)
         values = dict(line.split()[:2] for line in done.stdout.splitlines())
-        return {"run": float(values["run_s"]), "instantiate": float(values["instantiate_to_first_step_s"])}
+        return {"run": (float(values["run_s"]), float(values["run_cpu_s"])),
+                "instantiate": float(values["instantiate_to_first_step_s"])}
 
 
 INSTANTIATE = """
@@ -203,15 +215,19 @@ def instantiation(path: Path, cold_cache: bool) -> list[list[float]]:
     return runs
 
 
-def best(function, *args) -> float:
-    return min(function(*args) for _ in range(REPEATS))
+def best(function, *args) -> tuple[float, float]:
+    """(wall, CPU) of the run with the least CPU time of REPEATS."""
+    return min((function(*args) for _ in range(REPEATS)), key=lambda times: times[1])
 
 
 def main() -> int:
+    global REPEATS
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=0.2, help="simulated time per run (s)")
+    parser.add_argument("--repeats", type=int, default=3, help="runs of each row; the least CPU time is kept")
     parser.add_argument("--write", type=Path, help="write the Markdown section to this file")
     args = parser.parse_args()
+    REPEATS = args.repeats
     duration = args.duration
     rows = []  # (modes, rate, host, wall)
     with tempfile.TemporaryDirectory() as tmp:
@@ -236,33 +252,37 @@ def main() -> int:
                     rows.append((n_modes, rate, "pythonfmu FMU, libcosim",
                                  best(libcosim_run, python, duration, dt, n_modes)))
                 runs = [master.bench(duration, dt, n_modes) for _ in range(REPEATS)]
-                rows.append((n_modes, rate, "native FMU, C master", min(r["run"] for r in runs)))
+                rows.append((n_modes, rate, "native FMU, C master", min((r["run"] for r in runs),
+                                                                        key=lambda times: times[1])))
                 master_instantiate += [r["instantiate"] for r in runs if n_modes == 1]
         native_fresh = instantiation(native, cold_cache=False)
         python_cold = instantiation(python, cold_cache=True)
         python_warm = instantiation(python, cold_cache=False)
 
-    def wall(n_modes, rate, host):
-        return next(r[3] for r in rows if r[:3] == (n_modes, rate, host))
+    def cpu(n_modes, rate, host):
+        return next(r[3][1] for r in rows if r[:3] == (n_modes, rate, host))
 
     lines = [
         "## FMU (issues 5, 11): native FMU, pythonfmu FMU and the solver alone",
         "",
-        f"Command: `.venv/bin/python benchmarks/bench_fmu.py --duration {duration:g}` "
+        f"Command: `.venv/bin/python benchmarks/bench_fmu.py --duration {duration:g} --repeats {REPEATS}` "
         f"({platform.processor() or platform.machine()}, {os.cpu_count()} cores, shared machine), "
         "all rows in one run.",
         "",
         f"experiment-h45, 2 N at 350 Hz as F_d set by the master each step (the seven real outputs read "
-        f"each step), {duration:g} s simulated, best of {REPEATS}. Solver alone, one run over the whole span "
-        f"(the floor): {floors[1] * 1e3:.1f} ms with one mode (real-time factor {duration / floors[1]:.1f}), "
-        f"{floors[3] * 1e3:.1f} ms with three ({duration / floors[3]:.1f}).",
+        f"each step), {duration:g} s simulated, the run with the least CPU time of {REPEATS}. "
+        "The machine is shared: the real-time factor is given from the process's CPU time (what an "
+        "idle machine's wall time would be) and from the wall time. Solver alone, one run over the whole "
+        f"span (the floor): {floors[1][1] * 1e3:.1f} ms CPU with one mode (real-time factor "
+        f"{duration / floors[1][1]:.1f}), {floors[3][1] * 1e3:.1f} ms with three ({duration / floors[3][1]:.1f}).",
         "",
-        "| modes | comm. rate | host | doSteps | wall (ms) | real-time factor | wall / solver floor |",
-        "|---:|---:|---|---:|---:|---:|---:|",
+        "| modes | comm. rate | host | doSteps | CPU (ms) | wall (ms) | real-time factor (CPU) | (wall) "
+        "| CPU / solver floor |",
+        "|---:|---:|---|---:|---:|---:|---:|---:|---:|",
     ]
-    for n_modes, rate, host, w in rows:
-        lines.append(f"| {n_modes} | {rate / 1000:g} kHz | {host} | {round(duration * rate)} | {w * 1e3:.1f} | "
-                     f"{duration / w:.2f} | {w / floors[n_modes]:.2f} |")
+    for n_modes, rate, host, (w, c) in rows:
+        lines.append(f"| {n_modes} | {rate / 1000:g} kHz | {host} | {round(duration * rate)} | {c * 1e3:.1f} | "
+                     f"{w * 1e3:.1f} | {duration / c:.2f} | {duration / w:.2f} | {c / floors[n_modes][1]:.2f} |")
     inst_master = min(master_instantiate)
     lines += [
         "",
@@ -284,16 +304,16 @@ def main() -> int:
         f"| pythonfmu, fresh process, warm numba cache | {python_warm[1][0] * 1e3:.0f} | "
         f"{python_warm[1][1] * 1e3:.1f} |",
         "",
-        "Targets (issue 11; 20 kHz):",
+        "Targets (issue 11; 20 kHz; from CPU times):",
         "",
         "| target | measured | met |",
         "|---|---:|---|",
     ]
     fast = 20_000.0
-    rtf_fmpy = duration / wall(1, fast, "native FMU, fmpy")
-    speedup = wall(1, fast, "pythonfmu FMU, fmpy") / wall(1, fast, "native FMU, fmpy")
-    master_ratio = wall(1, fast, "native FMU, C master") / floors[1]
-    rtf_modes = duration / wall(3, fast, "native FMU, fmpy")
+    rtf_fmpy = duration / cpu(1, fast, "native FMU, fmpy")
+    speedup = cpu(1, fast, "pythonfmu FMU, fmpy") / cpu(1, fast, "native FMU, fmpy")
+    master_ratio = cpu(1, fast, "native FMU, C master") / floors[1][1]
+    rtf_modes = duration / cpu(3, fast, "native FMU, fmpy")
     for text, value, ok in (
             ("one mode, real-time factor in fmpy >= 15", f"{rtf_fmpy:.1f}", rtf_fmpy >= 15),
             ("one mode, native >= 25 x the pythonfmu FMU in fmpy", f"{speedup:.1f} x", speedup >= 25),

@@ -4,7 +4,7 @@
  *
  *   granbeam_master run   LIB GUID STEPS DT F0 [MODES]  outputs after each step, F_d = F0 sin(2 pi 350 t)
  *   granbeam_master check LIB GUID                      life-cycle checks, one "PASS name" line each
- *   granbeam_master bench LIB GUID STEPS DT [MODES]     wall time of instantiate..first step and of the run
+ *   granbeam_master bench LIB GUID STEPS DT [MODES]     wall and CPU time of instantiate..first step and of the run
  *   granbeam_master cycles LIB GUID COUNT               COUNT instantiate/initialize/step/free cycles,
  *                                                       RSS after the first 100 and at the end
  *
@@ -127,11 +127,15 @@ static void expect(int condition, const char *name) {
     }
 }
 
-static double now(void) {
+static double clock_s(clockid_t clock) {
     struct timespec t;
-    clock_gettime(CLOCK_MONOTONIC, &t);
+    clock_gettime(clock, &t);
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
+
+static double now(void) { return clock_s(CLOCK_MONOTONIC); }
+
+static double cpu_now(void) { return clock_s(CLOCK_PROCESS_CPUTIME_ID); }
 
 /* Instantiate, set modes, initialize. */
 static fmi2Component start(const api *a, const char *name, const char *guid, int modes) {
@@ -272,11 +276,12 @@ static int check(const api *a, const char *guid) {
 }
 
 static int bench(const api *a, const char *guid, long steps, double dt, int modes) {
-    double t0 = now(), t1, t2, values[N_OUTPUTS];
+    double t0 = now(), c0 = cpu_now(), t1, t2, c1, c2, values[N_OUTPUTS];
     fmi2Component c = start(a, "bench", guid, modes);
     long k;
     step(a, c, 0.0, dt, drive(2.0, 0.0));
     t1 = now();
+    c1 = cpu_now();
     for (k = 1; k < steps; k++) {
         if (step(a, c, k * dt, dt, drive(2.0, k * dt)) != fmi2OK) {
             fprintf(stderr, "step %ld failed: %s\n", k, last_message);
@@ -285,8 +290,9 @@ static int bench(const api *a, const char *guid, long steps, double dt, int mode
         a->get_real(c, OUTPUTS, N_OUTPUTS, values);
     }
     t2 = now();
-    printf("instantiate_to_first_step_s %.9g\nrun_s %.9g\nsteps %ld\nlast_midspan %.17g\n", t1 - t0, t2 - t1,
-           steps - 1, values[0]);
+    c2 = cpu_now();
+    printf("instantiate_to_first_step_s %.9g\ninstantiate_to_first_step_cpu_s %.9g\nrun_s %.9g\nrun_cpu_s %.9g\n"
+           "steps %ld\nlast_midspan %.17g\n", t1 - t0, c1 - c0, t2 - t1, c2 - c1, steps - 1, values[0]);
     a->terminate(c);
     a->free_instance(c);
     return 0;
