@@ -718,3 +718,34 @@ def test_sanitizers_find_nothing(tmp_path):
     result = subprocess.run([str(binary)], capture_output=True, text=True, env={"ASAN_OPTIONS": "detect_leaks=1"})
     assert result.returncode == 0, result.stderr[-3000:]
     assert result.stdout.startswith("ok ")
+
+
+@pytest.mark.parametrize("changes", [
+    {"mode": 3, "source.F0": 0.0, "F_d": 3.0},             # a higher mode (drive factor -1: F_d only,
+                                                            # the Python drive refuses a negative amplitude)
+    {"damping.measured": False, "damping.kelvin_voigt": 1e7},  # Kelvin-Voigt damping projected per mode
+    {"load.cubic_stiffness": 1.6e15},                       # hardening: no saddle, no escape level
+    {"load.cubic_stiffness": 0.0},                          # linear: unit length scale
+    {"modes": 2, "drive_position": 0.07, "gauge_positions[1]": 0.03},
+    {"modes": 5, "drive_position": 0.08, "damping.measured": False, "damping.kelvin_voigt": 1e7},
+    {"load.order": 1.01, "solver.tolerance": 1e-12, "solver.memory_horizon_steps": 1e6},
+    {"load.order": 1.99, "solver.tolerance": 1e-6, "solver.escape_refinement": 8},
+])
+def test_parameter_variants_equal_python_solver(lib, changes):
+    values = {**start_values(), "source.F0": 4.0, "F_d": 0.5, **changes}
+    got, ref, statuses, reference, _ = run_both(lib, values, 5e-5, [{}] * 300)
+    last = {RunStatus.COMPLETED: GB_OK, RunStatus.ESCAPED: GB_ESCAPED}[reference.status]  # q = 1.01 escapes
+    assert statuses == [GB_OK] * (len(statuses) - 1) + [last]
+    worst = deviations(got, ref)
+    assert max(worst.values()) < EQUALITY, worst
+
+
+def test_segments_longer_than_a_chunk_equal_python_solver(lib):
+    """Communication steps of 8192+ internal steps: chunks and checkpoints, then an escape
+    whose confirmation runs at step / 4 over the rest of a long segment."""
+    values = {**scene_values(1.5, 1), "F_d": 0.005}
+    inputs = [{"source.F0": 6.3}, {"source.F0": 6.3}, {"source.F0": 7.7}]
+    got, ref, statuses, reference, escaped = run_both(lib, values, 0.05, inputs)
+    assert statuses == [GB_OK, GB_OK, GB_ESCAPED] and reference.status is RunStatus.ESCAPED and escaped
+    worst = deviations(got, ref)
+    assert max(worst.values()) < EQUALITY, worst
