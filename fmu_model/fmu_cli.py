@@ -74,11 +74,12 @@ def run_check(args: argparse.Namespace) -> int:
         raise ParameterError("path", str(args.path), "an existing .fmu file")
     report = check_fmu(args.path)
     if args.json:
-        print(json.dumps({"problems": list(report.problems), "steps": report.steps,
+        print(json.dumps({"problems": list(report.problems), "runtime": report.runtime, "steps": report.steps,
                           "max_deviation": report.max_deviation,
                           "rollback_identical": report.rollback_identical,
                           "serialized_identical": report.serialized_identical, "ok": report.ok}))
     else:
+        print(f"runtime: {report.runtime}")
         print(f"validation: {'no problems' if not report.problems else '; '.join(report.problems)}")
         print(f"fmpy vs the Python solver over {report.steps} steps: max deviation "
               f"{report.max_deviation:.3g} of each output's peak (allowed {CHECK_TOLERANCE:g})")

@@ -219,7 +219,7 @@ def test_agrees_with_full_memory_solve(fmu_path, description):
 
 def test_linear_beam_step_response_matches_closed_form(fmu_path, description):
     """k_N = 0 and beta_0 = 0: m U'' + c U' + k U = F_d sin(pi xi/L), a damped step
-    response; the outputs follow MODEL.md section 3 (w(L/2) = U, strain
+    response; the outputs follow docs/model.md section 3 (w(L/2) = U, strain
     -(T_h/2)(pi/L)^2 sin(pi x/L) U). The trapezoidal rule's phase error over
     200 steps of omega_0 h = 0.005 is about 200 * 0.005^3 / 12 = 2e-6 rad: 1e-5."""
     force = 3.0

@@ -1,7 +1,7 @@
 """Both FMUs with several Galerkin modes (``modes`` parameter), built into tmp_path and run in fmpy.
 
 References: ``ModalSystemSolver`` called directly with the outputs projected
-here by the formulas of MODEL.md section 3 (written out, not the FMU's
+here by the formulas of docs/model.md section 3 (written out, not the FMU's
 projection), the single-mode ``Solver`` with the single-mode formulas, and
 the closed-form frequency response of the linear modes.
 """
@@ -58,7 +58,7 @@ def beam(drive_position=XI, **load):
 
 
 def modal_reference(system, n_modes, steps, forces, force_amplitude=F0):
-    """Outputs after each step from ModalSystemSolver, projected by MODEL.md section 3."""
+    """Outputs after each step from ModalSystemSolver, projected by docs/model.md section 3."""
     solver = ModalSystemSolver(beam_modal_system(system, n_modes), SolverOptions(step=get_preset("experiment-h45").step))
     drive = HarmonicDrive(force_amplitude, 2 * math.pi * FREQUENCY)
     length, half = system.beam.length, system.beam.thickness / 2

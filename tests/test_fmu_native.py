@@ -316,10 +316,11 @@ def test_instances_and_builds_in_one_process_are_independent(native_fmu, tmp_pat
 def test_check_passes_for_both_runtimes(native_fmu, python_fmu, capsys):
     from fmu_model.cli import main
 
-    for path in (native_fmu, python_fmu):
+    for path, runtime in ((native_fmu, "native"), (python_fmu, "python")):
         assert main(["fmu", "check", str(path), "--json"]) == 0
         report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
         assert report["ok"] and report["rollback_identical"] and report["serialized_identical"]
+        assert report["runtime"] == runtime
 
 
 def test_cli_builds_native_by_default(tmp_path, capsys):

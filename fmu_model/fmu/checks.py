@@ -48,6 +48,13 @@ def fmu_start_values(path: str | Path) -> dict[str, Any]:
     return values
 
 
+def fmu_runtime(path: str | Path) -> str:
+    """"python" if the FMU needs an execution tool (the pythonfmu FMU needs a Python), else "native"."""
+    from fmpy import read_model_description
+
+    return "python" if read_model_description(str(path)).coSimulation.needsExecutionTool else "native"
+
+
 def native_outputs(values: dict[str, Any], steps: Sequence[float],
                    forces: Sequence[float] | None = None) -> dict[str, np.ndarray]:
     """Outputs after each communication step of length ``steps[k]`` with the drive
@@ -102,6 +109,7 @@ class CheckReport:
     """What ``check_fmu`` found."""
 
     problems: tuple[str, ...]  # fmpy.validation messages
+    runtime: str  # "native" or "python" (the modelDescription's needsExecutionTool)
     steps: int
     max_deviation: float  # relative to each output's peak
     rollback_identical: bool  # get state, step, set state, step: same outputs, bit for bit
@@ -127,7 +135,7 @@ def check_fmu(path: str | Path, duration: float = 2e-3, step: float = 5e-5,
     result = run_fmpy(path, start, steps, forces)
     reference = native_outputs({**default_values(fmu_start_values(path)), **start}, steps, forces)
     rollback, serialized = _rollback(path, start, step)
-    return CheckReport(problems=problems, steps=count, max_deviation=max_deviation(result, reference),
+    return CheckReport(problems=problems, runtime=fmu_runtime(path), steps=count, max_deviation=max_deviation(result, reference),
                        rollback_identical=rollback, serialized_identical=serialized)
 
 

@@ -1,7 +1,7 @@
 """The FMU's variables: one table that the slave registers and the builder
 annotates (units, dependencies). SI units throughout.
 
-Parameter defaults come from the ``experiment-h45`` preset (MODEL.md section 1),
+Parameter defaults come from the ``experiment-h45`` preset (docs/model.md section 1),
 so the FMU and ``granbeam simulate --preset experiment-h45`` start from the same
 beam. The drive is the point force F_d at ``drive_position``; the internal sine
 source is off by default (``source.F0`` = 0) so a master that feeds ``F_d`` gets
