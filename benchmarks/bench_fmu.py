@@ -34,11 +34,9 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree
 
-from fmu_model import HarmonicDrive, Solver, SolverOptions, get_preset
 from fmu_model.fmu import build_fmu
 from fmu_model.fmu.checks import REAL_OUTPUTS, default_values, native_outputs
-from fmu_model.fmu.model import NO_RECORDING
-from fmu_model.modes import ModalSystemSolver, beam_modal_system
+from fmu_model.fmu.model import NO_RECORDING, BeamModel
 
 MODES = (1, 3)
 RATES = (1_000.0, 20_000.0)  # Hz
@@ -63,15 +61,11 @@ def force_at(t: float) -> float:
     return F0 * math.sin(2.0 * math.pi * FREQUENCY * t)
 
 
-def solver_single(duration: float, n_modes: int) -> float:
-    preset = get_preset("experiment-h45")
-    if n_modes == 1:
-        solver = Solver(preset.oscillator, SolverOptions(step=preset.step))
-        drive = preset.beam_system.modal_drive(F0, FREQUENCY)
-    else:  # the point force itself drives the modes
-        solver = ModalSystemSolver(beam_modal_system(preset.beam_system, n_modes), SolverOptions(step=preset.step))
-        drive = HarmonicDrive(F0, 2.0 * math.pi * FREQUENCY)
-    solver.run(solver.initial_state(), preset.step * 10, drive=drive)  # kernels loaded
+def solver_single(duration: float, n_modes: int) -> tuple[float, float]:
+    """The solver the FMU runs (``BeamModel``), alone, over the whole span with the sine drive."""
+    model = BeamModel.from_values(default_values({"modes": n_modes}))
+    solver, drive = model.solver, model.drive(F0, FREQUENCY)
+    solver.run(solver.initial_state(), solver.options.step * 10, drive=drive)  # kernels loaded
     start = clocks()
     solver.run(solver.initial_state(), duration, drive=drive, record_every=NO_RECORDING)
     return since(start)

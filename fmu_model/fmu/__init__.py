@@ -1,6 +1,6 @@
-"""FMI 2.0 co-simulation FMU of the buried beam (pythonfmu): slave, builder, checks (docs/fmu.md)."""
+"""FMI 2.0 co-simulation FMUs of the buried beam, native (C) or pythonfmu, one interface (docs/fmu.md)."""
 
-from .builder import build_fmu
+from .builder import Runtime, build_fmu
 from .interface import VARIABLES
 
-__all__ = ["VARIABLES", "build_fmu"]
+__all__ = ["VARIABLES", "Runtime", "build_fmu"]
