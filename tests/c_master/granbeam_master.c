@@ -268,6 +268,22 @@ static int check(const api *a, const char *guid) {
     expect(a->do_step(b, 1.0, dt, fmi2True) == fmi2Error, "doStep after the escape is fmi2Error (step failed)");
     expect(a->reset(b) == fmi2OK, "fmi2Reset after the escape");
     a->free_instance(b);
+    {  /* three coupled modes: the same life cycle */
+        fmi2Component m = start(a, "modes", guid, 3);
+        fmi2FMUstate at = NULL;
+        for (k = 0; k < 5; k++) {
+            step(a, m, k * dt, dt, drive(2.0, k * dt));
+        }
+        a->get_state(m, &at);
+        step(a, m, 5 * dt, dt, 1.0);
+        a->get_real(m, OUTPUTS, N_OUTPUTS, first);
+        a->set_state(m, at);
+        step(a, m, 5 * dt, dt, 1.0);
+        a->get_real(m, OUTPUTS, N_OUTPUTS, again);
+        expect(first[0] != 0.0 && same(first, again), "three modes: a rolled-back step is redone bit for bit");
+        a->free_state(m, &at);
+        a->free_instance(m);  /* freed without terminate */
+    }
     expect(a->terminate(c) == fmi2OK, "fmi2Terminate");
     expect(a->do_step(c, 0.0, dt, fmi2True) == fmi2Error, "doStep after terminate is fmi2Error");
     a->free_instance(c);
