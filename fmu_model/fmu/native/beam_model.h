@@ -47,6 +47,14 @@
  * No global mutable state: instances are independent and may live in different
  * threads. Every allocation belongs to a gb_model or a gb_state and is released by
  * gb_free / gb_state_free. Nothing is allocated in gb_do_step.
+ *
+ * A build's own defaults (granbeam fmu build --set) are not compiled in here: the FMI
+ * layer applies them with gb_set_* after gb_create and after gb_reset.
+ *
+ * Numbers: the same operations in the same order as the Python functions, except the sums
+ * over the memory's exponentials (four partial sums, as numba's fastmath may reorder them)
+ * and the library functions (libm's exp and tgamma for numpy's and Python's); outputs agree
+ * with the Python solver to rounding times the trajectory's sensitivity (tests/test_native_model.py).
  */
 #ifndef GB_BEAM_MODEL_H
 #define GB_BEAM_MODEL_H
