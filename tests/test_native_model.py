@@ -267,11 +267,14 @@ def test_sum_of_exponentials_is_memory_py_to_rounding(lib, beta, min_lag, horizo
 ROUTE_COMMUNICATION_STEP = 5e-4  # s: 2 kHz, 200 internal steps a segment
 ROUTE_LEVELS = 3  # period-1, symmetry broken, period-2 (the scene's 4th and 5th levels are period-4 and chaos)
 ROUTE_RAMP = 0.3  # of each hold: the amplitude goes linearly from the last level to the next
-# a static force (N) on the beam: it makes the symmetry-breaking pitchfork imperfect, so the
-# orbit takes the upper branch for a reason larger than rounding (with F_d = 0 the branch is
-# grown from the asymmetry left of the start from rest, and rounding differences grow with it
-# to 2e-10; with the bias they stay at 1e-12)
+# F_d (N) over the program: a static force and a subharmonic (f/2) one. Each makes a
+# bifurcation imperfect, so the orbit takes a branch for a reason larger than rounding: the
+# static force picks the upper branch at symmetry breaking, the subharmonic the phase of the
+# period-2 orbit at period doubling. Without them the branch grows from the asymmetry and
+# aperiodicity that rounding leaves, and so do the rounding differences: to 2e-10 and 8e-11
+# of peak; with them they stay near 1e-12.
 ROUTE_BIAS = 0.005
+ROUTE_SUBHARMONIC = 0.005
 # the scene's levels (made for q = 1.1, one mode) scaled to each order's thresholds, found by
 # continuation in 0.004 steps of A = F0 / 16.77 N (one mode: q = 1.05 breaks symmetry at
 # A ~ 0.42 and doubles at 0.448, q = 1.5 at 0.42 and 0.444, q = 1.95 at 0.39 and 0.420;
@@ -281,42 +284,46 @@ ROUTE_SCALE = {(1.05, 1): 0.995, (1.5, 1): 0.99, (1.95, 1): 0.933,
 
 
 def route_program(q: float, modes: int, dt: float) -> tuple[list[dict], list[int]]:
-    """source.F0 (N) of each communication step and the step each level ends: the route-to-chaos
-    program of the default scene (V at the generator x the exciter's N/V), its first levels
-    reached by ramps, so the orbit follows the stable branch instead of a transient at the saddle."""
+    """source.F0 and F_d (N) of each communication step, and the step each level ends: the
+    route-to-chaos program of the default scene (V at the generator x the exciter's N/V), its first
+    levels reached by ramps, so the orbit follows the stable branch instead of a transient at the
+    saddle; F_d the bias and subharmonic above, at each step's midpoint."""
     scene = tomllib.loads(SCENE.read_text())
     program, gain = scene["program"], scene["exciter"]["force_constant"]
-    steps, ends, last = [], [], 0.0
+    amplitudes, ends, last = [], [], 0.0
     for amplitude, hold in list(zip(program["amplitudes"], program["holds"]))[:ROUTE_LEVELS]:
         target = amplitude * gain * ROUTE_SCALE[q, modes]
         count = round(hold / dt)
         ramp = int(ROUTE_RAMP * count)
-        steps += [{"source.F0": last + (target - last) * (k + 1) / ramp} for k in range(ramp)]
-        steps += [{"source.F0": target}] * (count - ramp)
-        ends.append(len(steps))
+        amplitudes += [last + (target - last) * (k + 1) / ramp for k in range(ramp)] + [target] * (count - ramp)
+        ends.append(len(amplitudes))
         last = target
+    half = math.pi * program["frequency"] * dt
+    steps = [{"source.F0": a, "F_d": ROUTE_BIAS + ROUTE_SUBHARMONIC * math.sin(half * (k + 0.5))}
+             for k, a in enumerate(amplitudes)]
     return steps, ends
 
 
-def regime(reference: PythonBeam, periods: int = 12) -> tuple[float, int]:
+def regime(reference: PythonBeam, periods: int = 24) -> tuple[float, int]:
     """(mean of x, period) of the reference's orbit now, from a copy of its state run on for
-    ``periods`` forcing periods sampled at every internal step (x = modal amplitude / saddle)."""
+    ``periods`` forcing periods with F_d = the bias, sampled at every internal step, judged on
+    the last half (x = modal amplitude / saddle)."""
     model = reference.model
     frequency = reference.values["source.frequency"]
     trajectory = model.solver.run(reference.state, periods / frequency,
                                   drive=model.drive(reference.values["source.F0"], frequency),
-                                  constant_force=model.held_force(reference.values["F_d"]), record_every=1)
+                                  constant_force=model.held_force(ROUTE_BIAS), record_every=1)
     x = np.atleast_2d(trajectory.displacement.T).T[:, 0] / model.solver.scaled.length_scale
     per = x.size // periods
-    maxima = np.array([x[i * per:(i + 1) * per].max() for i in range(periods)])
+    maxima = np.array([x[i * per:(i + 1) * per].max() for i in range(periods // 2, periods)])
     period = next((p for p in (1, 2, 4) if np.max(np.abs(maxima[p:] - maxima[:-p])) < 2e-3), 0)
-    return float(x.mean()), period
+    return float(x[x.size // 2:].mean()), period
 
 
 @pytest.mark.parametrize("modes", [1, 3])
 @pytest.mark.parametrize("q", [1.05, 1.5, 1.95])
 def test_route_to_period_doubling_equals_python_solver(lib, q, modes):
-    values = {**scene_values(q, modes), "F_d": ROUTE_BIAS}
+    values = scene_values(q, modes)
     program, ends = route_program(q, modes, ROUTE_COMMUNICATION_STEP)
     native, reference = NativeBeam(lib, values), PythonBeam(values)
     assert native.initialize() == GB_OK, native.messages
@@ -324,8 +331,9 @@ def test_route_to_period_doubling_equals_python_solver(lib, q, modes):
     t = 0.0
     try:
         for k, inputs in enumerate(program):
-            native.set("source.F0", inputs["source.F0"])
-            reference.values["source.F0"] = inputs["source.F0"]
+            for name, value in inputs.items():
+                assert native.set(name, value) == GB_OK
+                reference.values[name] = value
             assert native.step(t, ROUTE_COMMUNICATION_STEP) == GB_OK, native.messages[-1:]
             ref.append(reference.step(ROUTE_COMMUNICATION_STEP))
             assert reference.status is RunStatus.COMPLETED
@@ -342,6 +350,8 @@ def test_route_to_period_doubling_equals_python_solver(lib, q, modes):
     assert mean_2 > 0.1 and period_2 == 1
     assert mean_3 > 0.1 and period_3 == 2
     worst = deviations(np.array(got), np.array(ref))
+    print(f"route q = {q}, modes = {modes}: {len(got)} steps, largest deviation {max(worst.values()):.2e} of peak "
+          f"({max(worst, key=worst.get)})")  # shown with pytest -s
     assert max(worst.values()) < EQUALITY, worst
 
 
@@ -362,6 +372,7 @@ def test_held_input_at_20_khz_equals_python_solver(lib, modes):
     got, ref, statuses, _, _ = run_both(lib, values, dt, [{"F_d": f} for f in forces])
     assert statuses == [GB_OK] * len(forces)
     worst = deviations(got, ref)
+    print(f"held F_d at 20 kHz, modes = {modes}: largest deviation {max(worst.values()):.2e} of peak")
     assert max(worst.values()) < EQUALITY, worst
 
 
