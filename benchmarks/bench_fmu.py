@@ -315,7 +315,20 @@ def main() -> int:
             ("instantiation under 20 ms (C master)", f"{inst_master * 1e3:.1f} ms", inst_master < 0.02),
             ("three modes, real-time factor in fmpy >= 3", f"{rtf_modes:.1f}", rtf_modes >= 3)):
         lines.append(f"| {text} | {value} | {'yes' if ok else 'no'} |")
-    lines.append("")
+    n_fast = round(duration * fast)
+    per_step = {host: cpu(1, fast, host) / n_fast * 1e6 for host in
+                ("native FMU, C master", "native FMU, fmpy", "native FMU, fmpy (arrays made once)",
+                 "pythonfmu FMU, fmpy")}
+    lines += [
+        "",
+        "Where a 20 kHz step of one mode goes (CPU per doStep): the native FMU itself (C master) "
+        f"{per_step['native FMU, C master']:.1f} us; fmpy's FMU2Slave loop adds "
+        f"{per_step['native FMU, fmpy'] - per_step['native FMU, C master']:.1f} us (with arrays made once "
+        f"{per_step['native FMU, fmpy (arrays made once)'] - per_step['native FMU, C master']:.1f} us) of "
+        f"Python and ctypes; the pythonfmu FMU costs {per_step['pythonfmu FMU, fmpy']:.0f} us. A real-time "
+        f"factor of 15 at 20 kHz leaves {1e6 / fast / 15:.1f} us a step for host and FMU together.",
+        "",
+    ]
     text = "\n".join(lines)
     print(text)
     if args.write is not None:
