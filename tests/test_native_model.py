@@ -760,3 +760,23 @@ def test_segments_longer_than_a_chunk_equal_python_solver(lib):
     assert statuses == [GB_OK, GB_OK, GB_ESCAPED] and reference.status is RunStatus.ESCAPED and escaped
     worst = deviations(got, ref)
     assert max(worst.values()) < EQUALITY, worst
+
+
+def test_vector_clones_give_the_bits_of_plain_c(lib, tmp_path):
+    """beam_kernels.c picks 256-bit memory loops at load time where GCC and glibc allow it; the
+    partial sums are the same, so a build without them gives the same bits."""
+    plain = load(compile_library(tmp_path / "plain.so", flags=("-O2", "-DGB_NO_CLONES")))
+    for modes in (1, 3):
+        rows = []
+        for library in (lib, plain):
+            native = NativeBeam(library, {**start_values(), "modes": modes, "source.F0": 6.0})
+            try:
+                assert native.initialize() == GB_OK
+                out = []
+                for k in range(400):
+                    assert native.step(k * 5e-5, 5e-5) == GB_OK
+                    out.append(native.outputs())
+                rows.append(out)
+            finally:
+                native.close()
+        assert rows[0] == rows[1]

@@ -12,6 +12,16 @@
 
 #define NEWTON_ITERATIONS 40  /* kernels._NEWTON_ITERATIONS */
 
+/* The memory loops in 256-bit vectors where GCC and glibc can pick them at load time (an
+ * ifunc): the same partial sums in the same order as the 128-bit build, no fused multiply-add
+ * (AVX2 alone does not enable it), so every clone gives the same bits. Elsewhere plain C. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__GLIBC__) && \
+    (__GNUC__ >= 6) && !defined(GB_NO_CLONES)
+#define GB_VECTOR_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define GB_VECTOR_CLONES
+#endif
+
 static double restoring(double x, double kappa)
 {
     return x + kappa * x * x * x;
@@ -50,7 +60,7 @@ static int implicit_step(double x, double v, double p, double dv, double force_n
 }
 
 /* kernels.memory_history; four partial sums (the reassociation numba's fastmath allows) */
-static double memory_history(const double *memory, const double *history_weight, int size)
+GB_VECTOR_CLONES static double memory_history(const double *memory, const double *history_weight, int size)
 {
     double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
     int i = 0;
@@ -65,7 +75,7 @@ static double memory_history(const double *memory, const double *history_weight,
 }
 
 /* kernels.advance_memory: W_i <- decay_i W_i + phi_prev_i y + phi_next_i y_next; the next history */
-static double advance_memory(const double *memory_in, double *memory, double y, double y_next,
+GB_VECTOR_CLONES static double advance_memory(const double *memory_in, double *memory, double y, double y_next,
                              const gb_step *c, int size)
 {
     const double *decay = c->decay, *phi_prev = c->phi_prev, *phi_next = c->phi_next;
