@@ -223,6 +223,7 @@ def main() -> int:
     args = parser.parse_args()
     REPEATS = args.repeats
     duration = args.duration
+    load_before = os.getloadavg()[0]
     rows = []  # (modes, rate, host, wall)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -260,8 +261,8 @@ def main() -> int:
         "## FMU (issues 5, 11): native FMU, pythonfmu FMU and the solver alone",
         "",
         f"Command: `.venv/bin/python benchmarks/bench_fmu.py --duration {duration:g} --repeats {REPEATS}` "
-        f"({platform.processor() or platform.machine()}, {os.cpu_count()} cores, shared machine), "
-        "all rows in one run.",
+        f"({platform.processor() or platform.machine()}, {os.cpu_count()} cores, shared machine: load average "
+        f"{load_before:.1f} at the start, {os.getloadavg()[0]:.1f} at the end), all rows in one run.",
         "",
         f"experiment-h45, 2 N at 350 Hz as F_d set by the master each step (the seven real outputs read "
         f"each step), {duration:g} s simulated, the run with the least CPU time of {REPEATS}. "
