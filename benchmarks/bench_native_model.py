@@ -9,8 +9,9 @@ source, F0 = 5 N at 350 Hz, from rest):
 - the Python solver with one ``Solver.run`` per communication step (what the pythonfmu FMU does);
 - ``gb_initialize`` (the sum-of-exponentials memory built from the parameters).
 
-Best of five rounds, each round running every row once (the C model and the solver alternate,
-so a busy machine slows both alike). Run: ``PYTHONPATH=$PWD python benchmarks/bench_native_model.py``.
+Process CPU time (the machine is shared: wall time there measures the neighbours), best of
+five rounds, each round running every row once (the C model and the solver alternate).
+Run: ``PYTHONPATH=$PWD python benchmarks/bench_native_model.py``.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ DRIVER = r"""
 static double now(void)
 {
     struct timespec t;
-    clock_gettime(CLOCK_MONOTONIC, &t);
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
 
@@ -101,19 +102,19 @@ def python_model(modes: int) -> tuple[BeamModel, object]:
 def solver_one_run(modes: int, duration: float) -> float:
     model, drive = python_model(modes)
     solver = model.solver
-    start = time.perf_counter()
+    start = time.process_time()
     solver.run(solver.initial_state(), duration, drive=drive, record_every=NO_RECORDING)
-    return time.perf_counter() - start
+    return time.process_time() - start
 
 
 def solver_per_step(modes: int, duration: float, dt: float) -> float:
     model, drive = python_model(modes)
     solver = model.solver
     state = solver.initial_state()
-    start = time.perf_counter()
+    start = time.process_time()
     for _ in range(round(duration / dt)):
         state = solver.run(state, dt, drive=drive, record_every=NO_RECORDING).state
-    return time.perf_counter() - start
+    return time.process_time() - start
 
 
 def main() -> int:
@@ -130,6 +131,7 @@ def main() -> int:
                 measured = (native, solver_one_run(modes, duration), solver_per_step(modes, duration, dt), init)
                 best[modes, rate] = [min(a, b) for a, b in zip(best[modes, rate], measured)]
     rows = [(modes, rate, DURATION[modes], *best[modes, rate]) for modes, rate in configs]
+    print("CPU time, best of", ROUNDS, "rounds")
     print("| modes | communication | beam time | C model, C loop | solver, one run | C / one run "
           "| solver, one run per step | gb_initialize |")
     print("|---|---|---|---|---|---|---|---|")
