@@ -96,29 +96,18 @@ def fmpy_run(path: Path, duration: float, dt: float, n_modes: int) -> float:
         return since(start)
 
 
-def fmpy_lean_run(path: Path, duration: float, dt: float, n_modes: int) -> float:
-    """The same loop through fmpy's ctypes functions with arrays made once (what a master
-    that cares can do with fmpy): what is left is the ctypes calls and the FMU."""
-    from fmpy.fmi2 import fmi2Real, fmi2ValueReference
-
+def fmpy_lean_run(path: Path, duration: float, dt: float, n_modes: int) -> tuple[float, float]:
+    """The same loop through ``FmuHost.stepper`` (fmpy's ctypes functions with arrays made
+    once, as the rig's FMU plant steps): what is left is the ctypes calls and the FMU."""
     from fmu_model.fmu.host import FmuHost
 
     with FmuHost(path, "bench") as host:
         host.start({"modes": n_modes})
-        fmu = host.fmu
-        c, set_real, do_step, get_real = fmu.component, fmu.fmi2SetReal, fmu.fmi2DoStep, fmu.fmi2GetReal
-        f_d, force = (fmi2ValueReference * 1)(host.refs["F_d"]), (fmi2Real * 1)()
-        out = (fmi2ValueReference * len(REAL_OUTPUTS))(*(host.refs[n] for n in REAL_OUTPUTS))
-        values = (fmi2Real * len(REAL_OUTPUTS))()
+        advance = host.stepper(["F_d"], REAL_OUTPUTS)
         n = round(duration / dt)
         start = clocks()
-        t = 0.0
-        for _ in range(n):
-            force[0] = force_at(t)
-            set_real(c, f_d, 1, force)
-            do_step(c, t, dt, 1)
-            t += dt
-            get_real(c, out, len(REAL_OUTPUTS), values)
+        for k in range(n):
+            advance(dt, (force_at(k * dt),))
         return since(start)
 
 
@@ -282,8 +271,8 @@ def main() -> int:
     lines += [
         "",
         "Real-time factor > 1 is faster than real time. 'fmpy' is FMU2Slave's setReal, doStep and getReal "
-        "(each builds its ctypes arrays and checks the status in Python); 'arrays made once' calls fmpy's "
-        "ctypes functions with arrays built before the loop. The difference between a native fmpy row and "
+        "(each builds its ctypes arrays and checks the status in Python); 'arrays made once' is `FmuHost.stepper` "
+        "(fmpy's ctypes functions with arrays built before the loop; the rig's FMU plant steps this way). The difference between a native fmpy row and "
         "the C master row is the Python host's own cost per step. The pythonfmu FMU's 'solver alone, one run per step' "
         "row is what it does inside (one `Solver.run` per doStep); the native FMU runs the same algorithm in C "
         "(tests/test_native_model.py holds it to the solver).",

@@ -91,6 +91,7 @@ class FmuPlant:
             self.host.close()
             raise
         self._outputs = ["midspan.deflection", "bead_force"] + [f"strain[{i + 1}]" for i in range(self.gauge_count)]
+        self._advance = self.host.stepper(["F_d"], self._outputs)
         self._last_force: float | None = None
         self.escaped = False
         self.t_escape: float | None = None
@@ -110,16 +111,15 @@ class FmuPlant:
 
     def _step(self, force: float) -> list[float] | None:
         """One DAQ interval with ``force`` held; None once the beam has escaped."""
-        self.host.set({"F_d": force})
         try:
-            self.host.step(self.dt)
+            row = self._advance(self.dt, (force,))
         except FmuCallError as error:
             if not self.host.boolean("escaped"):
                 raise GranbeamError(f"FMU doStep failed at t = {self.host.time:.6g} s: {error}") from None
             self.escaped, self.t_escape = True, self.host.time
             return None
         self.steps += self.substeps
-        return self._read()
+        return row
 
     def process(self, force: np.ndarray) -> PlantOutputs:
         """The beam at the sample times of ``force`` (point force F0, N); NaN after an escape."""

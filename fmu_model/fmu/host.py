@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import shutil
 import tempfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -108,6 +108,35 @@ class FmuHost:
         """One fmi2DoStep of ``step`` s from the host's time (FmuCallError on discard or worse)."""
         self._call("fmi2DoStep", self.fmu.doStep, self.time, step)
         self.time += step
+
+    def stepper(self, inputs: Sequence[str], outputs: Sequence[str]) -> Callable[[float, Sequence[float]], list]:
+        """A function ``(step, input values) -> output values`` that sets the real ``inputs``,
+        does one step and reads the real ``outputs`` through ctypes arrays made once here
+        (about half of FMU2Slave's per-call cost; FmuCallError as ``step``)."""
+        from fmpy.fmi1 import FMICallException
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+        c, set_real, do_step, get_real = self.fmu.component, self.fmu.fmi2SetReal, self.fmu.fmi2DoStep, \
+            self.fmu.fmi2GetReal
+        in_refs = (fmi2ValueReference * len(inputs))(*(self.refs[n] for n in inputs))
+        in_values = (fmi2Real * len(inputs))()
+        out_refs = (fmi2ValueReference * len(outputs))(*(self.refs[n] for n in outputs))
+        out_values = (fmi2Real * len(outputs))()
+        n_in, n_out = len(inputs), len(outputs)
+
+        def advance(step: float, values: Sequence[float]) -> list:
+            for i, value in enumerate(values):
+                in_values[i] = value
+            try:
+                set_real(c, in_refs, n_in, in_values)
+                do_step(c, self.time, step, 1)
+            except FMICallException as error:
+                raise FmuCallError(error.function, error.status, self.last_message()) from None
+            self.time += step
+            get_real(c, out_refs, n_out, out_values)
+            return out_values[:]
+
+        return advance
 
     def real(self, names: Iterable[str]) -> list[float]:
         return self.fmu.getReal([self.refs[name] for name in names])
