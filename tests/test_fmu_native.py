@@ -160,6 +160,12 @@ def test_missing_compiler_is_one_clear_error(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("CC", "no-such-cc")
     with pytest.raises(BuildError, match="C compiler CC=no-such-cc not found"):
         build_fmu(tmp_path / "x.fmu")
+    with monkeypatch.context() as bare:  # no CC and no compiler on PATH
+        bare.delenv("CC")
+        bare.setenv("PATH", str(tmp_path))
+        with pytest.raises(BuildError, match=r"no C compiler found \(cc, gcc or clang on PATH, or CC\)"):
+            build_fmu(tmp_path / "x.fmu")
+    assert not (tmp_path / "x.fmu").exists()
     with pytest.raises(SystemExit) as exit_info:
         main(["fmu", "build", "--out", str(tmp_path / "x.fmu")])
     assert exit_info.value.code == 2
