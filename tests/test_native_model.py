@@ -780,3 +780,33 @@ def test_vector_clones_give_the_bits_of_plain_c(lib, tmp_path):
             finally:
                 native.close()
         assert rows[0] == rows[1]
+
+
+def test_states_carry_their_parameters_and_initialization(lib):
+    """A state made before initialization sets an initialized instance back to uninitialized
+    with its values; a state of other parameters rebuilds an initialized instance's model."""
+    before, other = NativeBeam(lib, {"modes": 3, "source.F0": 2.0}), NativeBeam(lib)
+    made = NativeBeam(lib, {**start_values(), "load.order": 1.8, "source.F0": 6.0})
+    states = []
+    try:
+        states.append(before.get_state())
+        assert other.initialize() == GB_OK and made.initialize() == GB_OK
+        for k in range(20):
+            assert made.step(k * 5e-5, 5e-5) == GB_OK
+        states.append(made.get_state())
+        status, uninitialized = other.deserialize(other.serialize(states[0]))
+        assert status == GB_OK
+        states.append(uninitialized)
+        assert lib.gb_set_state(other.model, uninitialized) == GB_OK
+        assert lib.gb_initialized(other.model) == 0 and other.get("modes") == 3
+        assert other.initialize() == GB_OK  # modes = 3 now
+        assert lib.gb_set_state(other.model, states[1]) == GB_OK  # rebuilt for load.order = 1.8
+        assert other.get("load.order") == 1.8 and other.get("modes") == 1
+        for k in range(20, 40):
+            assert made.step(k * 5e-5, 5e-5) == GB_OK and other.step(k * 5e-5, 5e-5) == GB_OK
+            assert other.outputs() == made.outputs()
+    finally:
+        for state in states:
+            lib.gb_state_free(state)
+        for native in (before, other, made):
+            native.close()
