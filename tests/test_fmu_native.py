@@ -154,6 +154,26 @@ def test_fmpy_rebuilds_the_binary_from_sources(native_fmu, tmp_path):
     assert max_deviation(b, a) <= SAME_CALLS
 
 
+def test_sources_cross_compile_for_win64(unzipped, tmp_path):
+    """sources/ as they are, with mingw-w64 where it is installed: a win64 DLL that exports every
+    fmi2 function of the linux64 binary and imports only the C runtime and KERNEL32."""
+    compiler = shutil.which("x86_64-w64-mingw32-gcc")
+    if compiler is None:
+        pytest.skip("no mingw-w64 cross compiler (apt-get install gcc-mingw-w64-x86-64)")
+    dll = tmp_path / "GranularBeam.dll"
+    sources = unzipped / "sources"
+    subprocess.run([compiler, "-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-shared",
+                    f"-I{sources}", "-o", str(dll), *sorted(str(p) for p in sources.glob("*.c"))], check=True)
+    dump = subprocess.run(["x86_64-w64-mingw32-objdump", "-p", str(dll)], capture_output=True, text=True,
+                          check=True).stdout
+    imports = {line.split(":")[1].strip().lower() for line in dump.splitlines() if "DLL Name:" in line}
+    assert imports <= {"kernel32.dll", "msvcrt.dll"}
+    linux = subprocess.run(["nm", "-D", "--defined-only", str(library(unzipped))], capture_output=True, text=True,
+                           check=True).stdout.split()
+    for name in (n for n in linux if n.startswith("fmi2")):
+        assert f"] {name}\n" in dump, name
+
+
 def test_missing_compiler_is_one_clear_error(tmp_path, monkeypatch, capsys):
     from fmu_model.cli import main
 
