@@ -101,6 +101,8 @@ typedef struct gb_solver {
     double *force;                           /* GB_FAST_CHUNK + 1 scaled forces */
     double *checkpoint[2];                   /* n x size each */
     double *fine;                            /* memory of the escape confirmation run */
+    double rotation_step, rotation_cos, rotation_sin;  /* cos, sin of the sine's phase step */
+    int rotation_valid;
     unsigned long long fingerprint;          /* of the memory's exponents and weights */
 } gb_solver;
 
@@ -115,8 +117,8 @@ void gb_soe_step_weights(const gb_soe *soe, double h, double *decay, double *phi
 void gb_local_weights(double beta, double h, double *w_prev, double *w_self);
 
 /* beam_kernels.c */
-void gb_harmonic_samples(double amplitude, double phase, double phase_step, double constant,
-                         long first, double *out, long count);
+void gb_harmonic_samples(double amplitude, double phase, double phase_step, double cos_step, double sin_step,
+                         double constant, long first, double *out, long count);
 int gb_run_fast(double *x, double *v, double *p, double *dv, double *dp, double v0,
                 const double *memory_in, double *memory, int size, const double *force, long nodes,
                 double h, double zeta, double kappa, double b, const gb_step *c, double escape_level,

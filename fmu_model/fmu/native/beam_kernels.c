@@ -105,12 +105,13 @@ GB_VECTOR_CLONES static double advance_memory(const double *memory_in, double *m
 }
 
 /* kernels.harmonic_samples: out[n] = amplitude sin(phase + n phase_step) + constant by
- * rotation, re-anchored exactly every 1024 samples; out holds samples first .. first + count - 1
- * of that sequence (first a multiple of 1024) */
-void gb_harmonic_samples(double amplitude, double phase, double phase_step, double constant, long first,
-                         double *out, long count)
+ * rotation (cos_step, sin_step: of phase_step, kept by the caller while it does not change),
+ * re-anchored exactly every 1024 samples; out holds samples first .. first + count - 1 of that
+ * sequence (first a multiple of 1024) */
+void gb_harmonic_samples(double amplitude, double phase, double phase_step, double cos_step, double sin_step,
+                         double constant, long first, double *out, long count)
 {
-    double c = cos(phase_step), s = sin(phase_step);
+    double c = cos_step, s = sin_step;
     double sin_n = 0.0, cos_n = 1.0;
     for (long n = first; n < first + count; ++n) {
         if (n % 1024 == 0) {

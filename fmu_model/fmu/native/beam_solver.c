@@ -134,6 +134,11 @@ typedef struct fast_result {
  * chunk (the escape confirmation, record_every = steps): done here in kernel calls of
  * GB_FAST_CHUNK steps that carry the history sum and take the forces of one sequence, so the
  * numbers are those of the one call; no checkpoints. */
+static void copy_modes(double *to, const double *from)
+{
+    memcpy(to, from, sizeof(double) * GB_MAX_MODES);  /* a fixed size: a few moves, no call */
+}
+
 static int run_chunks(gb_solver *solver, const gb_solver_state *start, gb_solver_state *end, long steps, double h,
                       const gb_forcing *forcing, int single, fast_result *r, char *message, size_t size)
 {
@@ -141,41 +146,43 @@ static int run_chunks(gb_solver *solver, const gb_solver_state *start, gb_solver
     if (!c) return -1;
     int n = solver->sys.n, k = solver->soe.size;
     size_t bytes = sizeof(double) * (size_t)(n * k);
-    double x[GB_MAX_MODES], v[GB_MAX_MODES], p[GB_MAX_MODES];
-    for (int i = 0; i < n; ++i) {
-        x[i] = start->x[i];
-        v[i] = start->v[i];
-        p[i] = start->p[i];
-        r->dv[i] = r->dp[i] = 0.0;
-    }
+    double *x = end->x, *v = end->v, *p = end->p;
+    copy_modes(x, start->x);
+    copy_modes(v, start->v);
+    copy_modes(p, start->p);
+    copy_modes(end->v0, start->v0);
+    memset(r->dv, 0, sizeof r->dv);
+    memset(r->dp, 0, sizeof r->dp);
     /* checkpoints = [oldest, newest]: the start state until a chunk completes */
     int newest_slot = -1;  /* -1: the newest checkpoint is the start state */
     r->origin = 0;
     r->origin_memory = start->memory;
-    for (int i = 0; i < n; ++i) {
-        r->origin_x[i] = x[i];
-        r->origin_v[i] = v[i];
-        r->origin_p[i] = p[i];
-    }
+    copy_modes(r->origin_x, x);
+    copy_modes(r->origin_v, v);
+    copy_modes(r->origin_p, p);
     long newest_step = 0;
     double newest_x[GB_MAX_MODES], newest_v[GB_MAX_MODES], newest_p[GB_MAX_MODES];
-    for (int i = 0; i < n; ++i) {
-        newest_x[i] = x[i];
-        newest_v[i] = v[i];
-        newest_p[i] = p[i];
-    }
     const double *memory_in = start->memory;
     double history[GB_MAX_MODES];
+    double phase_step = forcing->omega * h;
+    if (!(solver->rotation_valid && solver->rotation_step == phase_step)) {
+        solver->rotation_step = phase_step;
+        solver->rotation_cos = cos(phase_step);
+        solver->rotation_sin = sin(phase_step);
+        solver->rotation_valid = 1;
+    }
     long done = 0;
     int status = GB_KERNEL_OK;
     while (done < steps && status == GB_KERNEL_OK) {
         long count = steps - done < GB_FAST_CHUNK ? steps - done : GB_FAST_CHUNK;
         if (single)
-            gb_harmonic_samples(forcing->amplitude, start->phase + forcing->omega * h * 0.0, forcing->omega * h,
-                                forcing->constant, done, solver->force, count + 1);
+            gb_harmonic_samples(forcing->amplitude, start->phase + forcing->omega * h * 0.0, phase_step,
+                                solver->rotation_cos, solver->rotation_sin, forcing->constant, done, solver->force,
+                                count + 1);
         else
-            gb_harmonic_samples(forcing->amplitude, start->phase + forcing->omega * h * (double)done,
-                                forcing->omega * h, forcing->constant, 0, solver->force, count + 1);
+            gb_harmonic_samples(forcing->amplitude, start->phase + forcing->omega * h * (double)done, phase_step,
+                                solver->rotation_cos, solver->rotation_sin, forcing->constant, 0, solver->force,
+                                count + 1);
         long advanced = 0;
         status = advance(solver, x, v, p, r->dv, r->dp, start->v0, memory_in, end->memory, count, h, c, history,
                          !single || done == 0, &advanced);
@@ -185,26 +192,18 @@ static int run_chunks(gb_solver *solver, const gb_solver_state *start, gb_solver
             /* checkpoints[-1:] + [now]: the newest becomes the oldest */
             r->origin = newest_step;
             r->origin_memory = newest_slot < 0 ? start->memory : solver->checkpoint[newest_slot];
-            for (int i = 0; i < n; ++i) {
-                r->origin_x[i] = newest_x[i];
-                r->origin_v[i] = newest_v[i];
-                r->origin_p[i] = newest_p[i];
+            if (newest_slot >= 0) {
+                copy_modes(r->origin_x, newest_x);
+                copy_modes(r->origin_v, newest_v);
+                copy_modes(r->origin_p, newest_p);
             }
             newest_slot = newest_slot == 0 ? 1 : 0;
             memcpy(solver->checkpoint[newest_slot], end->memory, bytes);
             newest_step = done;
-            for (int i = 0; i < n; ++i) {
-                newest_x[i] = x[i];
-                newest_v[i] = v[i];
-                newest_p[i] = p[i];
-            }
+            copy_modes(newest_x, x);
+            copy_modes(newest_v, v);
+            copy_modes(newest_p, p);
         }
-    }
-    for (int i = 0; i < n; ++i) {
-        end->x[i] = x[i];
-        end->v[i] = v[i];
-        end->p[i] = p[i];
-        end->v0[i] = start->v0[i];
     }
     r->kernel_status = status;
     r->done = done;
