@@ -27,6 +27,7 @@
  *   gb_soe_build (beam_memory.c)              memory.py sum_of_exponentials, _trapezoid_nodes, kernel
  *   gb_soe_step_weights (beam_memory.c)       memory.py SumOfExponentials.step_weights, _exp_mean,
  *                                             _exp_first_moment, local_weights
+ *   gb_solver_init (beam_solver.c)            solver.py Solver.__init__, modes.py ModalSystemSolver
  *   gb_run_segment (beam_solver.c)            solver.py Solver.run, _run_fast, _escape, _trajectory,
  *                                             step_coefficients
  *   gb_harmonic_samples (beam_kernels.c)      kernels.py harmonic_samples
