@@ -230,12 +230,21 @@ def scene_values(order: float, n_modes: int, sample_rate: float):
     return scene, fmu_parameters(spec, sample_rate, scene.gauges)
 
 
+# a static force and a subharmonic (f/2) one, 5 mN each, make the bifurcations imperfect: the orbit
+# takes its branch at symmetry breaking and its phase at period doubling for a reason larger than
+# rounding, so the C and Python evaluations take the same one (tests/test_native_model.py)
+BIAS = 0.005  # N
+SUBHARMONIC = 0.005  # N
+
+
 def program_forces(scene, sample_rate: float, hold: float) -> np.ndarray:
-    """The scene's levels (generator V x 10 N/V), ``hold`` s each, at its frequency."""
+    """The scene's levels (generator V x 10 N/V), ``hold`` s each, at its frequency, plus the
+    bias and the subharmonic."""
     program = scene.program
     level = np.repeat(np.asarray(program.amplitudes) * 10.0, round(hold * sample_rate))
     t = np.arange(level.size) / sample_rate
-    return level * np.sin(2 * np.pi * program.frequency * t)
+    omega = 2 * np.pi * program.frequency
+    return level * np.sin(omega * t) + BIAS + SUBHARMONIC * np.sin(0.5 * omega * t)
 
 
 def run_host(path, values, steps_forces, dt):
@@ -266,28 +275,32 @@ def python_fmu(tmp_path_factory):
 LEVEL_SCALE = {1.05: 1.0, 1.5: 0.9, 1.95: 0.9}
 RATE = 10_000.0  # Hz communication
 HOLD = 0.05  # s a level
-CHAOS_COMPARED = 0.02  # s of the last (chaotic at q near 1.1) level held to 1e-10
+CHAOS_COMPARED = 0.005  # s of the last (chaotic at q near 1.1) level held to 1e-10
+CHAOTIC_BOUND = 1e-7  # of peak, over the whole chaotic level: the same orbit, apart by round-off grown
 
 
 @pytest.mark.parametrize("n_modes", [1, 3])
 @pytest.mark.parametrize("order", [1.05, 1.5, 1.95])
 def test_native_equals_the_pythonfmu_fmu_over_the_route_program(native_fmu, python_fmu, order, n_modes):
     """Both FMUs in fmpy, the same input history: the default scene's five levels (period-1,
-    period-1, period-2, period-4, chaos at q = 1.1), 50 ms each at 10 kHz; every output
-    within 1e-10 of its peak over the first four levels and the first 20 ms of the last.
+    period-1, period-2, period-4, chaos at q = 1.1), 50 ms each at 10 kHz, with the bias and the
+    subharmonic; every output within 1e-10 of its peak over the first four levels and the first
+    5 ms of the last.
 
-    In the chaotic level (q = 1.05, one mode) the two evaluations' round-off (1e-13 of the
-    peak, C against numba) grows about 5x every 10 ms, as any perturbation does at a
-    positive Lyapunov exponent, to 8e-10 at the end of the level: beyond 20 ms the
-    difference measures the chaos, not the FMUs, so it is not held to 1e-10."""
+    Measured: about 1e-12 of the peak everywhere, except q = 1.05 with one mode, where the
+    orbit turns chaotic: there the two evaluations' round-off (C against numba) grows as any
+    perturbation does at a positive Lyapunov exponent, about 3x every 5 ms, from 2e-11 at the
+    end of the period-4 level to 4e-11 after 5 ms of chaos and 9e-9 after 50 ms. Past those
+    5 ms the difference measures the chaos, not the FMUs, so the whole level is held to 1e-7 only."""
     scene, values = scene_values(order, n_modes, RATE)
-    drive = LEVEL_SCALE[order] * program_forces(scene, RATE, HOLD)
+    drive = program_forces(scene, RATE, HOLD) * LEVEL_SCALE[order]
     native = run_host(native_fmu, values, drive, 1.0 / RATE)
     python = run_host(python_fmu, values, drive, 1.0 / RATE)
     assert native["midspan.deflection"].size == python["midspan.deflection"].size == drive.size  # no escape
     compared = round((4 * HOLD + CHAOS_COMPARED) * RATE)
     assert max_deviation({k: v[:compared] for k, v in native.items()},
                          {k: v[:compared] for k, v in python.items()}) <= SAME_CALLS
+    assert max_deviation(native, python) <= CHAOTIC_BOUND
     assert np.max(np.abs(python["midspan.deflection"])) > 0.8 * 50.3e-6 * (0.5 if n_modes > 1 else 1.0)
 
 
