@@ -12,24 +12,30 @@ from . import options as opt
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "fmu", help="build or check the FMI 2.0 co-simulation FMU",
-        description="FMI 2.0 co-simulation FMU of the buried beam (pythonfmu). The FMU imports the "
-        "installed granbeam package: the importing Python needs granbeam installed.",
+        description="FMI 2.0 co-simulation FMU of the buried beam. The native FMU (default) is the model in C, "
+        "compiled here with the system C compiler: any FMI 2.0 master imports it, no Python needed. "
+        "--runtime python builds the pythonfmu FMU, which needs granbeam installed in the importing Python. "
+        "Both have the same variables (docs/fmu.md).",
         epilog="examples:\n  granbeam fmu build --out GranularBeam.fmu\n  granbeam fmu check GranularBeam.fmu")
     commands = parser.add_subparsers(dest="fmu_command", metavar="ACTION", parser_class=opt.Parser)
     commands.required = True
     build = opt.add_command(commands, "build", handler="fmu_model.fmu_cli:run_build", help="build the FMU",
                             description="Build GranularBeam.fmu (defaults: the experiment-h45 beam).",
                             examples=["granbeam fmu build",
+                                      "granbeam fmu build --runtime python --out beam-python.fmu",
                                       "granbeam fmu build --out beam3.fmu --set modes=3 --set source.F0=2"])
+    build.add_argument("--runtime", choices=("native", "python"), default="native",
+                       help="native: the model in C, compiled now, for any FMI 2.0 master; "
+                       "python: pythonfmu, needs granbeam where it is imported")
     build.add_argument("--out", type=Path, default=Path("GranularBeam.fmu"), metavar="FILE.fmu",
                        help="FMU file to write (.fmu)")
     build.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                        help="replace a start value, e.g. --set source.F0=2 or --set modes=3 (repeatable; SI units; "
                        "default: the start values of the interface)")
     check = opt.add_command(commands, "check", handler="fmu_model.fmu_cli:run_check",
-                            help="validate an FMU and compare it with the native solver",
-                            description="fmpy validation, a short fmpy run against the native fast "
-                            "solver, and a state roll-back.",
+                            help="validate an FMU (native or python) against the Python solver",
+                            description="fmpy validation, a short fmpy run against the fast solver "
+                            "called directly, and a state roll-back; for either runtime.",
                             examples=["granbeam fmu check GranularBeam.fmu --json"])
     check.add_argument("path", type=Path, metavar="FILE.fmu", help="the .fmu file")
     opt.add_json(check)
@@ -66,9 +72,10 @@ def run_build(args: argparse.Namespace) -> int:
     opt.output_file(args.out, "--out", suffixes=(".fmu",))
     from .fmu.builder import build_fmu
 
-    path = build_fmu(args.out, settings)
-    print(f"built {path} ({path.stat().st_size / 1024:.0f} KiB); it needs granbeam installed in the "
-          "importing Python")
+    path = build_fmu(args.out, settings, runtime=args.runtime)
+    needs = ("any FMI 2.0 co-simulation master imports it (linux64 binary, C sources in sources/)"
+             if args.runtime == "native" else "it needs granbeam installed in the importing Python")
+    print(f"built {path} ({path.stat().st_size / 1024:.0f} KiB, runtime {args.runtime}); {needs}")
     return 0
 
 
@@ -85,13 +92,14 @@ def run_check(args: argparse.Namespace) -> int:
 
     report = check_fmu(args.path)
     if args.json:
-        print(json.dumps({"problems": list(report.problems), "steps": report.steps,
+        print(json.dumps({"problems": list(report.problems), "runtime": report.runtime, "steps": report.steps,
                           "max_deviation": report.max_deviation,
                           "rollback_identical": report.rollback_identical,
                           "serialized_identical": report.serialized_identical, "ok": report.ok}))
     else:
+        print(f"runtime: {report.runtime}")
         print(f"validation: {'no problems' if not report.problems else '; '.join(report.problems)}")
-        print(f"fmpy vs native solver over {report.steps} steps: max deviation "
+        print(f"fmpy vs the Python solver over {report.steps} steps: max deviation "
               f"{report.max_deviation:.3g} of each output's peak (allowed {CHECK_TOLERANCE:g})")
         print(f"roll-back with fmi2Get/SetFMUstate: {'identical' if report.rollback_identical else 'DIFFERENT'}")
         print(f"serialized state: {'identical' if report.serialized_identical else 'DIFFERENT'}")
