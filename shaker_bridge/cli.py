@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import time
 from pathlib import Path
@@ -24,7 +25,8 @@ def register(subparsers) -> None:
         "127.0.0.1, every signal recorded to MCAP. Without SCENE the embedded default "
         "(the route to chaos) runs.")
     run.add_argument("scene", nargs="?", type=Path, help="scene TOML file (default: embedded route to chaos)")
-    run.add_argument("--out", type=Path, help="MCAP file to write (default: ./<scene>-<UTC time>.mcap)")
+    run.add_argument("--out", type=Path, help="MCAP file to write (default: ./<scene>-<UTC time>-<pid>.mcap)")
+    run.add_argument("--force", action="store_true", help="replace --out if it exists (default: refuse)")
     pacing = run.add_mutually_exclusive_group()
     pacing.add_argument("--realtime", dest="pacing", action="store_const", const=Pacing.REALTIME,
                         help="tie the virtual clock to the wall clock (reports overruns)")
@@ -56,7 +58,8 @@ def register(subparsers) -> None:
 
 
 def _default_out(name: str) -> Path:
-    return Path(f"{name}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}.mcap")
+    # the pid keeps two runs started in the same second apart; the recorder creates it exclusively
+    return Path(f"{name}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-{os.getpid()}.mcap")
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -68,7 +71,8 @@ def run_command(args: argparse.Namespace) -> int:
         raise ParameterError("--duration", args.duration, "> 0 s")
     options = RunOptions(pacing=args.pacing, duration=args.duration,
                          network=NetworkOptions(router=args.router),
-                         recorder_process=args.recorder_process, recorder=RecorderOptions())
+                         recorder_process=args.recorder_process,
+                         recorder=RecorderOptions(replace=args.force))
     rig = Rig(scene, out, options)
     live = None
     bar = None
@@ -157,6 +161,8 @@ def salvage_command(args: argparse.Namespace) -> int:
     else:
         print(f"salvaged {result.messages} messages from {result.chunks} complete chunks "
               f"({result.bad_chunks} bad), {result.channels} channels, {result.metadata} metadata, "
-              f"{result.attachments} attachments; stopped by: {result.stopped_by}")
+              f"{result.attachments} attachments; lost: {result.bad_records} damaged records, "
+              f"{result.skipped_bytes} bytes passed over, {result.orphans} messages without a channel; "
+              f"stopped by: {result.stopped_by}")
         print(f"written: {args.output.resolve()}")
     return 0

@@ -1,25 +1,29 @@
-"""The recorder: a Zenoh subscriber writing every block and status to MCAP.
+"""The recorder: a Zenoh subscriber that writes every block and status of a run to its log.
 
-Messages are written as they arrive (JSON, with a JSON schema per kind) into
-zstd-compressed chunks; the file is written without a user-space buffer and
-flushed at least every ``flush_interval`` s, so after a SIGKILL every complete
-chunk is on disk (``granbeam mcap salvage``). Sequence numbers are checked per
-channel; gaps are reported, never filled. Producers ask ``P/recorder/eos``
-whether their channel is complete; the answer waits until it is. SIGINT and
-SIGTERM (in a recorder process) finish the file with its summary.
+Zenoh side only: the log format is ``rig_log`` (``RigLogWriter``), the channel
+bookkeeping ``rig_log.accounts``, the process entry point ``recorder_process``.
 
-Run as a process: ``python -m shaker_bridge.recorder --scene S --out F ...``.
+    with Recorder(scene, out, network, listen, connect, pacing, duration) as recorder:
+        result = recorder.wait(timeout)
+
+``start()`` (or ``with``) opens the file, the session and the writing thread;
+``close()`` (or leaving ``with``) releases them. Payloads are decoded and checked
+before they are written (``Accounts.check``): whatever does not decode, comes
+from a channel the scene does not have or contradicts its producer is dropped,
+counted and noted once; the thread survives any message. Producers ask
+``P/recorder/eos`` whether their channel is complete; the answer waits until it
+is. The credit sent on ``P/recorder/progress`` counts the expected channels
+only. After every channel has ended, the nodes' final statuses are awaited
+(bounded) so they are in the file before it is finished. A full disk stops the
+recorder at once: it drops its liveliness token and asks the generator to stop,
+and the file is left salvageable.
 """
 
 from __future__ import annotations
 
-import argparse
 import collections
 import json
-import os
 import queue
-import signal
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -27,34 +31,37 @@ from pathlib import Path
 
 import orjson
 import zenoh
-from mcap.writer import CompressionType, Writer
 
-from fmu_model.errors import GranbeamError, ParameterError
+from fmu_model.errors import ParameterError
 
 from . import layout
-from .messages import BLOCK_SCHEMA, BLOCK_SCHEMA_NAME, STATUS_SCHEMA, STATUS_SCHEMA_NAME, schema_bytes
-from .metadata import run_metadata, strain_factors
-from .nodes import POLL_S
 from .pacing import Pacing
-from .scene import Scene, load_scene
+from .rig_log.accounts import Accounts
+from .rig_log.codec import DecodeError, RawBlock, decode_raw, decode_samples, encode_block
+from .rig_log.mcap_file import DiskFullError
+from .rig_log.writer import RigLogWriter
+from .scene import Scene
 from .zenoh_config import NetworkOptions, open_session
 
-PROFILE = "granbeam-rig"
 LATENCY_WINDOW = 20000  # latest end-to-end latencies kept for percentiles (bounded memory)
 LINGER_S = 10.0  # a finished recorder process answers end-of-stream questions this long
+POLL_S = 0.2  # how often the writing loop looks at its stop flag and deadlines
+FINAL_STATUS_S = 5.0  # after the last end of stream, wait this long at most for the nodes' final statuses
+FINAL_STATES = ("finished", "failed")
 
 
 @dataclass(frozen=True)
 class RecorderOptions:
     """``chunk_size`` (bytes before compression), ``flush_interval`` (s),
-    ``inbox`` (messages buffered before back-pressure), ``message_delay`` (s of
-    extra work per message: a slow disk, for tests and benchmarks), ``timeout``
-    (s without completion after which the recorder gives up)."""
+    ``message_delay`` (s of extra work per message: a slow disk, for tests and
+    benchmarks), ``timeout`` (s without completion after which the recorder gives
+    up), ``replace`` (overwrite an existing file instead of refusing it)."""
 
     chunk_size: int = 512 * 1024
     flush_interval: float = 1.0
     message_delay: float = 0.0
     timeout: float = 3600.0
+    replace: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.chunk_size, int) or not 1024 <= self.chunk_size <= 2**30:
@@ -63,53 +70,16 @@ class RecorderOptions:
             raise ParameterError("flush_interval", self.flush_interval, "0.01 .. 3600 s")
         if not 0.0 <= self.message_delay <= 10.0:
             raise ParameterError("message_delay", self.message_delay, "0 .. 10 s")
-
-
-class _UnbufferedFile:
-    """The stream the MCAP writer writes to: every write goes to the OS at once."""
-
-    def __init__(self, path: Path) -> None:
-        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        self._position = 0
-
-    def write(self, data) -> int:
-        view = memoryview(data)
-        while view:
-            written = os.write(self._fd, view)
-            view = view[written:]
-        self._position += len(data)
-        return len(data)
-
-    def tell(self) -> int:
-        return self._position
-
-    def flush(self) -> None:
-        pass
-
-    def close(self) -> None:
-        os.close(self._fd)
-
-
-@dataclass
-class ChannelLog:
-    """What arrived on one channel."""
-
-    channel_id: int
-    messages: int = 0
-    samples: int = 0
-    next_seq: int = 0
-    gaps: list[tuple[int, int]] = field(default_factory=list)  # (first missing seq, count)
-    out_of_order: int = 0
-    eos_seq: int | None = None
-    dt: float | None = None
-
-    @property
-    def complete(self) -> bool:
-        return self.eos_seq is not None and self.next_seq >= self.eos_seq + 1
+        if not 0.0 < self.timeout <= 86400.0 * 7:
+            raise ParameterError("timeout", self.timeout, "0 < timeout <= 604800 s")
 
 
 @dataclass(frozen=True)
 class RecorderResult:
+    """What the recorder wrote. ``dropped``: messages refused by reason (``rig_log.accounts``),
+    ``drop_notes`` the first of each; ``ok`` is False when the log has gaps, drops, is
+    incomplete or the recorder failed (``why`` says which)."""
+
     out: str
     messages: int
     samples: int
@@ -122,9 +92,33 @@ class RecorderResult:
     finished_by: str
     wall_s: float
     latency_s: dict = field(default_factory=dict)
+    dropped: dict = field(default_factory=dict)
+    drop_notes: list = field(default_factory=list)
+    previews: int = 0
+    after_end: int = 0
+    final_statuses: list = field(default_factory=list)
+    error: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.complete and not self.gaps and not sum(self.dropped.values()) and self.error is None
+
+    @property
+    def why(self) -> list[str]:
+        out = []
+        if self.error:
+            out.append(f"recorder error: {self.error}")
+        if not self.complete:
+            out.append(f"log incomplete (finished by {self.finished_by})")
+        if self.gaps:
+            out.append(f"{self.gaps} block(s) missing: {self.gap_list}")
+        if sum(self.dropped.values()):
+            out.append(f"{sum(self.dropped.values())} message(s) dropped: "
+                       + ", ".join(f"{k} {v}" for k, v in self.dropped.items() if v))
+        return out
 
     def as_dict(self) -> dict:
-        return dict(self.__dict__)
+        return dict(self.__dict__, ok=self.ok, why=self.why)
 
 
 class Recorder:
@@ -138,29 +132,15 @@ class Recorder:
         self.out = Path(out)
         self.options = options
         self.prefix = scene.rig.prefix
-        self.expected = [c for c in layout.channels(scene, strain_factors(scene))]
-        self._file = _UnbufferedFile(self.out)
-        self.writer = Writer(self._file, chunk_size=options.chunk_size, compression=CompressionType.ZSTD)
-        self.writer.start(profile=PROFILE, library="granbeam shaker_bridge")
-        for name, record in run_metadata(scene, pacing, duration, extra_metadata).items():
-            self.writer.add_metadata(name, record)
-        now = time.time_ns()
-        self.writer.add_attachment(now, 0, f"{scene.name}.toml", "application/toml", scene.source.encode())
-        for name, media_type, data in attachments:
-            self.writer.add_attachment(now, 0, name, media_type, data)
-        self._block_schema = self.writer.register_schema(BLOCK_SCHEMA_NAME, "jsonschema",
-                                                         schema_bytes(BLOCK_SCHEMA))
-        self._status_schema = self.writer.register_schema(STATUS_SCHEMA_NAME, "jsonschema",
-                                                          schema_bytes(STATUS_SCHEMA))
-        self.logs: dict[str, ChannelLog] = {}
-        for spec in self.expected:
-            meta = {"unit": spec.unit, "node": spec.node, "means": spec.means, **dict(spec.metadata)}
-            cid = self.writer.register_channel(layout.data_key(self.prefix, spec.name), "json",
-                                               self._block_schema, meta)
-            self.logs[spec.name] = ChannelLog(cid)
-        self._status_channels: dict[str, int] = {}
-        self._status_seq: dict[str, int] = {}
-        self.writer.flush()
+        self._network, self._listen, self._connect = network, listen, list(connect)
+        self.writer = RigLogWriter(self.out, scene, pacing, duration, extra_metadata, attachments,
+                                   chunk_size=options.chunk_size, replace=options.replace,
+                                   library="granbeam shaker_bridge recorder")
+        self.accounts = Accounts({s.name: s.unit for s in self.writer.specs}, scene.daq.sample_interval,
+                                 scene.daq.block_size)
+        self.logs = self.accounts.logs
+        self.nodes = [n.name for n in layout.nodes(scene)]
+        self._final: dict[str, str] = {}
         self._inbox: queue.Queue = queue.Queue()
         self.inbox_peak = 0
         self.after_end = 0
@@ -174,35 +154,57 @@ class Recorder:
         self._stop = threading.Event()
         self.done = threading.Event()
         self.finished_by = ""
-        self._started = time.monotonic()
+        self._started = 0.0
         self.result: RecorderResult | None = None
         self.error: str | None = None
         self.close_error: str | None = None
-        self.session = open_session(network, listen, connect)
-        self._progress = self.session.declare_publisher(layout.progress_key(self.prefix),
-                                                        reliability=zenoh.Reliability.RELIABLE)
-        callback = zenoh.handlers.Callback(self._on_sample, indirect=False)
-        self._subscribers = [self.session.declare_subscriber(f"{self.prefix}/data/**", callback),
-                             self.session.declare_subscriber(f"{self.prefix}/status/**",
-                                                             zenoh.handlers.Callback(self._on_sample,
-                                                                                     indirect=False))]
-        self._eos_queryable = self.session.declare_queryable(layout.eos_key(self.prefix), self._on_eos_query)
-        self._status_queryable = self.session.declare_queryable(
-            layout.control_key(self.prefix, layout.RECORDER), self._on_status_query)
-        self._thread = threading.Thread(target=self._main, name="recorder", daemon=True)
-        self._thread.start()
-        self._token = self.session.liveliness().declare_token(layout.alive_key(self.prefix, layout.RECORDER))
+        self.session = None
+        self._token = None
+        self._thread: threading.Thread | None = None
+
+    # -- life cycle -----------------------------------------------------------------
+    def start(self) -> Recorder:
+        """Open the file, the Zenoh session and the writing thread; the liveliness token last."""
+        self._started = time.monotonic()
+        self.writer.open()
+        try:
+            self.session = open_session(self._network, self._listen, self._connect)
+            self._progress = self.session.declare_publisher(layout.progress_key(self.prefix),
+                                                            reliability=zenoh.Reliability.RELIABLE)
+            self._subscribers = [
+                self.session.declare_subscriber(f"{self.prefix}/{part}/**",
+                                                zenoh.handlers.Callback(self._on_sample, indirect=False))
+                for part in ("data", "status")]
+            self._eos_queryable = self.session.declare_queryable(layout.eos_key(self.prefix), self._on_eos_query)
+            self._status_queryable = self.session.declare_queryable(
+                layout.control_key(self.prefix, layout.RECORDER), self._on_status_query)
+            self._thread = threading.Thread(target=self._main, name="recorder", daemon=True)
+            self._thread.start()
+            self._token = self.session.liveliness().declare_token(layout.alive_key(self.prefix, layout.RECORDER))
+        except BaseException:
+            self.writer.close()
+            if self.session is not None:
+                self.session.close()
+            raise
+        return self
+
+    def __enter__(self) -> Recorder:
+        return self.start()
+
+    def __exit__(self, kind, value, traceback) -> None:
+        if not self.done.is_set():
+            self.request_stop()
+            self.done.wait(self.options.flush_interval + 10.0)
+        self.close()
 
     # -- zenoh callbacks ------------------------------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
         """Queue the message; never block (see ``nodes.Inbox``): the generator's credit
         window bounds what can be waiting here."""
         if self.done.is_set():
-            self.after_end += 1  # arrived after the file was finished (final status messages)
+            self.after_end += 1  # arrived after the file was finished
             return
-        attachment = sample.attachment
-        self._inbox.put((str(sample.key_expr), sample.payload.to_bytes(), time.time(),
-                         attachment.to_bytes() if attachment is not None else None))
+        self._inbox.put((str(sample.key_expr), sample.payload.to_bytes(), time.time()))
         self.inbox_peak = max(self.inbox_peak, self._inbox.qsize())
 
     def _on_eos_query(self, query: zenoh.Query) -> None:
@@ -215,8 +217,7 @@ class Recorder:
         if channel not in self.logs:
             query.reply_err(json.dumps({"error": f"unknown channel {channel}"}))
             return
-        log = self.logs[channel]
-        if log.complete:
+        if self.logs[channel].complete:
             self._reply_complete(query, channel)
             return
         with self._pending_lock:
@@ -227,20 +228,23 @@ class Recorder:
 
     def status(self) -> dict:
         return {"node": layout.RECORDER, "messages": sum(log.messages for log in self.logs.values()),
-                "samples": sum(log.samples for log in self.logs.values()),
-                "gaps": sum(n for log in self.logs.values() for _, n in log.gaps),
+                "samples": sum(log.samples for log in self.logs.values()), "gaps": self.accounts.gaps,
                 "complete": [name for name, log in self.logs.items() if log.complete],
-                "queued": self._inbox.qsize(), "inbox_peak": self.inbox_peak}
+                "dropped": self.accounts.dropped_total, "queued": self._inbox.qsize(),
+                "inbox_peak": self.inbox_peak}
 
     # -- writing ------------------------------------------------------------
     def _main(self) -> None:
         last_flush = time.monotonic()
         deadline = self._started + self.options.timeout
+        ended_at = None
         try:
             while True:
-                if all(log.complete for log in self.logs.values()):
-                    self.finished_by = "end of stream"
-                    break
+                if self.accounts.complete:
+                    ended_at = ended_at or time.monotonic()
+                    if set(self.nodes) <= set(self._final) or time.monotonic() - ended_at > FINAL_STATUS_S:
+                        self.finished_by = "end of stream"
+                        break
                 if self._stop.is_set():
                     self.finished_by = "stop requested"
                     break
@@ -252,7 +256,7 @@ class Recorder:
                 except queue.Empty:
                     item = None
                 if item is not None:
-                    self._write(*item)
+                    self._take(*item)
                     if self.options.message_delay:
                         self._stop.wait(self.options.message_delay)
                     self._send_progress()
@@ -261,7 +265,9 @@ class Recorder:
                     self.writer.flush()
                     last_flush = time.monotonic()
             self._drain()
-        except Exception as error:  # keep the file finishable whatever went wrong
+        except DiskFullError as error:
+            self._disk_full(error)
+        except Exception as error:  # noqa: BLE001 - keep the file finishable whatever went wrong
             self.error = f"{type(error).__name__}: {error}"
             self.finished_by = "error"
         finally:
@@ -274,48 +280,62 @@ class Recorder:
                 item = self._inbox.get_nowait()
             except queue.Empty:
                 return
-            self._write(*item)
+            self._take(*item)
 
-    def _write(self, key: str, payload: bytes, received: float, header: bytes | None = None) -> None:
-        message = orjson.loads(header if header is not None else payload)
+    def _take(self, key: str, payload: bytes, received: float) -> None:
+        """One message: checked, then written; only a full disk gets out of here."""
+        try:
+            self._write(key, payload, received)
+        except (DiskFullError, OSError):
+            raise
+        except Exception as error:  # noqa: BLE001 - no message may stop the recorder
+            self.accounts.drop("error", f"{key}: {type(error).__name__}: {error}")
+
+    def _write(self, key: str, payload: bytes, received: float) -> None:
         if key.startswith(f"{self.prefix}/status/"):
-            node = key.rsplit("/", 1)[-1]
-            if node not in self._status_channels:
-                self._status_channels[node] = self.writer.register_channel(
-                    key, "json", self._status_schema, {"node": node, "rate_hz": repr(self.scene.rig.status_rate)})
-                self._status_seq[node] = 0
-            seq = self._status_seq[node]
-            self._status_seq[node] = seq + 1
-            t = int(round(float(message.get("virtual_time", 0.0)) * 1e9))
-            self.writer.add_message(self._status_channels[node], t, payload, t, seq)
+            self._write_status(key.rsplit("/", 1)[-1], payload)
             return
         channel = key[len(self.prefix) + len("/data/"):]
-        log = self.logs.get(channel)
-        if log is None:
-            cid = self.writer.register_channel(key, "json", self._block_schema, {"unexpected": "true"})
-            log = self.logs[channel] = ChannelLog(cid)
-        seq = int(message["seq"])
-        if seq > log.next_seq:
-            log.gaps.append((log.next_seq, seq - log.next_seq))
-        elif seq < log.next_seq:
-            log.out_of_order += 1
-        log.next_seq = max(log.next_seq, seq + 1)
-        t = int(round(int(message["index"]) * float(message["dt"]) * 1e9))
-        self.writer.add_message(log.channel_id, t, payload, t, seq)
-        log.messages += 1
-        log.dt = float(message["dt"])
-        if message.get("eos"):
-            log.eos_seq = seq
-        else:
-            log.samples += int(message["count"])
-        origin = message.get("origin_time")
-        if origin:
-            self._latency.append(received - float(origin))
-            self._latency_max = max(self._latency_max, received - float(origin))
+        try:
+            raw = decode_raw(payload)
+        except DecodeError as error:
+            self.accounts.drop("undecodable", f"{key}: {error}")
+            return
+        reason = self.accounts.check(channel, raw)
+        if reason is not None:
+            self.accounts.drop(reason, f"{key}: seq {raw.seq}, index {raw.index}, count {raw.count}, "
+                                       f"eos {raw.eos}, channel {raw.channel!r}")
+            return
+        coding = self.writer.codings[channel]
+        if raw.count and raw.kind is not coding.kind:  # a producer that does not code as the log does
+            payload = encode_block(_header(raw), decode_samples([raw]), coding)
+            raw = decode_raw(payload)
+        self.writer.add_block(payload, raw)
+        self.accounts.record(channel, raw)
+        if raw.origin_time:
+            latency = received - raw.origin_time
+            self._latency.append(latency)
+            self._latency_max = max(self._latency_max, latency)
+
+    def _write_status(self, node: str, payload: bytes) -> None:
+        try:
+            message = orjson.loads(payload)
+            if not isinstance(message, dict) or message.get("node") != node:
+                raise ValueError("not a status of this node")
+            virtual_time = float(message.get("virtual_time", 0.0))
+        except (ValueError, TypeError) as error:
+            self.accounts.drop("bad_status", f"status/{node}: {error}")
+            return
+        if node not in self.nodes:
+            self.accounts.drop("unexpected_channel", f"status/{node}: no such node in the scene")
+            return
+        self.writer.add_status(node, payload, max(0.0, virtual_time))
+        if message.get("state") in FINAL_STATES:
+            self._final[node] = message["state"]
 
     def _send_progress(self) -> None:
         """Tell the generator how many blocks of every channel are written (its credit)."""
-        written = min((log.next_seq for log in self.logs.values()), default=0)
+        written = self.accounts.written()
         if written > self._progress_sent:
             self._progress_sent = written
             self._progress.put(orjson.dumps({"next_seq": written}))
@@ -330,8 +350,7 @@ class Recorder:
     def _reply_complete(self, query: zenoh.Query, channel: str) -> None:
         log = self.logs[channel]
         query.reply(query.key_expr, json.dumps({"channel": channel, "complete": True,
-                                               "messages": log.messages,
-                                               "gaps": sum(n for _, n in log.gaps)}))
+                                               "messages": log.messages, "gaps": log.missing}))
         query.drop()
         self.confirmed.add(channel)
         with self._confirmed_changed:
@@ -348,32 +367,50 @@ class Recorder:
                 self._confirmed_changed.wait(min(left, POLL_S))
         return True
 
+    def _disk_full(self, error: DiskFullError) -> None:
+        """Say so at once: no more credit to wait for (token gone), and the program stops."""
+        self.error = str(error)
+        self.finished_by = "disk full"
+        try:
+            if self._token is not None:
+                self._token.undeclare()
+                self._token = None
+            self.session.get(layout.control_key(self.prefix, "generator"),
+                             payload=json.dumps({"stop": True, "reason": "recorder: disk full"}), timeout=1.0)
+        except zenoh.ZError:
+            pass
+
     def _finish(self) -> None:
         try:
             self._answer_pending()
             summary = self._summary()
-            self.writer.add_metadata("summary", {k: json.dumps(v) for k, v in summary.items()
-                                                 if k not in ("out",)})
-            self.writer.finish()
-            self._file.close()
-            self.result = RecorderResult(out=str(self.out), **summary)
+            try:
+                self.writer.finish({k: v for k, v in summary.items() if k not in ("out",)})
+            except DiskFullError as error:
+                if self.error is None:
+                    self._disk_full(error)
+                summary.update(finished_by=self.finished_by, complete=False)
+            except OSError as error:
+                self.error = self.error or f"finishing the file: {error}"
+            finally:
+                self.writer.close()
+            self.result = RecorderResult(out=str(self.out), error=self.error, **summary)
         finally:
             self.done.set()
 
     def _summary(self) -> dict:
-        channels = {name: {"messages": log.messages, "samples": log.samples,
-                           "gaps": sum(n for _, n in log.gaps), "complete": log.complete,
-                           "dt": log.dt} for name, log in self.logs.items()}
-        return {"messages": sum(log.messages for log in self.logs.values())
-                + sum(self._status_seq.values()),
-                "samples": sum(log.samples for log in self.logs.values()),
-                "gaps": sum(n for log in self.logs.values() for _, n in log.gaps),
-                "gap_list": {name: log.gaps for name, log in self.logs.items() if log.gaps},
-                "out_of_order": sum(log.out_of_order for log in self.logs.values()),
-                "inbox_peak": self.inbox_peak, "complete": all(log.complete for log in self.logs.values()),
-                "latency_s": self._latency_summary(),
-                "channels": channels, "finished_by": self.finished_by,
-                "wall_s": time.monotonic() - self._started}
+        logs = self.logs
+        channels = {name: {"messages": log.messages, "samples": log.samples, "gaps": log.missing,
+                           "complete": log.complete, "dt": log.dt} for name, log in logs.items()}
+        return {"messages": sum(log.messages for log in logs.values()) + self.writer.status_messages,
+                "samples": sum(log.samples for log in logs.values()), "gaps": self.accounts.gaps,
+                "gap_list": {name: log.gaps for name, log in logs.items() if log.gaps},
+                "out_of_order": sum(log.out_of_order for log in logs.values()),
+                "inbox_peak": self.inbox_peak, "complete": self.accounts.complete and self.error is None,
+                "latency_s": self._latency_summary(), "channels": channels, "finished_by": self.finished_by,
+                "wall_s": time.monotonic() - self._started, "dropped": dict(self.accounts.dropped),
+                "drop_notes": list(self.accounts.notes), "previews": self.writer.preview_messages,
+                "after_end": self.after_end, "final_statuses": sorted(self._final)}
 
     def _latency_summary(self) -> dict:
         """Generator release -> recorder reception of data blocks (s): the latest
@@ -396,69 +433,30 @@ class Recorder:
 
     def close(self) -> None:
         try:
-            self._token.undeclare()
+            if self._token is not None:
+                self._token.undeclare()
+                self._token = None
         except zenoh.ZError:
             pass
         with self._pending_lock:
             for query, _ in self._pending:
                 query.drop()
             self._pending = []
+        if self.session is None:
+            return
         try:
             self.session.close()
         except zenoh.ZError as error:  # the file is finished already; a slow close loses nothing
             self.close_error = str(error)
 
 
-# -- as a process -------------------------------------------------------------------
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m shaker_bridge.recorder",
-                                     description="Record one rig run to MCAP.")
-    parser.add_argument("--scene", required=True, help="scene TOML file")
-    parser.add_argument("--out", required=True)
-    parser.add_argument("--duration", type=float, required=True)
-    parser.add_argument("--pacing", choices=[p.value for p in Pacing], default="fast")
-    parser.add_argument("--listen")
-    parser.add_argument("--connect", action="append", default=[])
-    parser.add_argument("--router")
-    parser.add_argument("--summary", help="write the result as JSON here")
-    parser.add_argument("--attach", action="append", default=[], help="NAME=PATH to attach")
-    parser.add_argument("--extra", help="JSON object added to the run metadata")
-    parser.add_argument("--message-delay", type=float, default=0.0)
-    parser.add_argument("--timeout", type=float, default=3600.0)
-    args = parser.parse_args(argv)
-    scene = load_scene(args.scene)
-    attachments = []
-    for item in args.attach:
-        name, _, path = item.partition("=")
-        attachments.append((name, "application/xml" if name.endswith(".xml") else "application/octet-stream",
-                            Path(path).read_bytes()))
-    network = NetworkOptions(router=args.router)
-    recorder = Recorder(scene, args.out, network, args.listen, args.connect, Pacing(args.pacing),
-                        args.duration, RecorderOptions(message_delay=args.message_delay, timeout=args.timeout),
-                        json.loads(args.extra) if args.extra else None, attachments)
-
-    def on_signal(signum, frame):
-        recorder.request_stop()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
-    print(json.dumps({"ready": True, "pid": os.getpid()}), flush=True)
-    while recorder.wait(POLL_S) is None:
-        pass
-    result = recorder.result
-    if result.complete:  # stay for the producers' last end-of-stream questions
-        recorder.wait_confirmed(LINGER_S)
-    recorder.close()
-    if args.summary:
-        Path(args.summary).write_text(json.dumps(result.as_dict()))
-    print(json.dumps({"finished": result.finished_by, "messages": result.messages, "gaps": result.gaps}),
-          flush=True)
-    return 0 if result.complete else 1
+def _header(raw: RawBlock) -> dict:
+    return {"channel": raw.channel, "seq": raw.seq, "index": raw.index, "dt": raw.dt, "unit": raw.unit,
+            "eos": raw.eos, "wall_time": raw.wall_time, "origin_time": raw.origin_time,
+            "settings": list(raw.settings)}
 
 
-if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except GranbeamError as error:
-        print(f"recorder: error: {error}", file=sys.stderr)
-        sys.exit(2)
+if __name__ == "__main__":  # ``python -m shaker_bridge.recorder`` (shaker_bridge.rig starts it so)
+    from .recorder_process import run
+
+    run()

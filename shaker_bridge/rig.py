@@ -118,7 +118,7 @@ class Rig:
         else:
             self.recorder = Recorder(self.scene, self.out, self.options.network, recorder_listen, [],
                                      self.options.pacing, self.duration, self.options.recorder, extra,
-                                     attachments)
+                                     attachments).start()
         endpoints = [] if routed else [recorder_listen]
         factors = strain_factors(self.scene)
         for spec in self.node_specs:
@@ -145,6 +145,8 @@ class Rig:
                    "--pacing", self.options.pacing.value, "--summary", str(workdir / "recorder.json"),
                    "--extra", json.dumps(extra),
                    "--message-delay", repr(self.options.recorder.message_delay)]
+        if self.options.recorder.replace:
+            command.append("--force")
         if listen:
             command += ["--listen", listen]
         if self.options.network.router:

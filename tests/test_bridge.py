@@ -217,7 +217,10 @@ def test_full_scene_channels_counts_rates_no_gaps(full_run):
     with out.open("rb") as stream:
         reader = make_reader(stream)
         summary = reader.get_summary()
-        assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
+        encodings = {s.name: s.encoding for s in summary.schemas.values()}
+        assert encodings == {"granbeam.rig.SampleBlock": "protobuf", "granbeam.rig.LevelChange": "protobuf",
+                             "google.protobuf.DoubleValue": "protobuf", "granbeam.NodeStatus": "jsonschema"}
+        assert {c.message_encoding for c in summary.channels.values() if "/data/" in c.topic} == {"protobuf"}
         units = {c.topic.split("/data/")[-1]: c.metadata.get("unit") for c in summary.channels.values()
                  if "/data/" in c.topic}
         assert units["exciter/force"] == "N" and units["beam/displacement"] == "m"
@@ -357,10 +360,11 @@ def test_live_control_changes_the_logged_amplitude(tmp_path):
         sig = s[name]
         window = (sig.time >= applied + 0.02) & (sig.time < 1.2)
         assert _amplitude(sig.time[window], sig.samples[window], f) == pytest.approx(expected, rel=1e-3)
-    # the program's next level takes over again
+    # the program's next level takes over again; the log keeps the command in float32 (rounding
+    # 2^-24 = 6e-8 relative a sample at most, averaged down by the fit), so 1e-7
     sig = s["generator/command"]
     window = sig.time >= 1.2
-    assert _amplitude(sig.time[window], sig.samples[window], f) == pytest.approx(0.40, rel=1e-9)
+    assert _amplitude(sig.time[window], sig.samples[window], f) == pytest.approx(0.40, rel=1e-7)
 
 
 @pytest.mark.integration
@@ -575,7 +579,7 @@ def test_salvage_skips_a_damaged_chunk_and_keeps_the_others(tmp_path):
     result = salvage(damaged, fixed)
     assert result.bad_chunks == 1 and result.chunks == len(chunks) - 1
     assert result.messages == sum(per_chunk) - per_chunk[k]
-    assert "ZstdError" in result.stopped_by
+    assert result.stopped_by == "end of file" and result.lost_something  # past the damage, and says so
     with open(fixed, "rb") as stream:  # the salvaged file is a finished, readable MCAP
         kept = sum(1 for _ in make_reader(stream).iter_messages())
     assert kept == result.messages

@@ -1,0 +1,375 @@
+"""The protobuf wire form of ``granbeam.rig.SampleBlock`` (schemas/granbeam_rig.proto), by hand.
+
+The protobuf library would build a Python object per sample; this writes and
+reads the same bytes with numpy: packed doubles and floats are the raw
+little-endian arrays, ADC counts are zigzag varints of the differences
+between successive counts, encoded and decoded vectorised. Any protobuf
+decoder reads what ``encode_block`` writes (tests/test_log_format.py checks
+it against the protobuf library itself).
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from fmu_model.errors import ParameterError
+
+# field numbers of SampleBlock (schemas/granbeam_rig.proto)
+F_CHANNEL, F_SEQ, F_INDEX, F_DT, F_UNIT, F_COUNT, F_EOS, F_WALL, F_ORIGIN = range(1, 10)
+F_SETTINGS, F_F64, F_F32, F_COUNTS, F_SCALE, F_OFFSET, F_MISSING = range(10, 17)
+SETTING_FIELDS = ("start", "amplitude", "frequency", "sweep_rate", "source")
+MAX_COUNT = 10_000_000  # samples in one block: far above any DAQ block (the scene allows 1 .. 65536)
+MAX_INDEX = 2**53  # DAQ sample numbers, exact as float64 times too
+
+
+class SampleCoding(Enum):
+    """How a channel's samples are stored: float64, float32 or integer ADC counts."""
+
+    F64 = "f64"
+    F32 = "f32"
+    COUNTS = "counts"
+
+
+@dataclass(frozen=True)
+class Coding:
+    """``kind`` with, for ADC counts, value = ``offset`` + ``scale`` x count (in the channel's unit)."""
+
+    kind: SampleCoding = SampleCoding.F64
+    scale: float = 0.0
+    offset: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind is SampleCoding.COUNTS and not (np.isfinite(self.scale) and self.scale > 0.0):
+            raise ParameterError("coding.scale", self.scale, "> 0 (unit per ADC count)")
+        if not np.isfinite(self.offset):
+            raise ParameterError("coding.offset", self.offset, "a finite value")
+
+    def as_metadata(self) -> dict[str, str]:
+        out = {"sample_coding": self.kind.value}
+        if self.kind is SampleCoding.COUNTS:
+            out |= {"adc_scale": repr(self.scale), "adc_offset": repr(self.offset)}
+        return out
+
+
+F64, F32 = Coding(SampleCoding.F64), Coding(SampleCoding.F32)
+
+
+class DecodeError(ValueError):
+    """A payload that is not a well-formed SampleBlock."""
+
+
+# ----------------------------------------------------------------------------- varints
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while value > 0x7F:
+        out.append((value & 0x7F) | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def _tag(field: int, wire: int) -> bytes:
+    return _varint((field << 3) | wire)
+
+
+def encode_varints(values: np.ndarray) -> bytes:
+    """Unsigned varints of a uint64 array, vectorised."""
+    v = np.ascontiguousarray(values, dtype=np.uint64)
+    if v.size == 0:
+        return b""
+    sizes = np.ones(v.size, dtype=np.int64)
+    for k in range(1, 10):
+        more = v >= np.uint64(1 << (7 * k))
+        if not more.any():
+            break
+        sizes += more
+    starts = np.cumsum(sizes) - sizes
+    out = np.empty(int(sizes.sum()), dtype=np.uint8)
+    for j in range(int(sizes.max())):
+        mask = sizes > j
+        byte = (v[mask] >> np.uint64(7 * j)) & np.uint64(0x7F)
+        cont = (sizes[mask] - 1 > j).astype(np.uint64) << np.uint64(7)
+        out[starts[mask] + j] = (byte | cont).astype(np.uint8)
+    return out.tobytes()
+
+
+def decode_varints(data) -> np.ndarray:
+    """uint64 values of a run of varints, vectorised."""
+    b = np.frombuffer(data, dtype=np.uint8)
+    if b.size == 0:
+        return np.zeros(0, dtype=np.uint64)
+    ends = b < 0x80
+    if not ends[-1]:
+        raise DecodeError("a varint runs past the end of its field")
+    starts = np.flatnonzero(np.concatenate(([True], ends[:-1])))
+    position = np.arange(b.size) - np.repeat(starts, np.diff(np.append(starts, b.size)))
+    if position.max() > 9:
+        raise DecodeError("a varint longer than 10 bytes")
+    parts = (b & 0x7F).astype(np.uint64) << (7 * position).astype(np.uint64)
+    return np.add.reduceat(parts, starts)
+
+
+def zigzag(values: np.ndarray) -> np.ndarray:
+    v = values.astype(np.int64)
+    return ((v << 1) ^ (v >> 63)).astype(np.uint64)
+
+
+def unzigzag(values: np.ndarray) -> np.ndarray:
+    v = values.astype(np.uint64)
+    return (v >> np.uint64(1)).astype(np.int64) ^ -(v & np.uint64(1)).astype(np.int64)
+
+
+# ----------------------------------------------------------------------------- encode
+
+
+def _string(field: int, text: str) -> bytes:
+    data = text.encode()
+    return _tag(field, 2) + _varint(len(data)) + data if data else b""
+
+
+def _double(field: int, value: float) -> bytes:
+    return _tag(field, 1) + struct.pack("<d", value) if value != 0.0 else b""
+
+
+def _uint(field: int, value: int) -> bytes:
+    return _tag(field, 0) + _varint(int(value)) if value else b""
+
+
+def _packed(field: int, data: bytes) -> bytes:
+    return _tag(field, 2) + _varint(len(data)) + data if data else b""
+
+
+def encode_setting(setting: dict) -> bytes:
+    return (_uint(1, int(setting["start"])) + _double(2, float(setting["amplitude"]))
+            + _double(3, float(setting["frequency"])) + _double(4, float(setting.get("sweep_rate", 0.0)))
+            + _string(5, str(setting.get("source", "program"))))
+
+
+def to_counts(samples: np.ndarray, coding: Coding) -> tuple[np.ndarray, np.ndarray] | None:
+    """(int64 counts, positions without a value) if every finite sample lies on the ADC
+    grid of ``coding`` (to 1e-6 of a count), else None."""
+    x = np.asarray(samples, dtype=np.float64)
+    finite = np.isfinite(x)
+    counts = np.zeros(x.size, dtype=np.int64)
+    exact = (x[finite] - coding.offset) / coding.scale
+    if exact.size and np.max(np.abs(exact)) > 2.0**62:
+        return None
+    rounded = np.rint(exact)
+    if exact.size and np.max(np.abs(exact - rounded)) > 1e-6:
+        return None
+    counts[finite] = rounded.astype(np.int64)
+    return counts, np.flatnonzero(~finite)
+
+
+def encode_block(header: dict, samples: np.ndarray, coding: Coding = F64) -> bytes:
+    """SampleBlock bytes of ``header`` (the fields of ``messages.Block.header``) and
+    ``samples``; ADC counts fall back to float64 for samples off the ADC grid."""
+    samples = np.asarray(samples, dtype=np.float64)
+    parts = [_string(F_CHANNEL, header["channel"]), _uint(F_SEQ, header["seq"]), _uint(F_INDEX, header["index"]),
+             _double(F_DT, float(header["dt"])), _string(F_UNIT, header.get("unit", "")),
+             _uint(F_COUNT, samples.size), _uint(F_EOS, 1 if header.get("eos") else 0),
+             _double(F_WALL, float(header.get("wall_time", 0.0))),
+             _double(F_ORIGIN, float(header.get("origin_time", 0.0)))]
+    for setting in header.get("settings", ()):
+        data = encode_setting(setting)
+        parts.append(_tag(F_SETTINGS, 2) + _varint(len(data)) + data)
+    counts = to_counts(samples, coding) if coding.kind is SampleCoding.COUNTS else None
+    if counts is not None:
+        values, missing = counts
+        deltas = np.diff(values, prepend=np.int64(0))
+        parts += [_packed(F_COUNTS, encode_varints(zigzag(deltas))), _double(F_SCALE, coding.scale),
+                  _double(F_OFFSET, coding.offset),
+                  _packed(F_MISSING, encode_varints(missing.astype(np.uint64)))]
+    elif coding.kind is SampleCoding.F32:
+        parts.append(_packed(F_F32, samples.astype("<f4").tobytes()))
+    else:
+        parts.append(_packed(F_F64, samples.astype("<f8").tobytes()))
+    return b"".join(parts)
+
+
+# ----------------------------------------------------------------------------- decode
+
+
+@dataclass(frozen=True, eq=False)
+class RawBlock:
+    """A SampleBlock's fields with its samples still coded (``kind``, ``data``: the packed
+    bytes), so a reader can decode a whole channel's samples in one numpy call."""
+
+    channel: str
+    seq: int
+    index: int
+    dt: float
+    unit: str
+    count: int
+    eos: bool
+    wall_time: float
+    origin_time: float
+    settings: tuple[dict, ...]
+    kind: SampleCoding | None
+    data: bytes
+    scale: float
+    offset: float
+    missing: bytes
+
+    def samples(self) -> np.ndarray:
+        return decode_samples([self])
+
+
+def _read_varint(buf, pos: int, end: int) -> tuple[int, int]:
+    result = shift = 0
+    while True:
+        if pos >= end:
+            raise DecodeError("truncated varint")
+        byte = buf[pos]
+        pos += 1
+        result |= (byte & 0x7F) << shift
+        if byte < 0x80:
+            return result, pos
+        shift += 7
+        if shift > 63:
+            raise DecodeError("varint longer than 10 bytes")
+
+
+def _fields(buf, pos: int, end: int):
+    """(field number, wire type, value or (start, stop)) of each field in buf[pos:end]."""
+    while pos < end:
+        key, pos = _read_varint(buf, pos, end)
+        field, wire = key >> 3, key & 7
+        if wire == 0:
+            value, pos = _read_varint(buf, pos, end)
+            yield field, wire, value
+        elif wire == 1:
+            if pos + 8 > end:
+                raise DecodeError("truncated fixed64")
+            yield field, wire, struct.unpack_from("<d", buf, pos)[0]
+            pos += 8
+        elif wire == 2:
+            length, pos = _read_varint(buf, pos, end)
+            if pos + length > end:
+                raise DecodeError("a length-delimited field runs past the message")
+            yield field, wire, (pos, pos + length)
+            pos += length
+        elif wire == 5:
+            if pos + 4 > end:
+                raise DecodeError("truncated fixed32")
+            yield field, wire, struct.unpack_from("<f", buf, pos)[0]
+            pos += 4
+        else:
+            raise DecodeError(f"wire type {wire} of field {field}")
+
+
+def _decode_setting(buf, start: int, stop: int) -> dict:
+    setting = {"start": 0, "amplitude": 0.0, "frequency": 0.0, "sweep_rate": 0.0, "source": "program"}
+    for field, wire, value in _fields(buf, start, stop):
+        if field == 1 and wire == 0:
+            setting["start"] = value
+        elif field in (2, 3, 4) and wire == 1:
+            setting[SETTING_FIELDS[field - 1]] = value
+        elif field == 5 and wire == 2:
+            setting["source"] = bytes(buf[value[0]:value[1]]).decode()
+    return setting
+
+
+_KINDS = {F_F64: SampleCoding.F64, F_F32: SampleCoding.F32, F_COUNTS: SampleCoding.COUNTS}
+_SIZES = {SampleCoding.F64: 8, SampleCoding.F32: 4}
+
+
+def decode_raw(payload: bytes) -> RawBlock:
+    """The fields of a SampleBlock payload; raises DecodeError for anything malformed."""
+    buf = memoryview(payload)
+    values = {"channel": "", "seq": 0, "index": 0, "dt": 0.0, "unit": "", "count": 0, "eos": False,
+              "wall_time": 0.0, "origin_time": 0.0, "scale": 0.0, "offset": 0.0}
+    settings, kind, data, missing = [], None, b"", b""
+    try:
+        for field, wire, value in _fields(buf, 0, len(buf)):
+            if wire == 2:
+                start, stop = value
+                if field == F_CHANNEL:
+                    values["channel"] = bytes(buf[start:stop]).decode()
+                elif field == F_UNIT:
+                    values["unit"] = bytes(buf[start:stop]).decode()
+                elif field == F_SETTINGS:
+                    settings.append(_decode_setting(buf, start, stop))
+                elif field in _KINDS:
+                    if kind is not None and kind is not _KINDS[field]:
+                        raise DecodeError("samples in two codings")
+                    kind, data = _KINDS[field], bytes(buf[start:stop])
+                elif field == F_MISSING:
+                    missing = bytes(buf[start:stop])
+            elif wire == 0:
+                if field == F_SEQ:
+                    values["seq"] = value
+                elif field == F_INDEX:
+                    values["index"] = value
+                elif field == F_COUNT:
+                    values["count"] = value
+                elif field == F_EOS:
+                    values["eos"] = bool(value)
+            elif wire == 1:
+                name = {F_DT: "dt", F_WALL: "wall_time", F_ORIGIN: "origin_time", F_SCALE: "scale",
+                        F_OFFSET: "offset"}.get(field)
+                if name:
+                    values[name] = value
+    except UnicodeDecodeError as error:
+        raise DecodeError(f"a string field is not UTF-8 ({error.reason})") from None
+    block = RawBlock(settings=tuple(settings), kind=kind, data=data, missing=missing, **values)
+    _check(block)
+    return block
+
+
+def _check(block: RawBlock) -> None:
+    if not block.channel:
+        raise DecodeError("no channel name")
+    if not (np.isfinite(block.dt) and block.dt > 0.0):
+        raise DecodeError(f"sample interval dt = {block.dt!r} s (must be > 0)")
+    if block.count > MAX_COUNT or block.index > MAX_INDEX or block.seq > MAX_INDEX:
+        raise DecodeError(f"count {block.count}, index {block.index} or seq {block.seq} out of range")
+    if block.kind in _SIZES and len(block.data) != _SIZES[block.kind] * block.count:
+        raise DecodeError(f"{len(block.data)} sample bytes for {block.count} {block.kind.value} samples")
+    if block.kind is None and block.count:
+        raise DecodeError(f"count {block.count} without samples")
+    if block.kind is SampleCoding.COUNTS and not (np.isfinite(block.scale) and block.scale > 0.0):
+        raise DecodeError(f"ADC scale {block.scale!r} (must be > 0)")
+
+
+def decode_samples(blocks: list[RawBlock]) -> np.ndarray:
+    """The samples of ``blocks`` (one coding kind or several) concatenated, float64."""
+    if not blocks:
+        return np.zeros(0)
+    kinds = {b.kind for b in blocks if b.count}
+    if len(kinds) > 1:
+        return np.concatenate([decode_samples([b]) for b in blocks])
+    kind = kinds.pop() if kinds else None
+    if kind is None:
+        return np.zeros(0)
+    if kind is SampleCoding.F64:
+        return np.frombuffer(b"".join(b.data for b in blocks), dtype="<f8").astype(np.float64)
+    if kind is SampleCoding.F32:
+        return np.frombuffer(b"".join(b.data for b in blocks), dtype="<f4").astype(np.float64)
+    deltas = unzigzag(decode_varints(b"".join(b.data for b in blocks)))
+    counts = np.array([b.count for b in blocks], dtype=np.int64)
+    if deltas.size != counts.sum():
+        raise DecodeError(f"{deltas.size} ADC counts for {int(counts.sum())} samples")
+    total = np.cumsum(deltas)
+    starts = np.cumsum(counts) - counts
+    before = np.where(starts > 0, total[np.maximum(starts - 1, 0)], 0)
+    values = (total - np.repeat(before, counts)).astype(np.float64)
+    scales = np.array([b.scale for b in blocks])
+    offsets = np.array([b.offset for b in blocks])
+    if np.all(scales == scales[0]) and np.all(offsets == offsets[0]):
+        values = offsets[0] + scales[0] * values
+    else:
+        values = np.repeat(offsets, counts) + np.repeat(scales, counts) * values
+    for b, start in zip(blocks, starts):
+        if b.missing:
+            where = decode_varints(b.missing).astype(np.int64)
+            if where.size and (where.max() >= b.count):
+                raise DecodeError("a missing-sample position past the block")
+            values[start + where] = np.nan
+    return values

@@ -1,0 +1,605 @@
+"""MCAP records written and scanned by granbeam (the byte level, apart from what the messages mean).
+
+``McapWriter`` writes a chunked, indexed MCAP file straight to a file
+descriptor (no user-space buffer: after a SIGKILL every finished chunk is on
+disk). Messages go into *lanes* (here: sample data, and the previews), each
+with its own chunks, and every chunk starts with the schema and channel
+records of its lane, so any chunk stands alone if the rest of the file is
+lost. Files are created exclusively (O_EXCL) unless ``replace`` is asked for.
+
+``scan`` walks a file's records in order and survives damage: a chunk whose
+CRC, compression or length is wrong is counted and skipped, a damaged record
+is passed by resynchronising on the next record that parses, a cut end stops
+the walk; schemas and channels come from any chunk and from the summary.
+"""
+
+from __future__ import annotations
+
+import errno
+import mmap
+import os
+import struct
+import zlib
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+
+from fmu_model.errors import GranbeamError, ParameterError
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 0x07, 0x08, 0x09, 0x0A
+OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0B, 0x0C, 0x0D, 0x0E, 0x0F
+KNOWN_OPCODES = frozenset(range(0x01, 0x10))
+MAX_CHUNK_BYTES = 1 << 31  # refuse to inflate a chunk claiming more (a damaged size field)
+ZSTD_LEVEL = 9  # chunks of a few hundred kB: level 9 costs ~3 ms each and saves ~4 % against level 3
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time
+_RECORD_HEAD = struct.Struct("<BQ")
+
+
+class DiskFullError(GranbeamError):
+    """The file system refused a write (no space or over a size limit): the file is cut there."""
+
+
+class NotMcapError(GranbeamError):
+    """The input is not an MCAP file (empty, no magic, nothing readable)."""
+
+
+def _record(record) -> bytes:
+    builder = RecordBuilder()
+    record.write(builder)
+    return builder.end()
+
+
+def message_record(channel_id: int, sequence: int, log_time: int, publish_time: int, data: bytes) -> bytes:
+    return _MESSAGE_HEAD.pack(OP_MESSAGE, 22 + len(data), channel_id, sequence & 0xFFFFFFFF, log_time,
+                              publish_time) + data
+
+
+class _OutFile:
+    """os-level writes; ENOSPC / EFBIG / SIGXFSZ become ``DiskFullError`` at once."""
+
+    def __init__(self, path: Path, replace: bool) -> None:
+        flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if replace else os.O_EXCL)
+        try:
+            self.fd = os.open(path, flags, 0o644)
+        except FileExistsError:
+            raise ParameterError("out", str(path), "a file that does not exist yet (or ask to replace it: "
+                                 "--force)") from None
+        except OSError as error:
+            raise ParameterError("out", str(path), f"a writable path ({error.strerror})") from None
+        self.path = path
+        self.position = 0
+
+    def write(self, data: bytes) -> None:
+        view = memoryview(data)
+        try:
+            while view:
+                written = os.write(self.fd, view)
+                view = view[written:]
+                self.position += written
+        except OSError as error:
+            if error.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+                raise DiskFullError(f"{self.path}: {error.strerror} after {self.position} bytes: the file "
+                                    "is cut there ('granbeam mcap salvage' recovers the chunks before)") from None
+            raise
+
+    def close(self) -> None:
+        os.close(self.fd)
+
+
+@dataclass
+class _Lane:
+    channels: list[int] = field(default_factory=list)
+    records: list[bytes] = field(default_factory=list)
+    size: int = 0
+    start: int | None = None
+    end: int = 0
+    index: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
+    messages: int = 0
+
+
+class McapWriter:
+    """A chunked MCAP file (see the module docstring). Use as a context manager, or
+    ``open()`` then ``finish()`` (``close()`` alone leaves an unfinished, salvageable file)."""
+
+    def __init__(self, path: str | Path, profile: str, library: str, chunk_size: int = 512 * 1024,
+                 replace: bool = False) -> None:
+        self.path = Path(path)
+        self.profile, self.library = profile, library
+        self.chunk_size = chunk_size
+        self.replace = replace
+        self._out: _OutFile | None = None
+        self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self._channel_lane: dict[int, str] = {}
+        self._lanes: dict[str, _Lane] = defaultdict(_Lane)
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self.message_counts: dict[int, int] = defaultdict(int)
+        self.message_count = 0
+        self.start_time: int | None = None
+        self.end_time = 0
+        self.finished = False
+
+    # -- life cycle ------------------------------------------------------------
+    def open(self) -> McapWriter:
+        self._out = _OutFile(self.path, self.replace)
+        self._out.write(MAGIC + _record(Header(profile=self.profile, library=self.library)))
+        return self
+
+    def __enter__(self) -> McapWriter:
+        return self.open()
+
+    def __exit__(self, kind, value, traceback) -> None:
+        if kind is None:
+            self.finish()
+        self.close()
+
+    def close(self) -> None:
+        if self._out is not None:
+            self._out.close()
+            self._out = None
+
+    @property
+    def position(self) -> int:
+        return self._out.position if self._out else 0
+
+    # -- definitions -------------------------------------------------------------
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        for sid, schema in self.schemas.items():
+            if (schema.name, schema.encoding, schema.data) == (name, encoding, data):
+                return sid
+        sid = len(self.schemas) + 1
+        self.schemas[sid] = Schema(id=sid, name=name, encoding=encoding, data=data)
+        return sid
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str],
+                         lane: str = "data") -> int:
+        cid = len(self.channels) + 1
+        channel = Channel(id=cid, topic=topic, message_encoding=message_encoding, schema_id=schema_id,
+                          metadata=dict(metadata))
+        self.channels[cid] = channel
+        self._channel_lane[cid] = lane
+        state = self._lanes[lane]
+        state.channels.append(cid)
+        if state.records:  # a chunk of this lane is open: define the channel inside it
+            self._append(state, self._definitions([cid]))
+        return cid
+
+    def _definitions(self, channel_ids: list[int]) -> bytes:
+        schemas = sorted({self.channels[c].schema_id for c in channel_ids} - {0})
+        return b"".join([_record(self.schemas[s]) for s in schemas] + [_record(self.channels[c]) for c in channel_ids])
+
+    # -- messages ----------------------------------------------------------------
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
+        lane = self._lanes[self._channel_lane[channel_id]]
+        if not lane.records:
+            self._append(lane, self._definitions(lane.channels))
+        lane.index.setdefault(channel_id, []).append((log_time, lane.size))
+        self._append(lane, message_record(channel_id, sequence, log_time, publish_time, data))
+        lane.start = log_time if lane.start is None else min(lane.start, log_time)
+        lane.end = max(lane.end, log_time)
+        lane.messages += 1
+        self.message_counts[channel_id] += 1
+        self.message_count += 1
+        self.start_time = log_time if self.start_time is None else min(self.start_time, log_time)
+        self.end_time = max(self.end_time, log_time)
+        if lane.size >= self.chunk_size:
+            self._write_chunk(lane)
+
+    @staticmethod
+    def _append(lane: _Lane, data: bytes) -> None:
+        lane.records.append(data)
+        lane.size += len(data)
+
+    def _write_chunk(self, lane: _Lane) -> None:
+        if not lane.messages:
+            return
+        body = b"".join(lane.records)
+        compressed = self._compressor.compress(body)
+        start = lane.start or 0
+        head = struct.pack("<QQQI", start, lane.end, len(body), zlib.crc32(body)) + struct.pack("<I", 4) + b"zstd"
+        content = head + struct.pack("<Q", len(compressed)) + compressed
+        chunk = _RECORD_HEAD.pack(OP_CHUNK, len(content)) + content
+        offset = self._out.position
+        indexes = b""
+        offsets = {}
+        for cid, entries in lane.index.items():
+            offsets[cid] = offset + len(chunk) + len(indexes)
+            indexes += _record(MessageIndex(channel_id=cid, records=entries))
+        self._out.write(chunk + indexes)
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=start, message_end_time=lane.end, chunk_start_offset=offset,
+            chunk_length=len(chunk), message_index_offsets=offsets, message_index_length=len(indexes),
+            compression="zstd", compressed_size=len(compressed), uncompressed_size=len(body)))
+        lane.records, lane.size, lane.start, lane.end, lane.index, lane.messages = [], 0, None, 0, {}, 0
+
+    def flush(self) -> None:
+        """Write every open chunk (so what was added so far survives a crash)."""
+        for lane in self._lanes.values():
+            self._write_chunk(lane)
+
+    # -- other records -------------------------------------------------------------
+    def add_metadata(self, name: str, metadata: dict[str, str]) -> None:
+        offset = self._out.position
+        data = _record(Metadata(name=name, metadata=dict(metadata)))
+        self._out.write(data)
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(data), name=name))
+
+    def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str, data: bytes) -> None:
+        offset = self._out.position
+        record = _record(Attachment(create_time=create_time, log_time=log_time, name=name,
+                                    media_type=media_type, data=data))
+        self._out.write(record)
+        self._attachment_indexes.append(AttachmentIndex(
+            offset=offset, length=len(record), create_time=create_time, log_time=log_time,
+            data_size=len(data), name=name, media_type=media_type))
+
+    def finish(self) -> None:
+        """Write the open chunks, the summary (definitions, statistics, indexes) and the footer."""
+        if self.finished:
+            return
+        self.flush()
+        self._out.write(_record(DataEnd(data_section_crc=0)))
+        summary_start = self._out.position
+        groups: list[tuple[int, bytes]] = [
+            (OP_SCHEMA, b"".join(_record(s) for s in self.schemas.values())),
+            (OP_CHANNEL, b"".join(_record(c) for c in self.channels.values())),
+            (OP_STATISTICS, _record(Statistics(
+                message_count=self.message_count, schema_count=len(self.schemas),
+                channel_count=len(self.channels), attachment_count=len(self._attachment_indexes),
+                metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
+                message_start_time=self.start_time or 0, message_end_time=self.end_time,
+                channel_message_counts=dict(self.message_counts)))),
+            (OP_CHUNK_INDEX, b"".join(_record(i) for i in self._chunk_indexes)),
+            (OP_ATTACHMENT_INDEX, b"".join(_record(i) for i in self._attachment_indexes)),
+            (OP_METADATA_INDEX, b"".join(_record(i) for i in self._metadata_indexes)),
+        ]
+        summary, offsets, position = b"", b"", summary_start
+        for opcode, data in groups:
+            if data:
+                offsets += _record(SummaryOffset(group_opcode=opcode, group_start=position, group_length=len(data)))
+                summary += data
+                position += len(data)
+        summary_offset_start = summary_start + len(summary)
+        footer_head = struct.pack("<BQQQ", OP_FOOTER, 20, summary_start, summary_offset_start)
+        crc = zlib.crc32(summary + offsets + footer_head)
+        self._out.write(summary + offsets + footer_head + struct.pack("<I", crc) + MAGIC)
+        self.finished = True
+
+
+# ----------------------------------------------------------------------------- scanning
+
+
+@dataclass
+class ScanReport:
+    """What ``scan`` met: chunks read and damaged, bytes passed over, why it stopped."""
+
+    chunks: int = 0
+    bad_chunks: int = 0
+    bad_records: int = 0
+    skipped_bytes: int = 0
+    resyncs: int = 0
+    summary_read: bool = False
+    footer: bool = False
+    stopped_by: str = "end of file"
+    problems: list[str] = field(default_factory=list)
+    profile: str = ""
+
+    def note(self, text: str) -> None:
+        if len(self.problems) < 20:
+            self.problems.append(text)
+
+
+@dataclass(frozen=True)
+class ScannedMessage:
+    channel_id: int
+    sequence: int
+    log_time: int
+    publish_time: int
+    data: memoryview
+
+
+def _parse(record_cls, body) -> object:
+    from mcap.data_stream import ReadDataStream
+    import io
+
+    stream = ReadDataStream(io.BytesIO(bytes(body)))
+    return record_cls.read(stream)
+
+
+def _str(buf, pos: int, end: int) -> tuple[str, int]:
+    if pos + 4 > end:
+        raise ValueError("truncated string")
+    (n,) = struct.unpack_from("<I", buf, pos)
+    if pos + 4 + n > end:
+        raise ValueError("string past the record")
+    return bytes(buf[pos + 4:pos + 4 + n]).decode(), pos + 4 + n
+
+
+def _chunk_body(buf, start: int, end: int) -> bytes:
+    """The records of the chunk whose content is buf[start:end]; ValueError if damaged."""
+    if end - start < 28 + 4 + 8:
+        raise ValueError("chunk too short")
+    _, _, size, crc = struct.unpack_from("<QQQI", buf, start)
+    compression, pos = _str(buf, start + 28, end)
+    if pos + 8 > end:
+        raise ValueError("chunk records length missing")
+    (length,) = struct.unpack_from("<Q", buf, pos)
+    pos += 8
+    if pos + length != end:
+        raise ValueError(f"chunk records length {length} does not fit the record")
+    if size > MAX_CHUNK_BYTES:
+        raise ValueError(f"chunk claims {size} bytes uncompressed")
+    data = buf[pos:end]
+    if compression == "zstd":
+        try:
+            body = zstandard.ZstdDecompressor().decompress(data, max_output_size=max(size, 1))
+        except zstandard.ZstdError as error:
+            raise ValueError(f"zstd: {error}") from None
+    elif compression == "":
+        body = bytes(data)
+    elif compression == "lz4":
+        try:
+            import lz4.frame
+        except ImportError:
+            raise ValueError("lz4 chunk (lz4 not installed)") from None
+        body = lz4.frame.decompress(bytes(data))
+    else:
+        raise ValueError(f"compression {compression[:20]!r}")
+    if len(body) != size:
+        raise ValueError(f"chunk inflates to {len(body)} bytes, its header says {size}")
+    if crc and zlib.crc32(body) != crc:
+        raise ValueError("chunk CRC mismatch")
+    return body
+
+
+def _plausible(buf, pos: int, size: int) -> bool:
+    """A record that starts at ``pos`` and is followed by another record or the end."""
+    if pos + 9 > size or buf[pos] not in KNOWN_OPCODES:
+        return False
+    (length,) = struct.unpack_from("<Q", buf, pos + 1)
+    after = pos + 9 + length
+    if after > size:
+        return False
+    return after == size or (after + 9 <= size and buf[after] in KNOWN_OPCODES) or buf[pos:pos + 9 + length][-8:] == MAGIC
+
+
+def _read_summary(buf, size: int, report: ScanReport) -> tuple[dict, dict]:
+    """Schemas and channels of the summary section, if the footer is intact."""
+    schemas, channels = {}, {}
+    if size < 8 + 29 + 8 or bytes(buf[size - 8:size]) != MAGIC:
+        return schemas, channels
+    foot = size - 8 - 29
+    if buf[foot] != OP_FOOTER:
+        return schemas, channels
+    summary_start, _, _ = struct.unpack_from("<QQI", buf, foot + 9)
+    report.footer = True
+    if not 8 < summary_start < foot:
+        return schemas, channels
+    pos = summary_start
+    try:
+        while pos + 9 <= foot:
+            opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
+            if pos + 9 + length > foot:
+                break
+            body = buf[pos + 9:pos + 9 + length]
+            if opcode == OP_SCHEMA:
+                schema = _parse(Schema, body)
+                schemas[schema.id] = schema
+            elif opcode == OP_CHANNEL:
+                channel = _parse(Channel, body)
+                channels[channel.id] = channel
+            pos += 9 + length
+        report.summary_read = bool(schemas or channels)
+    except Exception as error:  # noqa: BLE001 - any damage in the summary: keep what parsed
+        report.note(f"summary damaged ({type(error).__name__})")
+    return schemas, channels
+
+
+class Scanner:
+    """Walks one file (see ``scan``); ``schemas``/``channels`` fill as they are found."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.report = ScanReport()
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.metadata: list[Metadata] = []
+        self.attachments: list[Attachment] = []
+
+    def messages(self, skip_chunk=None):
+        """Every intact message, in file order. ``skip_chunk(channel_id)``: called with the
+        first message of a chunk; True leaves the rest of that chunk undecoded."""
+        try:
+            handle = open(self.path, "rb")
+        except OSError as error:
+            raise ParameterError("file", str(self.path), f"a readable file ({error.strerror})") from None
+        with handle:
+            size = os.fstat(handle.fileno()).st_size
+            if size == 0:
+                raise NotMcapError(f"{self.path}: empty file, not an MCAP log")
+            buf = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
+            try:
+                yield from self._walk(memoryview(buf), size, skip_chunk)
+            finally:
+                try:
+                    buf.close()
+                except BufferError:  # a caller still holds a view of a message: the GC frees it
+                    pass
+
+    def _walk(self, buf, size: int, skip_chunk):
+        report = self.report
+        if size < 8 or bytes(buf[:8]) != MAGIC:
+            raise NotMcapError(f"{self.path}: no MCAP magic at the start ({size} bytes): not an MCAP log")
+        schemas, channels = _read_summary(buf, size, report)
+        self.schemas.update(schemas)
+        self.channels.update(channels)
+        pos = 8
+        while pos < size:
+            if size - pos < 9:
+                report.stopped_by = f"truncated record at byte {pos}"
+                return
+            opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
+            end = pos + 9 + length
+            if opcode not in KNOWN_OPCODES or end > size:
+                if opcode in KNOWN_OPCODES and not self._resync_target(buf, pos + 1, size):
+                    report.stopped_by = f"truncated record at byte {pos} (opcode 0x{opcode:02x})"
+                    return
+                report.bad_records += 1
+                report.note(f"damaged record at byte {pos}")
+                pos = self._resync(buf, pos + 1, size)
+                if pos is None:
+                    return
+                continue
+            if opcode == OP_FOOTER:
+                report.stopped_by = "end of file"
+                return
+            try:
+                if opcode == OP_CHUNK:
+                    try:
+                        body = _chunk_body(buf, pos + 9, end)
+                    except ValueError as error:
+                        report.bad_chunks += 1
+                        report.note(f"bad chunk at byte {pos}: {error}")
+                        if not self._next_is_record(buf, end, size):
+                            pos = self._resync(buf, pos + 1, size)
+                            if pos is None:
+                                return
+                            continue
+                    else:
+                        report.chunks += 1
+                        yield from self._chunk(memoryview(body), skip_chunk, pos)
+                elif opcode == OP_HEADER:
+                    profile, _ = _str(buf, pos + 9, end)
+                    report.profile = profile
+                elif opcode == OP_SCHEMA:
+                    schema = _parse(Schema, buf[pos + 9:end])
+                    self.schemas[schema.id] = schema
+                elif opcode == OP_CHANNEL:
+                    channel = _parse(Channel, buf[pos + 9:end])
+                    self.channels[channel.id] = channel
+                elif opcode == OP_MESSAGE:
+                    yield self._message(buf, pos, end)
+                elif opcode == OP_METADATA:
+                    self.metadata.append(_parse(Metadata, buf[pos + 9:end]))
+                elif opcode == OP_ATTACHMENT:
+                    self.attachments.append(_parse(Attachment, buf[pos + 9:end]))
+                elif opcode == OP_DATA_END:
+                    report.stopped_by = "end of file"
+                    return
+            except (ValueError, struct.error, UnicodeDecodeError, EOFError) as error:
+                report.bad_records += 1
+                report.note(f"damaged record 0x{opcode:02x} at byte {pos} ({type(error).__name__})")
+            except Exception as error:  # noqa: BLE001 - mcap's own errors on a damaged record
+                if type(error).__module__.split(".")[0] != "mcap":
+                    raise
+                report.bad_records += 1
+                report.note(f"damaged record 0x{opcode:02x} at byte {pos} ({type(error).__name__})")
+            pos = end
+        report.stopped_by = "end of file (no footer)"
+
+    def _message(self, buf, pos: int, end: int) -> ScannedMessage:
+        _, _, cid, seq, log_time, publish_time = _MESSAGE_HEAD.unpack_from(buf, pos)
+        return ScannedMessage(cid, seq, log_time, publish_time, buf[pos + 31:end])
+
+    def _chunk(self, body, skip_chunk, chunk_pos: int):
+        pos, size, first = 0, len(body), True
+        while pos < size:
+            if size - pos < 9:
+                break
+            opcode, length = _RECORD_HEAD.unpack_from(body, pos)
+            end = pos + 9 + length
+            if end > size:
+                self.report.bad_records += 1
+                self.report.note(f"record past the end of the chunk at byte {chunk_pos}")
+                return
+            if opcode == OP_MESSAGE:
+                message = self._message(body, pos, end)
+                if first and skip_chunk is not None and skip_chunk(message.channel_id):
+                    return
+                first = False
+                yield message
+            elif opcode == OP_SCHEMA:
+                schema = _parse(Schema, body[pos + 9:end])
+                self.schemas[schema.id] = schema
+            elif opcode == OP_CHANNEL:
+                channel = _parse(Channel, body[pos + 9:end])
+                self.channels[channel.id] = channel
+            pos = end
+
+    @staticmethod
+    def _next_is_record(buf, pos: int, size: int) -> bool:
+        return pos == size or (pos + 9 <= size and buf[pos] in KNOWN_OPCODES)
+
+    def _resync_target(self, buf, start: int, size: int) -> bool:
+        """Is there any later record that parses (else the file was merely cut)?"""
+        return self._find(buf, start, size) is not None
+
+    def _find(self, buf, start: int, size: int) -> int | None:
+        raw = buf.obj if hasattr(buf, "obj") else buf
+        pos = start
+        while pos < size:
+            candidates = [p for p in (raw.find(bytes([op]), pos, size) for op in (OP_CHUNK, OP_METADATA,
+                                                                                   OP_ATTACHMENT, OP_DATA_END))
+                          if p >= 0]
+            if not candidates:
+                return None
+            p = min(candidates)
+            if _plausible(buf, p, size) and self._parses(buf, p, size):
+                return p
+            pos = p + 1
+        return None
+
+    @staticmethod
+    def _parses(buf, pos: int, size: int) -> bool:
+        opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
+        end = pos + 9 + length
+        try:
+            if opcode == OP_CHUNK:
+                _chunk_body(buf, pos + 9, end)
+            elif opcode == OP_METADATA:
+                _parse(Metadata, buf[pos + 9:end])
+            elif opcode == OP_ATTACHMENT:
+                _parse(Attachment, buf[pos + 9:end])
+            elif opcode == OP_DATA_END:
+                return length == 4
+            return True
+        except Exception:  # noqa: BLE001 - a candidate that does not parse is not a record
+            return False
+
+    def _resync(self, buf, start: int, size: int) -> int | None:
+        found = self._find(buf, start, size)
+        report = self.report
+        if found is None:
+            report.skipped_bytes += size - start + 1
+            report.stopped_by = f"no intact record after byte {start - 1}"
+            return None
+        report.resyncs += 1
+        report.skipped_bytes += found - start + 1
+        return found
+
+
+def scan(path: str | Path) -> Scanner:
+    return Scanner(path)

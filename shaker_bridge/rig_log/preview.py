@@ -1,0 +1,59 @@
+"""Decimated, anti-aliased previews of a channel: what Foxglove's Plot panel draws.
+
+A linear-phase FIR low-pass (cut-off 0.4 x the preview rate, Hamming window,
+8 taps per decimation step on each side) runs over the samples block by block
+with its state carried across blocks; every ``step``-th output, on DAQ indices
+that are multiples of ``step``, is kept. The filter's delay (an integer number
+of samples) is taken off the time stamp, so a preview sample at time t is the
+low-passed signal at t. Each preview sample is one ``google.protobuf.DoubleValue``
+message whose log time is the sample time.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+from scipy.signal import firwin, lfilter
+
+from fmu_model.errors import ParameterError
+
+TAPS_PER_STEP = 8
+
+
+def double_value(value: float) -> bytes:
+    """A google.protobuf.DoubleValue message (field 1, fixed64)."""
+    return b"\x09" + struct.pack("<d", value)
+
+
+class Decimator:
+    """Previews of one channel sampled at ``sample_rate`` (Hz), about ``rate`` (Hz) out."""
+
+    def __init__(self, sample_rate: float, rate: float) -> None:
+        if not 0.0 < rate <= sample_rate:
+            raise ParameterError("preview_rate", rate, f"0 < rate <= {sample_rate} Hz (the DAQ rate)")
+        self.step = max(1, int(round(sample_rate / rate)))
+        if self.step == 1:
+            self.taps = np.ones(1)
+        else:
+            self.taps = firwin(2 * TAPS_PER_STEP * self.step + 1, 0.8 / self.step)
+        self.delay = (self.taps.size - 1) // 2  # samples
+        self._state = np.zeros(self.taps.size - 1)
+        self._next_index: int | None = None
+
+    def process(self, index: int, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(DAQ indices, values) of the previews finished by this block (which starts at
+        DAQ sample ``index``); a block that does not follow the last restarts the filter."""
+        x = np.asarray(samples, dtype=float)
+        if self._next_index != index:
+            self._state = np.full(self.taps.size - 1, 0.0)
+            if x.size and np.isfinite(x[0]):  # start as if the signal had held its first value
+                self._state = lfilter(self.taps, [1.0], np.full(self.taps.size - 1, x[0]),
+                                      zi=np.zeros(self.taps.size - 1))[1]
+        self._next_index = index + x.size
+        if self.step == 1:
+            return index + np.arange(x.size), x
+        y, self._state = lfilter(self.taps, [1.0], x, zi=self._state)
+        times = index + np.arange(x.size) - self.delay  # the time each output stands for
+        keep = (times % self.step == 0) & (times >= 0)
+        return times[keep], y[keep]

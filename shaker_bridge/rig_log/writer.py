@@ -1,0 +1,211 @@
+"""The one writer of rig logs (profile granbeam-rig/2), used by the recorder and the in-process runner.
+
+    with RigLogWriter(path, scene, pacing, duration) as log:
+        log.add_block(payload)          # SampleBlock bytes, as on the wire
+        log.add_status(node, payload)   # JSON status, as on the wire
+        log.finish(summary)             # statuses first, then the summary and the index
+
+What a file holds (docs/logs.md): metadata records ``log_format`` (profile and
+version), ``scene`` (name, description, the TOML and ``Scene.to_dict()`` as
+JSON), ``parameters`` (the plant: strain factors, gauge positions, drive
+position ...), ``versions``, ``run``, and at the end ``summary`` (the
+recorder's counts); the scene TOML as an attachment; per channel
+``P/data/<channel>`` SampleBlock protobuf messages (log time = the first
+sample's time) with unit, coding and calibration in the channel metadata;
+``P/preview/<instrument>`` DoubleValue previews (about 1 kHz, their own
+chunks); ``P/events/level`` a LevelChange at the start of every generator
+setting; ``P/status/<node>`` JSON statuses.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import layout
+from ..metadata import run_metadata, strain_factors
+from ..pacing import Pacing
+from ..scene import Scene
+from . import channels as log_channels
+from .codec import RawBlock, decode_raw, decode_samples
+from .mcap_file import McapWriter
+from .preview import Decimator, double_value
+from .schemas import (
+    BLOCK_SCHEMA_NAME,
+    LEVEL_SCHEMA_NAME,
+    PREVIEW_SCHEMA_NAME,
+    PROFILE,
+    PROFILE_VERSION,
+    STATUS_SCHEMA,
+    STATUS_SCHEMA_NAME,
+    message_class,
+    preview_descriptor_set,
+    rig_descriptor_set,
+    schema_bytes,
+)
+
+PREVIEW_LANE = "preview"
+
+
+def ns(seconds: float) -> int:
+    return int(round(seconds * 1e9))
+
+
+class RigLogWriter:
+    """Writes one run of ``scene`` to ``path`` (see the module docstring). Open with
+    ``with`` (or ``open()``); leaving the block without ``finish`` leaves an unfinished
+    file that ``granbeam mcap salvage`` recovers."""
+
+    def __init__(self, path: str | Path, scene: Scene, pacing: Pacing, duration: float,
+                 extra_metadata: dict | None = None, attachments: list[tuple[str, str, bytes]] = (),
+                 chunk_size: int = 512 * 1024, replace: bool = False, library: str = "granbeam",
+                 preview_rate: float | None = log_channels.PREVIEW_RATE_HZ) -> None:
+        self.path = Path(path)
+        self.scene = scene
+        self.prefix = scene.rig.prefix
+        self._pacing, self._duration = pacing, duration
+        self._extra, self._attachments = extra_metadata, list(attachments)
+        self.mcap = McapWriter(self.path, PROFILE, library, chunk_size=chunk_size, replace=replace)
+        self.codings = log_channels.codings(scene)
+        self.specs = layout.channels(scene, strain_factors(scene))
+        self.channel_ids: dict[str, int] = {}
+        self._status_ids: dict[str, int] = {}
+        self._status_seq: dict[str, int] = {}
+        self._previews: dict[str, tuple[int, Decimator]] = {}
+        self._preview_rate = preview_rate
+        self._levels: set[int] = set()
+        self._level_id = 0
+        self.preview_messages = 0
+        self.finished = False
+
+    # -- life cycle ------------------------------------------------------------------
+    def open(self) -> RigLogWriter:
+        self.mcap.open()
+        try:
+            self._start()
+        except BaseException:
+            self.mcap.close()
+            raise
+        return self
+
+    def __enter__(self) -> RigLogWriter:
+        return self.open()
+
+    def __exit__(self, kind, value, traceback) -> None:
+        try:
+            if kind is None and not self.finished:
+                self.finish({})
+        finally:
+            self.mcap.close()
+
+    def close(self) -> None:
+        self.mcap.close()
+
+    def _start(self) -> None:
+        scene, mcap = self.scene, self.mcap
+        records = run_metadata(scene, self._pacing, self._duration, self._extra)
+        records["scene"] = dict(records["scene"], data=json.dumps(scene.to_dict()))
+        mcap.add_metadata("log_format", {"profile": PROFILE, "version": str(PROFILE_VERSION),
+                                         "blocks": BLOCK_SCHEMA_NAME + " (protobuf, schemas/granbeam_rig.proto)",
+                                         "docs": "docs/logs.md"})
+        for name, record in records.items():
+            mcap.add_metadata(name, record)
+        now = time.time_ns()
+        mcap.add_attachment(now, 0, f"{scene.name}.toml", "application/toml", scene.source.encode())
+        for name, media_type, data in self._attachments:
+            mcap.add_attachment(now, 0, name, media_type, data)
+        block_schema = mcap.register_schema(BLOCK_SCHEMA_NAME, "protobuf", rig_descriptor_set())
+        level_schema = mcap.register_schema(LEVEL_SCHEMA_NAME, "protobuf", rig_descriptor_set())
+        self._status_schema = mcap.register_schema(STATUS_SCHEMA_NAME, "jsonschema", schema_bytes(STATUS_SCHEMA))
+        for spec in self.specs:
+            meta = {"unit": spec.unit, "node": spec.node, "means": spec.means, **dict(spec.metadata),
+                    **self.codings[spec.name].as_metadata()}
+            self.channel_ids[spec.name] = mcap.register_channel(layout.data_key(self.prefix, spec.name),
+                                                                "protobuf", block_schema, meta)
+        self._level_id = mcap.register_channel(
+            log_channels.level_topic(self.prefix), "protobuf", level_schema,
+            {"means": "a generator setting (program level or live change) starts: amplitude V, frequency Hz, "
+                      "nominal force N"})
+        if self._preview_rate is not None:
+            preview_schema = mcap.register_schema(PREVIEW_SCHEMA_NAME, "protobuf", preview_descriptor_set())
+            fs = scene.daq.sample_rate
+            units = {s.name: s.unit for s in self.specs}
+            for name in log_channels.instruments(scene):
+                decimator = Decimator(fs, min(self._preview_rate, fs))
+                cid = mcap.register_channel(
+                    log_channels.preview_topic(self.prefix, name), "protobuf", preview_schema,
+                    {"unit": units[name], "source": layout.data_key(self.prefix, name),
+                     "preview_rate_hz": repr(fs / decimator.step),
+                     "means": f"{name} low-passed at {0.4 * fs / decimator.step:g} Hz and decimated "
+                              f"by {decimator.step} (log time = sample time; plot .value)"},
+                    lane=PREVIEW_LANE)
+                self._previews[name] = (cid, decimator)
+        mcap.flush()
+
+    # -- data ------------------------------------------------------------------------
+    def add_block(self, payload: bytes, raw: RawBlock | None = None) -> RawBlock:
+        """Write one SampleBlock payload (decoded here unless ``raw`` is given) with its
+        previews and level changes; a channel the scene does not have is refused."""
+        raw = raw if raw is not None else decode_raw(payload)
+        cid = self.channel_ids.get(raw.channel)
+        if cid is None:
+            raise KeyError(raw.channel)
+        t = ns(raw.index * raw.dt)
+        self.mcap.add_message(cid, t, payload, t, raw.seq)
+        if raw.settings:
+            self._level_changes(raw)
+        preview = self._previews.get(raw.channel)
+        if preview is not None and raw.count:
+            self._add_previews(preview, raw)
+        return raw
+
+    def _level_changes(self, raw: RawBlock) -> None:
+        LevelChange = message_class(LEVEL_SCHEMA_NAME)
+        for setting in raw.settings:
+            start = int(setting["start"])
+            if start in self._levels:
+                continue
+            self._levels.add(start)
+            message = LevelChange(level=len(self._levels) - 1, start=start, time=start * raw.dt,
+                                  amplitude=setting["amplitude"], frequency=setting["frequency"],
+                                  sweep_rate=setting["sweep_rate"], source=setting["source"],
+                                  force=setting["amplitude"] * self.scene.force_per_volt)
+            t = ns(start * raw.dt)
+            self.mcap.add_message(self._level_id, t, message.SerializeToString(), t, len(self._levels) - 1)
+
+    def _add_previews(self, preview: tuple[int, Decimator], raw: RawBlock) -> None:
+        cid, decimator = preview
+        indices, values = decimator.process(raw.index, decode_samples([raw]))
+        add = self.mcap.add_message
+        for index, value in zip(indices.tolist(), values.tolist()):
+            t = ns(index * raw.dt)
+            add(cid, t, double_value(value if np.isfinite(value) else float("nan")), t, index // decimator.step)
+        self.preview_messages += len(indices)
+
+    def add_status(self, node: str, payload: bytes, virtual_time: float) -> None:
+        """A node's JSON status (log time = its virtual time)."""
+        if node not in self._status_ids:
+            self._status_ids[node] = self.mcap.register_channel(
+                layout.status_key(self.prefix, node), "json", self._status_schema,
+                {"node": node, "rate_hz": repr(self.scene.rig.status_rate)})
+            self._status_seq[node] = 0
+        seq = self._status_seq[node]
+        self._status_seq[node] = seq + 1
+        t = ns(virtual_time)
+        self.mcap.add_message(self._status_ids[node], t, payload, t, seq)
+
+    @property
+    def status_messages(self) -> int:
+        return sum(self._status_seq.values())
+
+    def flush(self) -> None:
+        self.mcap.flush()
+
+    def finish(self, summary: dict) -> None:
+        """The recorder's ``summary`` (values JSON-encoded), then the MCAP summary and footer."""
+        self.mcap.add_metadata("summary", {k: json.dumps(v) for k, v in summary.items()})
+        self.mcap.finish()
+        self.finished = True
