@@ -1,0 +1,304 @@
+"""The rig log format (shaker_bridge.rig_log): bytes checked against the protobuf library and
+the mcap library (independent readers), codings round-trip, old (v1) logs read as before."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import subprocess
+from contextlib import redirect_stdout
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from fmu_model.cli import main as granbeam
+from shaker_bridge.direct_log import write_direct_log
+from shaker_bridge.mcap_tools import info
+from shaker_bridge.messages import Block, end_of_stream
+from shaker_bridge.rig_log import PROFILE, read_run, salvage
+from shaker_bridge.rig_log.codec import (
+    F32,
+    Coding,
+    DecodeError,
+    SampleCoding,
+    decode_raw,
+    decode_samples,
+    decode_varints,
+    encode_varints,
+    unzigzag,
+    zigzag,
+)
+from shaker_bridge.rig_log.preview import Decimator
+from shaker_bridge.rig_log.schemas import message_class
+from shaker_bridge.scene import parse_scene
+
+DATA = Path(__file__).parent / "data"
+V1_LOG = DATA / "v1-rig.mcap"
+SCHEMAS = Path(__file__).parents[1] / "shaker_bridge" / "rig_log" / "schemas"
+
+SMALL_SCENE = """
+[scene]
+name = "small"
+[plant]
+order = 1.1
+damping_ratio = 0.2
+fractional = 0.1
+[program]
+frequency = 260.4
+amplitudes = [0.6707, 0.7379]
+holds = [0.05, 0.05]
+[daq]
+sample_rate = 20000.0
+block_size = 500
+[amplifier]
+bandwidth = 20000.0
+clip = 5.0
+[exciter]
+force_constant = 10.0
+force_limit = 45.0
+[force_sensor]
+[gauges]
+"""
+
+
+def _cli(*argv: str) -> tuple[int, str]:
+    out = io.StringIO()
+    with redirect_stdout(out):
+        try:
+            code = granbeam(list(argv))
+        except SystemExit as exit_:
+            code = exit_.code
+    return code, out.getvalue()
+
+
+@pytest.fixture(scope="module")
+def small_log(tmp_path_factory):
+    scene = parse_scene(SMALL_SCENE)
+    return scene, write_direct_log(scene, tmp_path_factory.mktemp("log") / "small.mcap", chunk_size=16 * 1024)
+
+
+# ----------------------------------------------------------------------------- the codec
+
+
+def test_varints_and_zigzag_against_python_integers():
+    """Vectorised varints equal the byte-by-byte definition (protobuf encoding spec), 0 .. 2^64-1."""
+    rng = np.random.default_rng(3)
+    values = np.array([0, 1, 127, 128, 16383, 16384, 2**63, 2**64 - 1] + rng.integers(0, 2**63, 200).tolist(),
+                      dtype=np.uint64)
+    reference = bytearray()
+    for v in values.tolist():
+        while v > 0x7F:
+            reference.append((v & 0x7F) | 0x80)
+            v >>= 7
+        reference.append(v)
+    assert encode_varints(values) == bytes(reference)
+    assert np.array_equal(decode_varints(bytes(reference)), values)
+    signed = np.array([0, -1, 1, -2, 2**62, -(2**62), 2**63 - 1, -(2**63)], dtype=np.int64)
+    assert zigzag(signed).tolist() == [0, 1, 2, 3, 2**63, 2**63 - 1, 2**64 - 2, 2**64 - 1]
+    assert np.array_equal(unzigzag(zigzag(signed)), signed)
+
+
+@pytest.mark.parametrize("coding", [Coding(), F32, Coding(SampleCoding.COUNTS, scale=2.0**-24 * 0.02)])
+def test_blocks_decode_with_the_protobuf_library(coding):
+    """What the hand-written codec writes is what protobuf itself reads, field by field."""
+    step = 2.0**-24 * 0.02
+    samples = np.round(np.sin(np.arange(300) * 0.1) * 1e-3 / step) * step
+    samples[7] = np.nan
+    block = Block("gauge/1", 5, 1500, 5e-5, "V", samples, settings=({"start": 1500, "amplitude": 0.7,
+                  "frequency": 260.4, "sweep_rate": 0.0, "source": "control"},), origin_time=12.5, coding=coding)
+    payload = block.encode()
+    message = message_class("granbeam.rig.SampleBlock").FromString(payload)
+    assert (message.channel, message.seq, message.index, message.dt, message.unit, message.count) == \
+        ("gauge/1", 5, 1500, 5e-5, "V", 300)
+    assert message.settings[0].source == "control" and message.settings[0].start == 1500
+    if coding.kind is SampleCoding.COUNTS:
+        counts = np.cumsum(np.asarray(message.counts_delta, dtype=np.int64))
+        values = message.offset + message.scale * counts.astype(float)
+        values[list(message.missing)] = np.nan
+        np.testing.assert_array_equal(values, samples)  # exact: the samples are on the ADC grid
+    elif coding.kind is SampleCoding.F32:
+        np.testing.assert_array_equal(np.asarray(message.f32), samples.astype(np.float32))
+    else:
+        np.testing.assert_array_equal(np.asarray(message.f64), samples)
+    back = Block.decode(payload)
+    expected = samples.astype(np.float32).astype(float) if coding.kind is SampleCoding.F32 else samples
+    np.testing.assert_array_equal(back.samples, expected)
+    assert back.settings == block.settings and back.origin_time == 12.5
+
+
+def test_counts_off_the_adc_grid_fall_back_to_float64():
+    coding = Coding(SampleCoding.COUNTS, scale=1e-6)
+    samples = np.array([1e-6, 2.5e-6, 3e-6])
+    raw = decode_raw(Block("gauge/0", 0, 0, 1e-3, "V", samples, coding=coding).encode())
+    assert raw.kind is SampleCoding.F64
+    np.testing.assert_array_equal(decode_samples([raw]), samples)
+
+
+@pytest.mark.parametrize("payload", [b"", b"\xff" * 20, b"\x0a\x50abc", json.dumps({"seq": 1}).encode(),
+                                     Block("x", 0, 0, 1.0, "V", np.ones(3)).encode()[:-5]])
+def test_malformed_payloads_raise_decode_errors(payload):
+    with pytest.raises((DecodeError, ValueError)):
+        decode_raw(payload)
+
+
+def test_end_of_stream_round_trip():
+    raw = decode_raw(end_of_stream("beam/displacement", 12, 6000, 5e-5, "").encode())
+    assert raw.eos and raw.seq == 12 and raw.index == 6000 and raw.count == 0
+
+
+def test_descriptor_set_is_the_compiled_proto(tmp_path):
+    """granbeam_rig.desc is protoc's output for granbeam_rig.proto (regenerated here)."""
+    protoc = pytest.importorskip("grpc_tools.protoc")
+    out = tmp_path / "rig.desc"
+    assert protoc.main(["protoc", f"-I{SCHEMAS}", f"--descriptor_set_out={out}",
+                        str(SCHEMAS / "granbeam_rig.proto")]) == 0
+    assert out.read_bytes() == (SCHEMAS / "granbeam_rig.desc").read_bytes()
+
+
+# ----------------------------------------------------------------------------- the file
+
+
+def test_log_is_read_by_the_mcap_library_and_decodes_with_protobuf(small_log):
+    """Another MCAP reader sees every message, the embedded schemas decode every payload."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    scene, path = small_log
+    decoded = {}
+    with open(path, "rb") as stream:
+        reader = make_reader(stream)
+        assert reader.get_header().profile == PROFILE
+        classes = {}
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if schema.encoding != "protobuf":
+                continue
+            if schema.id not in classes:
+                pool = descriptor_pool.DescriptorPool()
+                for file in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+                    pool.Add(file)
+                classes[schema.id] = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+            decoded.setdefault(channel.topic, []).append(classes[schema.id].FromString(message.data))
+    run = read_run(path)
+    prefix = scene.rig.prefix
+    for name, channel in run.channels.items():
+        messages = decoded[f"{prefix}/data/{name}"]
+        assert sum(m.count for m in messages) == channel.samples.size
+    # previews: about 1 kHz, one value a message, their log times on a uniform grid
+    preview = decoded[f"{prefix}/preview/gauge/1"]
+    assert len(preview) == pytest.approx(scene.program.duration * 1000, abs=20)
+    levels = decoded[f"{prefix}/events/level"]
+    assert [m.amplitude for m in levels] == list(scene.program.amplitudes)
+
+
+def test_previews_follow_the_signal_without_aliasing():
+    """Decimating 20 kHz to 1 kHz: a 260 Hz sine (pass band) comes through at the preview
+    times within the filter's ripple (0.5 %: firwin, 161 taps), while a 9.7 kHz sine, which
+    would alias to 300 Hz, is attenuated below 1e-3; the block boundaries do not show."""
+    fs, n = 20000.0, 20000
+    t = np.arange(n) / fs
+
+    def previews(x):
+        decimator = Decimator(fs, 1000.0)
+        indices, values = [], []
+        for start in range(0, n, 700):  # blocks that do not line up with the decimation step
+            i, v = decimator.process(start, x[start:start + 700])
+            indices.append(i)
+            values.append(v)
+        indices = np.concatenate(indices)
+        assert np.all(indices % decimator.step == 0) and np.all(np.diff(indices) == decimator.step)
+        settled = indices > 2 * decimator.delay
+        return indices[settled], np.concatenate(values)[settled]
+
+    wanted = np.sin(2 * np.pi * 260.0 * t + 0.3)
+    indices, values = previews(wanted)
+    assert np.max(np.abs(values - wanted[indices])) < 5e-3
+    _, aliased = previews(np.sin(2 * np.pi * 9700.0 * t))
+    assert np.max(np.abs(aliased)) < 1e-3
+
+
+def test_scene_and_replay_parameters_come_from_the_log(small_log):
+    scene, path = small_log
+    run = read_run(path)
+    assert run.version == 2 and run.scene == scene
+    assert run.plant["gauge_positions_m"] == list(scene.gauges.positions)
+    assert len(run.plant["strain_factors_per_m"]) == 3
+    meta = run.channels["gauge/0"].metadata
+    assert meta["sample_coding"] == "counts" and float(meta["adc_scale"]) == scene.gauges.adc_step
+    assert run.channels["beam/displacement"].metadata["sample_coding"] == "f64"
+    assert run.channels["generator/command"].metadata["sample_coding"] == "f32"
+
+
+def test_existing_file_is_refused_unless_replaced(small_log, tmp_path):
+    from fmu_model.errors import ParameterError
+
+    scene, path = small_log
+    target = tmp_path / "exists.mcap"
+    target.write_bytes(b"keep me")
+    with pytest.raises(ParameterError, match="does not exist yet"):
+        write_direct_log(scene, target, replace=False)
+    assert target.read_bytes() == b"keep me"
+    write_direct_log(scene, target, replace=True)
+    assert read_run(target).version == 2
+
+
+# ----------------------------------------------------------------------------- v1 logs
+
+
+def _expected() -> dict:
+    return json.loads((DATA / "v1-rig.expected.json").read_text())
+
+
+def test_v1_log_analyses_as_before():
+    """analyze on the v1 fixture gives today's JSON (recorded with the v1 code) exactly."""
+    code, out = _cli("analyze", str(V1_LOG), "--json")
+    assert code == 0
+    report = json.loads(out)
+    report.pop("file")
+    assert report == _expected()["analyze"]
+
+
+def test_v1_log_info_as_before():
+    report = info(V1_LOG)
+    report.pop("file")
+    assert report == _expected()["info"]
+
+
+def test_v1_log_salvages_as_before(tmp_path):
+    source = tmp_path / "v1.mcap"
+    shutil.copy(V1_LOG, source)
+    result = salvage(source, tmp_path / "out.mcap").as_dict()
+    expected = _expected()["salvage"]
+    assert {k: result[k] for k in expected} == expected
+    code, out = _cli("analyze", str(tmp_path / "out.mcap"), "--json")
+    report = json.loads(out)
+    report.pop("file")
+    assert report == _expected()["analyze"]
+
+
+def test_v1_log_reads_with_the_fixture_scene():
+    run = read_run(V1_LOG)
+    assert run.version == 1 and run.scene is not None and run.scene.name == "v1-fixture"
+    assert {c.samples.size for c in run.channels.values()} == {3000}
+    assert run.channels["gauge/0"].metadata["strain_per_modal_m"] != "nan"  # v1: gauges read U
+
+
+@pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed")
+def test_typescript_mcap_reader_decodes_the_protobuf_blocks(small_log, tmp_path):
+    """@mcap/core (the TypeScript reader Foxglove uses) and protobufjs read every block and
+    sum the same sample counts (tests/js: npm install on first use, from the npm registry)."""
+    scene, path = small_log
+    js = Path(__file__).parent / "js"
+    if not (js / "node_modules" / "@mcap" / "core").exists():
+        done = subprocess.run(["npm", "install", "--no-audit", "--no-fund", "--silent"], cwd=js,
+                              capture_output=True, text=True, timeout=300)
+        if done.returncode != 0:
+            pytest.skip(f"npm install failed: {done.stderr[-300:]}")
+    done = subprocess.run(["node", str(js / "read_log.mjs"), str(path)], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    counts = json.loads(done.stdout)
+    run = read_run(path)
+    assert counts["samples"] == {f"{scene.rig.prefix}/data/{n}": c.samples.size for n, c in run.channels.items()}
+    assert counts["gauge1_first"] == pytest.approx(run.channels["gauge/1"].samples[:5].tolist(), rel=1e-12)
