@@ -80,9 +80,7 @@ class Accounts:
         elif raw.unit != self.units[key_channel] or not 0 < raw.count <= b or raw.index != raw.seq * b:
             return "inconsistent"
         log = self.logs[key_channel]
-        if raw.seq in log.received and not (raw.eos and log.eos_seq is None):
-            return "duplicate"
-        if log.eos_seq is not None and raw.eos:
+        if (raw.seq in log.received and not raw.eos) or (raw.eos and log.eos_seq is not None):
             return "duplicate"
         return None
 
@@ -101,12 +99,12 @@ class Accounts:
             log.out_of_order += 1
             self._fill(log, seq)
         log.next_seq = max(log.next_seq, seq + 1)
-        log.received.add(seq)
         log.messages += 1
         log.dt = raw.dt
         if raw.eos:
             log.eos_seq = seq
         else:
+            log.received.add(seq)
             log.samples += raw.count
 
     @staticmethod
