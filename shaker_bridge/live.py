@@ -1,11 +1,13 @@
 """Live view of a running rig in Foxglove (optional extra ``live``: foxglove-sdk).
 
 A separate Zenoh session subscribes to the rig's data and status with ring
-buffers (a slow viewer drops its own oldest previews and never holds the rig
-back) and serves, on a Foxglove WebSocket server on 127.0.0.1, one preview
-channel per signal decimated to ``preview_rate`` points per second
-(``preview/<channel>``: ``{"value": v}`` at the sample's virtual time) and the
-node statuses (``status/<node>``).
+buffers (a slow viewer drops its own oldest blocks and never holds the rig
+back) and serves, on a Foxglove WebSocket server on 127.0.0.1, what the log
+holds for viewing, under the same topics and schemas, so one Foxglove layout
+(``rig_log/foxglove-layout.json``, docs/logs.md) serves both: the decimated,
+anti-aliased previews of the instruments (``P/preview/<channel>``,
+``google.protobuf.DoubleValue`` at the sample's virtual time), the level
+changes (``P/events/level``) and the node statuses (``P/status/<node>``, JSON).
 """
 
 from __future__ import annotations
@@ -18,31 +20,45 @@ import zenoh
 
 from fmu_model.errors import GranbeamError, ParameterError
 
-from .messages import STATUS_SCHEMA, Block
+from .messages import Block
+from .rig_log import channels as log_channels
+from .rig_log.preview import Decimator, double_value
+from .rig_log.schemas import (
+    LEVEL_SCHEMA_NAME,
+    PREVIEW_SCHEMA_NAME,
+    STATUS_SCHEMA,
+    message_class,
+    preview_descriptor_set,
+    rig_descriptor_set,
+)
 from .zenoh_config import LOOPBACK, open_session
 
-PREVIEW_SCHEMA = {"type": "object", "title": "granbeam.Preview",
-                  "properties": {"value": {"type": ["number", "null"]}, "unit": {"type": "string"}}}
 RING = 64  # blocks a viewer buffers before dropping its oldest
 IDLE_S = 0.01
 
 
 class FoxgloveView:
-    """Serves decimated previews of ``rig`` until ``close``."""
+    """Serves the previews, level changes and statuses of ``rig`` until ``close``."""
 
-    def __init__(self, rig, port: int = 8765, preview_rate: float = 1000.0, context=None) -> None:
+    def __init__(self, rig, port: int = 8765, preview_rate: float = log_channels.PREVIEW_RATE_HZ,
+                 context=None) -> None:
         try:
             import foxglove
         except ImportError:
             raise GranbeamError("--foxglove needs the 'live' extra: pip install 'granbeam[live]' "
                                 "(foxglove-sdk)") from None
-        if not 1.0 <= preview_rate <= rig.scene.daq.sample_rate:
-            raise ParameterError("preview_rate", preview_rate,
-                                 f"1 .. {rig.scene.daq.sample_rate} points per second")
+        fs = rig.scene.daq.sample_rate
+        if not 1.0 <= preview_rate <= fs:
+            raise ParameterError("preview_rate", preview_rate, f"1 .. {fs} points per second")
         self._foxglove = foxglove
         self.prefix = rig.prefix
-        self.stride = max(1, round(rig.scene.daq.sample_rate / preview_rate))
+        self.scene = rig.scene
         self.context = context or foxglove.Context()
+        self._preview_schema = foxglove.Schema(name=PREVIEW_SCHEMA_NAME, encoding="protobuf",
+                                               data=preview_descriptor_set())
+        self._level_schema = foxglove.Schema(name=LEVEL_SCHEMA_NAME, encoding="protobuf", data=rig_descriptor_set())
+        self._decimators = {name: Decimator(fs, preview_rate) for name in log_channels.instruments(rig.scene)}
+        self._levels: set[int] = set()
         self.server = foxglove.start_server(name=f"granbeam rig {rig.scene.name}", host=LOOPBACK, port=port,
                                             context=self.context)
         self._channels: dict[str, object] = {}
@@ -59,9 +75,10 @@ class FoxgloveView:
     def url(self) -> str:
         return f"ws://{LOOPBACK}:{self.server.port}"
 
-    def _channel(self, topic: str, schema: dict):
+    def _channel(self, topic: str, schema, encoding: str | None = None):
         if topic not in self._channels:
-            self._channels[topic] = self._foxglove.Channel(topic, schema=schema, context=self.context)
+            self._channels[topic] = self._foxglove.Channel(topic, schema=schema, message_encoding=encoding,
+                                                           context=self.context)
         return self._channels[topic]
 
     def _main(self) -> None:
@@ -70,26 +87,49 @@ class FoxgloveView:
             sample = self._data.try_recv()
             if sample is not None:
                 busy = True
-                self._preview(Block.decode(sample.payload.to_bytes()))
+                try:
+                    self._show(Block.decode(sample.payload.to_bytes()))
+                except GranbeamError:
+                    pass  # not a block: the recorder counts those, the view skips them
             status = self._status.try_recv()
             if status is not None:
                 busy = True
-                message = orjson.loads(status.payload.to_bytes())
-                channel = self._channel(f"status/{message.get('node', 'unknown')}", STATUS_SCHEMA)
-                channel.log(message, log_time=int(float(message.get("virtual_time", 0.0)) * 1e9))
+                try:
+                    message = orjson.loads(status.payload.to_bytes())
+                    channel = self._channel(f"{self.prefix}/status/{message.get('node', 'unknown')}", STATUS_SCHEMA)
+                    channel.log(message, log_time=int(float(message.get("virtual_time", 0.0)) * 1e9))
+                except (orjson.JSONDecodeError, AttributeError, TypeError, ValueError):
+                    pass
             if not busy:
                 self._stop.wait(IDLE_S)
 
-    def _preview(self, block: Block) -> None:
+    def _show(self, block: Block) -> None:
         if block.eos or block.count == 0:
             return
-        channel = self._channel(f"preview/{block.channel}", PREVIEW_SCHEMA)
-        first = (-block.index) % self.stride  # keep samples whose DAQ index is a multiple of the stride
-        for k in range(first, block.count, self.stride):
-            value = float(block.samples[k])
-            channel.log({"value": value if np.isfinite(value) else None, "unit": block.unit},
-                        log_time=int(round((block.index + k) * block.dt * 1e9)))
-            self.previews += 1
+        for setting in block.settings:
+            self._level(setting, block.dt)
+        decimator = self._decimators.get(block.channel)
+        if decimator is None:
+            return
+        channel = self._channel(log_channels.preview_topic(self.prefix, block.channel), self._preview_schema,
+                                "protobuf")
+        indices, values = decimator.process(block.index, block.samples)
+        for index, value in zip(indices.tolist(), values.tolist()):
+            channel.log(double_value(value if np.isfinite(value) else float("nan")),
+                        log_time=int(round(index * block.dt * 1e9)))
+        self.previews += len(indices)
+
+    def _level(self, setting: dict, dt: float) -> None:
+        start = int(setting["start"])
+        if start in self._levels:
+            return
+        self._levels.add(start)
+        message = message_class(LEVEL_SCHEMA_NAME)(
+            level=len(self._levels) - 1, start=start, time=start * dt, amplitude=setting["amplitude"],
+            frequency=setting["frequency"], sweep_rate=setting.get("sweep_rate", 0.0),
+            source=setting.get("source", "program"), force=setting["amplitude"] * self.scene.force_per_volt)
+        self._channel(log_channels.level_topic(self.prefix), self._level_schema, "protobuf").log(
+            message.SerializeToString(), log_time=int(round(start * dt * 1e9)))
 
     def close(self) -> None:
         self._stop.set()

@@ -523,9 +523,11 @@ def test_foxglove_view_serves_decimated_previews(tmp_path):
         for _, channel, message in make_reader(stream).iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             times.setdefault(channel.topic, []).append(message.log_time)
-    assert "preview/gauge/1" in counts and "status/beam" in counts
+    # the log's own topics and schemas (one Foxglove layout for both): previews, levels, statuses
+    prefix = scene.rig.prefix
+    assert {f"{prefix}/preview/gauge/1", f"{prefix}/status/beam", f"{prefix}/events/level"} <= set(counts)
     stride_ns = round(1e9 * 20 / 20000)  # 1000 points per second of a 20 kHz signal
-    for topic in ("preview/gauge/1", "preview/force_sensor/voltage"):
+    for topic in (f"{prefix}/preview/gauge/1", f"{prefix}/preview/force_sensor/voltage"):
         t = np.array(times[topic])
         assert np.all(t % stride_ns == 0) and np.all(np.diff(t) > 0)
         assert 300 <= counts[topic] <= 1000  # 1 s of signal, less what passed before the view joined

@@ -262,3 +262,22 @@ def test_an_existing_log_is_not_overwritten_without_force(tmp_path):
     _, stderr = run.communicate(timeout=300)
     assert run.returncode == 0, stderr
     assert read_run(out).version == 2
+
+
+@pytest.mark.integration
+def test_final_statuses_are_in_the_log_so_clipping_shows(tmp_path):
+    """0.7 V into a 0.5 A clip: the amplifier's final status (its clip count) arrives after
+    the streams end, and the recorder waits for it before finishing the file."""
+    from analysis.replay import read_log
+    from shaker_bridge.rig import RunOptions, run_scene
+
+    scene = parse_scene(SCENE.replace("amplitudes = [0.5]", "amplitudes = [0.7]")
+                        .replace('prefix = "test/recorder"', 'prefix = "test/clip"')
+                        + "[amplifier]\nclip = 0.5\n[exciter]\nforce_constant = 10.0\n")
+    out = tmp_path / "clip.mcap"
+    result = run_scene(scene, out, RunOptions(pacing=Pacing.FAST))
+    assert result.complete
+    log = read_log(out)
+    final = log.final_status("amplifier")
+    assert final["state"] == "finished" and final["detail"]["clipped"] > 0
+    assert {s["node"] for s in log.statuses if s["state"] == "finished"} == {n.name for n in layout.nodes(scene)}

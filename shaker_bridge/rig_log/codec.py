@@ -18,6 +18,8 @@ import numpy as np
 
 from fmu_model.errors import ParameterError
 
+from .kernels import N_FIELDS, counts_from_deltas, parse_many
+
 # field numbers of SampleBlock (schemas/granbeam_rig.proto)
 F_CHANNEL, F_SEQ, F_INDEX, F_DT, F_UNIT, F_COUNT, F_EOS, F_WALL, F_ORIGIN = range(1, 10)
 F_SETTINGS, F_F64, F_F32, F_COUNTS, F_SCALE, F_OFFSET, F_MISSING = range(10, 17)
@@ -280,47 +282,66 @@ _KINDS = {F_F64: SampleCoding.F64, F_F32: SampleCoding.F32, F_COUNTS: SampleCodi
 _SIZES = {SampleCoding.F64: 8, SampleCoding.F32: 4}
 
 
+_ERRORS = {1: "truncated field", 2: "unknown wire type", 3: "varint longer than 10 bytes"}
+
+
 def decode_raw(payload: bytes) -> RawBlock:
     """The fields of a SampleBlock payload; raises DecodeError for anything malformed."""
-    buf = memoryview(payload)
-    values = {"channel": "", "seq": 0, "index": 0, "dt": 0.0, "unit": "", "count": 0, "eos": False,
-              "wall_time": 0.0, "origin_time": 0.0, "scale": 0.0, "offset": 0.0}
-    settings, kind, data, missing = [], None, b"", b""
-    try:
-        for field, wire, value in _fields(buf, 0, len(buf)):
-            if wire == 2:
-                start, stop = value
-                if field == F_CHANNEL:
-                    values["channel"] = bytes(buf[start:stop]).decode()
-                elif field == F_UNIT:
-                    values["unit"] = bytes(buf[start:stop]).decode()
-                elif field == F_SETTINGS:
-                    settings.append(_decode_setting(buf, start, stop))
-                elif field in _KINDS:
-                    if kind is not None and kind is not _KINDS[field]:
-                        raise DecodeError("samples in two codings")
-                    kind, data = _KINDS[field], bytes(buf[start:stop])
-                elif field == F_MISSING:
-                    missing = bytes(buf[start:stop])
-            elif wire == 0:
-                if field == F_SEQ:
-                    values["seq"] = value
-                elif field == F_INDEX:
-                    values["index"] = value
-                elif field == F_COUNT:
-                    values["count"] = value
-                elif field == F_EOS:
-                    values["eos"] = bool(value)
-            elif wire == 1:
-                name = {F_DT: "dt", F_WALL: "wall_time", F_ORIGIN: "origin_time", F_SCALE: "scale",
-                        F_OFFSET: "offset"}.get(field)
-                if name:
-                    values[name] = value
-    except UnicodeDecodeError as error:
-        raise DecodeError(f"a string field is not UTF-8 ({error.reason})") from None
-    block = RawBlock(settings=tuple(settings), kind=kind, data=data, missing=missing, **values)
-    _check(block)
+    block = decode_many([payload])[0]
+    if isinstance(block, DecodeError):
+        raise block
     return block
+
+
+def decode_many(payloads: list) -> list[RawBlock | DecodeError]:
+    """``decode_raw`` of many payloads in one pass (a DecodeError in place of each bad one)."""
+    n = len(payloads)
+    lengths = np.fromiter((len(p) for p in payloads), dtype=np.int64, count=n)
+    offsets = np.cumsum(lengths) - lengths
+    joined = b"".join(payloads)
+    buf = np.frombuffer(joined, dtype=np.uint8)
+    ints = np.zeros((n, N_FIELDS), dtype=np.int64)
+    floats = np.zeros((n, N_FIELDS))
+    starts = np.full((n, N_FIELDS), -1, dtype=np.int64)
+    stops = np.zeros((n, N_FIELDS), dtype=np.int64)
+    errors = np.zeros(n, dtype=np.int64)
+    parse_many(buf, offsets, lengths, ints, floats, starts, stops, errors)
+    view = memoryview(joined)
+    out: list[RawBlock | DecodeError] = []
+    kinds = list(_KINDS.items())
+    for m, (i, f, a, b, error) in enumerate(zip(ints.tolist(), floats.tolist(), starts.tolist(), stops.tolist(),
+                                                errors.tolist())):
+        if error:
+            out.append(DecodeError(_ERRORS.get(error, f"error {error}")))
+            continue
+        present = [(kind, field) for field, kind in kinds if a[field] >= 0]
+        if len(present) > 1:
+            out.append(DecodeError("samples in two codings"))
+            continue
+        kind, field = present[0] if present else (None, 0)
+        try:
+            settings = ()
+            if i[0]:  # the command channel's settings: rare, parsed in Python
+                o = int(offsets[m])
+                settings = tuple(_decode_setting(view, *span) for fld, w, span
+                                 in _fields(view, o, o + int(lengths[m])) if fld == F_SETTINGS and w == 2)
+            block = RawBlock(
+                channel=str(view[a[F_CHANNEL]:b[F_CHANNEL]], "utf-8") if a[F_CHANNEL] >= 0 else "",
+                seq=i[F_SEQ], index=i[F_INDEX], dt=f[F_DT],
+                unit=str(view[a[F_UNIT]:b[F_UNIT]], "utf-8") if a[F_UNIT] >= 0 else "",
+                count=i[F_COUNT], eos=bool(i[F_EOS]), wall_time=f[F_WALL], origin_time=f[F_ORIGIN],
+                settings=settings, kind=kind, data=view[a[field]:b[field]] if kind is not None else b"",
+                scale=f[F_SCALE], offset=f[F_OFFSET],
+                missing=view[a[F_MISSING]:b[F_MISSING]] if a[F_MISSING] >= 0 else b"")
+            _check(block)
+        except UnicodeDecodeError as error:
+            out.append(DecodeError(f"a string field is not UTF-8 ({error.reason})"))
+            continue
+        except DecodeError as error:
+            out.append(error)
+            continue
+        out.append(block)
+    return out
 
 
 def _check(block: RawBlock) -> None:
@@ -328,7 +349,7 @@ def _check(block: RawBlock) -> None:
         raise DecodeError("no channel name")
     if not (np.isfinite(block.dt) and block.dt > 0.0):
         raise DecodeError(f"sample interval dt = {block.dt!r} s (must be > 0)")
-    if block.count > MAX_COUNT or block.index > MAX_INDEX or block.seq > MAX_INDEX:
+    if not (0 <= block.count <= MAX_COUNT and 0 <= block.index <= MAX_INDEX and 0 <= block.seq <= MAX_INDEX):
         raise DecodeError(f"count {block.count}, index {block.index} or seq {block.seq} out of range")
     if block.kind in _SIZES and len(block.data) != _SIZES[block.kind] * block.count:
         raise DecodeError(f"{len(block.data)} sample bytes for {block.count} {block.kind.value} samples")
@@ -352,14 +373,13 @@ def decode_samples(blocks: list[RawBlock]) -> np.ndarray:
         return np.frombuffer(b"".join(b.data for b in blocks), dtype="<f8").astype(np.float64)
     if kind is SampleCoding.F32:
         return np.frombuffer(b"".join(b.data for b in blocks), dtype="<f4").astype(np.float64)
-    deltas = unzigzag(decode_varints(b"".join(b.data for b in blocks)))
     counts = np.array([b.count for b in blocks], dtype=np.int64)
-    if deltas.size != counts.sum():
-        raise DecodeError(f"{deltas.size} ADC counts for {int(counts.sum())} samples")
-    total = np.cumsum(deltas)
+    decoded = np.empty(int(counts.sum()), dtype=np.int64)
+    done = counts_from_deltas(np.frombuffer(b"".join(b.data for b in blocks), dtype=np.uint8), counts, decoded)
+    if done != decoded.size:
+        raise DecodeError(f"ADC counts do not match the blocks' sample counts ({done} of {decoded.size})")
     starts = np.cumsum(counts) - counts
-    before = np.where(starts > 0, total[np.maximum(starts - 1, 0)], 0)
-    values = (total - np.repeat(before, counts)).astype(np.float64)
+    values = decoded.astype(np.float64)
     scales = np.array([b.scale for b in blocks])
     offsets = np.array([b.offset for b in blocks])
     if np.all(scales == scales[0]) and np.all(offsets == offsets[0]):

@@ -24,6 +24,7 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.records import (
@@ -34,7 +35,6 @@ from mcap.records import (
     DataEnd,
     Footer,
     Header,
-    MessageIndex,
     Metadata,
     MetadataIndex,
     Schema,
@@ -141,11 +141,12 @@ class McapWriter:
         self.start_time: int | None = None
         self.end_time = 0
         self.finished = False
+        self._held: list[bytes] | None = None
 
     # -- life cycle ------------------------------------------------------------
     def open(self) -> McapWriter:
         self._out = _OutFile(self.path, self.replace)
-        self._out.write(MAGIC + _record(Header(profile=self.profile, library=self.library)))
+        self._write(MAGIC + _record(Header(profile=self.profile, library=self.library)))
         return self
 
     def __enter__(self) -> McapWriter:
@@ -163,7 +164,22 @@ class McapWriter:
 
     @property
     def position(self) -> int:
-        return self._out.position if self._out else 0
+        return (self._out.position if self._out else 0) + sum(len(d) for d in self._held or ())
+
+    def _write(self, data: bytes) -> None:
+        if self._held is not None:
+            self._held.append(data)
+        else:
+            self._out.write(data)
+
+    def hold(self) -> None:
+        """Keep what is written until ``release`` (so a file's preamble appears in one write)."""
+        self._held = []
+
+    def release(self) -> None:
+        held, self._held = self._held, None
+        if held:
+            self._out.write(b"".join(held))
 
     # -- definitions -------------------------------------------------------------
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
@@ -208,6 +224,37 @@ class McapWriter:
         if lane.size >= self.chunk_size:
             self._write_chunk(lane)
 
+    def add_fixed_messages(self, channel_id: int, log_times: np.ndarray, sequences: np.ndarray,
+                           payloads: np.ndarray) -> None:
+        """Many messages of one channel whose payloads all have the same size (rows of the
+        uint8 array ``payloads``), packed at once; log time = publish time."""
+        n = len(log_times)
+        if n == 0:
+            return
+        lane = self._lanes[self._channel_lane[channel_id]]
+        if not lane.records:
+            self._append(lane, self._definitions(lane.channels))
+        width = payloads.shape[1]
+        records = np.zeros(n, dtype=np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("seq", "<u4"),
+                                              ("log", "<u8"), ("publish", "<u8"), ("data", "u1", (width,))]))
+        records["op"], records["length"], records["channel"] = OP_MESSAGE, 22 + width, channel_id
+        records["seq"] = np.asarray(sequences, dtype=np.uint64) & 0xFFFFFFFF
+        records["log"] = records["publish"] = log_times
+        records["data"] = payloads
+        offsets = lane.size + np.arange(n, dtype=np.int64) * records.itemsize
+        lane.index.setdefault(channel_id, []).extend(zip(log_times.tolist(), offsets.tolist()))
+        self._append(lane, records.tobytes())
+        first, last = int(log_times.min()), int(log_times.max())
+        lane.start = first if lane.start is None else min(lane.start, first)
+        lane.end = max(lane.end, last)
+        lane.messages += n
+        self.message_counts[channel_id] += n
+        self.message_count += n
+        self.start_time = first if self.start_time is None else min(self.start_time, first)
+        self.end_time = max(self.end_time, last)
+        if lane.size >= self.chunk_size:
+            self._write_chunk(lane)
+
     @staticmethod
     def _append(lane: _Lane, data: bytes) -> None:
         lane.records.append(data)
@@ -222,13 +269,14 @@ class McapWriter:
         head = struct.pack("<QQQI", start, lane.end, len(body), zlib.crc32(body)) + struct.pack("<I", 4) + b"zstd"
         content = head + struct.pack("<Q", len(compressed)) + compressed
         chunk = _RECORD_HEAD.pack(OP_CHUNK, len(content)) + content
-        offset = self._out.position
+        offset = self.position
         indexes = b""
         offsets = {}
         for cid, entries in lane.index.items():
             offsets[cid] = offset + len(chunk) + len(indexes)
-            indexes += _record(MessageIndex(channel_id=cid, records=entries))
-        self._out.write(chunk + indexes)
+            pairs = np.asarray(entries, dtype="<u8").tobytes()
+            indexes += _RECORD_HEAD.pack(OP_MESSAGE_INDEX, 2 + 4 + len(pairs)) + struct.pack("<HI", cid, len(pairs)) + pairs
+        self._write(chunk + indexes)
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=start, message_end_time=lane.end, chunk_start_offset=offset,
             chunk_length=len(chunk), message_index_offsets=offsets, message_index_length=len(indexes),
@@ -242,16 +290,16 @@ class McapWriter:
 
     # -- other records -------------------------------------------------------------
     def add_metadata(self, name: str, metadata: dict[str, str]) -> None:
-        offset = self._out.position
+        offset = self.position
         data = _record(Metadata(name=name, metadata=dict(metadata)))
-        self._out.write(data)
+        self._write(data)
         self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(data), name=name))
 
     def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str, data: bytes) -> None:
-        offset = self._out.position
+        offset = self.position
         record = _record(Attachment(create_time=create_time, log_time=log_time, name=name,
                                     media_type=media_type, data=data))
-        self._out.write(record)
+        self._write(record)
         self._attachment_indexes.append(AttachmentIndex(
             offset=offset, length=len(record), create_time=create_time, log_time=log_time,
             data_size=len(data), name=name, media_type=media_type))
@@ -261,8 +309,8 @@ class McapWriter:
         if self.finished:
             return
         self.flush()
-        self._out.write(_record(DataEnd(data_section_crc=0)))
-        summary_start = self._out.position
+        self._write(_record(DataEnd(data_section_crc=0)))
+        summary_start = self.position
         groups: list[tuple[int, bytes]] = [
             (OP_SCHEMA, b"".join(_record(s) for s in self.schemas.values())),
             (OP_CHANNEL, b"".join(_record(c) for c in self.channels.values())),
@@ -285,7 +333,7 @@ class McapWriter:
         summary_offset_start = summary_start + len(summary)
         footer_head = struct.pack("<BQQQ", OP_FOOTER, 20, summary_start, summary_offset_start)
         crc = zlib.crc32(summary + offsets + footer_head)
-        self._out.write(summary + offsets + footer_head + struct.pack("<I", crc) + MAGIC)
+        self._write(summary + offsets + footer_head + struct.pack("<I", crc) + MAGIC)
         self.finished = True
 
 
@@ -428,6 +476,7 @@ class Scanner:
         self.channels: dict[int, Channel] = {}
         self.metadata: list[Metadata] = []
         self.attachments: list[Attachment] = []
+        self._seen: set[bytes] = set()
 
     def messages(self, skip_chunk=None):
         """Every intact message, in file order. ``skip_chunk(channel_id)``: called with the
@@ -541,12 +590,16 @@ class Scanner:
                     return
                 first = False
                 yield message
-            elif opcode == OP_SCHEMA:
-                schema = _parse(Schema, body[pos + 9:end])
-                self.schemas[schema.id] = schema
-            elif opcode == OP_CHANNEL:
-                channel = _parse(Channel, body[pos + 9:end])
-                self.channels[channel.id] = channel
+            elif opcode in (OP_SCHEMA, OP_CHANNEL):
+                raw = bytes(body[pos:end])
+                if raw not in self._seen:  # version 2 repeats the definitions in every chunk
+                    self._seen.add(raw)
+                    if opcode == OP_SCHEMA:
+                        schema = _parse(Schema, body[pos + 9:end])
+                        self.schemas[schema.id] = schema
+                    else:
+                        channel = _parse(Channel, body[pos + 9:end])
+                        self.channels[channel.id] = channel
             pos = end
 
     @staticmethod

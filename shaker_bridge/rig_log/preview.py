@@ -26,6 +26,14 @@ def double_value(value: float) -> bytes:
     return b"\x09" + struct.pack("<d", value)
 
 
+def double_values(values: np.ndarray) -> np.ndarray:
+    """DoubleValue messages of ``values``, one a row (uint8, 9 bytes each)."""
+    out = np.empty((len(values), 9), dtype=np.uint8)
+    out[:, 0] = 0x09
+    out[:, 1:] = np.ascontiguousarray(values, dtype="<f8").view(np.uint8).reshape(-1, 8)
+    return out
+
+
 class Decimator:
     """Previews of one channel sampled at ``sample_rate`` (Hz), about ``rate`` (Hz) out."""
 

@@ -21,7 +21,7 @@ import orjson
 from fmu_model.errors import GranbeamError, ParameterError
 
 from ..scene import Scene, parse_scene
-from .codec import DecodeError, RawBlock, SampleCoding, decode_raw, decode_samples
+from .codec import DecodeError, RawBlock, SampleCoding, decode_many, decode_samples
 from .mcap_file import NotMcapError, ScanReport, Scanner
 from .schemas import (
     BLOCK_SCHEMA_NAME,
@@ -310,19 +310,28 @@ def read_run(path: str | Path, prefix: str | None = None) -> RunContents:
     topics: dict[str, int] = {}
     statuses, level_payloads, warnings = [], [], []
     undecodable = 0
+    pending: list = []  # (channel id, payload) of protobuf blocks, decoded together at the end
+
+    def take(cid: int, block) -> None:
+        nonlocal undecodable
+        if isinstance(block, DecodeError):
+            undecodable += 1
+            if undecodable <= 3:
+                warnings.append(f"skipped a message that is not a sample block: {block}")
+            return
+        blocks.setdefault(block.channel, []).append(block)
+        topics.setdefault(block.channel, cid)
+
     try:
         for message in scanner.messages(skip_chunk):
             kind = kind_of(message.channel_id)
-            if kind == "block" or kind == "v1":
+            if kind == "block":
+                pending.append((message.channel_id, message.data))
+            elif kind == "v1":
                 try:
-                    block = decode_raw(message.data) if kind == "block" else _v1_block(message.data)
+                    take(message.channel_id, _v1_block(message.data))
                 except DecodeError as error:
-                    undecodable += 1
-                    if undecodable <= 3:
-                        warnings.append(f"skipped a message that is not a sample block: {error}")
-                    continue
-                blocks.setdefault(block.channel, []).append(block)
-                topics.setdefault(block.channel, message.channel_id)
+                    take(message.channel_id, error)
             elif kind == "status":
                 try:
                     statuses.append(orjson.loads(message.data))
@@ -332,6 +341,9 @@ def read_run(path: str | Path, prefix: str | None = None) -> RunContents:
                 level_payloads.append(bytes(message.data))
     except NotMcapError as error:
         raise LogError(f"{path}: not a readable granbeam MCAP log ({str(error).split(': ', 1)[-1]})") from None
+    if pending:
+        for (cid, _), block in zip(pending, decode_many([data for _, data in pending])):
+            take(cid, block)
     report = scanner.report
     if undecodable > 3:
         warnings.append(f"skipped {undecodable} undecodable messages in all")

@@ -32,7 +32,7 @@ from ..scene import Scene
 from . import channels as log_channels
 from .codec import RawBlock, decode_raw, decode_samples
 from .mcap_file import McapWriter
-from .preview import Decimator, double_value
+from .preview import Decimator, double_values
 from .schemas import (
     BLOCK_SCHEMA_NAME,
     LEVEL_SCHEMA_NAME,
@@ -85,7 +85,9 @@ class RigLogWriter:
     def open(self) -> RigLogWriter:
         self.mcap.open()
         try:
+            self.mcap.hold()
             self._start()
+            self.mcap.release()
         except BaseException:
             self.mcap.close()
             raise
@@ -179,10 +181,8 @@ class RigLogWriter:
     def _add_previews(self, preview: tuple[int, Decimator], raw: RawBlock) -> None:
         cid, decimator = preview
         indices, values = decimator.process(raw.index, decode_samples([raw]))
-        add = self.mcap.add_message
-        for index, value in zip(indices.tolist(), values.tolist()):
-            t = ns(index * raw.dt)
-            add(cid, t, double_value(value if np.isfinite(value) else float("nan")), t, index // decimator.step)
+        self.mcap.add_fixed_messages(cid, np.round(indices * raw.dt * 1e9).astype(np.uint64),
+                                     indices // decimator.step, double_values(values))
         self.preview_messages += len(indices)
 
     def add_status(self, node: str, payload: bytes, virtual_time: float) -> None:

@@ -1,0 +1,132 @@
+"""numba kernels of the SampleBlock codec: protobuf wire parsing and ADC count decoding.
+
+Pure functions of uint8 arrays, so a reader decodes a block header in about a
+microsecond and a channel's counts in one pass (the Python parser in ``codec``
+costs ~20 us a block, the numpy varint decoder several passes over the bytes).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+N_FIELDS = 17  # field numbers 1 .. 16 of SampleBlock (schemas/granbeam_rig.proto), 0 unused
+ERROR_NONE, ERROR_TRUNCATED, ERROR_WIRE, ERROR_VARINT = 0, 1, 2, 3
+
+
+@njit(cache=True)
+def parse_many(buf, offsets, lengths, ints, floats, starts, stops, errors):
+    """``parse_fields`` of every message buf[offsets[m]:offsets[m] + lengths[m]] into row m."""
+    for m in range(offsets.size):
+        errors[m] = parse_fields(buf, offsets[m], offsets[m] + lengths[m], ints[m], floats[m], starts[m], stops[m])
+
+
+@njit(cache=True)
+def parse_fields(buf, begin, n, ints, floats, starts, stops):
+    """Scan one SampleBlock in buf[begin:n]: for field f, ``ints[f]`` (varint), ``floats[f]``
+    (fixed64 as float64) or ``starts[f]:stops[f]`` (length-delimited bytes, positions in buf;
+    the last occurrence); ``ints[0]`` counts the Setting sub-messages (field 10). Returns an
+    error code."""
+    pos = begin
+    settings = 0
+    while pos < n:
+        key = np.uint64(0)
+        shift = 0
+        while True:
+            if pos >= n:
+                return ERROR_TRUNCATED
+            b = buf[pos]
+            pos += 1
+            key |= np.uint64(b & 0x7F) << np.uint64(shift)
+            if b < 0x80:
+                break
+            shift += 7
+            if shift > 63:
+                return ERROR_VARINT
+        field = int(key >> np.uint64(3))
+        wire = int(key & np.uint64(7))
+        if wire == 0:
+            value = np.uint64(0)
+            shift = 0
+            while True:
+                if pos >= n:
+                    return ERROR_TRUNCATED
+                b = buf[pos]
+                pos += 1
+                value |= np.uint64(b & 0x7F) << np.uint64(shift)
+                if b < 0x80:
+                    break
+                shift += 7
+                if shift > 63:
+                    return ERROR_VARINT
+            if field < N_FIELDS:
+                ints[field] = np.int64(value) if value < np.uint64(2**63) else -1
+        elif wire == 1:
+            if pos + 8 > n:
+                return ERROR_TRUNCATED
+            if field < N_FIELDS:
+                floats[field] = buf[pos:pos + 8].view(np.float64)[0]
+            pos += 8
+        elif wire == 2:
+            length = 0
+            shift = 0
+            while True:
+                if pos >= n:
+                    return ERROR_TRUNCATED
+                b = buf[pos]
+                pos += 1
+                length |= (b & 0x7F) << shift
+                if b < 0x80:
+                    break
+                shift += 7
+                if shift > 35:
+                    return ERROR_VARINT
+            if pos + length > n:
+                return ERROR_TRUNCATED
+            if field < N_FIELDS:
+                starts[field] = pos
+                stops[field] = pos + length
+            if field == 10:
+                settings += 1
+            pos += length
+        elif wire == 5:
+            if pos + 4 > n:
+                return ERROR_TRUNCATED
+            pos += 4
+        else:
+            return ERROR_WIRE
+    ints[0] = settings
+    return ERROR_NONE
+
+
+@njit(cache=True)
+def counts_from_deltas(buf, counts, out):
+    """Zigzag varint differences (the blocks' bytes one after another) to integer counts;
+    block b holds ``counts[b]`` values and restarts from 0. Returns the number decoded
+    (less than ``out.size`` if the bytes run out, -1 on a malformed varint)."""
+    pos = 0
+    k = 0
+    n = buf.size
+    for b in range(counts.size):
+        total = np.int64(0)
+        for _ in range(counts[b]):
+            value = np.uint64(0)
+            shift = 0
+            while True:
+                if pos >= n:
+                    return k
+                byte = buf[pos]
+                pos += 1
+                value |= np.uint64(byte & 0x7F) << np.uint64(shift)
+                if byte < 0x80:
+                    break
+                shift += 7
+                if shift > 63:
+                    return -1
+            delta = np.int64(value >> np.uint64(1)) ^ -np.int64(value & np.uint64(1))
+            total += delta
+            out[k] = total
+            k += 1
+    if pos != n:
+        return -1
+    return k
