@@ -30,7 +30,7 @@ import zstandard
 from analysis.replay import analyse_run, read_log
 from analysis.replay.report import write_report
 from shaker_bridge.direct_log import write_direct_log
-from shaker_bridge.rig_log.codec import decode_raw, decode_samples
+from shaker_bridge.rig_log.codec import decode_many, decode_raw, decode_samples
 from shaker_bridge.rig_log.mcap_file import McapWriter, Scanner
 from shaker_bridge.rig_log.schemas import BLOCK_SCHEMA_NAME, PROFILE_NAME, V1_BLOCK_SCHEMA_NAME
 from shaker_bridge.scene import default_scene, parse_scene
@@ -97,16 +97,39 @@ def write_v1_copy(source: Path, target: Path) -> None:
     out.close()
 
 
+def read_v1_as_before(path: Path) -> dict[str, np.ndarray]:
+    """The reading pass of the reader before format 2, on a v1 log: the mcap library's
+    StreamReader (chunk CRCs checked), orjson per block, arrays concatenated in seq order
+    (what ``analysis.replay.log.read_log`` spent its time on; gaps and checks left out)."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    channels, parts = {}, {}
+    with open(path, "rb") as stream:
+        for record in StreamReader(stream, validate_crcs=True).records:
+            if isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message) and "/data/" in channels[record.channel_id].topic:
+                m = orjson.loads(record.data)
+                parts.setdefault(m["channel"], []).append((m["seq"], np.asarray(m["samples"], dtype=float)))
+    return {name: np.concatenate([a for _, a in sorted(blocks, key=lambda b: b[0])])
+            for name, blocks in parts.items()}
+
+
 def walk(path: Path) -> list:
     scanner = Scanner(path)
-    previews = set()
-
     def skip(cid):
         channel = scanner.channels.get(cid)
         return channel is not None and "/preview/" in channel.topic
 
-    return [bytes(m.data) for m in scanner.messages(skip) if "/data/" in scanner.channels[m.channel_id].topic
-            and m.channel_id not in previews]
+    return [m.data for m in scanner.messages(skip) if "/data/" in scanner.channels[m.channel_id].topic]
+
+
+def decode_channels(payloads: list) -> dict[str, np.ndarray]:
+    blocks: dict[str, list] = {}
+    for block in decode_many(payloads):
+        blocks.setdefault(block.channel, []).append(block)
+    return {name: decode_samples([b for b in items if not b.eos]) for name, items in blocks.items()}
 
 
 def sizes(path: Path) -> dict[str, tuple[int, int]]:
@@ -136,12 +159,14 @@ def main() -> None:
     if not v1.exists():
         write_v1_copy(args.log, v1)
     rows = {}
+    rows["v1 JSON log, the reading pass as before format 2"], before = timed(lambda: read_v1_as_before(v1),
+                                                                           args.repeat)
     rows["read_log, v1 JSON log"], log_v1 = timed(lambda: read_log(v1), args.repeat)
     rows["read_log, v2 protobuf log"], log = timed(lambda: read_log(args.log), args.repeat)
     rows["  of which: MCAP walk (zstd, CRC, records; previews skipped)"], payloads = timed(lambda: walk(args.log),
                                                                                           args.repeat)
-    rows["  of which: decoding every block"], _ = timed(
-        lambda: [decode_samples([decode_raw(p)]) for p in payloads], args.repeat)
+    rows["  of which: decoding every block (headers in one numba pass, samples per channel)"], _ = timed(
+        lambda: decode_channels(payloads), args.repeat)
     samples = sum(c.samples.size for c in log.channels.values())
     for name in log.channels:
         a, b = log.channels[name].samples, log_v1.channels[name].samples
@@ -157,7 +182,11 @@ def main() -> None:
     for name, seconds in rows.items():
         rate = f"{samples / seconds / 1e6:.1f}" if "read" in name or "decod" in name or "walk" in name else "-"
         print(f"| {name} | {seconds:.3f} | {rate} |")
-    print(f"read v1 / v2: {rows['read_log, v1 JSON log'] / rows['read_log, v2 protobuf log']:.1f} x")
+    for name in before:
+        assert np.array_equal(before[name], log_v1.channels[name].samples, equal_nan=True), name
+    print(f"read v1 as before / read_log v2: "
+          f"{rows['v1 JSON log, the reading pass as before format 2'] / rows['read_log, v2 protobuf log']:.1f} x; "
+          f"read_log v1 / v2: {rows['read_log, v1 JSON log'] / rows['read_log, v2 protobuf log']:.1f} x")
     print("classes:", json.dumps([item.label for item in result.levels]))
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "default.mcap"

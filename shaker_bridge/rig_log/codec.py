@@ -13,6 +13,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 from enum import Enum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -198,10 +199,10 @@ def encode_block(header: dict, samples: np.ndarray, coding: Coding = F64) -> byt
 # ----------------------------------------------------------------------------- decode
 
 
-@dataclass(frozen=True, eq=False)
-class RawBlock:
+class RawBlock(NamedTuple):
     """A SampleBlock's fields with its samples still coded (``kind``, ``data``: the packed
-    bytes), so a reader can decode a whole channel's samples in one numpy call."""
+    bytes), so a reader can decode a whole channel's samples in one numpy call (a named
+    tuple: a reader makes one per block, and a frozen dataclass costs 5x more to build)."""
 
     channel: str
     seq: int
@@ -307,33 +308,62 @@ def decode_many(payloads: list) -> list[RawBlock | DecodeError]:
     errors = np.zeros(n, dtype=np.int64)
     parse_many(buf, offsets, lengths, ints, floats, starts, stops, errors)
     view = memoryview(joined)
-    out: list[RawBlock | DecodeError] = []
+    # the checks of ``_check`` on every row at once; rows that fail go through ``_check`` for the reason
+    i64 = np.int64
+    n_kinds = sum((starts[:, field] >= 0).astype(i64) for field in _KINDS)
+    sizes = np.where(starts[:, F_F64] >= 0, 8, np.where(starts[:, F_F32] >= 0, 4, 0))
+    data_len = sum(np.where(starts[:, field] >= 0, stops[:, field] - starts[:, field], 0) for field in _KINDS)
+    dt = floats[:, F_DT]
+    good = ((errors == 0) & (n_kinds <= 1) & (starts[:, F_CHANNEL] >= 0) & np.isfinite(dt) & (dt > 0)
+            & (ints[:, F_COUNT] >= 0) & (ints[:, F_COUNT] <= MAX_COUNT) & (ints[:, F_INDEX] >= 0)
+            & (ints[:, F_INDEX] <= MAX_INDEX) & (ints[:, F_SEQ] >= 0) & (ints[:, F_SEQ] <= MAX_INDEX)
+            & ((sizes == 0) | (data_len == sizes * ints[:, F_COUNT])) & ((n_kinds == 1) | (ints[:, F_COUNT] == 0))
+            & ((starts[:, F_COUNTS] < 0) | (np.isfinite(floats[:, F_SCALE]) & (floats[:, F_SCALE] > 0))))
     kinds = list(_KINDS.items())
-    for m, (i, f, a, b, error) in enumerate(zip(ints.tolist(), floats.tolist(), starts.tolist(), stops.tolist(),
-                                                errors.tolist())):
-        if error:
-            out.append(DecodeError(_ERRORS.get(error, f"error {error}")))
+    names: dict[bytes, str] = {}
+    settings_cache: dict[bytes, tuple] = {}
+
+    def text(a: int, b: int) -> str:
+        raw = joined[a:b]
+        name = names.get(raw)
+        if name is None:
+            name = names[raw] = raw.decode()
+        return name
+
+    fields = np.array([field for field, _ in kinds])
+    which = np.argmax(starts[:, fields] >= 0, axis=1)
+    row_field = np.where(n_kinds > 0, fields[which], 0).tolist()
+    kind_by_field = {field: kind for field, kind in kinds} | {0: None}
+    out: list[RawBlock | DecodeError] = []
+    for m, (i, f, a, b, ok, field, count) in enumerate(zip(ints.tolist(), floats.tolist(), starts.tolist(),
+                                                            stops.tolist(), good.tolist(), row_field,
+                                                            n_kinds.tolist())):
+        if errors[m]:
+            out.append(DecodeError(_ERRORS.get(int(errors[m]), f"error {errors[m]}")))
             continue
-        present = [(kind, field) for field, kind in kinds if a[field] >= 0]
-        if len(present) > 1:
+        if count > 1:
             out.append(DecodeError("samples in two codings"))
             continue
-        kind, field = present[0] if present else (None, 0)
+        kind = kind_by_field[field]
         try:
             settings = ()
-            if i[0]:  # the command channel's settings: rare, parsed in Python
+            if i[0] == 1:  # one setting (the command channel's usual case): the same in most blocks
+                key = joined[a[F_SETTINGS]:b[F_SETTINGS]]
+                settings = settings_cache.get(key)
+                if settings is None:
+                    settings = settings_cache[key] = (_decode_setting(view, a[F_SETTINGS], b[F_SETTINGS]),)
+                settings = tuple(dict(x) for x in settings)
+            elif i[0]:
                 o = int(offsets[m])
                 settings = tuple(_decode_setting(view, *span) for fld, w, span
                                  in _fields(view, o, o + int(lengths[m])) if fld == F_SETTINGS and w == 2)
             block = RawBlock(
-                channel=str(view[a[F_CHANNEL]:b[F_CHANNEL]], "utf-8") if a[F_CHANNEL] >= 0 else "",
-                seq=i[F_SEQ], index=i[F_INDEX], dt=f[F_DT],
-                unit=str(view[a[F_UNIT]:b[F_UNIT]], "utf-8") if a[F_UNIT] >= 0 else "",
-                count=i[F_COUNT], eos=bool(i[F_EOS]), wall_time=f[F_WALL], origin_time=f[F_ORIGIN],
-                settings=settings, kind=kind, data=view[a[field]:b[field]] if kind is not None else b"",
-                scale=f[F_SCALE], offset=f[F_OFFSET],
-                missing=view[a[F_MISSING]:b[F_MISSING]] if a[F_MISSING] >= 0 else b"")
-            _check(block)
+                text(a[F_CHANNEL], b[F_CHANNEL]) if a[F_CHANNEL] >= 0 else "", i[F_SEQ], i[F_INDEX], f[F_DT],
+                text(a[F_UNIT], b[F_UNIT]) if a[F_UNIT] >= 0 else "", i[F_COUNT], bool(i[F_EOS]), f[F_WALL],
+                f[F_ORIGIN], settings, kind, view[a[field]:b[field]] if kind is not None else b"", f[F_SCALE],
+                f[F_OFFSET], view[a[F_MISSING]:b[F_MISSING]] if a[F_MISSING] >= 0 else b"")
+            if not ok:
+                _check(block)
         except UnicodeDecodeError as error:
             out.append(DecodeError(f"a string field is not UTF-8 ({error.reason})"))
             continue

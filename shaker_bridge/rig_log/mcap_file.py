@@ -23,6 +23,7 @@ import zlib
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import zstandard
@@ -360,8 +361,9 @@ class ScanReport:
             self.problems.append(text)
 
 
-@dataclass(frozen=True)
-class ScannedMessage:
+class ScannedMessage(NamedTuple):
+    """One message as the walk found it (``data`` a view into the inflated chunk)."""
+
     channel_id: int
     sequence: int
     log_time: int

@@ -247,9 +247,15 @@ def scene_from_dict(data: dict) -> Scene:
 
 
 def scene_from_metadata(metadata: dict[str, dict[str, str]], warnings: list[str]) -> Scene | None:
-    """The run's scene: the TOML it was started with (keeps its source text), else the
-    structured record (``scene.data``, or ``parameters.scene`` of version 1 logs)."""
+    """The run's scene: the structured record ``scene.data`` through ``Scene.from_dict`` where
+    the scene module has it, else the TOML the run was started with, else the plain-data
+    form (``parameters.scene`` of version 1 logs)."""
     record = metadata.get("scene", {})
+    if record.get("data") and hasattr(Scene, "from_dict"):
+        try:
+            return Scene.from_dict(json.loads(record["data"]))
+        except (ValueError, TypeError, GranbeamError) as error:
+            warnings.append(f"metadata scene.data does not rebuild a scene: {error}")
     if record.get("toml"):
         try:
             return parse_scene(record["toml"], "metadata scene.toml")
