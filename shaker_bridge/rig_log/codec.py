@@ -307,8 +307,20 @@ def decode_many(payloads: list) -> list[RawBlock | DecodeError]:
     stops = np.zeros((n, N_FIELDS), dtype=np.int64)
     errors = np.zeros(n, dtype=np.int64)
     parse_many(buf, offsets, lengths, ints, floats, starts, stops, errors)
-    view = memoryview(joined)
-    # the checks of ``_check`` on every row at once; rows that fail go through ``_check`` for the reason
+    good, n_kinds, row_field = _vector_checks(ints, floats, starts, stops, errors) if n > 16 else _row_checks(starts)
+    return _blocks(joined, offsets, lengths, ints, floats, starts, stops, errors, good, n_kinds, row_field)
+
+
+def _row_checks(starts: np.ndarray) -> tuple[list, list, list]:
+    """For a few messages: no vectorised checks (``_check`` runs on each), the coding field of each."""
+    rows = starts.tolist()
+    present = [[field for field in _KINDS if row[field] >= 0] for row in rows]
+    return [False] * len(rows), [len(p) for p in present], [p[0] if p else 0 for p in present]
+
+
+def _vector_checks(ints, floats, starts, stops, errors) -> tuple[list, list, list]:
+    """The checks of ``_check`` on every row at once (rows that fail go through ``_check`` for
+    the reason), the number of sample fields and the coding field of each row."""
     i64 = np.int64
     n_kinds = sum((starts[:, field] >= 0).astype(i64) for field in _KINDS)
     sizes = np.where(starts[:, F_F64] >= 0, 8, np.where(starts[:, F_F32] >= 0, 4, 0))
@@ -319,7 +331,15 @@ def decode_many(payloads: list) -> list[RawBlock | DecodeError]:
             & (ints[:, F_INDEX] <= MAX_INDEX) & (ints[:, F_SEQ] >= 0) & (ints[:, F_SEQ] <= MAX_INDEX)
             & ((sizes == 0) | (data_len == sizes * ints[:, F_COUNT])) & ((n_kinds == 1) | (ints[:, F_COUNT] == 0))
             & ((starts[:, F_COUNTS] < 0) | (np.isfinite(floats[:, F_SCALE]) & (floats[:, F_SCALE] > 0))))
-    kinds = list(_KINDS.items())
+    fields = np.array(list(_KINDS))
+    which = np.argmax(starts[:, fields] >= 0, axis=1)
+    row_field = np.where(n_kinds > 0, fields[which], 0)
+    return good.tolist(), n_kinds.tolist(), row_field.tolist()
+
+
+def _blocks(joined: bytes, offsets, lengths, ints, floats, starts, stops, errors, good, n_kinds,
+            row_field) -> list[RawBlock | DecodeError]:
+    view = memoryview(joined)
     names: dict[bytes, str] = {}
     settings_cache: dict[bytes, tuple] = {}
 
@@ -330,14 +350,10 @@ def decode_many(payloads: list) -> list[RawBlock | DecodeError]:
             name = names[raw] = raw.decode()
         return name
 
-    fields = np.array([field for field, _ in kinds])
-    which = np.argmax(starts[:, fields] >= 0, axis=1)
-    row_field = np.where(n_kinds > 0, fields[which], 0).tolist()
-    kind_by_field = {field: kind for field, kind in kinds} | {0: None}
+    kind_by_field = dict(_KINDS) | {0: None}
     out: list[RawBlock | DecodeError] = []
     for m, (i, f, a, b, ok, field, count) in enumerate(zip(ints.tolist(), floats.tolist(), starts.tolist(),
-                                                            stops.tolist(), good.tolist(), row_field,
-                                                            n_kinds.tolist())):
+                                                            stops.tolist(), good, row_field, n_kinds)):
         if errors[m]:
             out.append(DecodeError(_ERRORS.get(int(errors[m]), f"error {errors[m]}")))
             continue
