@@ -2,8 +2,8 @@
 
 A linear-phase FIR low-pass (cut-off 0.4 x the preview rate, Hamming window,
 8 taps per decimation step on each side) runs over the samples block by block
-with its state carried across blocks; every ``step``-th output, on DAQ indices
-that are multiples of ``step``, is kept. The filter's delay (an integer number
+with its history carried across blocks; every ``step``-th output, on DAQ indices
+that are multiples of ``step``, is kept (and only those are computed). The filter's delay (an integer number
 of samples) is taken off the time stamp, so a preview sample at time t is the
 low-passed signal at t. Each preview sample is one ``google.protobuf.DoubleValue``
 message whose log time is the sample time.
@@ -14,7 +14,8 @@ from __future__ import annotations
 import struct
 
 import numpy as np
-from scipy.signal import firwin, lfilter
+from numpy.lib.stride_tricks import sliding_window_view
+from scipy.signal import firwin
 
 from fmu_model.errors import ParameterError
 
@@ -35,7 +36,8 @@ def double_values(values: np.ndarray) -> np.ndarray:
 
 
 class Decimator:
-    """Previews of one channel sampled at ``sample_rate`` (Hz), about ``rate`` (Hz) out."""
+    """Previews of one channel sampled at ``sample_rate`` (Hz), about ``rate`` (Hz) out.
+    Only the kept outputs are computed (a dot product of the taps with each one's window)."""
 
     def __init__(self, sample_rate: float, rate: float) -> None:
         if not 0.0 < rate <= sample_rate:
@@ -46,22 +48,25 @@ class Decimator:
         else:
             self.taps = firwin(2 * TAPS_PER_STEP * self.step + 1, 0.8 / self.step)
         self.delay = (self.taps.size - 1) // 2  # samples
-        self._state = np.zeros(self.taps.size - 1)
+        self._reversed = self.taps[::-1].copy()
+        self._history = np.zeros(self.taps.size - 1)
         self._next_index: int | None = None
 
     def process(self, index: int, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(DAQ indices, values) of the previews finished by this block (which starts at
-        DAQ sample ``index``); a block that does not follow the last restarts the filter."""
+        DAQ sample ``index``); a block that does not follow the last restarts the filter
+        as if the signal had held its first value before."""
         x = np.asarray(samples, dtype=float)
-        if self._next_index != index:
-            self._state = np.full(self.taps.size - 1, 0.0)
-            if x.size and np.isfinite(x[0]):  # start as if the signal had held its first value
-                self._state = lfilter(self.taps, [1.0], np.full(self.taps.size - 1, x[0]),
-                                      zi=np.zeros(self.taps.size - 1))[1]
+        if self._next_index != index and x.size:
+            self._history = np.full(self.taps.size - 1, x[0] if np.isfinite(x[0]) else 0.0)
         self._next_index = index + x.size
         if self.step == 1:
             return index + np.arange(x.size), x
-        y, self._state = lfilter(self.taps, [1.0], x, zi=self._state)
-        times = index + np.arange(x.size) - self.delay  # the time each output stands for
-        keep = (times % self.step == 0) & (times >= 0)
-        return times[keep], y[keep]
+        buffer = np.concatenate((self._history, x))
+        self._history = buffer[buffer.size - (self.taps.size - 1):]
+        first = (self.delay - index) % self.step  # outputs k whose time index + k - delay is a multiple of step
+        k = np.arange(first, x.size, self.step)
+        times = index + k - self.delay
+        k, times = k[times >= 0], times[times >= 0]
+        windows = sliding_window_view(buffer, self.taps.size)[k]  # window k ends at sample k of this block
+        return times, windows @ self._reversed
