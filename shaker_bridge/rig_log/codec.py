@@ -439,3 +439,10 @@ def decode_samples(blocks: list[RawBlock]) -> np.ndarray:
                 raise DecodeError("a missing-sample position past the block")
             values[start + where] = np.nan
     return values
+
+
+def warm_up() -> None:
+    """Load (or compile) the numba kernels now, before a run, not at its first block."""
+    block = encode_block({"channel": "warm/up", "seq": 0, "index": 0, "dt": 1.0}, np.arange(3.0),
+                         Coding(SampleCoding.COUNTS, scale=1.0))
+    decode_samples([decode_raw(block)])

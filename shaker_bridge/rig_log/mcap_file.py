@@ -147,6 +147,7 @@ class McapWriter:
     # -- life cycle ------------------------------------------------------------
     def open(self) -> McapWriter:
         self._out = _OutFile(self.path, self.replace)
+        self.hold()  # the header goes out with what follows it (``release``)
         self._write(MAGIC + _record(Header(profile=self.profile, library=self.library)))
         return self
 
@@ -175,7 +176,8 @@ class McapWriter:
 
     def hold(self) -> None:
         """Keep what is written until ``release`` (so a file's preamble appears in one write)."""
-        self._held = []
+        if self._held is None:
+            self._held = []
 
     def release(self) -> None:
         held, self._held = self._held, None
@@ -286,6 +288,7 @@ class McapWriter:
 
     def flush(self) -> None:
         """Write every open chunk (so what was added so far survives a crash)."""
+        self.release()
         for lane in self._lanes.values():
             self._write_chunk(lane)
 

@@ -30,7 +30,7 @@ from ..metadata import run_metadata, strain_factors
 from ..pacing import Pacing
 from ..scene import Scene
 from . import channels as log_channels
-from .codec import RawBlock, decode_raw, decode_samples
+from .codec import RawBlock, decode_raw, decode_samples, warm_up
 from .mcap_file import McapWriter
 from .preview import Decimator, double_values
 from .schemas import (
@@ -83,10 +83,10 @@ class RigLogWriter:
 
     # -- life cycle ------------------------------------------------------------------
     def open(self) -> RigLogWriter:
+        warm_up()
         self.mcap.open()
         try:
-            self.mcap.hold()
-            self._start()
+            self._start()  # the preamble in one write, with the header (McapWriter.open holds it)
             self.mcap.release()
         except BaseException:
             self.mcap.close()
