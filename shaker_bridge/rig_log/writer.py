@@ -84,9 +84,10 @@ class RigLogWriter:
     # -- life cycle ------------------------------------------------------------------
     def open(self) -> RigLogWriter:
         warm_up()
+        records = run_metadata(self.scene, self._pacing, self._duration, self._extra)  # before the file exists
         self.mcap.open()
         try:
-            self._start()  # the preamble in one write, with the header (McapWriter.open holds it)
+            self._start(records)  # the preamble in one write, with the header (McapWriter.open holds it)
             self.mcap.release()
         except BaseException:
             self.mcap.close()
@@ -106,9 +107,8 @@ class RigLogWriter:
     def close(self) -> None:
         self.mcap.close()
 
-    def _start(self) -> None:
+    def _start(self, records: dict[str, dict[str, str]]) -> None:
         scene, mcap = self.scene, self.mcap
-        records = run_metadata(scene, self._pacing, self._duration, self._extra)
         records["scene"] = dict(records["scene"], data=json.dumps(scene.to_dict()))
         mcap.add_metadata("log_format", {"profile": PROFILE, "version": str(PROFILE_VERSION),
                                          "blocks": BLOCK_SCHEMA_NAME + " (protobuf, schemas/granbeam_rig.proto)",
