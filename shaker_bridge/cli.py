@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import time
 from pathlib import Path
@@ -23,13 +24,13 @@ def register(subparsers) -> None:
         description="Run a scene on the virtual shaker rig: every instrument a Zenoh node on "
         "127.0.0.1, every signal recorded to MCAP. Without SCENE the embedded default "
         "(the route to chaos) runs.",
-        examples=["granbeam run                                       # default scene, ./<scene>-<UTC time>.mcap",
+        examples=["granbeam run                                       # default scene, ./<scene>-<UTC time>-<pid>.mcap",
                   "granbeam run scenes/off-centre-modes.toml --out off.mcap --force",
                   "granbeam run --realtime --foxglove --foxglove-port 8766 --duration 5"])
     run.add_argument("scene", nargs="?", type=Path, help="scene TOML file (default: the embedded route to chaos)")
     run.add_argument("--out", type=Path, metavar="FILE.mcap",
-                     help="MCAP file to write (default: ./<scene>-<UTC time>.mcap, never an existing file)")
-    run.add_argument("--force", action="store_true", help="replace an existing --out file")
+                     help="MCAP file to write (default: ./<scene>-<UTC time>-<pid>.mcap, never an existing file)")
+    run.add_argument("--force", action="store_true", help="replace an existing --out file (default: refuse)")
     pacing = run.add_mutually_exclusive_group()
     pacing.add_argument("--realtime", dest="pacing", action="store_const", const="realtime",
                         help="tie the virtual clock to the wall clock (reports overruns)")
@@ -79,13 +80,9 @@ def register(subparsers) -> None:
 
 
 def _default_out(name: str) -> Path:
-    """./<scene>-<UTC time>.mcap, with -2, -3 ... if that name is taken."""
-    stem = f"{name}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
-    path, n = Path(f"{stem}.mcap"), 1
-    while path.exists():
-        n += 1
-        path = Path(f"{stem}-{n}.mcap")
-    return path
+    """./<scene>-<UTC time>-<pid>.mcap: the pid keeps two runs started in the same second apart,
+    and the recorder creates the file exclusively."""
+    return Path(f"{name}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-{os.getpid()}.mcap")
 
 
 def _tcp_endpoint(text: str, option: str, scheme: str) -> tuple[str, int]:
@@ -164,10 +161,8 @@ def run_command(args: argparse.Namespace) -> int:
     with opt.named(duration="--duration", router="--router", tls_dir="--tls"):
         options = RunOptions(pacing=Pacing(args.pacing), duration=args.duration,
                              network=NetworkOptions(router=args.router, tls_dir=args.tls),
-                             recorder_process=args.recorder_process, recorder=RecorderOptions(),
-                             nodes=nodes, record=args.record)
-    if out.exists() and args.force:
-        out.unlink()
+                             recorder_process=args.recorder_process,
+                             recorder=RecorderOptions(replace=args.force), nodes=nodes, record=args.record)
     rig = Rig(scene, out, options)
     live = None
     bar = None
@@ -288,6 +283,8 @@ def salvage_command(args: argparse.Namespace) -> int:
     else:
         print(f"salvaged {result.messages} messages from {result.chunks} complete chunks "
               f"({result.bad_chunks} bad), {result.channels} channels, {result.metadata} metadata, "
-              f"{result.attachments} attachments; stopped by: {result.stopped_by}")
+              f"{result.attachments} attachments; lost: {result.bad_records} damaged records, "
+              f"{result.skipped_bytes} bytes passed over, {result.orphans} messages without a channel; "
+              f"stopped by: {result.stopped_by}")
         print(f"written: {args.output.resolve()}")
     return 0

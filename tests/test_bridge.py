@@ -217,7 +217,10 @@ def test_full_scene_channels_counts_rates_no_gaps(full_run):
     with out.open("rb") as stream:
         reader = make_reader(stream)
         summary = reader.get_summary()
-        assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
+        encodings = {s.name: s.encoding for s in summary.schemas.values()}
+        assert encodings == {"granbeam.rig.SampleBlock": "protobuf", "granbeam.rig.LevelChange": "protobuf",
+                             "google.protobuf.DoubleValue": "protobuf", "granbeam.NodeStatus": "jsonschema"}
+        assert {c.message_encoding for c in summary.channels.values() if "/data/" in c.topic} == {"protobuf"}
         units = {c.topic.split("/data/")[-1]: c.metadata.get("unit") for c in summary.channels.values()
                  if "/data/" in c.topic}
         assert units["exciter/force"] == "N" and units["beam/displacement"] == "m"
@@ -357,10 +360,11 @@ def test_live_control_changes_the_logged_amplitude(tmp_path):
         sig = s[name]
         window = (sig.time >= applied + 0.02) & (sig.time < 1.2)
         assert _amplitude(sig.time[window], sig.samples[window], f) == pytest.approx(expected, rel=1e-3)
-    # the program's next level takes over again
+    # the program's next level takes over again; the log keeps the command in float32 (rounding
+    # 2^-24 = 6e-8 relative a sample at most, averaged down by the fit), so 1e-7
     sig = s["generator/command"]
     window = sig.time >= 1.2
-    assert _amplitude(sig.time[window], sig.samples[window], f) == pytest.approx(0.40, rel=1e-9)
+    assert _amplitude(sig.time[window], sig.samples[window], f) == pytest.approx(0.40, rel=1e-7)
 
 
 @pytest.mark.integration
@@ -519,9 +523,11 @@ def test_foxglove_view_serves_decimated_previews(tmp_path):
         for _, channel, message in make_reader(stream).iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             times.setdefault(channel.topic, []).append(message.log_time)
-    assert "preview/gauge/1" in counts and "status/beam" in counts
+    # the log's own topics and schemas (one Foxglove layout for both): previews, levels, statuses
+    prefix = scene.rig.prefix
+    assert {f"{prefix}/preview/gauge/1", f"{prefix}/status/beam", f"{prefix}/events/level"} <= set(counts)
     stride_ns = round(1e9 * 20 / 20000)  # 1000 points per second of a 20 kHz signal
-    for topic in ("preview/gauge/1", "preview/force_sensor/voltage"):
+    for topic in (f"{prefix}/preview/gauge/1", f"{prefix}/preview/force_sensor/voltage"):
         t = np.array(times[topic])
         assert np.all(t % stride_ns == 0) and np.all(np.diff(t) > 0)
         assert 300 <= counts[topic] <= 1000  # 1 s of signal, less what passed before the view joined
@@ -575,7 +581,7 @@ def test_salvage_skips_a_damaged_chunk_and_keeps_the_others(tmp_path):
     result = salvage(damaged, fixed)
     assert result.bad_chunks == 1 and result.chunks == len(chunks) - 1
     assert result.messages == sum(per_chunk) - per_chunk[k]
-    assert "ZstdError" in result.stopped_by
+    assert result.stopped_by == "end of file" and result.lost_something  # past the damage, and says so
     with open(fixed, "rb") as stream:  # the salvaged file is a finished, readable MCAP
         kept = sum(1 for _ in make_reader(stream).iter_messages())
     assert kept == result.messages
