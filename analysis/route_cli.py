@@ -20,10 +20,8 @@ from fmu_model.modes import ModalSystemSolver, beam_modal_system
 from fmu_model.presets import PRESETS, get_preset
 from fmu_model.solver import SolverOptions
 
-from .classify import ClassifierOptions, classify
-from .lyapunov import lyapunov_exponents
 from .sweep import (ControlParameter, SweepConfig, SweepMode, build_solver, levels, ramp,
-                    run_from_rest, run_sweep, sweep_step)
+                    run_from_rest, run_level, run_sweep, sweep_step)
 from .thresholds import (STUDY_ORDERS, ThresholdOptions, find_threshold, plot_bifurcation,
                          threshold_table, write_bifurcation_csv, write_json, write_route_outputs)
 
@@ -272,63 +270,44 @@ def _modal_lyapunov_setup(args, config: SweepConfig):
     return solver, config
 
 
-def _midspan(solver, modal: np.ndarray) -> np.ndarray:
-    """w(L/2) = sum_n sin(n pi / 2) U_n (m) from modal amplitudes (samples, N); U itself for one mode."""
-    if modal.ndim == 1:
-        return modal
-    n = np.arange(1, modal.shape[1] + 1)
-    return modal @ np.sin(n * math.pi / 2.0)
-
-
 def run_lyapunov(args: argparse.Namespace) -> int:
     for name, value, least in (("--settle", args.settle, 0), ("--periods", args.periods, 64),
                                ("--count", args.count, 1)):
         if value < least:
             raise ParameterError(name, value, f"an integer >= {least}")
     config = _lyapunov_config(args, args.F1)
+    shapes = None
     if args.modes is None:
         solver = build_solver(config)
-        natural_frequency = solver.oscillator.natural_frequency
     else:
         solver, config = _modal_lyapunov_setup(args, config)
-        natural_frequency = float(solver.system.natural_frequencies[0])
+        shapes = np.sin(np.arange(1, args.modes + 1) * math.pi / 2.0)  # w(L/2) = sum_n sin(n pi/2) U_n
+    try:
+        # run_level is given the settle itself (--settle 0 is allowed); hold only has to exceed the window
+        config = replace(config, hold_periods=args.periods + max(args.settle, 1),
+                         analysis_periods=args.periods, exponents=args.count, renorm_every=64)
+    except ParameterError as error:
+        raise _flag(error) from None
     drive = config.drive(config.values[0])
-    period = 2.0 * math.pi / drive.angular_frequency
-    state = solver.initial_state()
     start = time.perf_counter()
+    state = solver.initial_state()
     if not args.from_rest:
         state = ramp(solver, state, config)
-    escaped = False
-    if args.settle:
-        traj = solver.run(state, args.settle * period, drive=drive,
-                          record_every=round(args.settle * period / solver.options.step))
-        escaped = traj.escaped or traj.status.value != "completed"
-        state = traj.state
-    report = {"preset": args.preset, "q": solver.oscillator.order, "F1": args.F1,
+    try:
+        level = run_level(solver, state, drive, config, shapes=shapes, settle_periods=args.settle)
+    except ParameterError as error:
+        raise _flag(error) from None
+    report = {"preset": args.preset, "q": solver.order, "F1": args.F1,
               "omega": drive.angular_frequency, "settle_periods": args.settle,
               "periods": args.periods, "step": solver.options.step}
     if args.modes is not None:
         report.update(modes=args.modes, F0=drive.amplitude)
-    if escaped:
+    estimate, response = level.exponents, level.response
+    if estimate is None:
         report.update(status="escaped", exponents=None, zero_one=None, label="escaped")
     else:
-        try:
-            estimate = lyapunov_exponents(solver, state, args.periods * period, drive=drive,
-                                          count=args.count, renorm_every=64)
-        except ParameterError as error:
-            raise _flag(error) from None
-        steps = round(period / solver.options.step)
-        sp = config.samples_per_period
-        traj = solver.run(state, args.periods * period, drive=drive, record_every=steps // sp)
-        x = _midspan(solver, traj.displacement)  # U, or w(L/2) over several modes
-        section = np.column_stack([x[sp - 1::sp], _midspan(solver, traj.velocity)[sp - 1::sp]])
-        comparable = section / np.array([1.0, drive.angular_frequency])
-        response = classify(comparable, x, sp, escaped=traj.escaped, lyapunov=estimate.largest,
-                            natural_frequency=natural_frequency,
-                            options=ClassifierOptions())
-        k_value = response.zero_one  # computed for aperiodic sections of >= 100 points
         report.update(status=estimate.status.value, exponents=list(estimate.exponents),
-                      sum=estimate.total, dimension=estimate.dimension, zero_one=k_value,
+                      sum=estimate.total, dimension=estimate.dimension, zero_one=response.zero_one,
                       label=response.label, symmetric=response.symmetric,
                       broadband_fraction=response.broadband_fraction)
     report["wall_s"] = time.perf_counter() - start

@@ -1,9 +1,10 @@
-"""Power spectra and harmonic content of a response (MODEL.md section 6).
+"""Power spectra, harmonic content and the Poincare section of a response (MODEL.md section 6).
 
 ``welch_spectrum`` is the Welch estimate (scipy.signal.welch) used for the
 figures; ``harmonic_content`` reads exact Fourier lines from a window of whole
 forcing periods (no leakage for a periodic response), from which the even
-harmonic fraction (symmetry breaking) and the broadband fraction (chaos) follow.
+harmonic fraction (symmetry breaking) and the broadband fraction (chaos) follow;
+``poincare_section`` is the stroboscopic section of a window sampled on the forcing.
 """
 
 from __future__ import annotations
@@ -83,3 +84,18 @@ def harmonic_content(samples: np.ndarray, samples_per_period: int, finest_subhar
         even_fraction=even / total_harmonic if total_harmonic > 0.0 else 0.0,
         broadband_fraction=1.0 - float(lines[1:].sum()) / total if total > 0.0 else 0.0,
     )
+
+
+def poincare_section(displacement: np.ndarray, velocity: np.ndarray, samples_per_period: int
+                     ) -> np.ndarray:
+    """The stroboscopic Poincare section (periods, 2): (displacement, velocity) at the last
+    sample of each forcing period, for samples taken ``samples_per_period`` a period with the
+    window starting at forcing phase 0 (so the section is at phase 0)."""
+    sp = samples_per_period
+    if not isinstance(sp, int) or sp < 1:
+        raise ParameterError("samples_per_period", sp, "an integer >= 1")
+    x = np.asarray(displacement, dtype=float).reshape(-1)
+    v = np.asarray(velocity, dtype=float).reshape(-1)
+    if x.size != v.size:
+        raise ParameterError("velocity", v.size, f"{x.size} samples, as many as the displacement")
+    return np.column_stack([x[sp - 1::sp], v[sp - 1::sp]])

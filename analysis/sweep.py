@@ -37,10 +37,11 @@ import numpy as np
 from fmu_model.errors import ParameterError, check_finite, check_positive
 from fmu_model.parameters import HarmonicDrive, check_order
 from fmu_model.presets import PRESETS, Preset, get_preset
-from fmu_model.solver import RunStatus, Solver, SolverOptions, SolverState
+from fmu_model.solver import BaseSolver, RunStatus, Solver, SolverOptions, SolverState
 
 from .classify import ClassifierOptions, Response, ResponseClass, classify
-from .lyapunov import lyapunov_exponents
+from .lyapunov import LyapunovResult, lyapunov_exponents
+from .spectra import poincare_section
 
 
 class ControlParameter(enum.Enum):
@@ -67,8 +68,9 @@ class SweepConfig:
     ``analysis_periods``: the window at the end of each level that is classified
     (>= 2 max_period and >= 16); ``samples_per_period``: even, >= 8; ``step``: target
     time step (default the preset's), adjusted so a period is a whole number of
-    steps; ``lyapunov``: estimate the largest exponent in each window;
-    ``tolerance``: the fast memory's kernel tolerance. A continuation that starts
+    steps; ``lyapunov``: estimate the largest exponent in each window (``exponents``
+    of them, re-orthonormalised every ``renorm_every`` steps, default the steps between
+    two samples); ``tolerance``: the fast memory's kernel tolerance. A continuation that starts
     from rest first ramps the parameter from 0 (F1) or holds it (omega) up to the first
     level in ``ramp_levels`` unanalysed steps of ``ramp_periods`` periods (0 = no
     ramp): the amplitude is raised step by step as on the rig, so a first level
@@ -90,6 +92,8 @@ class SweepConfig:
     classifier: ClassifierOptions = field(default_factory=ClassifierOptions)
     ramp_levels: int = 8
     ramp_periods: int = 50
+    exponents: int = 1
+    renorm_every: int | None = None
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -135,6 +139,10 @@ class SweepConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ParameterError(name, value, "an integer >= 0")
+        for name in ("exponents", "renorm_every"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 1):
+                raise ParameterError("count" if name == "exponents" else name, value, "an integer >= 1")
 
     def build_preset(self) -> Preset:
         return get_preset(self.preset, self.order)
@@ -155,7 +163,8 @@ class LevelResult:
 
     ``section``: (analysis_periods, 2) displacement and velocity at phase 0 (preset
     units); ``samples``: displacement at samples_per_period points a period over the
-    window; ``state``: the state at the end of the level (None after an escape).
+    window; ``state``: the state at the end of the level (None after an escape);
+    ``exponents``: the Lyapunov estimate over the window (None without one).
     """
 
     drive: HarmonicDrive
@@ -165,6 +174,7 @@ class LevelResult:
     status: RunStatus
     message: str
     state: SolverState | None = field(repr=False, default=None)
+    exponents: LyapunovResult | None = field(repr=False, default=None)
 
     @property
     def amplitude(self) -> float:
@@ -249,19 +259,29 @@ def build_solver(config: SweepConfig) -> Solver:
     return Solver(preset.oscillator, SolverOptions(step=sweep_step(config), tolerance=config.tolerance))
 
 
-def run_level(solver: Solver, state: SolverState, drive: HarmonicDrive, config: SweepConfig
-              ) -> LevelResult:
-    """Hold one level from ``state``: settle, then the analysis window (classified)."""
+def run_level(solver: BaseSolver, state: SolverState, drive: HarmonicDrive, config: SweepConfig,
+              shapes: np.ndarray | None = None, settle_periods: int | None = None) -> LevelResult:
+    """Hold one level from ``state``: settle ``settle_periods`` (default hold_periods -
+    analysis_periods) periods and up to the next forcing phase 0, then the analysis window
+    (classified). ``shapes``: with several modes, each mode's factor in the observed
+    displacement (Phi_n(L/2) for the midspan deflection); the section and samples are of
+    sum_n shapes_n U_n."""
+    observe = _observer(solver, shapes)
     period = 2.0 * math.pi / drive.angular_frequency
     sp = config.samples_per_period
     phase_gap = (-state.phase) % (2.0 * math.pi)  # to start the window at phase 0
-    if phase_gap > 2.0 * math.pi * (1.0 - 1e-9):
+    if phase_gap > 2.0 * math.pi * (1.0 - 1e-9) or phase_gap < 2.0 * math.pi * 1e-9:
         phase_gap = 0.0
-    settle = (config.hold_periods - config.analysis_periods) * period + phase_gap / drive.angular_frequency
-    traj = solver.run(state, settle, drive=drive, record_every=max(1, round(settle / solver.options.step)))
-    if traj.status is not RunStatus.COMPLETED:
-        return _escaped(drive, traj.status, traj.message)
-    start = traj.state
+    if settle_periods is None:
+        settle_periods = config.hold_periods - config.analysis_periods
+    settle = settle_periods * period + phase_gap / drive.angular_frequency
+    if settle > 0.0:
+        traj = solver.run(state, settle, drive=drive,
+                          record_every=max(1, round(settle / solver.options.step)))
+        if traj.status is not RunStatus.COMPLETED:
+            return _escaped(drive, traj.status, traj.message)
+        state = traj.state
+    start = state
     window = config.analysis_periods * period
     steps_per_period = period / solver.options.step
     whole = abs(steps_per_period - round(steps_per_period)) <= 1e-7 * steps_per_period and \
@@ -270,30 +290,38 @@ def run_level(solver: Solver, state: SolverState, drive: HarmonicDrive, config: 
         traj = solver.run(start, window, drive=drive, record_every=round(steps_per_period) // sp)
         if traj.status is not RunStatus.COMPLETED:
             return _escaped(drive, traj.status, traj.message)
-        x = traj.displacement
-        v = traj.velocity
-        end = traj.state
-        section = np.column_stack([x[sp - 1:: sp], v[sp - 1:: sp]])
+        x, v, end = observe(traj.displacement), observe(traj.velocity), traj.state
     else:
-        x, v, end, status, message = _window_by_periods(solver, start, drive, config)
+        x, v, end, status, message = _window_by_periods(solver, start, drive, config, observe)
         if status is not RunStatus.COMPLETED:
             return _escaped(drive, status, message)
-        section = np.column_stack([x[sp - 1:: sp], v[sp - 1:: sp]])
-    lyapunov = None
+    section = poincare_section(x, v, sp)
+    estimate = None
     if config.lyapunov:
-        estimate = lyapunov_exponents(solver, start, window, drive=drive,
-                                      renorm_every=max(1, round(steps_per_period) // sp))
-        if estimate.status is RunStatus.COMPLETED:
-            lyapunov = estimate.largest
+        renorm = config.renorm_every or max(1, round(steps_per_period) // sp)
+        estimate = lyapunov_exponents(solver, start, window, drive=drive, count=config.exponents,
+                                      renorm_every=renorm)
+    lyapunov = estimate.largest if estimate is not None and estimate.status is RunStatus.COMPLETED else None
     comparable = section / np.array([1.0, drive.angular_frequency])  # (x, v / omega): both in x's unit
-    response = classify(comparable, x, sp, lyapunov=lyapunov,
-                        natural_frequency=solver.oscillator.natural_frequency,
+    response = classify(comparable, x, sp, lyapunov=lyapunov, natural_frequency=solver.natural_frequency,
                         options=config.classifier)
     return LevelResult(drive=drive, response=response, section=section, samples=x,
-                       status=RunStatus.COMPLETED, message="", state=end)
+                       status=RunStatus.COMPLETED, message="", state=end, exponents=estimate)
 
 
-def _window_by_periods(solver, state, drive, config):
+def _observer(solver: BaseSolver, shapes):
+    """Modal samples (samples,) or (samples, N) -> the observed displacement (samples,)."""
+    if shapes is None:
+        if solver.n_modes > 1:
+            raise ParameterError("shapes", None, f"{solver.n_modes} factors, one per mode")
+        return lambda modal: modal if modal.ndim == 1 else modal[:, 0]
+    factors = np.asarray(shapes, dtype=float).reshape(-1)
+    if factors.size != solver.n_modes:
+        raise ParameterError("shapes", factors.size, f"{solver.n_modes} factors, one per mode")
+    return lambda modal: modal @ factors if modal.ndim == 2 else modal * factors[0]
+
+
+def _window_by_periods(solver, state, drive, config, observe):
     """Analysis window period by period (the solver fits its step to each period),
     densely recorded, interpolated to samples_per_period points a period."""
     period = 2.0 * math.pi / drive.angular_frequency
@@ -304,8 +332,9 @@ def _window_by_periods(solver, state, drive, config):
         if traj.status is not RunStatus.COMPLETED:
             return None, None, None, traj.status, traj.message
         t = np.concatenate([[solver.time(state)], traj.time])
-        x = np.concatenate([[solver.displacement(state)], traj.displacement])
-        v = np.concatenate([[solver.velocity(state)], traj.velocity])
+        x = np.concatenate([observe(np.asarray(solver.displacement(state))[None]),
+                            observe(traj.displacement)])
+        v = np.concatenate([observe(np.asarray(solver.velocity(state))[None]), observe(traj.velocity)])
         grid = solver.time(state) + period * np.arange(1, sp + 1) / sp
         xs.append(np.interp(grid, t, x))
         vs.append(np.interp(grid, t, v))
@@ -339,7 +368,7 @@ def run_sweep(config: SweepConfig, start: SolverState | None = None,
     if progress is True:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(config.values), desc=f"sweep q={solver.oscillator.order:g}", unit="level")
+        bar = tqdm(total=len(config.values), desc=f"sweep q={solver.order:g}", unit="level")
         progress = bar.update
     levels = []
     state = start
@@ -363,10 +392,10 @@ def run_sweep(config: SweepConfig, start: SolverState | None = None,
         if bar is not None:
             bar.close()
     return SweepResult(config=config, levels=tuple(levels), step=solver.options.step,
-                       natural_frequency=solver.oscillator.natural_frequency)
+                       natural_frequency=solver.natural_frequency)
 
 
-def ramp(solver: Solver, state: SolverState, config: SweepConfig) -> SolverState:
+def ramp(solver: BaseSolver, state: SolverState, config: SweepConfig) -> SolverState:
     """Raise the amplitude from 0 to the first level in ``ramp_levels`` steps of
     ``ramp_periods`` periods each, the steps shrinking towards the first level
     (F1_k = F1 (1 - (1 - k/(n+1))^2)); the frequency is held at the first level's."""
@@ -480,4 +509,4 @@ def run_from_rest(config: SweepConfig, workers: int | None = None, scheduler: st
                            scheduler, progress, "levels from rest")
     solver = build_solver(config)
     return SweepResult(config=config, levels=tuple(results), step=solver.options.step,
-                       natural_frequency=solver.oscillator.natural_frequency)
+                       natural_frequency=solver.natural_frequency)

@@ -14,20 +14,21 @@ orchestration in ``solver`` turns codes into results and errors.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
+
+from .restoring import (cubic_slope, lu_factor, lu_solve, modal_restoring, modal_restoring_slope,
+                        restoring)
+from .tangent import orthonormalize, tangent_step, tangent_step_modes, tangent_system
 
 STATUS_OK = 0
 STATUS_ESCAPED = 1  # |x| passed the escape level
 STATUS_NO_CONVERGENCE = 2  # the implicit equation had no root near the predictor
+STATUS_COLLAPSED = 3  # a tangent vector lost all its norm (more vectors than the map's rank)
 
 _NEWTON_ITERATIONS = 40
-
-
-@njit(cache=True, inline="always")
-def restoring(x, kappa):
-    """x + kappa x^3: the scaled elastic force."""
-    return x + kappa * x * x * x
 
 
 @njit(cache=True, inline="always")
@@ -84,19 +85,30 @@ def advance_memory(memory, y, y_next, decay, phi_prev, phi_next, history_weight)
 
 @njit(cache=True, fastmath={"reassoc", "contract"})
 def run_fast(x, v, p, dv_prev, v0, memory, force, h, zeta, kappa, b, w_prev, w_self,
-             history_weight, decay, phi_prev, phi_next, escape_level, stride, out_x, out_v):
+             history_weight, decay, phi_prev, phi_next, escape_level, stride, out_x, out_v,
+             vectors, metric, renorm_every, log_growth):
     """Advance len(force) - 1 steps with the sum-of-exponentials memory.
 
     ``dv_prev`` is the velocity change of the step before (0 at rest).
     ``memory`` (updated in place) holds W_i = integral exp(-s_i (t - s)) y(s) ds at
     the current node; ``history_weight`` = w_i exp(-s_i h). ``force`` holds the
     scaled force at the current node and each new one. Every ``stride``-th new
-    node is written to out_x, out_v. Returns (status, steps done, x, v, p, and the
-    changes dv, dp of the last step).
+    node is written to out_x, out_v.
+
+    Tangent vectors (``fmu_model.tangent``): the rows of ``vectors`` (k x (3 + m), k = 0 for
+    none, orthonormal in ``metric``) advance by the derivative of each step and are
+    re-orthonormalised every ``renorm_every`` steps (Benettin et al. 1980), log |R_jj| summed
+    into ``log_growth``. If a vector collapses the vectors stop there (``log_growth`` covers the
+    steps before), the state runs on and the call returns STATUS_COLLAPSED instead of STATUS_OK.
+
+    Returns (status, steps done, x, v, p, the changes dv, dp of the last step, steps covered
+    by log_growth).
     """
     history = memory_history(memory, history_weight)
     status = STATUS_OK
     steps = 0
+    covered = 0
+    tracked = vectors.shape[0]
     dv = dv_prev
     dp = 0.0
     for n in range(force.size - 1):
@@ -106,6 +118,9 @@ def run_fast(x, v, p, dv_prev, v0, memory, force, h, zeta, kappa, b, w_prev, w_s
         if status != STATUS_OK:
             break
         history = advance_memory(memory, y, v1 - v0, decay, phi_prev, phi_next, history_weight)
+        for j in range(tracked):
+            tangent_step(vectors[j], x, x1, h, zeta, kappa, b, w_prev, w_self, history_weight,
+                         decay, phi_prev, phi_next)
         dv = v1 - v
         dp = p1 - p
         x, v, p = x1, v1, p1
@@ -114,10 +129,17 @@ def run_fast(x, v, p, dv_prev, v0, memory, force, h, zeta, kappa, b, w_prev, w_s
             k = steps // stride - 1
             out_x[k] = x
             out_v[k] = v
+        if tracked and steps % renorm_every == 0:
+            if orthonormalize(vectors, metric, log_growth):
+                covered = steps
+            else:
+                tracked = 0
         if abs(x) > escape_level:
             status = STATUS_ESCAPED
             break
-    return status, steps, x, v, p, dv, dp
+    if status == STATUS_OK and tracked < vectors.shape[0]:
+        status = STATUS_COLLAPSED
+    return status, steps, x, v, p, dv, dp, covered
 
 
 @njit(cache=True)
@@ -179,137 +201,138 @@ def accumulate_exponential_memory(ys, decay, phi_prev, phi_next, memory):
 
 
 @njit(cache=True, inline="always")
-def modal_restoring(x, stiffness, coupling, i):
-    """Omega_i^2 x_i + sum_jkl kappa_ijkl x_j x_k x_l: the scaled elastic force on mode i."""
-    n = x.size
-    cubic = 0.0
-    for j in range(n):
-        for k in range(n):
-            xjk = x[j] * x[k]
-            for m in range(n):
-                cubic += coupling[i, j, k, m] * xjk * x[m]
-    return stiffness[i] * x[i] + cubic
-
-
-@njit(cache=True)
-def solve_small(matrix, rhs, out):
-    """out = matrix^-1 rhs by Gaussian elimination with partial pivoting (matrix and rhs
-    are overwritten). Returns False when the matrix is singular."""
-    n = rhs.size
-    for col in range(n):
-        pivot = col
-        for row in range(col + 1, n):
-            if abs(matrix[row, col]) > abs(matrix[pivot, col]):
-                pivot = row
-        if abs(matrix[pivot, col]) < 1e-300:
-            return False
-        if pivot != col:
-            for k in range(n):
-                matrix[col, k], matrix[pivot, k] = matrix[pivot, k], matrix[col, k]
-            rhs[col], rhs[pivot] = rhs[pivot], rhs[col]
-        for row in range(col + 1, n):
-            factor = matrix[row, col] / matrix[col, col]
-            for k in range(col, n):
-                matrix[row, k] -= factor * matrix[col, k]
-            rhs[row] -= factor * rhs[col]
-    for row in range(n - 1, -1, -1):
-        acc = rhs[row]
-        for k in range(row + 1, n):
-            acc -= matrix[row, k] * out[k]
-        out[row] = acc / matrix[row, row]
-    return True
-
-
-@njit(cache=True, inline="always")
-def implicit_step_modes(x, v, p, dv, force_now, force_next, memory_other, h, zeta, stiffness,
-                        coupling, b, w_self, v0, x1, v1, p1, work, jacobian):
+def implicit_step_modes(x, v, p, dv, force_now, force_next, drive, memory_other, r_old, h, zeta,
+                        stiffness, grid_shapes, load_weights, b, w_self, v0, x1, v1, p1, r_new, y,
+                        work, jacobian, pivots):
     """``implicit_step`` for N coupled modes (MODEL.md section 3, several modes): the same
-    trapezoidal step with an N-dimensional Newton solve. Writes x1, v1, p1; ``work`` (7, N)
-    and ``jacobian`` (N, N) are scratch space. Returns the status."""
+    trapezoidal step with an N-dimensional Newton solve. The scaled point force at the two nodes
+    (``force_now``, ``force_next``) acts on mode i as force * drive_i; ``r_old`` is the restoring
+    force at ``x`` (``restoring.modal_restoring``). Writes x1, v1, p1 and r_new (the restoring
+    force at x1). The Newton iteration is simplified: the Jacobian, factored once at the
+    predictor, is reused while each update is below a tenth of the one before (the error then
+    contracts as in Newton's method to the same root; it is refreshed otherwise). ``y`` (G,),
+    ``work`` (7, N), ``jacobian`` (N, N), ``pivots`` (N,) are scratch. Returns the status."""
     n = x.size
     f_now, q, e, x_base, stiff, residual, delta = work[0], work[1], work[2], work[3], work[4], work[5], work[6]
     for i in range(n):
-        f_now[i] = force_now[i] - 2.0 * zeta[i] * v[i] - modal_restoring(x, stiffness, coupling, i)
+        f_now[i] = force_now * drive[i] - 2.0 * zeta[i] * v[i] - r_old[i]
         e[i] = 1.0 + b[i] * w_self + h * zeta[i]
-        q[i] = (p[i] + 0.5 * h * (f_now[i] + force_next[i]) - v0[i] - b[i] * memory_other[i]
+        q[i] = (p[i] + 0.5 * h * (f_now[i] + force_next * drive[i]) - v0[i] - b[i] * memory_other[i]
                 - h * zeta[i] * v0[i])
         x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] / e[i]
         stiff[i] = 0.25 * h * h / e[i]
         x1[i] = x[i] + h * v[i] + 0.5 * h * dv[i]
     converged = False
+    factored = False
+    last = math.inf
     for _ in range(_NEWTON_ITERATIONS):
+        modal_restoring(x1, stiffness, grid_shapes, load_weights, y, r_new)
         size = 0.0
         for i in range(n):
-            # S_ij = sum_km kappa_ijkm x_k x_m gives both the cubic force sum_j S_ij x_j
-            # and its Jacobian 3 S_ij (kappa symmetric in j, k, m): one N^4 pass
-            cubic = 0.0
-            for j in range(n):
-                slope = 0.0
-                for k in range(n):
-                    for m in range(n):
-                        slope += coupling[i, j, k, m] * x1[k] * x1[m]
-                cubic += slope * x1[j]
-                jacobian[i, j] = stiff[i] * 3.0 * slope
-            jacobian[i, i] += 1.0 + stiff[i] * stiffness[i]
-            residual[i] = x1[i] - x_base[i] + stiff[i] * (stiffness[i] * x1[i] + cubic)
+            residual[i] = x1[i] - x_base[i] + stiff[i] * r_new[i]
             size = max(size, abs(x1[i]))
-        if not solve_small(jacobian, residual, delta):
-            break
+        if not factored:
+            cubic_slope(y, grid_shapes, load_weights, stiff, jacobian)
+            for i in range(n):
+                jacobian[i, i] += 1.0 + stiff[i] * stiffness[i]
+            if not lu_factor(jacobian, pivots):
+                break
+            factored = True
+        lu_solve(jacobian, pivots, residual, delta)
         step = 0.0
         for i in range(n):
             x1[i] -= delta[i]
             step = max(step, abs(delta[i]))
-        if not np.isfinite(step):
+        if not math.isfinite(step):
             break
         if step <= 1e-9 * (1.0 + size):
             converged = True
             break
+        if step > 0.1 * last:
+            factored = False
+        last = step
     if not converged:
         return STATUS_NO_CONVERGENCE
+    modal_restoring(x1, stiffness, grid_shapes, load_weights, y, r_new)
     for i in range(n):
-        r_i = modal_restoring(x1, stiffness, coupling, i)
-        y_next = (q[i] - 0.5 * h * r_i) / e[i]
+        y_next = (q[i] - 0.5 * h * r_new[i]) / e[i]
         v1[i] = v0[i] + y_next
-        p1[i] = p[i] + 0.5 * h * (f_now[i] + force_next[i] - 2.0 * zeta[i] * v1[i] - r_i)
+        p1[i] = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i] - 2.0 * zeta[i] * v1[i] - r_new[i])
     return STATUS_OK
 
 
 @njit(cache=True, fastmath={"reassoc", "contract"})
-def run_fast_modes(x, v, p, dv, dp, v0, memory, force, h, zeta, stiffness, coupling, b, w_prev,
-                   w_self, history_weight, decay, phi_prev, phi_next, escape_level, stride,
-                   out_x, out_v):
+def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness, grid_shapes,
+                   load_weights, b, w_prev, w_self, history_weight, decay, phi_prev, phi_next,
+                   escape_level, stride, out_x, out_v, vectors, metric, renorm_every, log_growth):
     """``run_fast`` for N modes: x, v, p, dv, dp (N,) and memory (N, K) are advanced in
-    place over force.shape[0] - 1 steps (force is (steps + 1, N)); out_x, out_v are
-    (records, N). Returns (status, steps done)."""
+    place over force.size - 1 steps; ``force`` is the scaled point force at the nodes, mode i
+    receiving force * drive_i; the cubic load is in grid form (``fmu_model.restoring``:
+    grid_shapes (G, N), load_weights (N, G)); out_x, out_v are (records, N). Tangent vectors
+    as in ``run_fast``, laid out as in ``tangent.tangent_step_modes`` (k x (3N + N K or 3N));
+    a singular tangent system J stops them as a collapse does.
+    Returns (status, steps done, steps covered by log_growth)."""
     n = x.size
-    history = np.zeros(n)
+    n_terms = memory.shape[1]
+    tracked = vectors.shape[0]
+    history = np.empty(n)
     other = np.empty(n)
     x1 = np.empty(n)
     v1 = np.empty(n)
     p1 = np.empty(n)
+    r_old = np.empty(n)
+    r_new = np.empty(n)
+    y = np.empty(grid_shapes.shape[0])
     work = np.empty((7, n))
     jacobian = np.empty((n, n))
+    pivots = np.empty(n, dtype=np.int64)
+    slope_old = np.empty((n, n))
+    slope_new = np.empty((n, n))
+    matrix = np.empty((n, n))
+    tangent_pivots = np.empty(n, dtype=np.int64)
+    tangent_work = np.empty((5, n))
     for i in range(n):
         history[i] = memory_history(memory[i], history_weight)
+    modal_restoring(x, stiffness, grid_shapes, load_weights, y, r_old)
+    if tracked:
+        modal_restoring_slope(x, stiffness, grid_shapes, load_weights, y, slope_old)
     status = STATUS_OK
     steps = 0
-    for step in range(force.shape[0] - 1):
+    covered = 0
+    for step in range(force.size - 1):
         for i in range(n):
             other[i] = history[i] + w_prev * (v[i] - v0[i])
-        status = implicit_step_modes(x, v, p, dv, force[step], force[step + 1], other, h, zeta,
-                                     stiffness, coupling, b, w_self, v0, x1, v1, p1, work,
-                                     jacobian)
+        status = implicit_step_modes(x, v, p, dv, force[step], force[step + 1], drive, other, r_old,
+                                     h, zeta, stiffness, grid_shapes, load_weights, b, w_self, v0,
+                                     x1, v1, p1, r_new, y, work, jacobian, pivots)
         if status != STATUS_OK:
             break
+        if tracked:
+            modal_restoring_slope(x1, stiffness, grid_shapes, load_weights, y, slope_new)
+            if tangent_system(slope_new, h, zeta, b, w_self, matrix, tangent_pivots):
+                for j in range(tracked):
+                    tangent_step_modes(vectors[j], slope_old, slope_new, matrix, tangent_pivots, h,
+                                       zeta, b, w_prev, w_self, history_weight, decay, phi_prev,
+                                       phi_next, tangent_work)
+                slope_old, slope_new = slope_new, slope_old
+            else:
+                tracked = 0
         largest = 0.0
         for i in range(n):
-            history[i] = advance_memory(memory[i], v[i] - v0[i], v1[i] - v0[i], decay, phi_prev,
-                                        phi_next, history_weight)
+            y_old = v[i] - v0[i]
+            y_new = v1[i] - v0[i]
+            acc = 0.0
+            for k in range(n_terms):
+                w_ik = decay[k] * memory[i, k] + phi_prev[k] * y_old + phi_next[k] * y_new
+                memory[i, k] = w_ik
+                acc += history_weight[k] * w_ik
+            history[i] = acc
             dv[i] = v1[i] - v[i]
             dp[i] = p1[i] - p[i]
             x[i] = x1[i]
             v[i] = v1[i]
             p[i] = p1[i]
+            r_old[i] = r_new[i]
             largest = max(largest, abs(x[i]))
         steps += 1
         if steps % stride == 0:
@@ -317,7 +340,14 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, h, zeta, stiffness, coupl
             for i in range(n):
                 out_x[row, i] = x[i]
                 out_v[row, i] = v[i]
+        if tracked and steps % renorm_every == 0:
+            if orthonormalize(vectors, metric, log_growth):
+                covered = steps
+            else:
+                tracked = 0
         if largest > escape_level:
             status = STATUS_ESCAPED
             break
-    return status, steps
+    if status == STATUS_OK and tracked < vectors.shape[0]:
+        status = STATUS_COLLAPSED
+    return status, steps, covered

@@ -21,7 +21,8 @@ from . import kernels
 from .errors import ParameterError, check_finite, check_non_negative, check_positive
 from .memory import MemoryMethod
 from .parameters import BeamSystem, check_order
-from .solver import Solver, SolverOptions, SolverState
+from .segments import Working
+from .solver import BaseSolver, SolverOptions, SolverState
 
 
 def projection_integral(i: int, j: int, k: int, m: int, length: float) -> float:
@@ -150,10 +151,82 @@ class ScaledModalSystem:
         return float(self.coupling[0, 0, 0, 0])
 
 
-class ModalSystemSolver(Solver):
-    """``Solver`` for several coupled modes with the fast memory: one set of
+def cubic_grid(coupling: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The cubic load sum_jkl K_ijkl x_j x_k x_l of a tensor K (N, N, N, N), symmetric in its last
+    three indices, in grid form (``fmu_model.restoring``): (grid_shapes (G, N), load_weights (N, G))
+    with sum_g load_weights[i, g] (grid_shapes[g] . x)^3 equal to it.
+
+    A sine-mode beam's tensor (row i a multiple c_i of P_i...) is the trapezoidal rule on the
+    2N interior points of 2N + 1 intervals: G = 2N, weights c_i (L / M) Phi_i(x_g) read off K_iiii
+    = c_i 3L/8. Any other tensor is written exactly through the polarization identities
+    x_j^2 x_k = ((x_j + x_k)^3 - (x_j - x_k)^3 - 2 x_k^3) / 6 and
+    x_j x_k x_l = ((x_j + x_k + x_l)^3 - (x_j + x_k - x_l)^3 - (x_j - x_k + x_l)^3
+    + (x_j - x_k - x_l)^3) / 24 (G up to N^3 / 6 + N^2)."""
+    coupling = np.asarray(coupling, dtype=float)
+    n = coupling.shape[0]
+    scale = max(float(np.max(np.abs(coupling))), 1e-300)
+    intervals = 2 * n + 1
+    shapes = np.sin(np.outer(np.arange(1, intervals), np.arange(1, n + 1)) * math.pi / intervals)
+    diagonal = np.array([coupling[i, i, i, i] for i in range(n)])
+    weights = (diagonal * 8.0 / (3.0 * intervals))[:, None] * shapes.T
+    if np.max(np.abs(_grid_tensor(shapes, weights) - coupling)) <= 1e-13 * scale:
+        return _frozen(shapes), _frozen(weights)
+    shapes, weights = _polarized(coupling)
+    if np.max(np.abs(_grid_tensor(shapes, weights) - coupling)) > 1e-12 * scale:
+        raise ParameterError("cubic_coupling", "a tensor not symmetric in its last three indices",
+                             "K_ijkl symmetric in j, k, l")
+    return _frozen(shapes), _frozen(weights)
+
+
+def _grid_tensor(shapes: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The tensor sum_g weights[i, g] shapes[g, j] shapes[g, k] shapes[g, l] of a grid form."""
+    return np.einsum("ig,gj,gk,gl->ijkl", weights, shapes, shapes, shapes)
+
+
+def _polarized(coupling: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = coupling.shape[0]
+    forms: dict[tuple, int] = {}
+    columns: list[np.ndarray] = []
+
+    def add(form, weight):
+        key = tuple(form)
+        if key not in forms:
+            forms[key] = len(columns)
+            columns.append(np.zeros(n))
+        columns[forms[key]] += weight
+
+    for j, k, m in itertools.combinations_with_replacement(range(n), 3):
+        row = coupling[:, j, k, m] * len(set(itertools.permutations((j, k, m))))
+        if not np.any(row):
+            continue
+        if j == k == m:
+            add(np.eye(n)[j], row)
+            continue
+        if j == k or k == m:
+            a, b = (j, m) if j == k else (k, j)  # x_a^2 x_b
+            e_a, e_b = np.eye(n)[a], np.eye(n)[b]
+            add(e_a + e_b, row / 6.0)
+            add(e_a - e_b, -row / 6.0)
+            add(e_b, -row / 3.0)
+            continue
+        e_j, e_k, e_m = np.eye(n)[j], np.eye(n)[k], np.eye(n)[m]
+        for sign_k, sign_m, weight in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)):
+            add(e_j + sign_k * e_k + sign_m * e_m, weight * row / 24.0)
+    shapes = np.array([list(key) for key in forms], dtype=float).reshape(-1, n)
+    weights = np.array(columns).T.reshape(n, -1)
+    return shapes, weights
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array = np.ascontiguousarray(array, dtype=float)
+    array.setflags(write=False)
+    return array
+
+
+class ModalSystemSolver(BaseSolver):
+    """Solver for several coupled modes (a ``ModalSystem``) with the fast memory: one set of
     memory states per mode, the same kernel quadrature for all, the same
-    orchestration (segments, checkpoints, escape confirmation) as one mode.
+    orchestration (segments, checkpoints, escape confirmation, tangents) as one mode.
 
     States hold arrays (N,) for x, v, p, v0 and (N, K) for the memory; a
     ``HarmonicDrive`` amplitude is the point force F0 (N) at the drive, and
@@ -165,6 +238,16 @@ class ModalSystemSolver(Solver):
             raise ParameterError("memory", options.memory.value, "fast (several modes use the fast memory)")
         self.system = system
         super().__init__(system, options)
+        self.grid_shapes, self.load_weights = cubic_grid(self.scaled.coupling)
+
+    @property
+    def n_modes(self) -> int:
+        return self.system.n_modes
+
+    @property
+    def natural_frequency(self) -> float:
+        """omega_1 (rad/s), the first mode's."""
+        return float(self.system.natural_frequencies[0])
 
     def _signature_parts(self) -> list:
         s = self.scaled
@@ -183,8 +266,10 @@ class ModalSystemSolver(Solver):
                            p=v0.copy(), v0=v0.copy(), memory=np.zeros((n, self._soe.size)),
                            step=self.h, signature=self.signature)
 
-    def _forces(self, forcing, phase: float, start: int, count: int, h: float) -> np.ndarray:
-        return np.multiply.outer(super()._forces(forcing, phase, start, count, h), self.scaled.drive)
+    def _working(self, state: SolverState) -> Working:
+        n = self.system.n_modes
+        return Working(state.x.copy(), state.v.copy(), state.p.copy(), np.zeros(n), np.zeros(n),
+                       state.v0, state.memory.copy())
 
     def _output(self, count: int) -> np.ndarray:
         return np.empty((count, self.system.n_modes))
@@ -194,16 +279,15 @@ class ModalSystemSolver(Solver):
         """N per scaled unit of b_i D^q x_i for each mode: equation i is scaled by m_i omega_1^2 ell."""
         return self.scaled.force_scale * self.system.modal_mass / self.system.modal_mass[0]
 
-    def _advance_fast(self, x, v, p, dv, v0, memory, force, h, w_prev, w_self, history_weight,
-                      decay, phi_prev, phi_next, stride, out_x, out_v):
+    def _advance_impl(self, work, force, h, step, stride, out_x, out_v, vectors, metric,
+                      renorm_every, log_growth):
         s = self.scaled
-        x, v, p, dv = (np.array(a, dtype=float) for a in (x, v, p, dv))
-        dp = np.zeros_like(x)
-        status, steps = kernels.run_fast_modes(
-            x, v, p, dv, dp, np.asarray(v0), memory, force, h, s.damping_ratio, s.stiffness,
-            s.coupling, s.fractional, w_prev, w_self, history_weight, decay, phi_prev, phi_next,
-            self.escape_level, stride, out_x, out_v)
-        return status, steps, x, v, p, dv, dp
+        status, steps, covered = kernels.run_fast_modes(
+            work.x, work.v, work.p, work.dv, work.dp, work.v0, work.memory, force, s.drive, h,
+            s.damping_ratio, s.stiffness, self.grid_shapes, self.load_weights, s.fractional,
+            step.w_prev, step.w_self, step.history_weight, step.decay, step.phi_prev, step.phi_next,
+            self.escape_level, stride, out_x, out_v, vectors, metric, renorm_every, log_growth)
+        return status, steps, covered
 
 
 def beam_modal_system(beam_system: BeamSystem, n_modes: int) -> ModalSystem:

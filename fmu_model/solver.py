@@ -5,28 +5,38 @@ section 4) and reports in the oscillator's own units (SI for physical presets).
 Runs are segments: ``run`` takes a ``SolverState`` (including the whole memory)
 and returns a ``Trajectory`` with the state at its end, so the drive can change
 between segments while the memory carries over, as on the rig.
+
+The orchestration is written once, on ``BaseSolver``: one run loop, the
+checkpoints, the escape confirmation at a finer step, the phase bookkeeping and
+the optional tangent vectors (``Tangents``, for Lyapunov exponents). The history
+is held by one of two strategies behind one interface (``FastMemory``, the
+sum-of-exponentials state, and ``fmu_model.full_memory.FullMemory``, the whole
+node history); a state layout (one mode here, N modes in
+``fmu_model.modes.ModalSystemSolver``) implements the contract documented on
+``BaseSolver``.
 """
 
 from __future__ import annotations
 
+import abc
 import enum
 import hashlib
 import io
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
-from scipy import fft
 
 from . import kernels
 from .errors import ParameterError, check_finite, check_positive
-from .memory import MemoryMethod, local_weights, sum_of_exponentials, toeplitz_weights
+from .full_memory import FullMemory
+from .memory import MemoryMethod, local_weights, sum_of_exponentials
 from .parameters import HarmonicDrive, ModalOscillator
+from .segments import (_NO_TANGENTS, _NO_VALUES, FAST_CHUNK, Checkpoint, FastStep, Forcing,
+                       MemoryStrategy, Segment, SegmentEnd, Tangents, Working)
+from .tangent import PHYSICAL, orthonormalize
 
-FAST_CHUNK = 8192  # steps between fast-method checkpoints
-FULL_BASE_BLOCK = 256  # nodes summed directly in the full method's recursion
 
 
 class RunStatus(enum.Enum):
@@ -121,6 +131,19 @@ class SolverState:
                  signature=self.signature, escaped=self.escaped)
 
     @classmethod
+    def _owned(cls, **fields) -> SolverState:
+        """A state from arrays the caller gives up (no copy; they are made read-only): the
+        solver's own constructor for the states it returns, which must stay cheap."""
+        for name in ("memory", "x", "v", "p", "v0"):
+            value = fields[name]
+            if isinstance(value, np.ndarray) and value.flags.writeable:
+                value.setflags(write=False)
+        fields.setdefault("escaped", False)
+        state = cls.__new__(cls)
+        state.__dict__.update(fields)
+        return state
+
+    @classmethod
     def load(cls, path) -> SolverState:
         with np.load(path, allow_pickle=False) as data:
             def value(name):
@@ -153,36 +176,40 @@ class Trajectory:
         return self.status is RunStatus.ESCAPED
 
 
-@dataclass(frozen=True, eq=False)
-class FastStep:
-    """Coefficients of one fast-memory step of fixed h (scaled): the kernel quadrature
-    ``soe``, its per-step ``decay``, ``phi_prev``, ``phi_next``, the local weights
-    ``w_prev``, ``w_self`` of the last interval and ``history_weight`` = weights * decay."""
-
-    soe: object
-    decay: np.ndarray
-    phi_prev: np.ndarray
-    phi_next: np.ndarray
-    w_prev: float
-    w_self: float
-    history_weight: np.ndarray
 
 
-@lru_cache(maxsize=16)
-def _weights(beta: float, h: float, count: int) -> np.ndarray:
-    weights = toeplitz_weights(beta, h, count)
-    weights.setflags(write=False)
-    return weights
+class BaseSolver(abc.ABC):
+    """Integrator of one model (one oscillator, or N coupled modes) with one ``SolverOptions``.
 
+    The run loop, checkpoints, escape confirmation, phase bookkeeping and tangent vectors are
+    written here once. A state layout implements this contract (as scipy's ``OdeSolver``
+    subclasses implement ``_step_impl``):
 
-class Solver:
-    """Integrator of one oscillator with one set of ``SolverOptions``."""
+    - ``_advance_impl(work, force, h, step, stride, out_x, out_v, vectors, metric,
+      renorm_every, log_growth) -> (status, steps, covered)``: advance the ``Working`` state
+      in place over force.size - 1 steps of the fast memory (``force``: the scaled point force
+      at the nodes), recording every ``stride``-th node into out_x, out_v, the tangent
+      ``vectors`` with it (``kernels.run_fast``);
+    - ``_working(state)``: a ``Working`` copy of a state; ``_output(count)``: the array of
+      ``count`` recorded samples;
+    - ``initial_state``, ``n_modes``, ``_signature_parts``, ``bead_force_scale``;
+    - ``memory_methods``: the ``MemoryMethod`` values the layout supports.
 
-    def __init__(self, oscillator: ModalOscillator, options: SolverOptions) -> None:
-        self.oscillator = oscillator
+    ``model`` must have ``scaled()`` (with damping_ratio, fractional, cubic, order,
+    length_scale, time_scale, force_scale) and ``order``.
+    """
+
+    memory_methods: tuple[MemoryMethod, ...] = (MemoryMethod.FAST,)
+
+    def __init__(self, model, options: SolverOptions) -> None:
+        if options.memory not in self.memory_methods:
+            raise ParameterError("memory", options.memory.value,
+                                 " or ".join(m.value for m in self.memory_methods)
+                                 + f" for {type(self).__name__}")
         self.options = options
-        self.scaled = oscillator.scaled()
-        self.beta = 2.0 - oscillator.order
+        self.scaled = model.scaled()
+        self.order = model.order
+        self.beta = 2.0 - model.order
         self.h = options.step / self.scaled.time_scale
         if self.scaled.cubic < 0.0:
             self.escape_level = options.escape_level
@@ -190,9 +217,44 @@ class Solver:
             self.escape_level = 1e150  # no saddle: only a numerical overflow stops the run
         self._soe = None
         self._step_cache: dict[float, FastStep] = {}
+        self._segment_cache: dict[float, tuple[int, float]] = {}
+        self._forcing_cache: tuple = (None, None, None)
         if options.memory is MemoryMethod.FAST:
             self._soe = self._exponentials()
         self.signature = self._signature()
+        self._fast = FastMemory()
+        self._memory = self._fast if options.memory is MemoryMethod.FAST else self._full_memory()
+
+    # -- the contract of a state layout -------------------------------------
+    @abc.abstractmethod
+    def _advance_impl(self, work: Working, force: np.ndarray, h: float, step: FastStep, stride: int,
+                      out_x: np.ndarray, out_v: np.ndarray, vectors: np.ndarray, metric: np.ndarray,
+                      renorm_every: int, log_growth: np.ndarray) -> tuple[int, int, int]:
+        """See the class docstring."""
+
+    @abc.abstractmethod
+    def _working(self, state: SolverState) -> Working:
+        """A ``Working`` copy of ``state`` (the kernel writes it)."""
+
+    @abc.abstractmethod
+    def _output(self, count: int) -> np.ndarray:
+        """Array for ``count`` recorded samples of x or v."""
+
+    @property
+    @abc.abstractmethod
+    def n_modes(self) -> int:
+        """Modes in the state (1 for ``Solver``)."""
+
+    @abc.abstractmethod
+    def initial_state(self, displacement=0.0, velocity=0.0) -> SolverState:
+        """State at t = 0 with the given modal displacement (m) and velocity (m/s)."""
+
+    @abc.abstractmethod
+    def _signature_parts(self) -> list:
+        """The model's scaled numbers that a state is bound to."""
+
+    def _full_memory(self):
+        raise ParameterError("memory", self.options.memory.value, "fast")
 
     # -- set-up -----------------------------------------------------------
     def _exponentials(self):
@@ -202,10 +264,6 @@ class Solver:
                                             self.h * self.options.memory_horizon_steps,
                                             self.options.tolerance)
         return self._soe
-
-    def _signature_parts(self) -> list:
-        s = self.scaled
-        return [s.damping_ratio, s.cubic, s.fractional]
 
     def _signature(self) -> str:
         s = self.scaled
@@ -218,7 +276,7 @@ class Solver:
         return hashlib.sha1(repr(parts).encode()).hexdigest()[:16]
 
     @property
-    def bead_force_scale(self) -> float:
+    def bead_force_scale(self) -> float | np.ndarray:
         """N per scaled unit of the memory force b D^q x."""
         return self.scaled.force_scale
 
@@ -232,24 +290,21 @@ class Solver:
         """Length of the memory state: exponentials (fast) or 0 meaning 'grows' (full)."""
         return self._soe.size if self.options.memory is MemoryMethod.FAST else 0
 
-    def initial_state(self, displacement: float = 0.0, velocity: float = 0.0) -> SolverState:
-        """State at t = 0 with the given modal displacement (m) and velocity (m/s)."""
-        s = self.scaled
-        x0 = check_finite("displacement", displacement) / s.length_scale
-        v0 = check_finite("velocity", velocity) * s.time_scale / s.length_scale
-        if self.options.memory is MemoryMethod.FAST:
-            memory = np.zeros(self._soe.size)
-        else:
-            memory = np.zeros(1)
-        return SolverState(method=self.options.memory, time=0.0, phase=0.0, x=x0, v=v0, p=v0,
-                           v0=v0, memory=memory, step=self.h, signature=self.signature)
+    @property
+    def natural_frequency(self) -> float:
+        """omega_0 (rad per time unit): the first mode's for several."""
+        return 1.0 / self.scaled.time_scale
+
+    def tangent_dimension(self, memory: bool = True) -> int:
+        """Size d of a tangent vector: (x, v, p) and, with ``memory``, the K exponentials, per mode."""
+        return self.n_modes * (PHYSICAL + (self.memory_terms if memory else 0))
 
     # -- unit conversion ----------------------------------------------------
-    def displacement(self, state: SolverState) -> float:
+    def displacement(self, state: SolverState) -> float | np.ndarray:
         """Modal displacement U (m) of a state."""
         return state.x * self.scaled.length_scale
 
-    def velocity(self, state: SolverState) -> float:
+    def velocity(self, state: SolverState) -> float | np.ndarray:
         """Modal velocity U' (m/s) of a state."""
         return state.v * self.scaled.length_scale / self.scaled.time_scale
 
@@ -260,33 +315,52 @@ class Solver:
     def run(self, state: SolverState, duration: float, drive: HarmonicDrive | None = None,
             constant_force: float = 0.0, record_every: int | None = 1,
             progress: Callable[[int], None] | None = None,
-            node_force: np.ndarray | None = None) -> Trajectory:
+            node_force: np.ndarray | None = None, tangents: Tangents | None = None) -> Trajectory:
         """Advance ``state`` by ``duration`` (time unit of the oscillator) under the
         modal force F1 sin(phase) + ``constant_force`` (N), plus, when given,
         ``node_force`` (N): a sampled force at the segment's nodes (duration / step + 1
         values, the first at the state's time), linear between them. Records every
-        ``record_every``-th step (None: no samples, only the final state)."""
+        ``record_every``-th step (None: no samples, only the final state). ``tangents``
+        (fast memory only) are advanced along with the state (``Tangents``)."""
         self.check_state(state)
-        duration = check_positive("duration", duration)
-        if record_every is not None and (not isinstance(record_every, int) or record_every < 1):
+        steps, h = self.segment_steps(duration)
+        if record_every is None:
+            record_every = steps + 1  # no node is ever a multiple: nothing recorded
+        elif not isinstance(record_every, int) or record_every < 1:
             raise ParameterError("record_every", record_every, "an integer >= 1, or None")
         forcing = self.scaled_forcing(drive, constant_force)
-        s = self.scaled
         if node_force is not None:
-            forcing = forcing + (self._sampled(node_force, duration),)
-        span = duration / s.time_scale
+            forcing = forcing._replace(sampled=self._sampled(node_force, duration))
+        segment = Segment(steps, h, forcing, record_every)
+        if tangents is None:
+            end = self._memory.advance(self, state, segment, progress, None)
+        else:
+            self._check_tangents(tangents, record_every, steps)
+            end = self._fast.advance(self, state, segment, progress, tangents)
+        if end.status == kernels.STATUS_OK:
+            return self._trajectory(state, segment, end, RunStatus.COMPLETED, "", None)
+        return self._trajectory(state, segment, end, *self._confirm(state, segment, end, True))
+
+    def segment_steps(self, duration: float) -> tuple[int, float]:
+        """(steps, scaled step h) of a run of ``duration``: the solver's step, shrunk to fit
+        a whole number of steps (not allowed with the full memory)."""
+        cached = self._segment_cache.get(duration)
+        if cached is not None:
+            return cached
+        duration = check_positive("duration", duration)
+        span = duration / self.scaled.time_scale
         steps = max(1, round(span / self.h))
         if abs(steps * self.h - span) > 1e-9 * span + 1e-12:
             if self.options.memory is MemoryMethod.FULL:
                 raise ParameterError("duration", duration,
                                      f"a multiple of the step {self.options.step} for memory=full")
             steps = math.ceil(span / self.h - 1e-9)
-        h = span / steps
-        if record_every is None:
-            record_every = steps + 1  # no node is ever a multiple: nothing recorded
-        if self.options.memory is MemoryMethod.FAST:
-            return self._run_fast(state, steps, h, forcing, record_every, progress)
-        return self._run_full(state, steps, forcing, record_every, progress)
+        # the full memory's weights are those of the solver's own step
+        h = self.h if self.options.memory is MemoryMethod.FULL else span / steps
+        if len(self._segment_cache) >= 64:
+            self._segment_cache.clear()
+        cached = self._segment_cache[duration] = (steps, h)
+        return cached
 
     def check_state(self, state: SolverState) -> None:
         """Refuse a state this solver cannot continue (other parameters, or escaped)."""
@@ -297,15 +371,34 @@ class Solver:
         if state.escaped:
             raise ParameterError("state", "escaped", "a state that has not escaped; start from rest")
 
-    def scaled_forcing(self, drive: HarmonicDrive | None, constant_force: float = 0.0):
-        """(amplitude, angular frequency, constant) of the drive in scaled units."""
-        drive = drive or HarmonicDrive(0.0, 0.0)
-        s = self.scaled
-        return (drive.amplitude / s.force_scale, drive.angular_frequency * s.time_scale,
-                check_finite("constant_force", constant_force) / s.force_scale)
+    def _check_tangents(self, tangents: Tangents, record_every: int, steps: int) -> None:
+        if self.options.memory is not MemoryMethod.FAST:
+            raise ParameterError("memory", self.options.memory.value,
+                                 "fast (the tangent map is that of the sum-of-exponentials state)")
+        dimension = tangents.vectors.shape[1]
+        allowed = (self.tangent_dimension(True), self.tangent_dimension(False))
+        if dimension not in allowed:
+            raise ParameterError("tangents", f"dimension {dimension}",
+                                 f"{allowed[0]} (with the memory) or {allowed[1]} (without)")
+        if record_every <= steps and tangents.warmup_steps % record_every:
+            raise ParameterError("record_every", record_every,
+                                 f"a divisor of the tangents' warm-up steps {tangents.warmup_steps}")
 
-    def forces(self, forcing, phase: float, count: int, h: float) -> np.ndarray:
-        """Scaled force at the first ``count`` nodes of a segment starting at ``phase``."""
+    def scaled_forcing(self, drive: HarmonicDrive | None, constant_force: float = 0.0) -> Forcing:
+        """The drive in scaled units (``Forcing``)."""
+        last_drive, last_constant, forcing = self._forcing_cache
+        if drive is last_drive and constant_force == last_constant and forcing is not None:
+            return forcing
+        s = self.scaled
+        use = drive or HarmonicDrive(0.0, 0.0)
+        forcing = Forcing(use.amplitude / s.force_scale, use.angular_frequency * s.time_scale,
+                          check_finite("constant_force", constant_force) / s.force_scale)
+        self._forcing_cache = (drive, constant_force, forcing)
+        return forcing
+
+    def forces(self, forcing: Forcing, phase: float, count: int, h: float) -> np.ndarray:
+        """Scaled point force at the first ``count`` nodes of a segment starting at ``phase``
+        (mode i of several receives force * its drive factor)."""
         return self._forces(forcing, phase, 0, count, h)
 
     def _sampled(self, node_force, duration: float) -> np.ndarray:
@@ -319,13 +412,12 @@ class Solver:
             raise ParameterError("node_force", "non-finite values", "finite forces (N)")
         return values / self.scaled.force_scale
 
-    def _forces(self, forcing, phase: float, start: int, count: int, h: float) -> np.ndarray:
+    def _forces(self, forcing: Forcing, phase: float, start: int, count: int, h: float) -> np.ndarray:
         """Scaled force at nodes start .. start+count-1 of a segment (step h)."""
-        amplitude, omega, constant = forcing[:3]
+        amplitude, omega, constant, sampled = forcing
         force = kernels.harmonic_samples(amplitude, phase + omega * h * start, omega * h, constant,
                                          np.empty(count))
-        if len(forcing) > 3:  # a sampled force at the solver's own step, linear in between
-            sampled = forcing[3]
+        if sampled is not None:  # a sampled force at the solver's own step, linear in between
             nodes = (start + np.arange(count)) * (h / self.h)
             force += np.interp(nodes, np.arange(sampled.size), sampled)
         return force
@@ -352,187 +444,182 @@ class Solver:
         return FastStep(soe=soe, decay=decay, phi_prev=phi_prev, phi_next=phi_next, w_prev=w_prev,
                         w_self=w_self, history_weight=soe.weights * decay)
 
-    def _run_fast(self, state, steps, h, forcing, record_every, progress,
-                  confirm: bool = True) -> Trajectory:
-        c = self.step_coefficients(h)
-        decay, phi_prev, phi_next = c.decay, c.phi_prev, c.phi_next
-        w_prev, w_self, history_weight = c.w_prev, c.w_self, c.history_weight
-        memory = np.array(state.memory)
-        x, v, p = state.x, state.v, state.p
-        dv = dp = 0.0 * np.asarray(x)
-        n_out = steps // record_every
-        out_x = self._output(n_out)
-        out_v = self._output(n_out)
+    def _confirm(self, state: SolverState, segment: Segment, end: SegmentEnd, confirm: bool
+                 ) -> tuple[RunStatus, str, float | None]:
+        """(status, message, t_escape) of a segment that stopped early. A coarse-step escape is
+        confirmed with a finer step from the checkpoint ``end.origin``: the fine run goes on to
+        the end of the segment (at most 64 chunks past the failure), since on a chaotic orbit
+        the fine trajectory may leave the well later."""
+        h = segment.h
+        r = self.options.escape_refinement
+        stop = end.done + (1 if end.status == kernels.STATUS_NO_CONVERGENCE else 0)
+        t_coarse = (state.time + stop * h) * self.scaled.time_scale
+        escaped = end.status == kernels.STATUS_ESCAPED
+        if confirm and r > 1:
+            r = min(r, int(h / self._exponentials().min_lag * (1.0 + 1e-9)))
+        if not confirm or r < 2:  # (r < 2: the run's step was already shrunk to the minimum lag)
+            if escaped:
+                return RunStatus.ESCAPED, "escape not confirmed at a finer step", t_coarse
+            return RunStatus.STEP_TOO_LARGE, f"no implicit solution at t = {t_coarse:.6g}: reduce step", None
+        origin = end.origin
+        probe = SolverState(method=MemoryMethod.FAST, time=state.time + origin.steps * h,
+                            phase=state.phase + segment.forcing.angular_frequency * origin.steps * h,
+                            x=origin.x, v=origin.v, p=origin.p, v0=state.v0, memory=origin.memory,
+                            step=h, signature=self.signature)
+        span_steps = (min(segment.steps, stop + 64 * FAST_CHUNK) - origin.steps) * r
+        fine_segment = Segment(span_steps, h / r, segment.forcing, span_steps)
+        fine = self._fast.advance(self, probe, fine_segment, None, None)
+        if fine.status == kernels.STATUS_ESCAPED:
+            _, _, t_escape = self._confirm(probe, fine_segment, fine, False)
+            return RunStatus.ESCAPED, f"escape confirmed with step / {r}", t_escape
+        step = self.options.step
+        return (RunStatus.STEP_TOO_LARGE,
+                f"step {step:.6g} failed at t = {t_coarse:.6g} but step {step / r:.6g} "
+                "did not escape in the rest of the segment: reduce step", None)
+
+    def _trajectory(self, state: SolverState, segment: Segment, end: SegmentEnd, status: RunStatus,
+                    message: str, t_escape: float | None) -> Trajectory:
+        s = self.scaled
+        done, h, every = end.done, segment.h, segment.record_every
+        final = SolverState._owned(method=state.method, time=state.time + done * h,
+                                   phase=math.fmod(state.phase + segment.forcing.angular_frequency
+                                                   * done * h, 2.0 * math.pi),
+                                   x=end.x, v=end.v, p=end.p, v0=state.v0, memory=end.memory,
+                                   step=state.step, signature=self.signature,
+                                   escaped=status is RunStatus.ESCAPED)
+        n_rec = done // every
+        if n_rec:
+            times = (state.time + np.arange(1, n_rec + 1) * every * h) * s.time_scale
+            displacement = end.out_x[:n_rec] * s.length_scale
+            velocity = end.out_v[:n_rec] * (s.length_scale / s.time_scale)
+        else:
+            times, displacement, velocity = _NO_VALUES, end.out_x[:0], end.out_v[:0]
+        # b D^q x = d/dtau (p - v) (see kernels), over the last step
+        bead = (end.dp - end.dv) / h * self.bead_force_scale if done else 0.0
+        return Trajectory(time=times, displacement=displacement, velocity=velocity, status=status,
+                          message=message, steps=done, t_escape=t_escape, bead_force=bead, state=final)
+
+
+class FastMemory(MemoryStrategy):
+    """The sum-of-exponentials state (``memory.sum_of_exponentials``), in chunks of about
+    ``FAST_CHUNK`` steps with a checkpoint after each; carries tangent vectors."""
+
+    def advance(self, solver, state, segment, progress, tangents) -> SegmentEnd:
+        steps, h, forcing, every = segment
+        c = solver.step_coefficients(h)
+        work = solver._working(state)
+        n_out = steps // every
+        out_x = solver._output(n_out)
+        out_v = solver._output(n_out)
+        unit = every if every <= steps else 1
+        if tangents is not None:
+            unit = math.lcm(unit, tangents.renorm_every)
+        chunk = max(unit, FAST_CHUNK // unit * unit)
         done = 0
         status = kernels.STATUS_OK
-        checkpoints = [(0, x, v, p, memory.copy())]
-        if record_every > steps:  # nothing to record
-            chunk = FAST_CHUNK
-        else:
-            chunk = max(record_every, FAST_CHUNK // record_every * record_every)
+        origin = latest = Checkpoint(0, state.x, state.v, state.p, state.memory)
         while done < steps and status == kernels.STATUS_OK:
             count = min(chunk, steps - done)
-            force = self._forces(forcing, state.phase, done, count + 1, h)
-            first = done // record_every
-            status, advanced, x, v, p, dv, dp = self._advance_fast(
-                x, v, p, dv, state.v0, memory, force, h, w_prev, w_self, history_weight, decay,
-                phi_prev, phi_next, record_every, out_x[first:], out_v[first:])
+            arguments = _NO_TANGENTS
+            warming = False
+            if tangents is not None and not tangents.collapsed:
+                warming = done < tangents.warmup_steps
+                if warming:
+                    count = min(count, tangents.warmup_steps - done)
+                    growth = np.zeros(tangents.log_growth.size)
+                else:
+                    growth = tangents.log_growth
+                arguments = (tangents.vectors, tangents.metric, tangents.renorm_every, growth)
+            force = solver._forces(forcing, state.phase, done, count + 1, h)
+            first = done // every
+            status, advanced, covered = solver._advance_impl(work, force, h, c, every, out_x[first:],
+                                                              out_v[first:], *arguments)
+            if arguments is not _NO_TANGENTS:
+                status = _account(tangents, status, advanced, covered, warming, h, solver)
             done += advanced
-            if status == kernels.STATUS_OK:
-                checkpoints = checkpoints[-1:] + [(done, _copy(x), _copy(v), _copy(p), memory.copy())]
+            if status == kernels.STATUS_OK and done < steps:
+                origin, latest = latest, Checkpoint(done, _copy(work.x), _copy(work.v), _copy(work.p),
+                                                    work.memory.copy())
             if progress is not None:
                 progress(advanced)
-        n_rec = done // record_every
-        result = dict(x=x, v=v, p=p, memory=memory, done=done, n_rec=n_rec, dv=dv, dp=dp)
-        if status != kernels.STATUS_OK:
-            origin = checkpoints[0]
-            return self._escape(state, origin, result, status, h, forcing, record_every,
-                                out_x, out_v, confirm, steps)
-        return self._trajectory(state, result, h, forcing, record_every, out_x, out_v,
-                                RunStatus.COMPLETED, "", None)
+        return SegmentEnd(status, done, work.x, work.v, work.p, work.memory, work.dv, work.dp, out_x,
+                          out_v, origin if status != kernels.STATUS_OK else None)
 
-    def _output(self, count: int) -> np.ndarray:
-        """Array for ``count`` recorded samples of x or v."""
-        return np.empty(count)
 
-    def _advance_fast(self, x, v, p, dv, v0, memory, force, h, w_prev, w_self, history_weight,
-                      decay, phi_prev, phi_next, stride, out_x, out_v):
-        """One call of the fast kernel: (status, steps, x, v, p, dv, dp); memory in place."""
-        s = self.scaled
-        return kernels.run_fast(x, v, p, dv, v0, memory, force, h, s.damping_ratio, s.cubic,
-                                s.fractional, w_prev, w_self, history_weight, decay, phi_prev,
-                                phi_next, self.escape_level, stride, out_x, out_v)
-
-    def _escape(self, state, origin, result, status, h, forcing, record_every, out_x, out_v,
-                confirm, segment_steps) -> Trajectory:
-        """Confirm a coarse-step escape with a finer step from the checkpoint ``origin``:
-        the fine run goes on to the end of the segment (at most 64 chunks past the
-        failure), since on a chaotic orbit the fine trajectory may leave the well later."""
-        r = self.options.escape_refinement
-        end = result["done"] + (1 if status == kernels.STATUS_NO_CONVERGENCE else 0)
-        t_coarse = (state.time + end * h) * self.scaled.time_scale
-        if not confirm or r == 1:
-            escaped = status == kernels.STATUS_ESCAPED
-            return self._trajectory(state, result, h, forcing, record_every, out_x, out_v,
-                                    RunStatus.ESCAPED if escaped else RunStatus.STEP_TOO_LARGE,
-                                    "escape not confirmed at a finer step" if escaped else
-                                    f"no implicit solution at t = {t_coarse:.6g}: reduce step",
-                                    t_coarse if escaped else None, escaped=escaped)
-        start, x, v, p, memory = origin
-        probe = SolverState(method=MemoryMethod.FAST, time=state.time + start * h,
-                            phase=state.phase + forcing[1] * start * h, x=x, v=v, p=p, v0=state.v0,
-                            memory=memory, step=h, signature=self.signature)
-        r = min(r, int(h / self._exponentials().min_lag * (1.0 + 1e-9)))
-        if r < 2:  # the run's step was already shrunk to the memory's minimum lag
-            return self._escape(state, origin, result, status, h, forcing, record_every, out_x,
-                                out_v, False, segment_steps)
-        span_steps = (min(segment_steps, end + 64 * FAST_CHUNK) - start) * r
-        fine = self._run_fast(probe, span_steps, h / r, forcing, span_steps, None, confirm=False)
-        if fine.status is RunStatus.ESCAPED:
-            return self._trajectory(state, result, h, forcing, record_every, out_x, out_v,
-                                    RunStatus.ESCAPED,
-                                    f"escape confirmed with step / {r}", fine.t_escape, escaped=True)
-        step = self.options.step
-        return self._trajectory(state, result, h, forcing, record_every, out_x, out_v,
-                                RunStatus.STEP_TOO_LARGE,
-                                f"step {step:.6g} failed at t = {t_coarse:.6g} but step {step / r:.6g} "
-                                "did not escape in the rest of the segment: reduce step", None,
-                                escaped=False)
-
-    def _trajectory(self, state, result, h, forcing, record_every, out_x, out_v, status, message,
-                    t_escape, escaped: bool = False) -> Trajectory:
-        s = self.scaled
-        done, n_rec = result["done"], result["n_rec"]
-        final = SolverState(method=state.method, time=state.time + done * h,
-                            phase=math.fmod(state.phase + forcing[1] * done * h, 2.0 * math.pi),
-                            x=result["x"], v=result["v"], p=result["p"], v0=state.v0,
-                            memory=result["memory"], step=state.step, signature=self.signature,
-                            escaped=escaped)
-        nodes = np.arange(1, n_rec + 1) * record_every
-        # b D^q x = d/dtau (p - v) (see kernels), over the last step
-        bead = (result["dp"] - result["dv"]) / h * self.bead_force_scale if done else 0.0
-        return Trajectory(time=(state.time + nodes * h) * s.time_scale,
-                          displacement=out_x[:n_rec] * s.length_scale,
-                          velocity=out_v[:n_rec] * (s.length_scale / s.time_scale),
-                          status=status, message=message, steps=done, t_escape=t_escape,
-                          bead_force=bead, state=final)
-
-    def _run_full(self, state, steps, forcing, record_every, progress) -> Trajectory:
-        s, h = self.scaled, self.h
-        n0 = state.memory.size - 1
-        total = n0 + steps + 1
-        weights = _weights(self.beta, h, total)
-        ys = np.zeros(total)
-        ys[: n0 + 1] = state.memory
-        xs = np.zeros(total)
-        vs = np.zeros(total)
-        xs[n0], vs[n0] = state.x, state.v
-        accumulated = np.zeros(total)
-        force = np.zeros(total)
-        force[n0:] = self._forces(forcing, state.phase, 0, steps + 1, h)
-        if n0 > 0:
-            _add_lagged(accumulated, ys, weights, 1, n0 + 1, total)
-        outcome = _solve_full(n0 + 1, total, n0, state.p, state.v0, xs, vs, ys, accumulated, weights,
-                              force, h, s, self.escape_level, progress)
-        status, last, p, dp = outcome
-        done = last - n0
-        out_x = xs[n0 + 1:][record_every - 1::record_every]
-        out_v = vs[n0 + 1:][record_every - 1::record_every]
-        n_rec = done // record_every
-        dv = vs[last] - vs[last - 1] if done > 0 else 0.0
-        result = dict(x=xs[last], v=vs[last], p=p, memory=ys[: last + 1], done=done, n_rec=n_rec,
-                      dv=dv, dp=dp)
-        if status == kernels.STATUS_OK:
-            return self._trajectory(state, result, h, forcing, record_every, out_x, out_v,
-                                    RunStatus.COMPLETED, "", None)
-        # confirm on the fast memory, rebuilt exactly from the full history at a checkpoint
-        start = max(0, done - FAST_CHUNK)
-        c = self.step_coefficients(h)
-        memory = np.zeros(c.soe.size)
-        kernels.accumulate_exponential_memory(ys[: n0 + start + 1], c.decay, c.phi_prev, c.phi_next,
-                                              memory)
-        p_start = _momentum(ys[: n0 + start + 1], weights, s.fractional, state.v0)
-        origin = (start, xs[n0 + start], vs[n0 + start], p_start, memory)
-        return self._escape(state, origin, result, status, h, forcing, record_every,
-                            out_x, out_v, True, steps)
+def _account(tangents: Tangents, status: int, advanced: int, covered: int, warming: bool, h: float,
+             solver: BaseSolver) -> int:
+    """Book one kernel call's tangent growth into ``tangents``; returns the state's status."""
+    collapsed = status == kernels.STATUS_COLLAPSED
+    if collapsed:
+        tangents.collapsed = True
+        status = kernels.STATUS_OK
+    elif status == kernels.STATUS_OK and covered != advanced:  # close the call's last interval
+        scratch = np.zeros(tangents.log_growth.size) if warming else tangents.log_growth
+        if orthonormalize(tangents.vectors, tangents.metric, scratch):
+            covered = advanced
+        else:
+            tangents.collapsed = True
+    if warming:
+        tangents.warmup_steps -= advanced
+    else:
+        tangents.covered += covered
+        tangents.duration += covered * h * solver.scaled.time_scale
+    return status
 
 
 def _copy(value):
     return value.copy() if isinstance(value, np.ndarray) else value
 
 
-def _momentum(ys, weights, b, v0) -> float:
-    """p = v + b I^beta y at the last node of a full history."""
-    n = ys.size - 1
-    if n == 0:
-        return v0
-    integral = float(np.dot(weights[:n][::-1], ys[1:]))
-    return v0 + ys[-1] + b * integral
+class Solver(BaseSolver):
+    """Integrator of one ``ModalOscillator`` (one mode, the scalar kernels) with one set of
+    ``SolverOptions``; the full (exact) memory is available for this layout."""
 
+    memory_methods = (MemoryMethod.FAST, MemoryMethod.FULL)
 
-def _add_lagged(accumulated, ys, weights, lo, mid, hi) -> None:
-    """accumulated[n] += sum_{j=lo}^{mid-1} weights[n-j] ys[j] for mid <= n < hi (FFT)."""
-    size = fft.next_fast_len(mid - lo + hi - lo - 1, real=True)
-    z = fft.irfft(fft.rfft(ys[lo:mid], size) * fft.rfft(weights[: hi - lo], size), size)
-    accumulated[mid:hi] += z[mid - lo: hi - lo]
+    def __init__(self, oscillator: ModalOscillator, options: SolverOptions) -> None:
+        self.oscillator = oscillator
+        super().__init__(oscillator, options)
 
+    def _full_memory(self):
+        return FullMemory()
 
-def _solve_full(lo, hi, first, p, v0, xs, vs, ys, accumulated, weights, force, h, s, escape_level,
-                progress):
-    """Nodes lo..hi-1 by recursive halving: each half's influence on the next is one
-    FFT convolution, so the exact history costs O(N log^2 N) (Hairer, Lubich, Schlichte)."""
-    if hi - lo <= FULL_BASE_BLOCK:
-        outcome = kernels.run_full_block(lo, hi, first, p, v0, xs, vs, ys, accumulated, weights, force, h,
-                                         s.damping_ratio, s.cubic, s.fractional, escape_level)
-        if progress is not None:
-            progress(outcome[1] - lo + 1)
-        return outcome
-    mid = (lo + hi) // 2
-    outcome = _solve_full(lo, mid, first, p, v0, xs, vs, ys, accumulated, weights, force, h, s,
-                          escape_level, progress)
-    status, last, p, _ = outcome
-    if status != kernels.STATUS_OK:
-        return outcome
-    _add_lagged(accumulated, ys, weights, lo, mid, hi)
-    return _solve_full(mid, hi, first, p, v0, xs, vs, ys, accumulated, weights, force, h, s,
-                       escape_level, progress)
+    @property
+    def n_modes(self) -> int:
+        return 1
+
+    def _signature_parts(self) -> list:
+        s = self.scaled
+        return [s.damping_ratio, s.cubic, s.fractional]
+
+    @property
+    def natural_frequency(self) -> float:
+        return self.oscillator.natural_frequency
+
+    def initial_state(self, displacement: float = 0.0, velocity: float = 0.0) -> SolverState:
+        """State at t = 0 with the given modal displacement (m) and velocity (m/s)."""
+        s = self.scaled
+        x0 = check_finite("displacement", displacement) / s.length_scale
+        v0 = check_finite("velocity", velocity) * s.time_scale / s.length_scale
+        if self.options.memory is MemoryMethod.FAST:
+            memory = np.zeros(self._soe.size)
+        else:
+            memory = np.zeros(1)
+        return SolverState(method=self.options.memory, time=0.0, phase=0.0, x=x0, v=v0, p=v0,
+                           v0=v0, memory=memory, step=self.h, signature=self.signature)
+
+    def _working(self, state: SolverState) -> Working:
+        return Working(state.x, state.v, state.p, 0.0, 0.0, state.v0, state.memory.copy())
+
+    def _output(self, count: int) -> np.ndarray:
+        return np.empty(count)
+
+    def _advance_impl(self, work, force, h, step, stride, out_x, out_v, vectors, metric,
+                      renorm_every, log_growth):
+        s = self.scaled
+        status, steps, work.x, work.v, work.p, work.dv, work.dp, covered = kernels.run_fast(
+            work.x, work.v, work.p, work.dv, work.v0, work.memory, force, h, s.damping_ratio,
+            s.cubic, s.fractional, step.w_prev, step.w_self, step.history_weight, step.decay,
+            step.phi_prev, step.phi_next, self.escape_level, stride, out_x, out_v, vectors, metric,
+            renorm_every, log_growth)
+        return status, steps, covered

@@ -16,23 +16,25 @@ from scipy.integrate import solve_ivp
 
 from analysis.lyapunov import lyapunov_exponents
 from fmu_model import (HarmonicDrive, MemoryMethod, ModalOscillator, ParameterError, Solver,
-                       SolverOptions, get_preset, tangent)
+                       SolverOptions, get_preset, kernels, restoring, tangent)
 
 
 def _step_map(solver, state, force):
-    """z -> z' for one step of the solver's own kernel (kernels.run_fast via step_state)."""
+    """z -> z' for one step of the solver's own kernel (kernels.run_fast with two force nodes)."""
     c = solver.step_coefficients(solver.h)
-    soe, decay, phi_prev, phi_next = c.soe, c.decay, c.phi_prev, c.phi_next
+    decay, phi_prev, phi_next = c.decay, c.phi_prev, c.phi_next
     w_prev, w_self, history_weight = c.w_prev, c.w_self, c.history_weight
     s = solver.scaled
     out_x, out_v = np.empty(1), np.empty(1)
+    none, empty = np.zeros((0, 0)), np.zeros(0)
 
     def apply(z):
         memory = np.array(z[3:])
-        status, x1, v1, p1, _ = tangent.step_state(
+        status, steps, x1, v1, p1, *_ = kernels.run_fast(
             z[0], z[1], z[2], 0.0, state.v0, memory, force, solver.h, s.damping_ratio, s.cubic,
-            s.fractional, w_prev, w_self, history_weight, decay, phi_prev, phi_next, 3.0, out_x, out_v)
-        assert status == 0
+            s.fractional, w_prev, w_self, history_weight, decay, phi_prev, phi_next, 3.0, 1, out_x,
+            out_v, none, empty, 1, empty)
+        assert status == 0 and steps == 1
         return np.concatenate([[x1, v1, p1], memory])
 
     def derivative(z, x1, column):
@@ -51,7 +53,7 @@ def test_tangent_map_matches_finite_differences_of_the_step_map(order, amplitude
     solver = Solver(preset.oscillator, SolverOptions(step=period / 7840))
     drive = HarmonicDrive(amplitude, 0.8)
     state = solver.run(solver.initial_state(), 30 * period, drive=drive, record_every=7840).state
-    force = solver._forces((amplitude, 0.8, 0.0), state.phase, 0, 2, solver.h)
+    force = solver.forces(solver.scaled_forcing(drive), state.phase, 2, solver.h)
     apply, derivative = _step_map(solver, state, force)
     z0 = np.concatenate([[state.x, state.v, state.p], state.memory])
     x1 = apply(z0)[0]
@@ -77,14 +79,14 @@ def test_restoring_slope_is_the_derivative_of_restoring():
     for kappa in (-1.0, 0.0, 1.0):
         for x in (-1.3, 0.2, 0.9):
             eps = 1e-6
-            numeric = (tangent.restoring(x + eps, kappa) - tangent.restoring(x - eps, kappa)) / (2 * eps)
-            assert tangent.restoring_slope(x, kappa) == pytest.approx(numeric, rel=1e-9)
+            numeric = (restoring.restoring(x + eps, kappa) - restoring.restoring(x - eps, kappa)) / (2 * eps)
+            assert restoring.restoring_slope(x, kappa) == pytest.approx(numeric, rel=1e-9)
 
 
 def test_tangent_run_follows_the_solver_trajectory():
-    """run_lyapunov advances the state with implicit_step and the memory recursion of
-    run_fast: its end state must be the solver's (chaotic level, 10 periods, where
-    rounding differences of 1e-15 grow by at most exp(0.06 * 80) ~ 1e2)."""
+    """The exponents ride along Solver.run (tangents=...): the end state must be the plain
+    run's (chaotic level, 10 periods; the chunks of the two runs differ, so the forces differ
+    by rounding, 1e-15, grown by at most exp(0.06 * 80) ~ 1e2)."""
     preset = get_preset("validation", 1.1)
     period = 2 * math.pi / 0.8
     solver = Solver(preset.oscillator, SolverOptions(step=period / 7840))

@@ -17,7 +17,7 @@ import pytest
 
 from analysis.lyapunov import lyapunov_exponents
 from fmu_model import (HarmonicDrive, ParameterError, Solver, SolverOptions, SolverState, get_preset,
-                       kernels, tangent)
+                       kernels, restoring, tangent)
 from fmu_model.modes import ModalSystem, ModalSystemSolver, beam_modal_system
 from fmu_model.parameters import BeamSystem
 
@@ -28,6 +28,7 @@ def _step_map(solver, state, force):
     s = solver.scaled
     n, terms = solver.system.n_modes, c.soe.size
     v0 = np.array(state.v0)
+    none, empty = np.zeros((0, 0)), np.zeros(0)
 
     def split(z):
         return (np.array(z[:n]), np.array(z[n:2 * n]), np.array(z[2 * n:3 * n]),
@@ -36,22 +37,29 @@ def _step_map(solver, state, force):
     def apply(z):
         x, v, p, memory = split(z)
         dv, dp = np.zeros(n), np.zeros(n)
-        status, steps = kernels.run_fast_modes(
-            x, v, p, dv, dp, v0, memory, force, solver.h, s.damping_ratio, s.stiffness, s.coupling,
-            s.fractional, c.w_prev, c.w_self, c.history_weight, c.decay, c.phi_prev, c.phi_next,
-            1e6, 1, np.empty((1, n)), np.empty((1, n)))
+        status, steps, _ = kernels.run_fast_modes(
+            x, v, p, dv, dp, v0, memory, force, s.drive, solver.h, s.damping_ratio, s.stiffness,
+            solver.grid_shapes, solver.load_weights, s.fractional, c.w_prev, c.w_self,
+            c.history_weight, c.decay, c.phi_prev, c.phi_next, 1e6, 1, np.empty((1, n)),
+            np.empty((1, n)), none, empty, 1, empty)
         assert status == 0 and steps == 1
         return np.concatenate([x, v, p, memory.reshape(-1)])
 
     def derivative(z, column):
         x1 = apply(z)[:n]
         slope_old, slope_new = np.empty((n, n)), np.empty((n, n))
-        tangent.modal_restoring_slope(np.array(z[:n]), s.stiffness, s.coupling, slope_old)
-        tangent.modal_restoring_slope(x1, s.stiffness, s.coupling, slope_new)
+        grid = np.empty(solver.grid_shapes.shape[0])
+        restoring.modal_restoring_slope(np.array(z[:n]), s.stiffness, solver.grid_shapes,
+                                        solver.load_weights, grid, slope_old)
+        restoring.modal_restoring_slope(x1, s.stiffness, solver.grid_shapes, solver.load_weights,
+                                        grid, slope_new)
+        matrix, pivots = np.empty((n, n)), np.empty(n, dtype=np.int64)
+        assert tangent.tangent_system(slope_new, solver.h, s.damping_ratio, s.fractional, c.w_self,
+                                      matrix, pivots)
         out = column.copy()
-        assert tangent.tangent_step_modes(out, slope_old, slope_new, solver.h, s.damping_ratio,
-                                          s.fractional, c.w_prev, c.w_self, c.history_weight, c.decay,
-                                          c.phi_prev, c.phi_next, np.empty((5, n)), np.empty((n, n)))
+        tangent.tangent_step_modes(out, slope_old, slope_new, matrix, pivots, solver.h,
+                                   s.damping_ratio, s.fractional, c.w_prev, c.w_self, c.history_weight,
+                                   c.decay, c.phi_prev, c.phi_next, np.empty((5, n)))
         return out
 
     return apply, derivative
@@ -157,9 +165,8 @@ def test_one_mode_gives_the_single_mode_exponents(order, amplitude):
 
 
 def test_tangent_run_follows_the_modal_solver_trajectory():
-    """run_lyapunov_modes advances the state with implicit_step_modes and the memory recursion
-    of run_fast_modes: over 4000 steps (26 forcing periods, not chaotic) its end state is the
-    solver's to rounding."""
+    """The exponents ride along ModalSystemSolver.run (tangents=...): over 4000 steps (26 forcing
+    periods, not chaotic) the end state is the plain run's to rounding."""
     solver, drive, state = _beam_state()
     duration = 4000 * solver.options.step  # whole steps, so both take the same h
     by_solver = solver.run(state, duration, drive, record_every=1000).state
@@ -240,11 +247,11 @@ def _linear_step_matrix(solver):
         z[j] = 1.0
         x, v, p = (np.array(z[i * n:(i + 1) * n]) for i in range(3))
         memory = z[3 * n:].reshape(n, terms).copy()
-        status, _ = kernels.run_fast_modes(
-            x, v, p, np.zeros(n), np.zeros(n), np.zeros(n), memory, np.zeros((2, n)), solver.h,
-            s.damping_ratio, s.stiffness, s.coupling, s.fractional, c.w_prev, c.w_self,
-            c.history_weight, c.decay, c.phi_prev, c.phi_next, 1e6, 1, np.empty((1, n)),
-            np.empty((1, n)))
+        status, _, _ = kernels.run_fast_modes(
+            x, v, p, np.zeros(n), np.zeros(n), np.zeros(n), memory, np.zeros(2), s.drive, solver.h,
+            s.damping_ratio, s.stiffness, solver.grid_shapes, solver.load_weights, s.fractional,
+            c.w_prev, c.w_self, c.history_weight, c.decay, c.phi_prev, c.phi_next, 1e6, 1,
+            np.empty((1, n)), np.empty((1, n)), np.zeros((0, 0)), np.zeros(0), 1, np.zeros(0))
         assert status == 0
         columns.append(np.concatenate([x, v, p, memory.reshape(-1)]))
     return np.column_stack(columns)

@@ -19,7 +19,7 @@ from fmu_model import (
 )
 from fmu_model import kernels
 from fmu_model.memory import toeplitz_weights
-from fmu_model.solver import _solve_full
+from fmu_model.full_memory import _solve_full
 
 FULL, FAST = MemoryMethod.FULL, MemoryMethod.FAST
 ORDERS = [1.01, 1.1, 1.5, 1.9, 1.99]
