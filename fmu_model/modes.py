@@ -21,7 +21,7 @@ from . import kernels
 from .errors import ParameterError, check_finite, check_non_negative, check_positive
 from .memory import MemoryMethod
 from .parameters import BeamSystem, check_order
-from .segments import Working
+from .segments import FastStep, Working
 from .solver import BaseSolver, SolverOptions, SolverState
 
 
@@ -279,15 +279,15 @@ class ModalSystemSolver(BaseSolver):
         """N per scaled unit of b_i D^q x_i for each mode: equation i is scaled by m_i omega_1^2 ell."""
         return self.scaled.force_scale * self.system.modal_mass / self.system.modal_mass[0]
 
-    def _advance_impl(self, work, force, h, step, stride, out_x, out_v, vectors, metric,
-                      renorm_every, log_growth):
+    def _kernel_arguments(self, h: float, step: FastStep) -> tuple:
         s = self.scaled
-        status, steps, covered = kernels.run_fast_modes(
-            work.x, work.v, work.p, work.dv, work.dp, work.v0, work.memory, force, s.drive, h,
-            s.damping_ratio, s.stiffness, self.grid_shapes, self.load_weights, s.fractional,
-            step.w_prev, step.w_self, step.history_weight, step.decay, step.phi_prev, step.phi_next,
-            self.escape_level, stride, out_x, out_v, vectors, metric, renorm_every, log_growth)
-        return status, steps, covered
+        return (s.drive, h, s.damping_ratio, s.stiffness, self.grid_shapes, self.load_weights,
+                s.fractional, step.w_prev, step.w_self, step.history_weight, step.decay, step.phi_prev,
+                step.phi_next, self.escape_level)
+
+    def _advance_impl(self, work, force, coefficients, stride, out_x, out_v, tangents):
+        return kernels.run_fast_modes(work.x, work.v, work.p, work.dv, work.dp, work.v0, work.memory,
+                                      force, *coefficients, stride, out_x, out_v, *tangents)
 
 
 def beam_modal_system(beam_system: BeamSystem, n_modes: int) -> ModalSystem:

@@ -131,16 +131,18 @@ class SolverState:
                  signature=self.signature, escaped=self.escaped)
 
     @classmethod
-    def _owned(cls, **fields) -> SolverState:
+    def _owned(cls, method, time, phase, x, v, p, v0, memory, step, signature, escaped) -> SolverState:
         """A state from arrays the caller gives up (no copy; they are made read-only): the
         solver's own constructor for the states it returns, which must stay cheap."""
-        for name in ("memory", "x", "v", "p", "v0"):
-            value = fields[name]
-            if isinstance(value, np.ndarray) and value.flags.writeable:
-                value.setflags(write=False)
-        fields.setdefault("escaped", False)
+        memory.setflags(write=False)
+        if x.__class__ is np.ndarray:  # several modes (v0 comes from a state: already read-only)
+            x.setflags(write=False)
+            v.setflags(write=False)
+            p.setflags(write=False)
         state = cls.__new__(cls)
-        state.__dict__.update(fields)
+        object.__setattr__(state, "__dict__", {"method": method, "time": time, "phase": phase, "x": x, "v": v, "p": p,
+                          "v0": v0, "memory": memory, "step": step, "signature": signature,
+                          "escaped": escaped})
         return state
 
     @classmethod
@@ -185,11 +187,13 @@ class BaseSolver(abc.ABC):
     written here once. A state layout implements this contract (as scipy's ``OdeSolver``
     subclasses implement ``_step_impl``):
 
-    - ``_advance_impl(work, force, h, step, stride, out_x, out_v, vectors, metric,
-      renorm_every, log_growth) -> (status, steps, covered)``: advance the ``Working`` state
-      in place over force.size - 1 steps of the fast memory (``force``: the scaled point force
-      at the nodes), recording every ``stride``-th node into out_x, out_v, the tangent
-      ``vectors`` with it (``kernels.run_fast``);
+    - ``_kernel_arguments(h, step) -> tuple``: the kernel's fixed arguments for a step h
+      (model coefficients and the ``FastStep`` of the memory), cached per h;
+    - ``_advance_impl(work, force, coefficients, stride, out_x, out_v, tangents) ->
+      (status, steps, covered)``: advance the ``Working`` state in place over force.size - 1
+      steps of the fast memory (``force``: the scaled point force at the nodes), recording
+      every ``stride``-th node into out_x, out_v, the tangent vectors with it (``tangents`` =
+      (vectors, metric, renorm_every, log_growth), no rows for none; ``kernels.run_fast``);
     - ``_working(state)``: a ``Working`` copy of a state; ``_output(count)``: the array of
       ``count`` recorded samples;
     - ``initial_state``, ``n_modes``, ``_signature_parts``, ``bead_force_scale``;
@@ -217,19 +221,24 @@ class BaseSolver(abc.ABC):
             self.escape_level = 1e150  # no saddle: only a numerical overflow stops the run
         self._soe = None
         self._step_cache: dict[float, FastStep] = {}
+        self._argument_cache: dict[float, tuple] = {}
         self._segment_cache: dict[float, tuple[int, float]] = {}
         self._forcing_cache: tuple = (None, None, None)
         if options.memory is MemoryMethod.FAST:
             self._soe = self._exponentials()
         self.signature = self._signature()
+        self._no_samples = self._output(0)  # no elements: safe to share (and kernels need it writable)
         self._fast = FastMemory()
         self._memory = self._fast if options.memory is MemoryMethod.FAST else self._full_memory()
 
     # -- the contract of a state layout -------------------------------------
     @abc.abstractmethod
-    def _advance_impl(self, work: Working, force: np.ndarray, h: float, step: FastStep, stride: int,
-                      out_x: np.ndarray, out_v: np.ndarray, vectors: np.ndarray, metric: np.ndarray,
-                      renorm_every: int, log_growth: np.ndarray) -> tuple[int, int, int]:
+    def _kernel_arguments(self, h: float, step: FastStep) -> tuple:
+        """See the class docstring."""
+
+    @abc.abstractmethod
+    def _advance_impl(self, work: Working, force: np.ndarray, coefficients: tuple, stride: int,
+                      out_x: np.ndarray, out_v: np.ndarray, tangents: tuple) -> tuple[int, int, int]:
         """See the class docstring."""
 
     @abc.abstractmethod
@@ -433,6 +442,15 @@ class BaseSolver(abc.ABC):
             cached = self._step_cache[h] = self._step_coefficients(h)
         return cached
 
+    def _kernel_coefficients(self, h: float) -> tuple:
+        """``_kernel_arguments`` of a step h, cached with ``step_coefficients``."""
+        cached = self._argument_cache.get(h)
+        if cached is None:
+            if len(self._argument_cache) >= 16:
+                self._argument_cache.clear()
+            cached = self._argument_cache[h] = self._kernel_arguments(h, self.step_coefficients(h))
+        return cached
+
     def _step_coefficients(self, h: float) -> FastStep:
         soe = self._exponentials()
         if h < soe.min_lag * (1.0 - 1e-12):
@@ -481,23 +499,25 @@ class BaseSolver(abc.ABC):
                     message: str, t_escape: float | None) -> Trajectory:
         s = self.scaled
         done, h, every = end.done, segment.h, segment.record_every
-        final = SolverState._owned(method=state.method, time=state.time + done * h,
-                                   phase=math.fmod(state.phase + segment.forcing.angular_frequency
-                                                   * done * h, 2.0 * math.pi),
-                                   x=end.x, v=end.v, p=end.p, v0=state.v0, memory=end.memory,
-                                   step=state.step, signature=self.signature,
-                                   escaped=status is RunStatus.ESCAPED)
+        final = SolverState._owned(state.method, state.time + done * h,
+                                   math.fmod(state.phase + segment.forcing.angular_frequency * done * h,
+                                             2.0 * math.pi),
+                                   end.x, end.v, end.p, state.v0, end.memory, state.step, self.signature,
+                                   status is RunStatus.ESCAPED)
         n_rec = done // every
         if n_rec:
             times = (state.time + np.arange(1, n_rec + 1) * every * h) * s.time_scale
             displacement = end.out_x[:n_rec] * s.length_scale
             velocity = end.out_v[:n_rec] * (s.length_scale / s.time_scale)
         else:
-            times, displacement, velocity = _NO_VALUES, end.out_x[:0], end.out_v[:0]
+            times, displacement, velocity = _NO_VALUES, self._no_samples, self._no_samples
         # b D^q x = d/dtau (p - v) (see kernels), over the last step
         bead = (end.dp - end.dv) / h * self.bead_force_scale if done else 0.0
-        return Trajectory(time=times, displacement=displacement, velocity=velocity, status=status,
-                          message=message, steps=done, t_escape=t_escape, bead_force=bead, state=final)
+        trajectory = Trajectory.__new__(Trajectory)  # frozen: fields set once, without __init__'s cost
+        object.__setattr__(trajectory, "__dict__", {
+            "time": times, "displacement": displacement, "velocity": velocity, "status": status,
+            "message": message, "steps": done, "t_escape": t_escape, "bead_force": bead, "state": final})
+        return trajectory
 
 
 class FastMemory(MemoryStrategy):
@@ -506,18 +526,21 @@ class FastMemory(MemoryStrategy):
 
     def advance(self, solver, state, segment, progress, tangents) -> SegmentEnd:
         steps, h, forcing, every = segment
-        c = solver.step_coefficients(h)
+        coefficients = solver._kernel_coefficients(h)
         work = solver._working(state)
         n_out = steps // every
-        out_x = solver._output(n_out)
-        out_v = solver._output(n_out)
+        if n_out:
+            out_x = solver._output(n_out)
+            out_v = solver._output(n_out)
+        else:
+            out_x = out_v = solver._no_samples
         unit = every if every <= steps else 1
         if tangents is not None:
             unit = math.lcm(unit, tangents.renorm_every)
         chunk = max(unit, FAST_CHUNK // unit * unit)
         done = 0
         status = kernels.STATUS_OK
-        origin = latest = Checkpoint(0, state.x, state.v, state.p, state.memory)
+        origin = latest = None  # checkpoints two chunks and one chunk back (None: the start)
         while done < steps and status == kernels.STATUS_OK:
             count = min(chunk, steps - done)
             arguments = _NO_TANGENTS
@@ -532,8 +555,9 @@ class FastMemory(MemoryStrategy):
                 arguments = (tangents.vectors, tangents.metric, tangents.renorm_every, growth)
             force = solver._forces(forcing, state.phase, done, count + 1, h)
             first = done // every
-            status, advanced, covered = solver._advance_impl(work, force, h, c, every, out_x[first:],
-                                                              out_v[first:], *arguments)
+            status, advanced, covered = solver._advance_impl(
+                work, force, coefficients, every, out_x[first:] if first else out_x,
+                out_v[first:] if first else out_v, arguments)
             if arguments is not _NO_TANGENTS:
                 status = _account(tangents, status, advanced, covered, warming, h, solver)
             done += advanced
@@ -542,8 +566,10 @@ class FastMemory(MemoryStrategy):
                                                     work.memory.copy())
             if progress is not None:
                 progress(advanced)
+        if status != kernels.STATUS_OK and origin is None:
+            origin = Checkpoint(0, state.x, state.v, state.p, state.memory)
         return SegmentEnd(status, done, work.x, work.v, work.p, work.memory, work.dv, work.dp, out_x,
-                          out_v, origin if status != kernels.STATUS_OK else None)
+                          out_v, origin)
 
 
 def _account(tangents: Tangents, status: int, advanced: int, covered: int, warming: bool, h: float,
@@ -614,12 +640,13 @@ class Solver(BaseSolver):
     def _output(self, count: int) -> np.ndarray:
         return np.empty(count)
 
-    def _advance_impl(self, work, force, h, step, stride, out_x, out_v, vectors, metric,
-                      renorm_every, log_growth):
+    def _kernel_arguments(self, h: float, step: FastStep) -> tuple:
         s = self.scaled
+        return (h, s.damping_ratio, s.cubic, s.fractional, step.w_prev, step.w_self,
+                step.history_weight, step.decay, step.phi_prev, step.phi_next, self.escape_level)
+
+    def _advance_impl(self, work, force, coefficients, stride, out_x, out_v, tangents):
         status, steps, work.x, work.v, work.p, work.dv, work.dp, covered = kernels.run_fast(
-            work.x, work.v, work.p, work.dv, work.v0, work.memory, force, h, s.damping_ratio,
-            s.cubic, s.fractional, step.w_prev, step.w_self, step.history_weight, step.decay,
-            step.phi_prev, step.phi_next, self.escape_level, stride, out_x, out_v, vectors, metric,
-            renorm_every, log_growth)
+            work.x, work.v, work.p, work.dv, work.v0, work.memory, force, *coefficients, stride,
+            out_x, out_v, *tangents)
         return status, steps, covered
