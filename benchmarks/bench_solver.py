@@ -4,9 +4,15 @@ Validation preset (MODEL.md section 6), F1 = 0.35 from rest, t_final = 500, q in
 Reference: Richardson extrapolation of two full-memory runs (h = 5e-4 and 2.5e-4).
 Error: max |u - u_ref| over t = 1, 2, ..., 500. Wall time: best of three after compilation.
 
-    .venv/bin/python benchmarks/bench_solver.py [--quick] [--out benchmarks]
+    .venv/bin/python benchmarks/bench_solver.py [--quick] [--overhead-only] [--out benchmarks]
 
 writes a Markdown table (stdout and OUT/RESULTS-solver.md) and OUT/speed_accuracy.png.
+
+Segment overhead (issue 17): the cost of one ``Solver.run`` call for a segment of 20 internal
+steps at 20 kHz communication (experiment preset, step 1/(20 kHz * 20), no recording, the
+state carried from call to call as the rig's plant and the Python FMU do), against the kernel
+alone on the same 20 steps in the same run; CPU time (time.process_time) per call, best of 5
+batches, so that other work on a shared machine counts less.
 """
 
 from __future__ import annotations
@@ -77,13 +83,61 @@ def pycaputo_peer(q, step, horizons, budget_s):
     return results
 
 
+def segment_overhead(calls=4000, batches=5):
+    """(us a Solver.run call, us a kernel call) for 20-step segments at 20 kHz (module docstring)."""
+    from fmu_model import kernels
+
+    preset = get_preset("experiment-h45")
+    step = 1.0 / 20000 / 20
+    solver = Solver(preset.oscillator, SolverOptions(step=step))
+    drive = HarmonicDrive(10.0, 2 * math.pi * 350.0)
+    segment = 20 * step
+    state = solver.initial_state()
+    for _ in range(200):
+        state = solver.run(state, segment, drive=drive, record_every=None).state
+    best_run = math.inf
+    for _ in range(batches):
+        start = time.process_time()
+        for _ in range(calls):
+            state = solver.run(state, segment, drive=drive, record_every=None).state
+        best_run = min(best_run, (time.process_time() - start) / calls)
+    steps, h = solver.segment_steps(segment)
+    c = solver.step_coefficients(h)
+    s = solver.scaled
+    force = solver.forces(solver.scaled_forcing(drive), state.phase, steps + 1, h)
+    memory, none, empty = state.memory.copy(), np.zeros((0, 0)), np.zeros(0)
+    best_kernel = math.inf
+    for _ in range(batches):
+        start = time.process_time()
+        for _ in range(calls):
+            kernels.run_fast(state.x, state.v, state.p, 0.0, state.v0, memory, force, h, s.damping_ratio,
+                             s.cubic, s.fractional, c.w_prev, c.w_self, c.history_weight, c.decay,
+                             c.phi_prev, c.phi_next, solver.escape_level, steps + 1, empty, empty, none,
+                             empty, 1, empty)
+        best_kernel = min(best_kernel, (time.process_time() - start) / calls)
+    return best_run * 1e6, best_kernel * 1e6
+
+
+def overhead_lines() -> list[str]:
+    run_us, kernel_us = segment_overhead()
+    return ["", "Segment overhead (20 internal steps a call at 20 kHz communication, CPU time a call):", "",
+            "| row | Solver.run (us) | kernel alone (us) | Python around the kernel (us) |",
+            "|---|---|---|---|",
+            f"| segment overhead | {run_us:.1f} | {kernel_us:.1f} | {run_us - kernel_us:.1f} |"]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer configurations, no peer")
     parser.add_argument("--out", type=Path, default=Path("benchmarks"))
     parser.add_argument("--peer-budget", type=float, default=60.0,
                         help="stop growing the pycaputo horizon after a run this long (s)")
+    parser.add_argument("--overhead-only", action="store_true",
+                        help="only the segment-overhead row (printed, RESULTS-solver.md untouched)")
     args = parser.parse_args()
+    if args.overhead_only:
+        print("\n".join(overhead_lines()))
+        return
     orders = (1.5,) if args.quick else (1.1, 1.5, 1.9)
     steps = (0.002, 0.001) if args.quick else (0.004, 0.002, 0.001, 0.0005)
     tolerances = (1e-6, 1e-10) if args.quick else (1e-6, 1e-8, 1e-10, 1e-12)
@@ -131,6 +185,7 @@ def main() -> None:
                              f"{fast_wall:.5f} | {full_wall:.4f} | {wall / fast_wall:.0f} | "
                              f"{wall / full_wall:.0f} | {abs(u_end - full.displacement[-1]):.1e} |")
                 print(lines[-1], flush=True)
+    lines += overhead_lines()
     plot(points, args.out / "speed_accuracy.png")
     text = "\n".join(lines)
     print(text)

@@ -19,8 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .restoring import (cubic_slope, lu_factor, lu_solve, modal_restoring, modal_restoring_slope,
-                        restoring)
+from .restoring import modal_restoring, modal_restoring_slope, restoring
 from .tangent import orthonormalize, tangent_step, tangent_step_modes, tangent_system
 
 STATUS_OK = 0
@@ -200,90 +199,45 @@ def accumulate_exponential_memory(ys, decay, phi_prev, phi_next, memory):
             memory[i] = decay[i] * memory[i] + phi_prev[i] * ys[m - 1] + phi_next[i] * ys[m]
 
 
-@njit(cache=True, inline="always")
-def implicit_step_modes(x, v, p, dv, force_now, force_next, drive, memory_other, r_old, h, zeta,
-                        stiffness, grid_shapes, load_weights, b, w_self, v0, x1, v1, p1, r_new, y,
-                        work, jacobian, pivots):
-    """``implicit_step`` for N coupled modes (MODEL.md section 3, several modes): the same
-    trapezoidal step with an N-dimensional Newton solve. The scaled point force at the two nodes
-    (``force_now``, ``force_next``) acts on mode i as force * drive_i; ``r_old`` is the restoring
-    force at ``x`` (``restoring.modal_restoring``). Writes x1, v1, p1 and r_new (the restoring
-    force at x1). The Newton iteration is simplified: the Jacobian, factored once at the
-    predictor, is reused while each update is below a tenth of the one before (the error then
-    contracts as in Newton's method to the same root; it is refreshed otherwise). ``y`` (G,),
-    ``work`` (7, N), ``jacobian`` (N, N), ``pivots`` (N,) are scratch. Returns the status."""
-    n = x.size
-    f_now, q, e, x_base, stiff, residual, delta = work[0], work[1], work[2], work[3], work[4], work[5], work[6]
-    for i in range(n):
-        f_now[i] = force_now * drive[i] - 2.0 * zeta[i] * v[i] - r_old[i]
-        e[i] = 1.0 + b[i] * w_self + h * zeta[i]
-        q[i] = (p[i] + 0.5 * h * (f_now[i] + force_next * drive[i]) - v0[i] - b[i] * memory_other[i]
-                - h * zeta[i] * v0[i])
-        x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] / e[i]
-        stiff[i] = 0.25 * h * h / e[i]
-        x1[i] = x[i] + h * v[i] + 0.5 * h * dv[i]
-    converged = False
-    factored = False
-    last = math.inf
-    for _ in range(_NEWTON_ITERATIONS):
-        modal_restoring(x1, stiffness, grid_shapes, load_weights, y, r_new)
-        size = 0.0
-        for i in range(n):
-            residual[i] = x1[i] - x_base[i] + stiff[i] * r_new[i]
-            size = max(size, abs(x1[i]))
-        if not factored:
-            cubic_slope(y, grid_shapes, load_weights, stiff, jacobian)
-            for i in range(n):
-                jacobian[i, i] += 1.0 + stiff[i] * stiffness[i]
-            if not lu_factor(jacobian, pivots):
-                break
-            factored = True
-        lu_solve(jacobian, pivots, residual, delta)
-        step = 0.0
-        for i in range(n):
-            x1[i] -= delta[i]
-            step = max(step, abs(delta[i]))
-        if not math.isfinite(step):
-            break
-        if step <= 1e-9 * (1.0 + size):
-            converged = True
-            break
-        if step > 0.1 * last:
-            factored = False
-        last = step
-    if not converged:
-        return STATUS_NO_CONVERGENCE
-    modal_restoring(x1, stiffness, grid_shapes, load_weights, y, r_new)
-    for i in range(n):
-        y_next = (q[i] - 0.5 * h * r_new[i]) / e[i]
-        v1[i] = v0[i] + y_next
-        p1[i] = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i] - 2.0 * zeta[i] * v1[i] - r_new[i])
-    return STATUS_OK
-
-
 @njit(cache=True, fastmath={"reassoc", "contract"})
 def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness, grid_shapes,
                    load_weights, b, w_prev, w_self, history_weight, decay, phi_prev, phi_next,
                    escape_level, stride, out_x, out_v, vectors, metric, renorm_every, log_growth):
-    """``run_fast`` for N modes: x, v, p, dv, dp (N,) and memory (N, K) are advanced in
-    place over force.size - 1 steps; ``force`` is the scaled point force at the nodes, mode i
-    receiving force * drive_i; the cubic load is in grid form (``fmu_model.restoring``:
-    grid_shapes (G, N), load_weights (N, G)); out_x, out_v are (records, N). Tangent vectors
-    as in ``run_fast``, laid out as in ``tangent.tangent_step_modes`` (k x (3N + N K or 3N));
-    a singular tangent system J stops them as a collapse does.
-    Returns (status, steps done, steps covered by log_growth)."""
+    """``run_fast`` for N modes (MODEL.md section 3, several modes): x, v, p, dv, dp (N,) and
+    memory (N, K) are advanced in place over force.size - 1 steps; ``force`` is the scaled point
+    force at the nodes, mode i receiving force * drive_i; the cubic load is in grid form
+    (``fmu_model.restoring``: grid_shapes (G, N), load_weights (N, G)); out_x, out_v are
+    (records, N). Tangent vectors as in ``run_fast``, laid out as in
+    ``tangent.tangent_step_modes`` (k x (3N + N K or 3N)); a singular tangent system J stops
+    them as a collapse does. Returns (status, steps done, steps covered by log_growth).
+
+    Each step is ``implicit_step`` per mode with an N-dimensional Newton solve of
+    x1_i - x_base_i + s_i r_i(x1) = 0, r_i = ``restoring.modal_restoring``. The Newton iteration
+    is simplified: the Jacobian I + diag(s_i) R(x1), LU-factored at the predictor
+    (``restoring.cubic_slope``, ``restoring.lu_factor``), is reused while each update is below a
+    tenth of the one before (the error then contracts as in Newton's method, to the same root),
+    refreshed otherwise; r at the old node is carried over from the step before. The step is
+    written out in this one loop, not as calls of those helpers: numba counts references to
+    every array handed to a function, and at N = 1 .. 5 that bookkeeping would cost more than the
+    arithmetic."""
     n = x.size
     n_terms = memory.shape[1]
+    n_grid = grid_shapes.shape[0]
     tracked = vectors.shape[0]
     history = np.empty(n)
-    other = np.empty(n)
     x1 = np.empty(n)
     v1 = np.empty(n)
     p1 = np.empty(n)
     r_old = np.empty(n)
     r_new = np.empty(n)
-    y = np.empty(grid_shapes.shape[0])
-    work = np.empty((7, n))
+    f_now = np.empty(n)
+    q = np.empty(n)
+    e = np.empty(n)
+    x_base = np.empty(n)
+    stiff = np.empty(n)
+    residual = np.empty(n)
+    delta = np.empty(n)
+    y = np.empty(n_grid)
     jacobian = np.empty((n, n))
     pivots = np.empty(n, dtype=np.int64)
     slope_old = np.empty((n, n))
@@ -300,13 +254,111 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     steps = 0
     covered = 0
     for step in range(force.size - 1):
+        force_now = force[step]
+        force_next = force[step + 1]
+        # -- the implicit step: the trapezoidal rule's right-hand side and the predictor
         for i in range(n):
-            other[i] = history[i] + w_prev * (v[i] - v0[i])
-        status = implicit_step_modes(x, v, p, dv, force[step], force[step + 1], drive, other, r_old,
-                                     h, zeta, stiffness, grid_shapes, load_weights, b, w_self, v0,
-                                     x1, v1, p1, r_new, y, work, jacobian, pivots)
-        if status != STATUS_OK:
+            f_now[i] = force_now * drive[i] - 2.0 * zeta[i] * v[i] - r_old[i]
+            e[i] = 1.0 + b[i] * w_self + h * zeta[i]
+            q[i] = (p[i] + 0.5 * h * (f_now[i] + force_next * drive[i]) - v0[i]
+                    - b[i] * (history[i] + w_prev * (v[i] - v0[i])) - h * zeta[i] * v0[i])
+            x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] / e[i]
+            stiff[i] = 0.25 * h * h / e[i]
+            x1[i] = x[i] + h * v[i] + 0.5 * h * dv[i]
+        # -- simplified Newton
+        converged = False
+        factored = False
+        last = math.inf
+        for _ in range(_NEWTON_ITERATIONS):
+            for g in range(n_grid):  # r_new = r(x1) in grid form
+                acc = 0.0
+                for j in range(n):
+                    acc += grid_shapes[g, j] * x1[j]
+                y[g] = acc
+            size = 0.0
+            for i in range(n):
+                acc = 0.0
+                for g in range(n_grid):
+                    yg = y[g]
+                    acc += load_weights[i, g] * (yg * yg * yg)
+                r_new[i] = stiffness[i] * x1[i] + acc
+                residual[i] = x1[i] - x_base[i] + stiff[i] * r_new[i]
+                size = max(size, abs(x1[i]))
+            if not factored:  # J = I + diag(s) R(x1), LU with partial pivoting
+                for i in range(n):
+                    for j in range(n):
+                        jacobian[i, j] = 0.0
+                for g in range(n_grid):
+                    yg = 3.0 * y[g] * y[g]
+                    for i in range(n):
+                        factor = stiff[i] * load_weights[i, g] * yg
+                        for j in range(n):
+                            jacobian[i, j] += factor * grid_shapes[g, j]
+                for i in range(n):
+                    jacobian[i, i] += 1.0 + stiff[i] * stiffness[i]
+                singular = False
+                for col in range(n):
+                    pivot = col
+                    for row in range(col + 1, n):
+                        if abs(jacobian[row, col]) > abs(jacobian[pivot, col]):
+                            pivot = row
+                    pivots[col] = pivot
+                    if abs(jacobian[pivot, col]) < 1e-300:
+                        singular = True
+                        break
+                    if pivot != col:
+                        for k in range(n):
+                            jacobian[col, k], jacobian[pivot, k] = jacobian[pivot, k], jacobian[col, k]
+                    for row in range(col + 1, n):
+                        factor = jacobian[row, col] / jacobian[col, col]
+                        jacobian[row, col] = factor
+                        for k in range(col + 1, n):
+                            jacobian[row, k] -= factor * jacobian[col, k]
+                if singular:
+                    break
+                factored = True
+            for col in range(n):  # delta = J^-1 residual (``restoring.lu_solve``)
+                pivot = pivots[col]
+                if pivot != col:
+                    residual[col], residual[pivot] = residual[pivot], residual[col]
+            for col in range(n):
+                for row in range(col + 1, n):
+                    residual[row] -= jacobian[row, col] * residual[col]
+            for row in range(n - 1, -1, -1):
+                acc = residual[row]
+                for k in range(row + 1, n):
+                    acc -= jacobian[row, k] * delta[k]
+                delta[row] = acc / jacobian[row, row]
+            change = 0.0
+            for i in range(n):
+                x1[i] -= delta[i]
+                change = max(change, abs(delta[i]))
+            if not math.isfinite(change):
+                break
+            if change <= 1e-9 * (1.0 + size):
+                converged = True
+                break
+            if change > 0.1 * last:
+                factored = False
+            last = change
+        if not converged:
+            status = STATUS_NO_CONVERGENCE
             break
+        # -- the new node: r(x1), v1, p1
+        for g in range(n_grid):
+            acc = 0.0
+            for j in range(n):
+                acc += grid_shapes[g, j] * x1[j]
+            y[g] = acc
+        for i in range(n):
+            acc = 0.0
+            for g in range(n_grid):
+                yg = y[g]
+                acc += load_weights[i, g] * (yg * yg * yg)
+            r_new[i] = stiffness[i] * x1[i] + acc
+            y_next = (q[i] - 0.5 * h * r_new[i]) / e[i]
+            v1[i] = v0[i] + y_next
+            p1[i] = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i] - 2.0 * zeta[i] * v1[i] - r_new[i])
         if tracked:
             modal_restoring_slope(x1, stiffness, grid_shapes, load_weights, y, slope_new)
             if tangent_system(slope_new, h, zeta, b, w_self, matrix, tangent_pivots):
@@ -317,6 +369,7 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
                 slope_old, slope_new = slope_new, slope_old
             else:
                 tracked = 0
+        # -- the memory of each mode and the state
         largest = 0.0
         for i in range(n):
             y_old = v[i] - v0[i]
