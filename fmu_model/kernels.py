@@ -10,6 +10,11 @@ with the trapezoidal rule for x and p and the product-trapezoidal rule for
 I^beta: second order, A-stable in the linear part, one scalar Newton solve a
 step. Kernels take arrays and floats only and report a status code; the
 orchestration in ``solver`` turns codes into results and errors.
+
+One loop per state layout: ``run_fast`` (one mode) and ``run_fast_modes`` (N modes), each
+optionally carrying tangent vectors (``fmu_model.tangent``) for Lyapunov exponents;
+``run_full_block`` for the full memory. The restoring force and its derivative are in
+``fmu_model.restoring``.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ import numpy as np
 from numba import njit
 
 from .restoring import modal_restoring, modal_restoring_slope, restoring
-from .tangent import orthonormalize, tangent_step, tangent_step_modes, tangent_system
+from .tangent import orthonormalize, tangent_step_modes, tangent_steps, tangent_system
 
 STATUS_OK = 0
 STATUS_ESCAPED = 1  # |x| passed the escape level
@@ -117,9 +122,9 @@ def run_fast(x, v, p, dv_prev, v0, memory, force, h, zeta, kappa, b, w_prev, w_s
         if status != STATUS_OK:
             break
         history = advance_memory(memory, y, v1 - v0, decay, phi_prev, phi_next, history_weight)
-        for j in range(tracked):
-            tangent_step(vectors[j], x, x1, h, zeta, kappa, b, w_prev, w_self, history_weight,
-                         decay, phi_prev, phi_next)
+        if tracked:
+            tangent_steps(vectors, x, x1, h, zeta, kappa, b, w_prev, w_self, history_weight, decay,
+                          phi_prev, phi_next, tracked)
         dv = v1 - v
         dp = p1 - p
         x, v, p = x1, v1, p1

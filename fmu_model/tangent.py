@@ -31,7 +31,8 @@ from numba import njit
 
 from .restoring import lu_factor, lu_solve, restoring_slope
 
-__all__ = ["PHYSICAL", "orthonormalize", "tangent_step", "tangent_step_modes", "tangent_system"]
+__all__ = ["PHYSICAL", "orthonormalize", "tangent_step", "tangent_step_modes", "tangent_steps",
+           "tangent_system"]
 
 PHYSICAL = 3  # x, v, p come first in a tangent vector; the memory W_i follow
 
@@ -63,6 +64,16 @@ def tangent_step(z, x, x1, h, zeta, kappa, b, w_prev, w_self, history_weight, de
     z[0] = dx1
     z[1] = dy1
     z[2] = dp1
+
+
+@njit(cache=True, fastmath={"reassoc", "contract"})
+def tangent_steps(vectors, x, x1, h, zeta, kappa, b, w_prev, w_self, history_weight, decay, phi_prev,
+                  phi_next, count):
+    """``tangent_step`` on the first ``count`` rows of ``vectors`` (called out of line from the
+    step loop of ``kernels.run_fast``, so that a run without tangent vectors keeps its tight loop)."""
+    for j in range(count):
+        tangent_step(vectors[j], x, x1, h, zeta, kappa, b, w_prev, w_self, history_weight, decay,
+                     phi_prev, phi_next)
 
 
 @njit(cache=True)
