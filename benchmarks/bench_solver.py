@@ -4,9 +4,13 @@ Validation preset (MODEL.md section 6), F1 = 0.35 from rest, t_final = 500, q in
 Reference: Richardson extrapolation of two full-memory runs (h = 5e-4 and 2.5e-4).
 Error: max |u - u_ref| over t = 1, 2, ..., 500. Wall time: best of three after compilation.
 
-    .venv/bin/python benchmarks/bench_solver.py [--quick] [--overhead-only] [--out benchmarks]
+    .venv/bin/python benchmarks/bench_solver.py [--quick] [--overhead-only] [--rows] [--out benchmarks]
 
 writes a Markdown table (stdout and OUT/RESULTS-solver.md) and OUT/speed_accuracy.png.
+
+``--rows`` prints a few rows in CPU time (the solver, several modes, one Lyapunov window, 2000
+short segments) through the public API only, so that the same file run against another
+checkout (``PYTHONPATH=<checkout>``) compares two versions side by side on one machine.
 
 Segment overhead (issue 17): the cost of one ``Solver.run`` call for a segment of 20 internal
 steps at 20 kHz communication (experiment preset, step 1/(20 kHz * 20), no recording, the
@@ -118,6 +122,57 @@ def segment_overhead(calls=4000, batches=5):
     return best_run * 1e6, best_kernel * 1e6
 
 
+def comparison_rows() -> list[str]:
+    """The ``--rows`` table (CPU seconds, best of 3-5), public API only."""
+    from dataclasses import replace
+
+    from analysis.lyapunov import lyapunov_exponents
+    from fmu_model.modes import ModalSystemSolver, beam_modal_system
+
+    def cpu(function, repeats=5):
+        function()
+        best = math.inf
+        for _ in range(repeats):
+            start = time.process_time()
+            function()
+            best = min(best, time.process_time() - start)
+        return best
+
+    rows = {}
+    oscillator = get_preset("validation", 1.5).oscillator
+    for memory in (MemoryMethod.FAST, MemoryMethod.FULL):
+        solver = Solver(oscillator, SolverOptions(step=0.001, memory=memory, tolerance=1e-10))
+        rows[f"validation q = 1.5, {memory.value}, 5e5 steps"] = cpu(
+            lambda: solver.run(solver.initial_state(), 500.0, DRIVE, record_every=1000), 3)
+    base = replace(get_preset("experiment-h45").beam_system, drive_position=0.07)
+    one = Solver(base.modal(), SolverOptions(step=0.005 / base.modal().natural_frequency))
+    rows["experiment, 1-mode Solver, 0.1 s"] = cpu(lambda: one.run(one.initial_state(), 0.1,
+                                                                   base.modal_drive(10.0, 350)))
+    for n in (1, 3, 5):
+        modal = beam_modal_system(base, n)
+        modes = ModalSystemSolver(modal, SolverOptions(step=0.005 / modal.natural_frequencies[0]))
+        rows[f"experiment, {n} modes, 0.1 s"] = cpu(
+            lambda: modes.run(modes.initial_state(), 0.1, HarmonicDrive(10.0, 2 * math.pi * 350)))
+    drive = HarmonicDrive(0.34, 0.8)
+    period = 2 * math.pi / 0.8
+    solver = Solver(get_preset("validation", 1.1).oscillator, SolverOptions(step=period / 7840))
+    state = solver.run(solver.initial_state(), 50.0, drive, record_every=None).state
+    rows["validation q = 1.1, largest LE over 64 periods"] = cpu(
+        lambda: lyapunov_exponents(solver, state, 64 * period, drive=drive, renorm_every=245), 3)
+    short = Solver(get_preset("experiment-h45").oscillator, SolverOptions(step=1 / 20000 / 20))
+    held = [short.initial_state()]
+
+    def segments():
+        current = held[0]
+        for _ in range(2000):
+            current = short.run(current, 20 * short.options.step,
+                                drive=HarmonicDrive(10.0, 2 * math.pi * 350), record_every=None).state
+        held[0] = current
+
+    rows["2000 Solver.run calls of 20 steps"] = cpu(segments)
+    return ["| row | CPU (s) |", "|---|---|"] + [f"| {name} | {value:.4f} |" for name, value in rows.items()]
+
+
 def overhead_lines() -> list[str]:
     run_us, kernel_us = segment_overhead()
     return ["", "Segment overhead (20 internal steps a call at 20 kHz communication, CPU time a call):", "",
@@ -134,7 +189,12 @@ def main() -> None:
                         help="stop growing the pycaputo horizon after a run this long (s)")
     parser.add_argument("--overhead-only", action="store_true",
                         help="only the segment-overhead row (printed, RESULTS-solver.md untouched)")
+    parser.add_argument("--rows", action="store_true",
+                        help="only the side-by-side rows (printed, RESULTS-solver.md untouched)")
     args = parser.parse_args()
+    if args.rows:
+        print("\n".join(comparison_rows()))
+        return
     if args.overhead_only:
         print("\n".join(overhead_lines()))
         return
