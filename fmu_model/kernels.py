@@ -24,8 +24,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .restoring import modal_restoring, modal_restoring_slope, restoring
-from .tangent import orthonormalize, tangent_step_modes, tangent_steps, tangent_system
+from .restoring import modal_restoring, restoring
+from .tangent import orthonormalize, tangent_steps, tangent_steps_modes
 
 STATUS_OK = 0
 STATUS_ESCAPED = 1  # |x| passed the escape level
@@ -213,17 +213,17 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     force at the nodes, mode i receiving force * drive_i; the cubic load is in grid form
     (``fmu_model.restoring``: grid_shapes (G, N), load_weights (N, G)); out_x, out_v are
     (records, N). Tangent vectors as in ``run_fast``, laid out as in
-    ``tangent.tangent_step_modes`` (k x (3N + N K or 3N)); a singular tangent system J stops
-    them as a collapse does. Returns (status, steps done, steps covered by log_growth).
+    ``fmu_model.tangent`` (k x (3N + N K or 3N)), advanced out of line by
+    ``tangent.tangent_steps_modes``; a singular tangent system J stops them as a collapse does. Returns (status, steps done, steps covered by log_growth).
 
     Each step is ``implicit_step`` per mode with an N-dimensional Newton solve of
     x1_i - x_base_i + s_i r_i(x1) = 0, r_i = ``restoring.modal_restoring``. The Newton iteration
-    is simplified: the Jacobian I + diag(s_i) R(x1), LU-factored at the predictor
-    (``restoring.cubic_slope``, ``restoring.lu_factor``), is reused while each update is below a
+    is simplified: the Jacobian I + diag(s_i) R(x1) (R in grid form, ``fmu_model.restoring``),
+    LU-factored with partial pivoting at the predictor, is reused while each update is below a
     tenth of the one before (the error then contracts as in Newton's method, to the same root),
     refreshed otherwise; r at the old node is carried over from the step before. The step is
-    written out in this one loop, not as calls of those helpers: numba counts references to
-    every array handed to a function, and at N = 1 .. 5 that bookkeeping would cost more than the
+    written out in this one loop, not as calls of helpers: numba counts references to every
+    array handed to a function, and at N = 1 .. 5 that bookkeeping cost more than the
     arithmetic."""
     n = x.size
     n_terms = memory.shape[1]
@@ -253,8 +253,6 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     for i in range(n):
         history[i] = memory_history(memory[i], history_weight)
     modal_restoring(x, stiffness, grid_shapes, load_weights, y, r_old)
-    if tracked:
-        modal_restoring_slope(x, stiffness, grid_shapes, load_weights, y, slope_old)
     status = STATUS_OK
     steps = 0
     covered = 0
@@ -322,7 +320,7 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
                 if singular:
                     break
                 factored = True
-            for col in range(n):  # delta = J^-1 residual (``restoring.lu_solve``)
+            for col in range(n):  # delta = J^-1 residual: the row swaps, then L and U
                 pivot = pivots[col]
                 if pivot != col:
                     residual[col], residual[pivot] = residual[pivot], residual[col]
@@ -364,16 +362,12 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
             y_next = (q[i] - 0.5 * h * r_new[i]) / e[i]
             v1[i] = v0[i] + y_next
             p1[i] = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i] - 2.0 * zeta[i] * v1[i] - r_new[i])
-        if tracked:
-            modal_restoring_slope(x1, stiffness, grid_shapes, load_weights, y, slope_new)
-            if tangent_system(slope_new, h, zeta, b, w_self, matrix, tangent_pivots):
-                for j in range(tracked):
-                    tangent_step_modes(vectors[j], slope_old, slope_new, matrix, tangent_pivots, h,
-                                       zeta, b, w_prev, w_self, history_weight, decay, phi_prev,
-                                       phi_next, tangent_work)
-                slope_old, slope_new = slope_new, slope_old
-            else:
-                tracked = 0
+        if tracked and not tangent_steps_modes(vectors, tracked, x, x1, stiffness, grid_shapes,
+                                               load_weights, h, zeta, b, w_prev, w_self,
+                                               history_weight, decay, phi_prev, phi_next, y,
+                                               slope_old, slope_new, matrix, tangent_pivots,
+                                               tangent_work):
+            tracked = 0
         # -- the memory of each mode and the state
         largest = 0.0
         for i in range(n):

@@ -17,7 +17,7 @@ import pytest
 
 from analysis.lyapunov import lyapunov_exponents
 from fmu_model import (HarmonicDrive, ParameterError, Solver, SolverOptions, SolverState, get_preset,
-                       kernels, restoring, tangent)
+                       kernels, tangent)
 from fmu_model.modes import ModalSystem, ModalSystemSolver, beam_modal_system
 from fmu_model.parameters import BeamSystem
 
@@ -47,20 +47,14 @@ def _step_map(solver, state, force):
 
     def derivative(z, column):
         x1 = apply(z)[:n]
-        slope_old, slope_new = np.empty((n, n)), np.empty((n, n))
-        grid = np.empty(solver.grid_shapes.shape[0])
-        restoring.modal_restoring_slope(np.array(z[:n]), s.stiffness, solver.grid_shapes,
-                                        solver.load_weights, grid, slope_old)
-        restoring.modal_restoring_slope(x1, s.stiffness, solver.grid_shapes, solver.load_weights,
-                                        grid, slope_new)
-        matrix, pivots = np.empty((n, n)), np.empty(n, dtype=np.int64)
-        assert tangent.tangent_system(slope_new, solver.h, s.damping_ratio, s.fractional, c.w_self,
-                                      matrix, pivots)
-        out = column.copy()
-        tangent.tangent_step_modes(out, slope_old, slope_new, matrix, pivots, solver.h,
-                                   s.damping_ratio, s.fractional, c.w_prev, c.w_self, c.history_weight,
-                                   c.decay, c.phi_prev, c.phi_next, np.empty((5, n)))
-        return out
+        out = column.copy()[None, :]
+        scratch = (np.empty(solver.grid_shapes.shape[0]), np.empty((n, n)), np.empty((n, n)),
+                   np.empty((n, n)), np.empty(n, dtype=np.int64), np.empty((5, n)))
+        assert tangent.tangent_steps_modes(out, 1, np.array(z[:n]), x1, s.stiffness, solver.grid_shapes,
+                                           solver.load_weights, solver.h, s.damping_ratio, s.fractional,
+                                           c.w_prev, c.w_self, c.history_weight, c.decay, c.phi_prev,
+                                           c.phi_next, *scratch)
+        return out[0]
 
     return apply, derivative
 

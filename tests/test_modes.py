@@ -134,3 +134,27 @@ def test_bad_modal_input_is_refused():
         ModalSystem([1.0], [0.1], [1.0], np.zeros((2,) * 4), 0.1, 1.5, [1.0])
     with pytest.raises(ParameterError, match="memory"):
         ModalSystemSolver(beam_modal_system(BeamSystem(), 2), SolverOptions(step=1e-6, memory=MemoryMethod.FULL))
+
+
+@pytest.mark.parametrize("n_modes", [1, 2, 3, 5])
+def test_cubic_grid_form_is_the_projection_tensor(n_modes):
+    """The grid form of the cubic load (modes.cubic_grid: the trapezoidal rule on 2N points for the
+    beam, polarization for any other tensor) against the tensor contraction it replaces, for the
+    beam's scaled tensor and a random one symmetric in its last three indices: equal to rounding
+    (1e-13 of the largest term)."""
+    from fmu_model.modes import cubic_grid
+
+    rng = np.random.default_rng(n_modes)
+    beam = beam_modal_system(BeamSystem(drive_position=0.07), n_modes).scaled().coupling
+    raw = rng.standard_normal((n_modes,) * 4)
+    other = sum(raw.transpose(0, *order) for order in itertools.permutations((1, 2, 3))) / 6
+    for tensor, grid_points in ((beam, 2 * n_modes), (other, None)):
+        shapes, weights = cubic_grid(tensor)
+        if grid_points is not None:
+            assert shapes.shape == (grid_points, n_modes)  # the beam's: the exact trapezoidal rule
+        for _ in range(5):
+            x = rng.standard_normal(n_modes)
+            exact = np.einsum("ijkl,j,k,l->i", tensor, x, x, x)
+            grid = weights @ (shapes @ x) ** 3
+            scale = np.einsum("ijkl,j,k,l->i", np.abs(tensor), *(np.abs(x),) * 3).max()
+            assert np.max(np.abs(grid - exact)) < 1e-13 * scale
