@@ -529,16 +529,6 @@ def _modal_lyapunov_setup(args, config):
     return solver, config
 
 
-def _midspan(solver, modal):
-    """w(L/2) = sum_n sin(n pi / 2) U_n (m) from modal amplitudes (samples, N); U itself for one mode."""
-    import numpy as np
-
-    if modal.ndim == 1:
-        return modal
-    n = np.arange(1, modal.shape[1] + 1)
-    return modal @ np.sin(n * math.pi / 2.0)
-
-
 def _plot_convergence(args, solver, state, drive, period: float, natural_frequency: float) -> Path:
     """``--plot``: the exponents re-estimated over the same window in 32 consecutive chunks (or one
     a 2 periods), drawn as the running estimate (``analysis.figures.response``)."""
@@ -550,7 +540,7 @@ def _plot_convergence(args, solver, state, drive, period: float, natural_frequen
     force = f"F1 = {args.F1:g} N, f = {drive.frequency:.5g} Hz" if physical else \
         f"F1 = {args.F1:g}, omega = {drive.angular_frequency:.5g}"
     modes = "" if args.modes is None else f", {args.modes} modes"
-    title = f"Lyapunov exponents: {args.preset}, q = {solver.oscillator.order:g}, {force}{modes}"
+    title = f"Lyapunov exponents: {args.preset}, q = {solver.order:g}, {force}{modes}"
     return plot_lyapunov_convergence(convergence, args.plot, title, "s" if physical else "time unit",
                                      natural_frequency)
 
@@ -591,63 +581,48 @@ def _lyapunov_ramp(solver, state, config, args):
 
 def run_lyapunov(args: argparse.Namespace) -> int:
     _check_lyapunov(args)
-    from .classify import ClassifierOptions, classify
-    from .lyapunov import lyapunov_exponents
-    from .sweep import build_solver
+    from dataclasses import replace
+
+    import numpy as np
+
+    from .sweep import build_solver, run_level
 
     config = _lyapunov_config(args, args.F1)
+    shapes = None
     if args.modes is None:
         solver = build_solver(config)
-        natural_frequency = solver.oscillator.natural_frequency
     else:
         solver, config = _modal_lyapunov_setup(args, config)
-        natural_frequency = float(solver.system.natural_frequencies[0])
+        shapes = np.sin(np.arange(1, args.modes + 1) * math.pi / 2.0)  # w(L/2) = sum_n sin(n pi/2) U_n
+    with opt.named():
+        # run_level is given the settle itself (--settle 0 is allowed); hold only has to exceed the window
+        config = replace(config, hold_periods=args.periods + max(args.settle, 1),
+                         analysis_periods=args.periods, exponents=args.count, renorm_every=64)
     drive = config.drive(config.values[0])
     period = 2.0 * math.pi / drive.angular_frequency
-    state = solver.initial_state()
     start = time.perf_counter()
+    state = solver.initial_state()
     if not args.from_rest:
         state = _lyapunov_ramp(solver, state, config, args)
-    escaped = False
-    if args.settle:
-        traj = solver.run(state, args.settle * period, drive=drive,
-                          record_every=round(args.settle * period / solver.options.step))
-        escaped = traj.escaped or traj.status.value != "completed"
-        state = traj.state
-    report = {"preset": args.preset, "q": solver.oscillator.order, "F1": args.F1,
+    with opt.named():
+        level = run_level(solver, state, drive, config, shapes=shapes, settle_periods=args.settle)
+    report = {"preset": args.preset, "q": solver.order, "F1": args.F1,
               "omega": drive.angular_frequency, "settle_periods": args.settle,
               "periods": args.periods, "step": solver.options.step}
     if args.modes is not None:
         report.update(modes=args.modes, F0=drive.amplitude)
-    if escaped:
-        report.update(status="escaped", exponents=None, zero_one=None, label="escaped")
+    estimate, response = level.exponents, level.response
+    if estimate is None:
+        report.update(status=level.status.value, exponents=None, zero_one=None,
+                      label="escaped" if level.status.value == "escaped" else "not settled")
     else:
-        import numpy as np
-
-        with opt.named():
-            estimate = lyapunov_exponents(solver, state, args.periods * period, drive=drive,
-                                          count=args.count, renorm_every=64)
-        steps = round(period / solver.options.step)
-        sp = config.samples_per_period
-        traj = solver.run(state, args.periods * period, drive=drive, record_every=steps // sp)
-    if not escaped and (traj.escaped or traj.status.value != "completed"):
-        escaped = True  # left the well (or the step failed) during the measurement
-        report.update(status=traj.status.value, exponents=None, zero_one=None,
-                      label="escaped" if traj.escaped else "not settled")
-    elif not escaped:
-        x = _midspan(solver, traj.displacement)  # U, or w(L/2) over several modes
-        section = np.column_stack([x[sp - 1::sp], _midspan(solver, traj.velocity)[sp - 1::sp]])
-        comparable = section / np.array([1.0, drive.angular_frequency])
-        response = classify(comparable, x, sp, escaped=traj.escaped, lyapunov=estimate.largest,
-                            natural_frequency=natural_frequency,
-                            options=ClassifierOptions())
-        k_value = response.zero_one  # computed for aperiodic sections of >= 100 points
         report.update(status=estimate.status.value, exponents=list(estimate.exponents),
-                      sum=estimate.total, dimension=estimate.dimension, zero_one=k_value,
+                      sum=estimate.total, dimension=estimate.dimension, zero_one=response.zero_one,
                       label=response.label, symmetric=response.symmetric,
                       broadband_fraction=response.broadband_fraction)
         if args.plot is not None:
-            report["plot"] = str(_plot_convergence(args, solver, state, drive, period, natural_frequency))
+            report["plot"] = str(_plot_convergence(args, solver, level.state, drive, period,
+                                                   solver.natural_frequency))
     report["wall_s"] = time.perf_counter() - start
     print_lyapunov(report, args)
     return 0
