@@ -80,9 +80,14 @@ def register(subparsers) -> None:
 
 
 def _default_out(name: str) -> Path:
-    """./<scene>-<UTC time>-<pid>.mcap: the pid keeps two runs started in the same second apart,
-    and the recorder creates the file exclusively."""
-    return Path(f"{name}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-{os.getpid()}.mcap")
+    """./<scene>-<UTC time>-<pid>.mcap, with -2, -3 ... if that name is taken: the pid keeps two
+    runs started in the same second apart, and the recorder creates the file exclusively."""
+    stem = f"{name}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-{os.getpid()}"
+    path, n = Path(f"{stem}.mcap"), 1
+    while path.exists():
+        n += 1
+        path = Path(f"{stem}-{n}.mcap")
+    return path
 
 
 def _tcp_endpoint(text: str, option: str, scheme: str) -> tuple[str, int]:
