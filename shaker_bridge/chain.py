@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from scipy.signal import lfilter
@@ -25,6 +26,39 @@ from .scene import (
     ProgramSpec,
     seconds_to_samples,
 )
+
+
+class ChainElement(Protocol):
+    """What a processing node of the rig runs on each block: ``transform`` maps one block of
+    each input channel (in the node's source order) to one block of each output channel, on
+    the same sample times; ``counters`` are the element's running totals for its status
+    (samples clipped, limited, ...); ``halt_reason`` is why the program must stop (the beam
+    escaped), or None."""
+
+    def transform(self, inputs: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+        ...
+
+    def counters(self) -> dict:
+        ...
+
+    def halt_reason(self) -> str | None:
+        ...
+
+
+class _OneToOne:
+    """A chain element with one input and one output channel, written as ``process``."""
+
+    def process(self, samples: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def transform(self, inputs: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+        return (self.process(inputs[0]),)
+
+    def counters(self) -> dict:
+        return {}
+
+    def halt_reason(self) -> str | None:
+        return None
 
 
 @dataclass(frozen=True)
@@ -122,7 +156,7 @@ class Generator:
         return start, command, used
 
 
-class Amplifier:
+class Amplifier(_OneToOne):
     """tau i' + i = G v (tau = 1/(2 pi bandwidth)), then clipped at +-clip (A).
 
     The filter is the exact solution for an input linear between samples, so it
@@ -163,24 +197,47 @@ class Amplifier:
             current = np.clip(current, -self.clip, self.clip)
         return current
 
+    def counters(self) -> dict:
+        return {"clipped": self.clipped}
 
-class Exciter:
-    """F = K i, limited to +-force_limit (N): the force pushed into the beam."""
+
+class Exciter(_OneToOne):
+    """F = K i, limited to +-force_limit (N): the force pushed into the beam.
+
+    ``ramp_down(count)`` is the watchdog's way out: the force from its last value to zero
+    over ``count`` samples (half a cosine), after which the exciter stays off."""
 
     def __init__(self, spec: ExciterSpec | None) -> None:
         self.force_constant = spec.force_constant if spec else 1.0
         self.force_limit = spec.force_limit if spec else None
         self.limited = 0
+        self.last_force = 0.0  # N, the last sample pushed into the beam
+        self.off = False  # the watchdog switched the exciter off
 
     def process(self, current: np.ndarray) -> np.ndarray:
         force = self.force_constant * current
         if self.force_limit is not None:
             self.limited += int(np.count_nonzero(np.abs(force) > self.force_limit))
             force = np.clip(force, -self.force_limit, self.force_limit)
+        if self.off:
+            force = np.zeros_like(force)
+        if force.size:
+            self.last_force = float(force[-1])
         return force
 
+    def ramp_down(self, count: int) -> np.ndarray:
+        """``count`` samples from the last force to 0 N (half a cosine, ending at exactly 0);
+        the exciter is off from then on (N)."""
+        k = np.arange(1, count + 1)
+        force = self.last_force * 0.5 * (1.0 + np.cos(np.pi * k / count))
+        self.off, self.last_force = True, 0.0
+        return force
 
-class ForceSensor:
+    def counters(self) -> dict:
+        return {"limited": self.limited, "off": self.off}
+
+
+class ForceSensor(_OneToOne):
     """v = S F + white noise (V)."""
 
     def __init__(self, spec: ForceSensorSpec, seed: int) -> None:
@@ -209,26 +266,24 @@ def bridge_strain(voltage: np.ndarray, gauge_factor: float, excitation: float) -
 
 class StrainGauges:
     """Bridge voltage of each gauge plus white noise, digitized by the DAQ's ADC
-    (rounded to the LSB, clipped to +-adc_range)."""
+    (rounded to the LSB, clipped to +-adc_range). Input: the bending strain at each
+    gauge (m/m); each gauge has its own noise stream (seed, gauge)."""
 
-    def __init__(self, spec: GaugeSpec, strain_factors: tuple[float, ...], seed: int) -> None:
+    def __init__(self, spec: GaugeSpec, seed: int) -> None:
         self.spec = spec
-        self.strain_factors = np.asarray(strain_factors)
-        self._rng = np.random.default_rng(seed)
         self.saturated = 0
-        self._seed = seed
-        self._own_rngs: dict[int, np.random.Generator] = {}
+        self._rngs = [np.random.default_rng([seed, gauge]) for gauge in range(len(spec.positions))]
 
-    def process(self, displacement: np.ndarray) -> list[np.ndarray]:
-        """One mode: the modal displacement U (m) -> every gauge's digitized bridge voltage (V)."""
-        return [self._digitize(factor * displacement, self._rng) for factor in self.strain_factors]
+    def transform(self, inputs: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+        """The strain (m/m) at each gauge -> its digitized bridge voltage (V)."""
+        return tuple(self._digitize(np.asarray(strain, dtype=float), rng)
+                     for strain, rng in zip(inputs, self._rngs, strict=True))
 
-    def process_one(self, gauge: int, strain: np.ndarray) -> np.ndarray:
-        """Several modes: the strain (m/m) at ``gauge`` -> its digitized bridge voltage (V). Each
-        gauge has its own noise stream (seed, gauge), so the order the blocks arrive in is free."""
-        if gauge not in self._own_rngs:
-            self._own_rngs[gauge] = np.random.default_rng([self._seed, gauge])
-        return self._digitize(np.asarray(strain, dtype=float), self._own_rngs[gauge])
+    def counters(self) -> dict:
+        return {"saturated": self.saturated}
+
+    def halt_reason(self) -> str | None:
+        return None
 
     def _digitize(self, strain: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         spec = self.spec

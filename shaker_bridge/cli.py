@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -70,14 +71,14 @@ def run_command(args: argparse.Namespace) -> int:
                          network=NetworkOptions(router=args.router),
                          recorder_process=args.recorder_process, recorder=RecorderOptions())
     rig = Rig(scene, out, options)
+    if not args.json:
+        print(rig.cost_line(), file=sys.stderr)
     live = None
     bar = None
     previous = {}
 
     def on_signal(signum, frame):
-        if rig.ctx.stop.is_set():
-            rig.ctx.abort.set()  # second signal: leave now
-        rig.stop()
+        rig.interrupt(signal.Signals(signum).name)  # the second one leaves at once
 
     for signum in (signal.SIGINT, signal.SIGTERM):
         previous[signum] = signal.signal(signum, on_signal)
@@ -123,7 +124,9 @@ def run_command(args: argparse.Namespace) -> int:
         for line in result.warnings + result.errors:
             print(f"  {line}")
         print(f"log: {Path(result.out).resolve()}")
-    return 0 if result.complete and not result.errors else 1
+        for reason in result.exit_reasons:
+            print(f"not a clean run: {reason}")
+    return 1 if result.exit_reasons else 0
 
 
 def info_command(args: argparse.Namespace) -> int:

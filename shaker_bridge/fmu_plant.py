@@ -23,6 +23,7 @@ from fmu_model.errors import GranbeamError, ParameterError
 from fmu_model.fmu.interface import GAUGE_COUNT
 
 from .beam_model import plant_model, substeps_per_sample
+from .plant_protocol import PlantOutputs
 from .scene import GaugeSpec, PlantKind, PlantSpec
 
 
@@ -40,9 +41,9 @@ class FmuPlant:
         self.n_modes = spec.modes
         self.oscillator, self.system = plant_model(spec, gauges)
         self.gauge_count = len(gauges.positions) if gauges is not None else 0
-        if self.n_modes > 1 and self.gauge_count > GAUGE_COUNT:
+        if self.gauge_count > GAUGE_COUNT:
             raise ParameterError("gauges.positions", list(gauges.positions),
-                                 f"at most {GAUGE_COUNT} gauges with plant.kind = fmu and plant.modes > 1 "
+                                 f"at most {GAUGE_COUNT} gauges with plant.kind = fmu "
                                  f"(the FMU outputs strain[1 .. {GAUGE_COUNT}])")
         self.sample_rate = sample_rate
         self.dt = 1.0 / sample_rate
@@ -92,14 +93,13 @@ class FmuPlant:
         }
         self.fmu.setReal([self._refs[k] for k in reals], list(reals.values()))
         self.fmu.setBoolean([self._refs["damping.measured"]], [True])
-        if self.n_modes > 1:
-            if "modes" not in self._refs:
-                raise GranbeamError(f"{self.path}: no parameter modes: rebuild the FMU for plant.modes > 1")
-            self.fmu.setInteger([self._refs["modes"]], [self.n_modes])
-            names = [f"gauge_positions[{i + 1}]" for i in range(self.gauge_count)]
-            self.fmu.setReal([self._refs[k] for k in names], list(self.system.gauge_positions))
-            self._outputs = [self._refs["midspan.deflection"]] + [
-                self._refs[f"strain[{i + 1}]"] for i in range(self.gauge_count)]
+        if "modes" not in self._refs:
+            raise GranbeamError(f"{self.path}: no parameter modes: rebuild the FMU")
+        self.fmu.setInteger([self._refs["modes"]], [self.n_modes])
+        names = [f"gauge_positions[{i + 1}]" for i in range(self.gauge_count)]
+        self.fmu.setReal([self._refs[k] for k in names], list(self.system.gauge_positions))
+        self._outputs = [self._refs["midspan.deflection"], self._refs["bead_force"]] + [
+            self._refs[f"strain[{i + 1}]"] for i in range(self.gauge_count)]
 
     @property
     def drive_factor(self) -> float:
@@ -122,23 +122,19 @@ class FmuPlant:
             if not escaped:
                 raise GranbeamError(f"FMU doStep failed at t = {self.time:.6g} s") from None
             self.escaped, self.t_escape = True, self.time
-            return float("nan") if self.n_modes == 1 else [float("nan")] * len(self._outputs)
+            return [float("nan")] * len(self._outputs)
         self.time += self.dt
         self.steps += self.substeps
         return self._read()
 
     def _read(self):
-        """One mode: U (m); several: [w(L/2) (m), strain at each gauge (m/m)]."""
-        if self.n_modes == 1:
-            return self.fmu.getReal([self._refs["modal.displacement"]])[0]
+        """[w(L/2) (m), bead force (N), strain at each gauge (m/m)]."""
         return self.fmu.getReal(self._outputs)
 
-    def process(self, force: np.ndarray) -> np.ndarray | list[np.ndarray]:
-        """At the sample times of ``force`` (point force F0, N): modal displacement U (m);
-        several modes: [midspan deflection (m), strain at each gauge (m/m)]."""
+    def process(self, force: np.ndarray) -> PlantOutputs:
+        """The beam at the sample times of ``force`` (point force F0, N)."""
         force = np.asarray(force, dtype=float)
-        shape = (force.size,) if self.n_modes == 1 else (force.size, len(self._outputs))
-        out = np.full(shape, np.nan)
+        out = np.full((force.size, len(self._outputs)), np.nan)
         for k, value in enumerate(force):
             if self.escaped:
                 break
@@ -147,7 +143,7 @@ class FmuPlant:
             else:
                 out[k] = self._step(0.5 * (self._last_force + value))
             self._last_force = float(value)
-        return out if self.n_modes == 1 else list(out.T)
+        return PlantOutputs(midspan=out[:, 0], strains=tuple(out[:, 2:].T), bead_force=out[:, 1])
 
     def close(self) -> None:
         try:

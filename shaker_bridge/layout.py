@@ -12,6 +12,7 @@ Keys under the rig prefix P:
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 from .scene import Scene
@@ -31,26 +32,35 @@ class ChannelSpec:
     metadata: tuple[tuple[str, str], ...] = ()
 
 
+class NodeRole(enum.Enum):
+    """Which instrument a node plays (its name on the rig is the value)."""
+
+    GENERATOR = "generator"
+    AMPLIFIER = "amplifier"
+    EXCITER = "exciter"
+    FORCE_SENSOR = "force_sensor"
+    BEAM = "beam"
+    GAUGES = "gauges"
+
+
 @dataclass(frozen=True)
 class NodeSpec:
-    """A node: ``name``, the channel it consumes (None for the generator), the channels it makes.
+    """A node: its ``role``, the channels it consumes (``sources``, none for the generator)
+    and the channels it makes (``outputs``). Each block of the outputs comes from the blocks
+    of the sources with the same ``seq``."""
 
-    ``more_sources``: further channels it consumes; a node with several sources maps
-    source i to output i, each on its own (the gauges of a several-mode plant)."""
-
-    name: str
-    source: str | None
+    role: NodeRole
+    sources: tuple[str, ...]
     outputs: tuple[str, ...]
-    more_sources: tuple[str, ...] = ()
 
     @property
-    def sources(self) -> tuple[str, ...]:
-        return () if self.source is None else (self.source, *self.more_sources)
+    def name(self) -> str:
+        return self.role.value
 
 
 def strain_channels(scene: Scene) -> tuple[str, ...]:
-    """Bending strain at each gauge, published by the beam itself when ``plant.modes`` > 1."""
-    if scene.plant.modes == 1 or scene.gauges is None:
+    """Bending strain at each gauge (m/m), published by the beam whenever the scene has gauges."""
+    if scene.gauges is None:
         return ()
     return tuple(f"beam/strain/{i}" for i in range(len(scene.gauges.positions)))
 
@@ -90,28 +100,36 @@ def force_channel(scene: Scene) -> str:
 
 def nodes(scene: Scene) -> list[NodeSpec]:
     """Nodes in data-flow order."""
-    out = [NodeSpec("generator", None, ("generator/command",))]
+    out = [NodeSpec(NodeRole.GENERATOR, (), ("generator/command",))]
     upstream = "generator/command"
     if scene.amplifier is not None:
-        out.append(NodeSpec("amplifier", upstream, ("amplifier/current",)))
+        out.append(NodeSpec(NodeRole.AMPLIFIER, (upstream,), ("amplifier/current",)))
         upstream = "amplifier/current"
     if scene.exciter is not None:
-        out.append(NodeSpec("exciter", upstream, ("exciter/force",)))
+        out.append(NodeSpec(NodeRole.EXCITER, (upstream,), ("exciter/force",)))
     force = force_channel(scene)
     if scene.force_sensor is not None:
-        out.append(NodeSpec("force_sensor", force, ("force_sensor/voltage",)))
+        out.append(NodeSpec(NodeRole.FORCE_SENSOR, (force,), ("force_sensor/voltage",)))
     strains = strain_channels(scene)
-    out.append(NodeSpec("beam", force, ("beam/displacement", *strains)))
+    out.append(NodeSpec(NodeRole.BEAM, (force,), ("beam/displacement", *strains)))
     if scene.gauges is not None:
-        gauges = tuple(f"gauge/{i}" for i in range(len(scene.gauges.positions)))
-        if strains:  # several modes: gauge i reads the beam's strain i
-            out.append(NodeSpec("gauges", strains[0], gauges, strains[1:]))
-        else:
-            out.append(NodeSpec("gauges", "beam/displacement", gauges))
+        out.append(NodeSpec(NodeRole.GAUGES, strains, gauge_channels(scene)))
     return out
 
 
-def channels(scene: Scene, strain_factors: tuple[float, ...] = ()) -> list[ChannelSpec]:
+def gauge_channels(scene: Scene) -> tuple[str, ...]:
+    """The digitized bridge output of each gauge (V)."""
+    if scene.gauges is None:
+        return ()
+    return tuple(f"gauge/{i}" for i in range(len(scene.gauges.positions)))
+
+
+def producer(scene: Scene, channel: str) -> str:
+    """The name of the node that publishes ``channel``."""
+    return next(n.name for n in nodes(scene) if channel in n.outputs)
+
+
+def channels(scene: Scene) -> list[ChannelSpec]:
     """Every recorded channel with its unit and meaning."""
     fs = scene.daq.sample_rate
     common = (("sample_rate_hz", repr(fs)), ("sample_interval_s", repr(1.0 / fs)),
@@ -138,30 +156,24 @@ def channels(scene: Scene, strain_factors: tuple[float, ...] = ()) -> list[Chann
                                common + (("sensitivity_V_per_N", repr(s.sensitivity)),
                                          ("noise_V_rms", repr(s.noise)))))
     modes = scene.plant.modes
-    if modes == 1:
-        out.append(ChannelSpec("beam/displacement", "beam", "m",
-                               "modal displacement U of the plant (w(x) = U sin(n pi x / L))",
-                               common + (("force_channel", force_channel(scene)),)))
-    else:
-        out.append(ChannelSpec("beam/displacement", "beam", "m",
-                               f"midspan deflection w(L/2) = sum_n sin(n pi / 2) U_n of the {modes} modes",
-                               common + (("force_channel", force_channel(scene)), ("modes", str(modes)),
-                                         ("quantity", "midspan deflection"))))
-        for i, name in enumerate(strain_channels(scene)):
-            out.append(ChannelSpec(name, "beam", "m/m",
-                                   f"bending strain at gauge {i} (bottom surface, true value), "
-                                   f"summed over the {modes} modes",
-                                   common + (("position_m", repr(scene.gauges.positions[i])),
-                                             ("modes", str(modes)))))
+    out.append(ChannelSpec("beam/displacement", "beam", "m",
+                           f"midspan deflection w(L/2) = sum_n sin(n pi / 2) U_n of the {modes} mode(s)",
+                           common + (("force_channel", force_channel(scene)), ("modes", str(modes)),
+                                     ("quantity", "midspan deflection"))))
+    for i, name in enumerate(strain_channels(scene)):
+        out.append(ChannelSpec(name, "beam", "m/m",
+                               f"bending strain at gauge {i} (bottom surface, true value), "
+                               f"summed over the {modes} mode(s)",
+                               common + (("position_m", repr(scene.gauges.positions[i])),
+                                         ("modes", str(modes)))))
     if scene.gauges is not None:
         g = scene.gauges
         for i, x in enumerate(g.positions):
-            factor = strain_factors[i] if i < len(strain_factors) and modes == 1 else float("nan")
             out.append(ChannelSpec(
                 f"gauge/{i}", "gauges", "V",
-                "quarter-bridge output, digitized; strain = 4 v / (GF (V_ex - 2 v))",
+                "quarter-bridge output of beam/strain/i, digitized; strain = 4 v / (GF (V_ex - 2 v))",
                 common + (("position_m", repr(x)), ("gauge_factor", repr(g.gauge_factor)),
                           ("excitation_V", repr(g.excitation)), ("noise_V_rms", repr(g.noise)),
                           ("adc_range_V", repr(g.adc_range)), ("adc_bits", repr(g.adc_bits)),
-                          ("strain_per_modal_m", repr(factor)))))
+                          ("input", f"beam/strain/{i}"))))
     return out

@@ -1,21 +1,34 @@
 """The instruments of the rig as Zenoh nodes (MODEL.md section 1).
 
 Each node owns a Zenoh session, a liveliness token ``P/alive/<node>``, a
-status publisher and a control queryable. A processing node subscribes to one
-channel, maps each block through its signal model (``chain``, ``plant``) and
+status publisher and a control queryable, opened by ``start()`` (or ``with``) and
+closed by ``close()``. A processing node subscribes to its source channels, maps
+each block (one of every source with the same ``seq``) through its chain element
+(``chain.ChainElement``: the instruments, ``plant.PlantElement``: the beam) and
 publishes one block per output channel with the same ``seq`` and ``index``.
 Publishers are reliable with congestion control BLOCK, and subscribers feed a
 bounded queue whose ``put`` blocks, so a slow consumer slows the producers
 instead of losing data. When its source ends a node forwards the end of
 stream and waits (bounded) until the recorder confirms it holds every block.
+
+Whatever arrives, a subscriber takes only the blocks its producer would send: a
+message that does not decode, arrives on a key it did not subscribe to, names
+another channel, or claims a ``seq``, ``index`` or end of stream other than the
+next one of its source is dropped, counted in the status (``detail.dropped``)
+and logged once per reason; no message ends a node's thread.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import logging
+import math
 import queue
+import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,12 +38,16 @@ import zenoh
 from fmu_model.errors import GranbeamError, ParameterError
 
 from . import layout
-from .chain import Amplifier, Exciter, ForceSensor, Generator, StrainGauges
-from .layout import NodeSpec
+from .chain import Amplifier, ChainElement, Exciter, ForceSensor, Generator, StrainGauges
+from .layout import NodeRole, NodeSpec
 from .messages import Block, end_of_stream
 from .pacing import Pacing, VirtualClock
-from .scene import Scene
+from .plant import PlantElement, PlantInterrupted
+from .plant_protocol import Plant
+from .scene import Scene, load_scene
 from .zenoh_config import NetworkOptions, open_session
+
+log = logging.getLogger(__name__)
 
 WINDOW_BLOCKS = 32  # blocks the generator may run ahead of what the recorder has written
 POLL_S = 0.2  # how often a waiting loop checks for an abort
@@ -83,16 +100,22 @@ class Inbox:
 
 
 class Node:
-    """Common part of every instrument: session, token, status, handshake."""
+    """Common part of every instrument: session, token, status, handshake.
+
+    The constructor only keeps the configuration; ``start()`` opens the session, declares
+    the node's keys and starts its thread; ``close()`` (or leaving ``with``) stops and
+    releases them."""
 
     def __init__(self, spec: NodeSpec, ctx: NodeContext, listen: str | None, connect: list[str]) -> None:
         self.spec = spec
         self.name = spec.name
         self.ctx = ctx
+        self.listen = listen
+        self.connect = list(connect)
         self.prefix = ctx.scene.rig.prefix
         self.dt = ctx.scene.daq.sample_interval
         self.block_duration = ctx.scene.daq.block_size * self.dt
-        self.session = open_session(ctx.network, listen, connect)
+        self.session: zenoh.Session | None = None
         self.state = "starting"
         self.blocks = 0
         self.virtual_time = 0.0
@@ -100,27 +123,70 @@ class Node:
         self.max_lateness = 0.0
         self.error: str | None = None
         self.warnings: list[str] = []
+        self.dropped: dict[str, int] = {}  # reason -> messages dropped
         self._status_seq = 0
         self._last_status = 0.0
         self._alive: set[str] = set()
-        self.watched: set[str] = set()  # the producer of this node's source
+        self.watched: set[str] = set()  # the producers of this node's sources
         self.source_lost_at: float | None = None
         self.consumers = {n.name for n in layout.nodes(ctx.scene) if set(n.sources) & set(spec.outputs)}
         self._alive_changed = threading.Condition()
+        self._seq = dict.fromkeys(spec.outputs, 0)
+        self.thread = threading.Thread(target=self._main, name=f"node-{self.name}", daemon=True)
+        self._closed = False
+
+    # -- resources ----------------------------------------------------------
+    def start(self) -> Node:
+        """Open the session, declare status, outputs, control and the subscriptions, then
+        the liveliness token (last: a peer that sees it sees the rest), and run."""
+        self.session = open_session(self.ctx.network, self.listen, self.connect)
         self._status_pub = publisher(self.session, layout.status_key(self.prefix, self.name))
         self._liveliness = self.session.liveliness().declare_subscriber(
             f"{self.prefix}/alive/*", self._on_liveliness, history=True)
-        self._outputs = {c: publisher(self.session, layout.data_key(self.prefix, c)) for c in spec.outputs}
-        self._seq = dict.fromkeys(spec.outputs, 0)
+        self._outputs = {c: publisher(self.session, layout.data_key(self.prefix, c)) for c in self.spec.outputs}
         self._queryable = self.session.declare_queryable(layout.control_key(self.prefix, self.name),
                                                          self._on_query)
-        self.thread = threading.Thread(target=self._main, name=f"node-{self.name}", daemon=True)
+        self.declare()
+        self._token = self.session.liveliness().declare_token(layout.alive_key(self.prefix, self.name))
+        self.thread.start()
+        return self
+
+    def declare(self) -> None:
+        """The node's own subscriptions (before its token is declared)."""
+
+    def __enter__(self) -> Node:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self, timeout: float = 10.0) -> None:
+        """Ask the thread to leave (abort), wait for it (bounded) and close the session."""
+        if self.thread.is_alive() and threading.current_thread() is not self.thread:
+            self.ctx.abort.set()
+            self.thread.join(timeout)
+        self._close_session()
+
+    def _close_session(self) -> None:
+        if self._closed or self.session is None:
+            return
+        self._closed = True
+        try:
+            self.session.close()
+        except zenoh.ZError:
+            pass
+
+    # -- dropped messages ---------------------------------------------------------
+    def drop(self, reason: str, detail: str) -> None:
+        """Count a message this node refuses; the first of each ``reason`` is logged."""
+        count = self.dropped.get(reason, 0)
+        self.dropped[reason] = count + 1
+        if count == 0:
+            message = f"dropped a message: {reason} ({detail}); further ones are counted"
+            self.warnings.append(message)
+            log.warning("%s: %s", self.name, message)
 
     # -- liveliness -------------------------------------------------------
-    def declare_alive(self) -> None:
-        """Declared last, after the subscriptions, so a peer that sees the token sees them too."""
-        self._token = self.session.liveliness().declare_token(layout.alive_key(self.prefix, self.name))
-
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
         with self._alive_changed:
@@ -152,10 +218,13 @@ class Node:
         return {}
 
     def status(self) -> dict:
+        detail = self.detail()
+        if self.dropped:
+            detail["dropped"] = dict(self.dropped)
         return {"node": self.name, "seq": self._status_seq, "state": self.state,
                 "virtual_time": self.virtual_time, "blocks": self.blocks, "overruns": self.overruns,
-                "max_lateness_s": self.max_lateness, "error": self.error, "warnings": self.warnings,
-                "detail": self.detail(), "wall_time": time.time()}
+                "max_lateness_s": self.max_lateness, "error": self.error, "warnings": list(self.warnings),
+                "detail": detail, "wall_time": time.time()}
 
     def publish_status(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -167,15 +236,17 @@ class Node:
 
     def _on_query(self, query: zenoh.Query) -> None:
         try:
-            request = json.loads(query.payload.to_bytes()) if query.payload is not None else {}
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            request = json.loads(payload) if payload else {}
             if not isinstance(request, dict):
                 raise ParameterError("control", request, "a JSON object")
             reply = self.control(request)
             query.reply(query.key_expr, json.dumps(reply))
         except GranbeamError as error:
             query.reply_err(json.dumps({"error": str(error)}))
-        except ValueError as error:
-            query.reply_err(json.dumps({"error": f"control payload: {error}"}))
+        except Exception as error:  # a query must never reach zenoh's thread as an exception
+            self.drop("bad control query", f"{type(error).__name__}: {error}")
+            query.reply_err(json.dumps({"error": f"control payload: {type(error).__name__}: {error}"}))
 
     def control(self, request: dict) -> dict:
         if request:
@@ -217,6 +288,8 @@ class Node:
                 self._alive_changed.wait(min(left, POLL_S))
 
     def _handshake(self, channel: str, eos_seq: int) -> None:
+        """Ask the recorder whether it holds ``channel`` to its end; polled, so an abort
+        is honoured within ``POLL_S``."""
         if layout.RECORDER not in self.ctx.peers:
             return
         if not self.alive(layout.RECORDER):
@@ -225,17 +298,24 @@ class Node:
         request = json.dumps({"channel": channel, "eos_seq": eos_seq})
         replies = self.session.get(layout.eos_key(self.prefix), payload=request,
                                    timeout=self.ctx.handshake_timeout)
-        for reply in replies:
+        deadline = time.monotonic() + self.ctx.handshake_timeout
+        while time.monotonic() < deadline and not self.ctx.abort.is_set():
+            try:
+                reply = replies.try_recv()
+            except zenoh.ZError:  # the query ended without (more) replies
+                break
+            if reply is None:
+                self.ctx.abort.wait(0.005)
+                continue
             if reply.ok is not None:
-                answer = json.loads(reply.ok.payload.to_bytes())
-                if answer.get("complete"):
-                    return
-        self.warnings.append(f"recorder did not confirm {channel} within {self.ctx.handshake_timeout} s")
+                try:
+                    if json.loads(reply.ok.payload.to_bytes()).get("complete"):
+                        return
+                except (ValueError, AttributeError):
+                    self.drop("bad recorder reply", "end-of-stream answer is not a JSON object")
+        self.warnings.append(f"recorder did not confirm {channel}")
 
     # -- life cycle -----------------------------------------------------------
-    def start(self) -> None:
-        self.thread.start()
-
     def _main(self) -> None:
         try:
             self.wait_for_peers()
@@ -252,17 +332,13 @@ class Node:
         finally:
             try:
                 self.publish_status(force=True)
+            except zenoh.ZError:
+                pass
             finally:
-                self.close()
+                self._close_session()
 
     def loop(self) -> None:
         raise NotImplementedError
-
-    def close(self) -> None:
-        try:
-            self.session.close()
-        except zenoh.ZError:
-            pass
 
     def join(self, timeout: float) -> bool:
         self.thread.join(timeout)
@@ -273,6 +349,7 @@ class GeneratorNode(Node):
     """The signal generator: plays the program on the DAQ clock; takes live settings."""
 
     def __init__(self, spec: NodeSpec, ctx: NodeContext, listen, connect) -> None:
+        super().__init__(spec, ctx, listen, connect)
         self.generator = Generator(ctx.scene.program, ctx.scene.daq.sample_rate, ctx.duration)
         self._lock = threading.Lock()
         self.clock = VirtualClock(ctx.pacing, ctx.abort)
@@ -280,12 +357,18 @@ class GeneratorNode(Node):
         self._written = 0  # blocks of every channel the recorder has written
         self._credit = threading.Condition()
         self.credit_wait_s = 0.0
-        super().__init__(spec, ctx, listen, connect)
+
+    def declare(self) -> None:
         self._progress = self.session.declare_subscriber(layout.progress_key(self.prefix), self._on_progress)
-        self.declare_alive()
 
     def _on_progress(self, sample: zenoh.Sample) -> None:
-        written = int(orjson.loads(sample.payload.to_bytes())["next_seq"])
+        try:
+            written = orjson.loads(sample.payload.to_bytes())["next_seq"]
+            if isinstance(written, bool) or not isinstance(written, int):
+                raise TypeError("next_seq is not an integer")
+        except (orjson.JSONDecodeError, KeyError, TypeError) as error:
+            self.drop("bad recorder progress", f"{type(error).__name__}: {error}")
+            return
         with self._credit:
             self._written = max(self._written, written)
             self._credit.notify_all()
@@ -369,123 +452,245 @@ class GeneratorNode(Node):
 
 
 class ProcessorNode(Node):
-    """A node mapping each block of its source channel through ``model`` (several sources:
-    source i through ``model.process_one(i, ...)`` onto output i)."""
+    """A node mapping the blocks of its sources (one of each, same ``seq``) through a
+    chain element onto its outputs (see the module docstring)."""
 
-    def __init__(self, spec: NodeSpec, ctx: NodeContext, listen, connect, model,
+    def __init__(self, spec: NodeSpec, ctx: NodeContext, listen, connect, element: ChainElement,
                  units: tuple[str, ...]) -> None:
         super().__init__(spec, ctx, listen, connect)
-        self.model = model
+        self.element = element
         self.units = units
         self.inbox = Inbox()
+        self._source_of = {layout.data_key(self.prefix, s): s for s in spec.sources}
+        self._next = {s: (0, 0) for s in spec.sources}  # source -> (seq, index) it must send next
+        self._pending: dict[str, deque] = {s: deque() for s in spec.sources}
+        self.next_index = 0  # first sample index of this node's next output block
+        self.watched = {layout.producer(ctx.scene, s) for s in spec.sources}
+        self._halted = False
+
+    def declare(self) -> None:
         self._subscribers = [self.session.declare_subscriber(
-            layout.data_key(self.prefix, source), zenoh.handlers.Callback(self.inbox, indirect=False))
-            for source in spec.sources]
-        self.declare_alive()
-        self.expected_seq = 0
-        self._expected = dict.fromkeys(spec.sources, 0)  # next seq of each source
-        self._ended: dict[str, int] = {}  # source -> sample index of its end of stream
-        self.watched = {n.name for n in layout.nodes(ctx.scene) if set(spec.sources) & set(n.outputs)}
+            key, zenoh.handlers.Callback(self.inbox, indirect=False)) for key in self._source_of]
 
     def detail(self) -> dict:
-        detail = {"inbox_peak": self.inbox.peak}
-        for name in ("clipped", "limited", "saturated"):
-            if hasattr(self.model, name):
-                detail[name] = getattr(self.model, name)
-        if getattr(self.model, "escaped", False):
-            detail["escaped"] = True
-            detail["t_escape"] = self.model.t_escape
-        return detail
+        return {"inbox_peak": self.inbox.peak, **self.element.counters()}
 
-    def outputs_for(self, samples: np.ndarray) -> list[np.ndarray]:
-        out = self.model.process(samples)
-        return out if isinstance(out, list) else [out]
+    def accept(self, key: str, payload: bytes) -> Block | None:
+        """The block in ``payload`` if it is the next one its source sends, else None (dropped)."""
+        source = self._source_of.get(key)
+        if source is None:
+            self.drop("unexpected key", key)
+            return None
+        try:
+            block = Block.decode(payload)
+        except GranbeamError as error:
+            self.drop("undecodable", f"on {key}: {error}")
+            return None
+        seq, index = self._next[source]
+        if block.channel != source:
+            self.drop("channel does not match its key", f"{block.channel!r} on {key}")
+        elif not math.isclose(block.dt, self.dt, rel_tol=1e-12):
+            self.drop("wrong sample interval", f"{source}: dt = {block.dt!r} s, the DAQ's is {self.dt!r} s")
+        elif block.seq != seq or block.index != index:
+            what = "end of stream" if block.eos else "block"
+            self.drop(f"{what} out of sequence", f"{source}: seq {block.seq} at sample {block.index}, "
+                      f"expected seq {seq} at sample {index}")
+        elif block.eos and block.count:
+            self.drop("end of stream with samples", f"{source}: seq {block.seq}")
+        elif block.count > self.ctx.scene.daq.block_size:
+            self.drop("block too long", f"{source}: {block.count} samples > daq.block_size")
+        else:
+            self._next[source] = (seq + 1, index + block.count)
+            return block
+        return None
+
+    def wait_time(self) -> float:
+        """How long the loop may wait for the next message (s)."""
+        return POLL_S
+
+    def on_idle(self) -> None:
+        """Called when no message came within ``wait_time``."""
 
     def loop(self) -> None:
         deadline = time.monotonic() + self.ctx.run_timeout
-        escaped_reported = False
         while time.monotonic() < deadline:
             if self.ctx.abort.is_set():
                 raise GranbeamError(f"{self.name}: aborted")
-            item = self.inbox.get(POLL_S)
+            item = self.inbox.get(self.wait_time())
             self.publish_status()
             if item is None:
+                self.on_idle()
                 if self.source_lost_at is not None and time.monotonic() - self.source_lost_at > SOURCE_GRACE_S:
-                    raise GranbeamError(f"{self.name}: lost node {sorted(self.watched)} before the end "
-                                        f"of {self.spec.source}")
+                    self.watched = set()
+                    self.finish_streams(self.next_index)
+                    raise GranbeamError(f"{self.name}: lost node(s) before the end of "
+                                        f"{', '.join(self.spec.sources)} (streams ended at sample "
+                                        f"{self.next_index})")
                 continue
-            block = Block.decode(item[1])
-            if len(self._expected) > 1:
-                if self._one_of_several(block):
+            block = self.accept(item[0], item[1])
+            if block is None:
+                continue
+            self._pending[block.channel].append(block)
+            while all(self._pending.values()):
+                group = tuple(self._pending[s].popleft() for s in self.spec.sources)
+                if any(b.eos for b in group):
+                    if not all(b.eos for b in group):
+                        self.drop("end of stream on some sources only",
+                                  ", ".join(b.channel for b in group if b.eos))
+                    self.watched = set()
+                    self.finish_streams(self.next_index)
                     return
-                continue
-            if block.seq != self.expected_seq:
-                self.warnings.append(f"{block.channel}: seq {block.seq}, expected {self.expected_seq}")
-            self.expected_seq = block.seq + 1
-            if block.eos:
-                self.watched = set()
-                self.finish_streams(block.index)
-                return
-            outputs = self.outputs_for(block.samples)
-            for channel, unit, samples in zip(self.spec.outputs, self.units, outputs):
-                self.publish(channel, Block(channel, block.seq, block.index, block.dt, unit, samples,
-                                            origin_time=block.origin_time))
-            self.blocks += 1
-            self.virtual_time = (block.index + block.count) * block.dt
-            self.note_lateness(block.origin_time)
-            if getattr(self.model, "escaped", False) and not escaped_reported:
-                escaped_reported = True
-                self.warnings.append(f"beam escaped over the saddle at t = {self.model.t_escape:.6g} s")
-                self.session.get(layout.control_key(self.prefix, "generator"),
-                                 payload=json.dumps({"stop": True, "reason": "beam escaped"}), timeout=5.0)
+                if not self.handle(group):
+                    return
         raise GranbeamError(f"{self.name}: no end of stream within {self.ctx.run_timeout} s")
 
-    def _one_of_several(self, block: Block) -> bool:
-        """Several sources: source i's block through ``model.process_one(i, ...)`` onto
-        output i, on its own (no alignment needed). True once every source has ended."""
-        i = self.spec.sources.index(block.channel)
-        expected = self._expected[block.channel]
-        if block.seq != expected:
-            self.warnings.append(f"{block.channel}: seq {block.seq}, expected {expected}")
-        self._expected[block.channel] = block.seq + 1
-        if block.eos:
-            self._ended[block.channel] = block.index
-            if len(self._ended) < len(self._expected):
-                return False
+    def handle(self, group: tuple[Block, ...]) -> bool:
+        """Map one block of every source onto the outputs; False once the node has ended."""
+        first = group[0]
+        try:
+            outputs = self.element.transform(tuple(b.samples for b in group))
+        except PlantInterrupted as error:
+            self.warnings.append(str(error))
             self.watched = set()
-            self.finish_streams(max(self._ended.values()))
-            return True
-        channel = self.spec.outputs[i]
-        self.publish(channel, Block(channel, block.seq, block.index, block.dt, self.units[i],
-                                    self.model.process_one(i, block.samples), origin_time=block.origin_time))
-        if i == 0:
-            self.blocks += 1
-            self.virtual_time = (block.index + block.count) * block.dt
-            self.note_lateness(block.origin_time)
-        return False
+            self.finish_streams(self.next_index)
+            return False
+        self.emit(outputs, first.origin_time)
+        self.note_lateness(first.origin_time)
+        reason = self.element.halt_reason()
+        if reason is not None and not self._halted:
+            self._halted = True
+            self.warnings.append(reason)
+            self.session.get(layout.control_key(self.prefix, "generator"),
+                             payload=json.dumps({"stop": True, "reason": reason}), timeout=5.0)
+        return True
+
+    def emit(self, outputs: tuple[np.ndarray, ...], origin_time: float) -> None:
+        """One block per output channel at ``next_index``, with the outputs' next ``seq``
+        (the inputs' own, unless the exciter's watchdog put a block of its own in)."""
+        count = 0
+        seq = self._seq[self.spec.outputs[0]]
+        for channel, unit, samples in zip(self.spec.outputs, self.units, outputs, strict=True):
+            self.publish(channel, Block(channel, seq, self.next_index, self.dt, unit, samples,
+                                        origin_time=origin_time))
+            count = samples.size
+        self.next_index += count
+        self.blocks += 1
+        self.virtual_time = self.next_index * self.dt
 
 
-def build_node(spec: NodeSpec, ctx: NodeContext, listen: str | None, connect: list[str], plant=None,
-               strain_factors: tuple[float, ...] = ()) -> Node:
-    """The node called ``spec.name`` with its signal model from the scene."""
-    scene = ctx.scene
+class ExciterNode(ProcessorNode):
+    """The exciter, with a watchdog: in real time, when no command block has come for
+    ``exciter.watchdog_timeout`` s (the generator stopped or stalled), the force ramps to
+    zero over one block and the exciter stays off to the end of the run (a tripped
+    interlock is reset by a new run, as on a real shaker); its status says so
+    (``detail.watchdog``). Later input is still read and its force is zero."""
+
+    def __init__(self, spec: NodeSpec, ctx: NodeContext, listen, connect, element: Exciter,
+                 timeout: float | None) -> None:
+        super().__init__(spec, ctx, listen, connect, element, ("N",))
+        self.exciter = element
+        self.timeout = timeout if ctx.pacing is Pacing.REALTIME else None
+        self._last_input: float | None = None  # monotonic time of the last command block
+        self.tripped: dict | None = None
+
+    def detail(self) -> dict:
+        detail = super().detail()
+        detail["watchdog"] = self.tripped or {"timeout_s": self.timeout, "tripped": False}
+        return detail
+
+    def handle(self, group: tuple[Block, ...]) -> bool:
+        self._last_input = time.monotonic()
+        return super().handle(group)
+
+    def wait_time(self) -> float:
+        if self.timeout is None or self._last_input is None or self.tripped is not None:
+            return POLL_S
+        return min(POLL_S, max(0.001, self._last_input + self.timeout - time.monotonic()))
+
+    def on_idle(self) -> None:
+        if self.timeout is None or self._last_input is None or self.tripped is not None:
+            return
+        silent = time.monotonic() - self._last_input
+        if silent < self.timeout:
+            return
+        held = self.exciter.last_force
+        index = self.next_index
+        self.emit((self.exciter.ramp_down(self.ctx.scene.daq.block_size),), time.time())
+        self.tripped = {"timeout_s": self.timeout, "tripped": True, "silent_s": silent,
+                        "held_force_N": held, "ramp_from_sample": index, "off_from_sample": self.next_index,
+                        "wall_time": time.time()}
+        self.warnings.append(f"watchdog: no command for {silent:.3f} s (> {self.timeout} s): force "
+                             f"ramped from {held:.4g} N to zero over samples {index}..{self.next_index}; "
+                             "exciter off")
+        log.warning("%s: %s", self.name, self.warnings[-1])
+        self.publish_status(force=True)
+
+
+def _element(role: NodeRole, scene: Scene, plant: Plant | None) -> ChainElement:
+    """The signal model of the node playing ``role``. An absent part is an ideal unit
+    transfer (1 A/V, 1 N/A): such a node does not exist and its input is used as it is."""
     seed = scene.rig.seed
-    if spec.name == "generator":
+    factories = {
+        NodeRole.AMPLIFIER: lambda: Amplifier(scene.amplifier, scene.daq.sample_rate),
+        NodeRole.EXCITER: lambda: Exciter(scene.exciter),
+        NodeRole.FORCE_SENSOR: lambda: ForceSensor(scene.force_sensor, seed * 7919 + 1),
+        NodeRole.BEAM: lambda: PlantElement(plant),
+        NodeRole.GAUGES: lambda: StrainGauges(scene.gauges, seed * 7919 + 2),
+    }
+    return factories[role]()
+
+
+UNITS = {NodeRole.AMPLIFIER: "A", NodeRole.EXCITER: "N", NodeRole.FORCE_SENSOR: "V", NodeRole.GAUGES: "V"}
+
+
+def build_node(spec: NodeSpec, ctx: NodeContext, listen: str | None, connect: list[str],
+               plant: Plant | None = None) -> Node:
+    """The node of ``spec`` with its signal model from the scene (``plant`` for the beam)."""
+    if spec.role is NodeRole.GENERATOR:
         return GeneratorNode(spec, ctx, listen, connect)
-    fs = scene.daq.sample_rate
-    if spec.name == "amplifier":
-        return ProcessorNode(spec, ctx, listen, connect, Amplifier(scene.amplifier, fs), ("A",))
-    # an absent part is an ideal unit transfer (1 A/V, 1 N/A): its input is used as it is
-    if spec.name == "exciter":
-        return ProcessorNode(spec, ctx, listen, connect, Exciter(scene.exciter), ("N",))
-    if spec.name == "force_sensor":
-        return ProcessorNode(spec, ctx, listen, connect, ForceSensor(scene.force_sensor, seed * 7919 + 1),
-                             ("V",))
-    if spec.name == "beam":
-        return ProcessorNode(spec, ctx, listen, connect, plant, ("m",) + ("m/m",) * (len(spec.outputs) - 1))
-    if spec.name == "gauges":
-        if spec.more_sources or scene.plant.modes > 1:  # several modes: the input is strain
-            strain_factors = (1.0,) * len(scene.gauges.positions)
-        model = StrainGauges(scene.gauges, strain_factors, seed * 7919 + 2)
-        return ProcessorNode(spec, ctx, listen, connect, model, ("V",) * len(scene.gauges.positions))
-    raise ParameterError("node", spec.name, "generator, amplifier, exciter, force_sensor, beam or gauges")
+    element = _element(spec.role, ctx.scene, plant)
+    if spec.role is NodeRole.EXCITER:
+        return ExciterNode(spec, ctx, listen, connect, element, ctx.scene.exciter.watchdog_timeout)
+    if spec.role is NodeRole.BEAM:
+        units = ("m",) + ("m/m",) * (len(spec.outputs) - 1)
+    else:
+        units = (UNITS[spec.role],) * len(spec.outputs)
+    return ProcessorNode(spec, ctx, listen, connect, element, units)
+
+
+# -- one node as a process ------------------------------------------------------------------
+def main(argv: list[str] | None = None) -> int:
+    """Run one node of a scene in this process (the rest of the rig elsewhere): the node
+    joins the peers at ``--connect`` and plays until its stream ends."""
+    parser = argparse.ArgumentParser(prog="python -m shaker_bridge.nodes",
+                                     description="Run one node of a rig scene in this process.")
+    parser.add_argument("--scene", required=True, help="scene TOML file")
+    parser.add_argument("--node", required=True, choices=[r.value for r in NodeRole if r is not NodeRole.BEAM])
+    parser.add_argument("--duration", type=float, required=True, help="s of signal")
+    parser.add_argument("--pacing", choices=[p.value for p in Pacing], default="fast")
+    parser.add_argument("--listen")
+    parser.add_argument("--connect", action="append", default=[])
+    parser.add_argument("--router")
+    args = parser.parse_args(argv)
+    scene = load_scene(args.scene)
+    specs = layout.nodes(scene)
+    spec = next((s for s in specs if s.name == args.node), None)
+    if spec is None:
+        raise ParameterError("--node", args.node, "a node of the scene: " + ", ".join(s.name for s in specs))
+    peers = tuple(n.name for n in specs) + (layout.RECORDER,)
+    ctx = NodeContext(scene=scene, network=NetworkOptions(router=args.router), pacing=Pacing(args.pacing),
+                      duration=args.duration, peers=peers)
+    with build_node(spec, ctx, args.listen, args.connect) as node:
+        print(json.dumps({"ready": True, "node": node.name}), flush=True)
+        while not node.join(POLL_S):
+            pass
+    print(json.dumps({"node": node.name, "state": node.state, "error": node.error}), flush=True)
+    return 0 if node.state == "finished" else 1
+
+
+if __name__ == "__main__":
+    try:
+        sys.exit(main())
+    except GranbeamError as error:
+        print(f"node: error: {error}", file=sys.stderr)
+        sys.exit(2)

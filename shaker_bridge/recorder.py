@@ -33,7 +33,7 @@ from fmu_model.errors import GranbeamError, ParameterError
 
 from . import layout
 from .messages import BLOCK_SCHEMA, BLOCK_SCHEMA_NAME, STATUS_SCHEMA, STATUS_SCHEMA_NAME, schema_bytes
-from .metadata import run_metadata, strain_factors
+from .metadata import run_metadata
 from .nodes import POLL_S
 from .pacing import Pacing
 from .scene import Scene, load_scene
@@ -138,7 +138,7 @@ class Recorder:
         self.out = Path(out)
         self.options = options
         self.prefix = scene.rig.prefix
-        self.expected = [c for c in layout.channels(scene, strain_factors(scene))]
+        self.expected = layout.channels(scene)
         self._file = _UnbufferedFile(self.out)
         self.writer = Writer(self._file, chunk_size=options.chunk_size, compression=CompressionType.ZSTD)
         self.writer.start(profile=PROFILE, library="granbeam shaker_bridge")

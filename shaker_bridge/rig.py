@@ -1,9 +1,16 @@
-"""One run of the virtual rig: start the recorder and the nodes, play, wait, report."""
+"""One run of the virtual rig: start the recorder and the nodes, play, wait, report.
+
+``Rig`` checks what the run will cost and that its router answers when it is built,
+opens everything in ``start()`` (or ``with``) and releases it in ``close()``. A run's
+``RunResult.exit_reasons`` says why it is not a clean run (interrupted, incomplete log,
+gaps, dropped messages, errors); ``granbeam run`` exits non-zero when there is any.
+"""
 
 from __future__ import annotations
 
 import json
 import queue
+import socket
 import subprocess
 import sys
 import tempfile
@@ -17,15 +24,16 @@ import zenoh
 from fmu_model.errors import GranbeamError, ParameterError
 
 from . import layout
-from .metadata import strain_factors
 from .nodes import POLL_S, WINDOW_BLOCKS, NodeContext, build_node
 from .pacing import Pacing
-from .plant import make_plant
+from .plant import check_cost, make_plant
 from .recorder import Recorder, RecorderOptions
 from .scene import Scene
 from .zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session
 
 READY_TIMEOUT_S = 60.0  # a recorder process must be listening within this
+ROUTER_PROBE_S = 3.0  # a router must accept a TCP connection within this
+STOP_GRACE_S = 0.5  # a block of the plant in progress when a stop comes may run this much longer
 
 
 @dataclass(frozen=True)
@@ -43,8 +51,10 @@ class RunOptions:
     handshake_timeout: float = 60.0
     run_timeout: float = 3600.0
     window: int = WINDOW_BLOCKS
+    external_nodes: tuple[str, ...] = ()  # nodes run elsewhere (``python -m shaker_bridge.nodes``)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "external_nodes", tuple(self.external_nodes))
         if not isinstance(self.window, int) or not 1 <= self.window <= 10_000:
             raise ParameterError("window", self.window, "an integer 1 .. 10000 blocks")
         if self.duration is not None and not 0.0 < self.duration <= 86400.0:
@@ -71,21 +81,59 @@ class RunResult:
     errors: list
     nodes: dict
     recorder: dict
+    interrupted_by: str | None = None
+    dropped: dict = field(default_factory=dict)  # node -> {reason: messages dropped}
+    solver_steps_planned: float = 0.0
+
+    @property
+    def exit_reasons(self) -> list[str]:
+        """Why this is not a clean run (empty = clean): ``granbeam run`` exits 1 if any."""
+        reasons = []
+        if self.interrupted_by:
+            reasons.append(f"interrupted by {self.interrupted_by}")
+        if not self.recorder.get("complete"):
+            reasons.append("the log does not hold every channel to its end of stream")
+        if self.gaps:
+            reasons.append(f"{self.gaps} samples missing in gaps")
+        for name in ("out_of_order", "dropped", "unexpected"):
+            count = self.recorder.get(name)
+            if isinstance(count, (int, float)) and count:
+                reasons.append(f"recorder: {count} messages {name.replace('_', ' ')}")
+        for node, counts in self.dropped.items():
+            reasons.append(f"{node} dropped {sum(counts.values())} messages ({', '.join(sorted(counts))})")
+        if self.errors:
+            reasons.append(f"{len(self.errors)} error(s)")
+        return reasons
 
     def as_dict(self) -> dict:
-        return dict(self.__dict__)
+        out = dict(self.__dict__)
+        out["complete"] = self.complete
+        out["exit_reasons"] = self.exit_reasons
+        return out
 
 
 class Rig:
-    """The nodes of a scene, their recorder and a controller session."""
+    """The nodes of a scene, their recorder and a controller session.
+
+    Built: the run is checked (the plant's cost against ``plant.MAX_SOLVER_STEPS``, the
+    router's reachability), nothing is opened. ``start()`` opens the plant, the recorder
+    (the log file) and the nodes; ``close()`` finishes and releases them."""
 
     def __init__(self, scene: Scene, out: str | Path, options: RunOptions = RunOptions()) -> None:
         self.scene = scene
         self.out = Path(out)
         self.options = options
         self.duration = options.duration if options.duration is not None else scene.program.duration
+        self.solver_steps, self.estimated_plant_s = check_cost(scene, self.duration)
         self.prefix = scene.rig.prefix
         self.node_specs = layout.nodes(scene)
+        names = {n.name for n in self.node_specs}
+        for name in options.external_nodes:
+            if name not in names or name == "beam":
+                raise ParameterError("external_nodes", name, "nodes of the scene other than the beam: "
+                                     + ", ".join(sorted(names - {"beam"})))
+        if options.network.router is not None:
+            probe_router(options.network.router)
         peers = tuple(n.name for n in self.node_specs) + (layout.RECORDER,)
         self.ctx = NodeContext(scene=scene, network=options.network, pacing=options.pacing,
                                duration=self.duration, peers=peers, start_timeout=options.start_timeout,
@@ -93,19 +141,37 @@ class Rig:
                                window=options.window)
         self.nodes = []
         self.recorder: Recorder | None = None
+        self._recorder_closed = False
         self._process: subprocess.Popen | None = None
-        self._tmp = tempfile.TemporaryDirectory(prefix="granbeam-rig-")
+        self._tmp: tempfile.TemporaryDirectory | None = None
         self.plant = None
         self.session = None
         self._started = 0.0
         self._lost_nodes: list[str] = []
+        self._stop_seen: float | None = None
+        self.interrupted_by: str | None = None
         self.endpoints: tuple[str, ...] = ()
+
+    def __enter__(self) -> Rig:
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def cost_line(self) -> str:
+        """What the plant will cost, for the user before the run."""
+        return (f"plant: {self.solver_steps:.3g} solver steps for {self.duration:g} s of signal "
+                f"({self.scene.plant.modes} mode(s), plant.step = {self.scene.plant.step:g} s), "
+                f"about {self.estimated_plant_s:.3g} s of computing")
 
     # -- start ----------------------------------------------------------------
     def start(self) -> None:
         routed = self.options.network.router is not None
+        self._tmp = tempfile.TemporaryDirectory(prefix="granbeam-rig-")
         workdir = Path(self._tmp.name)
-        self.plant = make_plant(self.scene.plant, self.scene.daq.sample_rate, self.scene.gauges, workdir)
+        self.plant = make_plant(self.scene.plant, self.scene.daq.sample_rate, self.scene.gauges, workdir,
+                                interrupted=self._plant_interrupted)
         attachments = []
         model_description = getattr(self.plant, "model_description", None)
         if model_description is not None:
@@ -120,11 +186,11 @@ class Rig:
                                      self.options.pacing, self.duration, self.options.recorder, extra,
                                      attachments)
         endpoints = [] if routed else [recorder_listen]
-        factors = strain_factors(self.scene)
         for spec in self.node_specs:
+            if spec.name in self.options.external_nodes:
+                continue
             listen = None if routed else loopback_endpoint(free_port())
-            node = build_node(spec, self.ctx, listen, list(endpoints),
-                              plant=self.plant if spec.name == "beam" else None, strain_factors=factors)
+            node = build_node(spec, self.ctx, listen, list(endpoints), plant=self.plant)
             self.nodes.append(node)
             if listen:
                 endpoints.append(listen)
@@ -135,6 +201,17 @@ class Rig:
         self._started = time.monotonic()
         for node in self.nodes:
             node.start()
+
+    def _plant_interrupted(self) -> bool:
+        """Asked by the plant between chunks of a block: abandon the block? Yes on an abort,
+        and ``STOP_GRACE_S`` after a stop."""
+        if self.ctx.abort.is_set():
+            return True
+        if not self.ctx.stop.is_set():
+            return False
+        if self._stop_seen is None:
+            self._stop_seen = time.monotonic()
+        return time.monotonic() - self._stop_seen > STOP_GRACE_S
 
     def _start_recorder_process(self, listen, attachments, extra) -> None:
         workdir = Path(self._tmp.name)
@@ -189,15 +266,29 @@ class Rig:
         """Seconds of signal through the last node of the chain."""
         return min((n.virtual_time for n in self.nodes), default=0.0)
 
+    def interrupt(self, reason: str) -> None:
+        """A signal (``reason``, e.g. SIGTERM): the first ends the program early and marks the
+        run incomplete; a second one leaves at once (abort), the log still finished."""
+        if self.interrupted_by is not None:
+            self.ctx.abort.set()
+            if self.recorder is not None:
+                self.recorder.request_stop()
+            elif self._process is not None and self._process.poll() is None:
+                self._process.terminate()
+        else:
+            self.interrupted_by = reason
+        self.ctx.stop.set()
+
     def status_line(self) -> str:
-        generator = self.nodes[0]
-        detail = generator.detail()
-        beam = next(n for n in self.nodes if n.name == "beam")
         wall = max(time.monotonic() - self._started, 1e-9)
         t = self.progress()
-        parts = [f"t={t:7.3f}/{self.duration:.3f} s", f"A={detail['amplitude_V']:.4g} V",
-                 f"f={detail['frequency_hz']:.5g} Hz", f"rtf={t / wall:5.2f}",
-                 f"overruns={sum(n.overruns for n in self.nodes)}"]
+        parts = [f"t={t:7.3f}/{self.duration:.3f} s"]
+        generator = next((n for n in self.nodes if n.name == "generator"), None)
+        if generator is not None:
+            detail = generator.detail()
+            parts += [f"A={detail['amplitude_V']:.4g} V", f"f={detail['frequency_hz']:.5g} Hz"]
+        beam = next(n for n in self.nodes if n.name == "beam")
+        parts += [f"rtf={t / wall:5.2f}", f"overruns={sum(n.overruns for n in self.nodes)}"]
         if self.recorder is not None:
             parts.append(f"rec={self.recorder.status()['messages']} msg")
         if beam.detail().get("escaped"):
@@ -226,7 +317,8 @@ class Rig:
                 last_tick = time.monotonic()
                 on_tick(self)
         wall = time.monotonic() - self._started
-        recorder = self._finish_recorder()
+        cut_short = self.ctx.abort.is_set() or any(n.state != "finished" for n in self.nodes)
+        recorder = self._finish_recorder(at_once=cut_short)
         statuses = {n.name: n.status() for n in self.nodes}
         warnings = [f"{n.name}: {w}" for n in self.nodes for w in n.warnings]
         errors = [f"{n.name}: {n.error}" for n in self.nodes if n.error]
@@ -236,27 +328,37 @@ class Rig:
             warnings.append("recorder: lost during the run (its liveliness token vanished)")
         duration = self.progress()
         self.session.close()
+        self.session = None
+        dropped = {n.name: dict(n.dropped) for n in self.nodes if n.dropped}
         return RunResult(out=str(self.out), messages=recorder.get("messages", 0),
                          samples=recorder.get("samples", 0), gaps=recorder.get("gaps", 0),
                          duration_s=duration, wall_s=wall, realtime_factor=duration / wall if wall else 0.0,
                          overruns=sum(n.overruns for n in self.nodes),
                          max_lateness_s=max(n.max_lateness for n in self.nodes),
-                         complete=bool(recorder.get("complete")), escaped=bool(getattr(self.plant, "escaped", False)),
-                         t_escape=getattr(self.plant, "t_escape", None), warnings=warnings, errors=errors,
-                         nodes=statuses, recorder=recorder)
+                         complete=bool(recorder.get("complete")) and self.interrupted_by is None,
+                         escaped=self.plant.escaped, t_escape=self.plant.t_escape, warnings=warnings,
+                         errors=errors, nodes=statuses, recorder=recorder, interrupted_by=self.interrupted_by,
+                         dropped=dropped, solver_steps_planned=self.solver_steps)
 
-    def _finish_recorder(self) -> dict:
+    def _finish_recorder(self, at_once: bool = False) -> dict:
+        """The recorder's summary once its file is finished; ``at_once``: the streams will
+        not all end (abort, a failed node), so it finishes with what it has now."""
         timeout = self.options.handshake_timeout
         if self.recorder is not None:
+            if at_once:
+                self.recorder.request_stop()
             result = self.recorder.wait(timeout)
             if result is None:
                 self.recorder.request_stop()
                 result = self.recorder.wait(timeout)
             self.recorder.close()
+            self._recorder_closed = True
             out = result.as_dict() if result else {"error": "recorder did not finish"}
             if self.recorder.error:
                 out["error"] = self.recorder.error
             return out
+        if at_once and self._process.poll() is None:
+            self._process.terminate()  # the recorder process finishes its file on SIGTERM
         try:
             self._process.wait(timeout)
         except subprocess.TimeoutExpired:
@@ -269,25 +371,51 @@ class Rig:
                          f"{self._process.stderr.read()[-2000:]}"}
 
     def close(self) -> None:
+        """Leave: stop the nodes (bounded), finish the log if it is not, release everything."""
         self.ctx.abort.set()
-        if hasattr(self.plant, "close"):
-            for node in self.nodes:
-                node.join(10.0)
+        for node in self.nodes:
+            node.close()
+        if self.plant is not None:
             self.plant.close()
+        if self.recorder is not None and not self._recorder_closed:
+            if not self.recorder.done.is_set():
+                self.recorder.request_stop()
+                self.recorder.wait(self.options.handshake_timeout)
+            self.recorder.close()
         if self._process is not None and self._process.poll() is None:
             self._process.terminate()
             try:
                 self._process.wait(10)
             except subprocess.TimeoutExpired:
                 self._process.kill()
-        self._tmp.cleanup()
+        if self.session is not None:
+            try:
+                self.session.close()
+            except zenoh.ZError:
+                pass
+        if self._tmp is not None:
+            self._tmp.cleanup()
+
+
+def probe_router(router: str) -> None:
+    """A TCP-based ``router`` endpoint must accept a connection within ``ROUTER_PROBE_S``
+    (before any file is written); other transports are not probed."""
+    proto, _, address = router.partition("/")
+    if proto not in ("tcp", "tls"):
+        return
+    host, _, port = address.rpartition(":")
+    try:
+        number = int(port.split("#")[0])
+    except ValueError:
+        raise ParameterError("router", router, "an endpoint like tcp/HOST:PORT") from None
+    try:
+        socket.create_connection((host.strip("[]"), number), timeout=ROUTER_PROBE_S).close()
+    except OSError as error:
+        raise ParameterError("router", router, f"a zenoh router that accepts connections "
+                             f"({error.strerror or error})") from None
 
 
 def run_scene(scene: Scene, out: str | Path, options: RunOptions = RunOptions(), on_tick=None) -> RunResult:
     """Run ``scene`` to the end, recording to ``out``."""
-    rig = Rig(scene, out, options)
-    try:
-        rig.start()
+    with Rig(scene, out, options) as rig:
         return rig.wait(on_tick)
-    finally:
-        rig.close()

@@ -41,9 +41,10 @@ class ProgramKind(enum.Enum):
 
 
 def _number(name: str, value: Any, low: float, high: float, *, low_open: bool = False) -> float:
-    number = check_finite(name, value) if not isinstance(value, bool) else None
-    if number is None:
-        raise ParameterError(name, value, "a number")
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(name, value, f"a number {low} .. {high} (a TOML float or integer, "
+                             f"not a {type(value).__name__})")
+    number = check_finite(name, value)
     bad_low = number <= low if low_open else number < low
     if bad_low or number > high:
         raise ParameterError(name, value, f"{low} {'<' if low_open else '<='} {name} <= {high}")
@@ -51,9 +52,22 @@ def _number(name: str, value: Any, low: float, high: float, *, low_open: bool = 
 
 
 def _integer(name: str, value: Any, low: int, high: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ParameterError(name, value, f"an integer {low} .. {high} (a TOML integer, "
+                             f"not a {type(value).__name__})")
+    if not low <= value <= high:
         raise ParameterError(name, value, f"an integer {low} .. {high}")
     return value
+
+
+def _string(name: str, value: Any, allowed: str) -> str:
+    if not isinstance(value, str):
+        raise ParameterError(name, value, f"{allowed} (a TOML string, not a {type(value).__name__})")
+    return value
+
+
+NAME_CHARACTERS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-_.")
+KEY_CHARACTERS = NAME_CHARACTERS | {"/"}
 
 
 @dataclass(frozen=True)
@@ -95,6 +109,7 @@ class PlantSpec:
                 object.__setattr__(self, "kind", PlantKind(self.kind))
             except ValueError:
                 raise ParameterError("plant.kind", self.kind, "native or fmu") from None
+        _string("plant.preset", self.preset, "experiment-h45")
         if self.preset != "experiment-h45":
             raise ParameterError("plant.preset", self.preset,
                                  "experiment-h45 (the rig needs a physical, SI preset)")
@@ -108,8 +123,8 @@ class PlantSpec:
             _number("plant.fractional", self.fractional, 0.0, 100.0)
         _number("plant.tolerance", self.tolerance, 1e-15, 1e-2)
         _number("plant.step", self.step, 1e-9, 1e-3)
-        if self.fmu is not None and not isinstance(self.fmu, str):
-            raise ParameterError("plant.fmu", self.fmu, "a path to a .fmu file")
+        if self.fmu is not None and (not isinstance(self.fmu, str) or not self.fmu.endswith(".fmu")):
+            raise ParameterError("plant.fmu", self.fmu, "a path to a .fmu file (a string ending in .fmu)")
 
 
 @dataclass(frozen=True)
@@ -206,15 +221,20 @@ class AmplifierSpec:
 
 @dataclass(frozen=True)
 class ExciterSpec:
-    """Electrodynamic exciter: ``force_constant`` (N/A), ``force_limit`` (N peak; None = none)."""
+    """Electrodynamic exciter: ``force_constant`` (N/A), ``force_limit`` (N peak; None = none),
+    ``watchdog_timeout``: in real time, the force ramps to zero when no command came for
+    this long (s; None = no watchdog; ``nodes.ExciterNode``)."""
 
     force_constant: float = 10.0
     force_limit: float | None = 45.0
+    watchdog_timeout: float | None = 1.0
 
     def __post_init__(self) -> None:
         _number("exciter.force_constant", self.force_constant, 0.0, 1e4, low_open=True)
         if self.force_limit is not None:
             _number("exciter.force_limit", self.force_limit, 0.0, 1e5, low_open=True)
+        if self.watchdog_timeout is not None:
+            _number("exciter.watchdog_timeout", self.watchdog_timeout, 0.01, 60.0)
 
 
 @dataclass(frozen=True)
@@ -275,10 +295,11 @@ class RigSpec:
 
     def __post_init__(self) -> None:
         prefix = self.prefix
-        if (not isinstance(prefix, str) or not prefix or prefix.startswith("/")
-                or prefix.endswith("/") or any(c in prefix for c in "*$?#")):
+        if (not isinstance(prefix, str) or not prefix or not set(prefix) <= KEY_CHARACTERS
+                or "" in prefix.split("/")):
             raise ParameterError("rig.prefix", prefix,
-                                 "a zenoh key like 'granbeam/rig' (no wildcards, no leading or trailing /)")
+                                 "a zenoh key like 'granbeam/rig': words of letters, digits, - _ . "
+                                 "joined by single /")
         _number("rig.status_rate", self.status_rate, 0.1, 100.0)
         _integer("rig.seed", self.seed, 0, 2**63 - 1)
 
@@ -300,8 +321,10 @@ class Scene:
     source: str = field(default="", compare=False, repr=False)  # TOML text it came from
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise ParameterError("scene.name", self.name, "a non-empty string")
+        if (not isinstance(self.name, str) or not self.name or not set(self.name) <= NAME_CHARACTERS
+                or self.name.startswith(".")):
+            raise ParameterError("scene.name", self.name, "a name of letters, digits, - _ . (it names "
+                                 "the log file: no /, not starting with .)")
         limit = NYQUIST_MARGIN * self.daq.sample_rate
         if self.program.highest_frequency > limit:
             raise ParameterError("program.frequency", self.program.highest_frequency,
@@ -337,7 +360,7 @@ _SECTIONS = {
 }
 _OPTIONAL = ("amplifier", "exciter", "force_sensor", "gauges")
 _NULLABLE = {"bandwidth", "clip", "force_limit", "order", "damping_ratio", "fractional", "fmu",
-             "stop_frequency", "drive_position"}
+             "stop_frequency", "drive_position", "watchdog_timeout"}
 
 
 def _section(name: str, cls, table: Any):
@@ -380,7 +403,8 @@ def parse_scene(text: str, origin: str = "<scene>") -> Scene:
     description = head.get("description", "")
     if not isinstance(description, str):
         raise ParameterError("scene.description", description, "a string")
-    return Scene(name=head.get("name", Path(origin).stem or "scene"), description=description,
+    stem = "".join(c if c in NAME_CHARACTERS else "-" for c in Path(origin).stem).lstrip(".")
+    return Scene(name=head.get("name", stem or "scene"), description=description,
                  source=text, **parts)
 
 
@@ -391,6 +415,8 @@ def load_scene(path: str | Path) -> Scene:
         text = path.read_text(encoding="utf-8")
     except OSError as error:
         raise ParameterError("scene", str(path), f"a readable TOML file ({error.strerror})") from None
+    except UnicodeDecodeError as error:
+        raise ParameterError("scene", str(path), f"a UTF-8 TOML file (byte {error.start} is not UTF-8)") from None
     return parse_scene(text, str(path))
 
 

@@ -134,7 +134,17 @@ def test_scene_files_and_default_parse():
     (("holds = [0.15, 0.15]", "holds = [0.15]"), "program.holds", "one hold time per amplitude"),
     (("positions = [0.095, 0.110, 0.125]", "positions = [0.095, 0.3]"), "gauges.positions[1]", "0.22"),
     (('kind = "native"', 'kind = "hardware"'), "plant.kind", "native or fmu"),
-    (("amplitudes = [0.30, 0.40]", 'amplitudes = [0.30, "loud"]'), "program.amplitudes[1]", "a finite real"),
+    (("amplitudes = [0.30, 0.40]", 'amplitudes = [0.30, "loud"]'), "program.amplitudes[1]", "not a str"),
+    # numeric strings are refused with the key and the type expected (issue 16)
+    (("sample_rate = 20000.0", 'sample_rate = "20000"'), "daq.sample_rate", "a TOML float or integer"),
+    (('prefix = "test/full"', 'prefix = "test/full"\nstatus_rate = "2"'), "rig.status_rate", "not a str"),
+    (("force_limit = 45.0", 'force_limit = "45"'), "exciter.force_limit", "not a str"),
+    (("block_size = 500", 'block_size = "500"'), "daq.block_size", "a TOML integer"),
+    (("force_limit = 45.0", "force_limit = 45.0\nwatchdog_timeout = 0.001"), "exciter.watchdog_timeout",
+     "0.01 <= exciter.watchdog_timeout <= 60.0"),
+    (('prefix = "test/full"', 'prefix = "a//b"'), "rig.prefix", "joined by single /"),
+    (('name = "full"', 'name = "sub/dir"'), "scene.name", "no /"),
+    (('step = 2.5e-6', 'step = 2.5e-6\nfmu = "/etc/passwd"'), "plant.fmu", "ending in .fmu"),
     (("amplitudes = [0.30, 0.40]", "amplitudes = [0.30, 12.0]"), "program.amplitudes[1]", "<= 10.0"),
     (("noise = 1e-4", "noise = -1e-4"), "force_sensor.noise", "0.0 <= force_sensor.noise"),
 ])
@@ -181,8 +191,8 @@ def test_bridge_and_adc():
     v = bridge_voltage(strain, 2.1, 5.0)
     assert np.allclose(bridge_strain(v, 2.1, 5.0), strain, rtol=1e-12, atol=0)
     spec = GaugeSpec(positions=(0.11,), noise=0.0, adc_bits=12, adc_range=1e-4)
-    gauges = StrainGauges(spec, (1.0,), seed=0)
-    (out,) = gauges.process(np.array([1e-5, 3e-4, -3e-4]))
+    gauges = StrainGauges(spec, seed=0)
+    (out,) = gauges.transform((np.array([1e-5, 3e-4, -3e-4]),))
     step = 2e-4 / 4096
     assert abs(out[0] - bridge_voltage(np.array([1e-5]), 2.0, 2.0)[0]) <= step / 2
     assert out[1] == pytest.approx(1e-4) and out[2] == pytest.approx(-1e-4)  # clipped at full scale
@@ -204,7 +214,8 @@ def test_full_scene_channels_counts_rates_no_gaps(full_run):
     assert result.complete and result.gaps == 0 and not result.errors, result.warnings
     signals = read_signals(out, scene.rig.prefix)
     expected = {"generator/command", "amplifier/current", "exciter/force", "force_sensor/voltage",
-                "beam/displacement", "gauge/0", "gauge/1", "gauge/2"}
+                "beam/displacement", "beam/strain/0", "beam/strain/1", "beam/strain/2",
+                "gauge/0", "gauge/1", "gauge/2"}
     assert set(signals) == expected
     n = round(scene.program.duration * scene.daq.sample_rate)
     for name, sig in signals.items():
@@ -377,12 +388,12 @@ def test_slow_recorder_loses_nothing(tmp_path):
     out = tmp_path / "slow.mcap"
     options = RunOptions(pacing=Pacing.FAST, recorder=RecorderOptions(message_delay=0.02), window=4)
     result = run_scene(scene, out, options)
-    data_messages = 8 * (20 + 1)  # 8 channels x (20 blocks + end of stream)
+    data_messages = 11 * (20 + 1)  # 11 channels x (20 blocks + end of stream)
     assert result.complete and result.gaps == 0
-    assert result.samples == 8 * 2000
+    assert result.samples == 11 * 2000
     assert result.recorder["wall_s"] >= data_messages * 0.02
-    # window 4 blocks x 8 channels + end-of-stream and status messages
-    assert result.recorder["inbox_peak"] <= 4 * 8 + 8 + 8
+    # window 4 blocks x 11 channels + end-of-stream and status messages
+    assert result.recorder["inbox_peak"] <= 4 * 11 + 11 + 8
     assert result.nodes["generator"]["detail"]["credit_wait_s"] > 1.0  # it was held back
     s = read_signals(out, scene.rig.prefix)
     assert all(sig.seqs == list(range(21)) for sig in s.values())

@@ -193,8 +193,8 @@ def test_fmu_plant_with_three_modes_matches_the_native_plant(tmp_path):
     finally:
         fmu.close()
     native = NativePlant(scene.plant, fs, scene.gauges).process(force)
-    assert len(from_fmu) == len(native) == 4  # midspan, 3 gauges
-    for a, b in zip(from_fmu, native):
+    assert len(from_fmu.strains) == len(native.strains) == 3
+    for a, b in zip((from_fmu.midspan, *from_fmu.strains), (native.midspan, *native.strains)):
         peak = np.max(np.abs(b))
         assert peak > 1e-6
         assert np.max(np.abs(a - b)) < 3e-3 * peak

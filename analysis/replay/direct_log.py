@@ -20,7 +20,7 @@ from mcap.writer import CompressionType, Writer
 from shaker_bridge import layout
 from shaker_bridge.chain import Amplifier, Exciter, ForceSensor, Generator, StrainGauges
 from shaker_bridge.messages import BLOCK_SCHEMA, BLOCK_SCHEMA_NAME, Block, end_of_stream, schema_bytes
-from shaker_bridge.metadata import run_metadata, strain_factors
+from shaker_bridge.metadata import run_metadata
 from shaker_bridge.pacing import Pacing
 from shaker_bridge.plant import make_plant
 from shaker_bridge.scene import Scene
@@ -41,10 +41,9 @@ def write_direct_log(scene: Scene, out: str | Path, drop: dict[str, set[int]] | 
     amplifier = Amplifier(scene.amplifier, fs) if scene.amplifier is not None else None
     exciter = Exciter(scene.exciter) if scene.exciter is not None else None
     sensor = ForceSensor(scene.force_sensor, seed * 7919 + 1) if scene.force_sensor is not None else None
-    factors = strain_factors(scene)
-    gauges = StrainGauges(scene.gauges, factors, seed * 7919 + 2) if scene.gauges is not None else None
+    gauges = StrainGauges(scene.gauges, seed * 7919 + 2) if scene.gauges is not None else None
     plant = make_plant(scene.plant, fs, scene.gauges, out.parent)
-    specs = layout.channels(scene, factors)
+    specs = layout.channels(scene)
     prefix = scene.rig.prefix
     with open(out, "wb") as stream:
         writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
@@ -82,19 +81,15 @@ def write_direct_log(scene: Scene, out: str | Path, drop: dict[str, set[int]] | 
                 put("exciter/force", index, force)
             if sensor is not None:
                 put("force_sensor/voltage", index, sensor.process(force))
-            displacement = plant.process(force)
-            if scene.plant.modes == 1:
-                put("beam/displacement", index, displacement)
-                if gauges is not None:
-                    for i, v in enumerate(gauges.process(displacement)):
-                        put(f"gauge/{i}", index, v)
-            else:  # several modes: [midspan deflection, strain at each gauge] (shaker_bridge.plant)
-                put("beam/displacement", index, displacement[0])
-                for i, (name, strain) in enumerate(zip(layout.strain_channels(scene), displacement[1:])):
-                    put(name, index, strain)
-                    put(f"gauge/{i}", index, gauges.process_one(i, strain))
+            beam = plant.process(force)
+            put("beam/displacement", index, beam.midspan)
+            for name, strain in zip(layout.strain_channels(scene), beam.strains, strict=True):
+                put(name, index, strain)
+            if gauges is not None:
+                for name, v in zip(layout.gauge_channels(scene), gauges.transform(beam.strains), strict=True):
+                    put(name, index, v)
             position = index + command.size
-            if getattr(plant, "escaped", False):
+            if plant.escaped:
                 break
         for name in ids:
             eos = end_of_stream(name, seqs[name], position, dt, units[name])
