@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from fmu_model.errors import ParameterError
+from fmu_model.errors import GranbeamError, ParameterError
 
 from .pacing import Pacing
 from .recorder import RecorderOptions
@@ -77,13 +77,19 @@ def run_command(args: argparse.Namespace) -> int:
     bar = None
     previous = {}
 
+    started = False
+
     def on_signal(signum, frame):
-        rig.interrupt(signal.Signals(signum).name)  # the second one leaves at once
+        name = signal.Signals(signum).name
+        rig.interrupt(name)  # the second one leaves at once
+        if rig.ctx.abort.is_set() and not started:  # still starting: unwind start() now
+            raise GranbeamError(f"interrupted by a second {name} while the rig was starting")
 
     for signum in (signal.SIGINT, signal.SIGTERM):
         previous[signum] = signal.signal(signum, on_signal)
     try:
         rig.start()
+        started = True
         if args.foxglove:
             from .live import FoxgloveView
 

@@ -26,7 +26,7 @@ from fmu_model.errors import GranbeamError, ParameterError
 from . import layout
 from .nodes import POLL_S, WINDOW_BLOCKS, NodeContext, build_node
 from .pacing import Pacing
-from .plant import check_cost, make_plant
+from .plant import check_cost, check_fmu_file, make_plant
 from .recorder import Recorder, RecorderOptions
 from .scene import Scene
 from .zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session
@@ -125,6 +125,7 @@ class Rig:
         self.options = options
         self.duration = options.duration if options.duration is not None else scene.program.duration
         self.solver_steps, self.estimated_plant_s = check_cost(scene, self.duration)
+        check_fmu_file(scene.plant)
         self.prefix = scene.rig.prefix
         self.node_specs = layout.nodes(scene)
         names = {n.name for n in self.node_specs}
@@ -153,7 +154,11 @@ class Rig:
         self.endpoints: tuple[str, ...] = ()
 
     def __enter__(self) -> Rig:
-        self.start()
+        try:
+            self.start()
+        except BaseException:
+            self.close()
+            raise
         return self
 
     def __exit__(self, *exc) -> None:

@@ -440,7 +440,7 @@ def test_recorder_process_signals(tmp_path, signum):
     salvaged = salvage(out, fixed)
     assert salvaged.messages > 0 and salvaged.chunks >= 1 and salvaged.bad_chunks == 0
     signals = read_signals(fixed, scene.rig.prefix)
-    assert len(signals) == 8
+    assert len(signals) == 11
     for sig in signals.values():  # whole chunks only: every channel contiguous from block 0
         assert sig.seqs == list(range(len(sig.seqs)))
         assert sig.time[-1] >= 0.5  # 1.6 s had been played: at most about a second lost
@@ -466,7 +466,9 @@ def test_cli_run_sigterm_finishes_the_file(tmp_path):
     process.send_signal(signal.SIGTERM)
     stdout, stderr = process.communicate(timeout=60)
     report = json.loads(stdout.strip().splitlines()[-1])
-    assert report["complete"] and report["gaps"] == 0, stderr
+    assert process.returncode == 1 and not report["complete"], stderr  # cut short: says so
+    assert report["interrupted_by"] == "SIGTERM" and "interrupted by SIGTERM" in report["exit_reasons"]
+    assert report["gaps"] == 0
     assert 0.5 < report["duration_s"] < 6.0  # ended early, cleanly
     assert set(report) >= {"out", "messages", "samples", "gaps", "duration_s", "realtime_factor"}
     summary = info(out)

@@ -25,7 +25,7 @@ from analysis.classify import classify
 from analysis.melnikov import chaos_threshold
 from analysis.replay import LogError, ReplayOptions, analyse_run, read_log
 from analysis.replay.direct_log import write_direct_log
-from analysis.replay.levels import broadband_band, delay_section, fit_sine, noise_density
+from analysis.signals import broadband_band, delay_section, fit_sine, noise_density
 from analysis.spectra import welch_spectrum
 from fmu_model import HarmonicDrive, Solver, SolverOptions
 from fmu_model.cli import main

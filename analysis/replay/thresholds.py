@@ -1,0 +1,32 @@
+"""The Melnikov bridge: the threshold of the oscillator rebuilt from the recorded scene, and
+the observed threshold (the F0 of the first chaotic level) to compare with it."""
+
+from __future__ import annotations
+
+import math
+
+from shaker_bridge.beam_model import plant_model
+
+from ..classify import ResponseClass
+from ..melnikov import ChaosThreshold, chaos_threshold
+from .log import RunLog
+from .results import LevelAnalysis
+
+
+def melnikov_threshold(log: RunLog, frequency: float) -> ChaosThreshold | None:
+    """The Melnikov threshold at ``frequency`` (Hz) of the oscillator the recorded scene
+    integrates (``shaker_bridge.beam_model.plant_model``), with F0 at its drive position."""
+    if log.scene is None:
+        return None
+    oscillator, system = plant_model(log.scene.plant, log.scene.gauges)
+    return chaos_threshold(oscillator, 2.0 * math.pi * frequency, system.drive_factor)
+
+
+def observed_thresholds(analyses: tuple[LevelAnalysis, ...]) -> tuple[LevelAnalysis | None, float | None, float | None]:
+    """(first chaotic level, its F0, the largest F0 of the periodic levels before it), N."""
+    first = next((a for a in analyses if a.chaotic), None)
+    if first is None:
+        return None, None, None
+    regular = [a.F0 for a in analyses[: analyses.index(first)]
+               if a.response is not None and a.response.kind is ResponseClass.PERIODIC and a.F0]
+    return first, first.F0, max(regular) if regular else None
