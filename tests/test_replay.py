@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -31,7 +32,7 @@ from fmu_model import HarmonicDrive, Solver, SolverOptions
 from fmu_model.cli import main
 from fmu_model.errors import ParameterError
 from fmu_model.solver import RunStatus
-from shaker_bridge.chain import Amplifier
+from shaker_bridge.chain import Amplifier, bridge_strain
 from shaker_bridge.messages import BLOCK_SCHEMA_NAME, Block
 from shaker_bridge.plant import plant_model
 from shaker_bridge.rig import RunOptions, run_scene
@@ -422,3 +423,51 @@ def test_welch_of_the_level_is_the_spectra_module(chaos_log):
     strain = bridge_strain(gauge.span(*item.window), 2.0, 2.0)
     expected = welch_spectrum(strain, gauge.sample_rate)
     np.testing.assert_allclose(item.spectrum.power, expected.power, rtol=1e-12)
+
+
+V1_LOG = Path(__file__).parent / "data" / "v1-one-mode.mcap"
+
+
+def test_a_v1_log_still_reads():
+    """tests/data/v1-one-mode.mcap was written by the rig's layout before issue 13 (one mode:
+    no beam/strain channels, the gauges digitize strain_per_modal_m x beam/displacement).
+    It reads, its gauges invert to that strain within the bridge noise (4 sigma / (GF V_ex)
+    rms, within 15 %: an rms over 5000 samples), and its level is analysed (period-1 at 5 N,
+    far below the route to chaos)."""
+    log = read_log(V1_LOG)
+    assert "beam/strain/0" not in log.channels and {"gauge/0", "gauge/1", "gauge/2"} <= set(log.channels)
+    with V1_LOG.open("rb") as stream:
+        meta = {c.topic.rsplit("/data/", 1)[-1]: c.metadata for c in make_reader(stream).get_summary().channels.values()}
+    g = log.scene.gauges
+    u = log.channels["beam/displacement"].samples
+    for i in range(3):
+        factor = float(meta[f"gauge/{i}"]["strain_per_modal_m"])
+        eps = bridge_strain(log.channels[f"gauge/{i}"].samples, g.gauge_factor, g.excitation)
+        residual = np.sqrt(np.mean((eps - factor * u) ** 2))
+        assert residual == pytest.approx(4 * g.noise / (g.gauge_factor * g.excitation), rel=0.15)
+    result = analyse_run(log)
+    assert [a.label for a in result.levels] == ["P1"], [a.note for a in result.levels]
+
+
+def test_amplifier_clipping_shows_in_the_levels(tmp_path):
+    """0.7 V into a 0.5 A clip (issue 16): the levels count the samples at the clip, and the
+    count equals the amplifier model's own on the same command (shaker_bridge.chain.Amplifier,
+    run here on the generator's samples: an independent count before the clipping)."""
+    from shaker_bridge.chain import Generator
+
+    scene = parse_scene(PERIODIC_SCENE.replace("amplitudes = [0.3, 0.5]", "amplitudes = [0.3, 0.7]")
+                        .replace("[amplifier]", "[amplifier]\nclip = 0.5"), "clip.toml")
+    log = read_log(write_direct_log(scene, tmp_path / "clip.mcap"))
+    result = analyse_run(log)
+    counts = [a.chain["amplifier_clipped"] for a in result.levels]
+    generator = Generator(scene.program, scene.daq.sample_rate, scene.program.duration)
+    amplifier = Amplifier(scene.amplifier, scene.daq.sample_rate)
+    level = round(0.6 * scene.daq.sample_rate)
+    current = amplifier.process(generator.next_block(2 * level)[1])
+    expected = [int(np.count_nonzero(np.abs(current[:level]) >= 0.5)),
+                int(np.count_nonzero(np.abs(current[level:]) >= 0.5))]
+    assert counts == expected and counts[0] == 0 and counts[1] > 1000
+    assert sum(counts) == amplifier.clipped
+    summary = result.summary()
+    assert [s["amplifier_clipped_samples"] for s in summary["levels"]] == counts
+    assert any("amplifier clipped" in w for w in summary["warnings"])
