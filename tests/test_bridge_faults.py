@@ -16,7 +16,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import orjson
 import pytest
 
 from shaker_bridge import layout
@@ -285,3 +284,25 @@ def test_watchdog_brings_the_force_to_zero_after_the_generator_is_killed(tmp_pat
     assert result.exit_reasons  # a killed generator is not a clean run
     s = read_signals(out, scene.rig.prefix)  # the log is finished and readable
     assert s["exciter/force"].samples[-1] == 0.0
+
+
+def test_exit_reasons_name_every_fault():
+    """The rule of ``granbeam run``'s exit status (rig.RunResult.exit_reasons): clean only with
+    a complete log, no gaps, nothing dropped or counted out of order, no signal, no error."""
+    from shaker_bridge.rig import RunResult
+
+    clean = dict(out="x.mcap", messages=10, samples=100, gaps=0, duration_s=1.0, wall_s=1.0,
+                 realtime_factor=1.0, overruns=0, max_lateness_s=0.0, complete=True, escaped=False,
+                 t_escape=None, warnings=[], errors=[], nodes={}, recorder={"complete": True})
+    assert RunResult(**clean).exit_reasons == []
+    faults = {"gaps": ({"gaps": 3}, "3 samples missing in gaps"),
+              "signal": ({"interrupted_by": "SIGTERM", "complete": False}, "interrupted by SIGTERM"),
+              "log": ({"recorder": {"complete": False}}, "end of stream"),
+              "recorder": ({"recorder": {"complete": True, "out_of_order": 2}}, "2 messages out of order"),
+              "node": ({"dropped": {"beam": {"undecodable": 2, "block out of sequence": 1}}},
+                       "beam dropped 3 messages"),
+              "error": ({"errors": ["beam: failed"]}, "1 error(s)")}
+    for name, (change, expected) in faults.items():
+        reasons = RunResult(**(clean | change)).exit_reasons
+        assert len(reasons) == 1 and expected in reasons[0], (name, reasons)
+        assert RunResult(**(clean | change)).as_dict()["exit_reasons"] == reasons
