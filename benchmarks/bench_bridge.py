@@ -133,6 +133,7 @@ def bench_fast(workdir: Path) -> dict:
     return {"scene": scene.name, "signal_s": result.duration_s, "wall_s": result.wall_s,
             "rtf": result.realtime_factor, "messages": result.messages, "samples": result.samples,
             "gaps": result.gaps, "complete": result.complete, "chain_and_plant_wall_s": alone,
+            "channels": len(result.recorder["channels"]),
             "chain_and_plant_rtf": scene.program.duration / alone,
             "route": route_from_log(out, scene.rig.prefix), "mcap_bytes": out.stat().st_size}
 
@@ -205,7 +206,7 @@ def bench_memory(workdir: Path, seconds: float) -> dict:
 def markdown(fast: dict, realtime: dict | None, memory: dict | None, command: str,
              fmu: dict | None = None) -> str:
     lines = ["## Shaker bridge (issue 6)", "", f"Command: `{command}` (2-core machine shared with other jobs).", ""]
-    lines += ["### Fast mode: default scene (route to chaos, 20 kHz, 8 channels)", "",
+    lines += [f"### Fast mode: default scene (route to chaos, 20 kHz, {fast['channels']} channels)", "",
               "| quantity | value |", "|---|---|",
               f"| signal | {fast['signal_s']:.2f} s |",
               f"| wall (whole rig: start-up, 7 Zenoh sessions, recorder) | {fast['wall_s']:.2f} s |",
@@ -231,7 +232,8 @@ def markdown(fast: dict, realtime: dict | None, memory: dict | None, command: st
         lines += ["", "### Real time: 20 kHz, five instrument channels (bench-20k), "
                   f"{realtime['signal_s']:.0f} s", "",
                   "| quantity | value |", "|---|---|",
-                  f"| recorded channels (5 instruments + exciter force + beam displacement) | {realtime['channels']} |",
+                  f"| recorded channels (instruments, exciter force, beam displacement and strains) | "
+                  f"{realtime['channels']} |",
                   f"| messages, samples | {realtime['messages']}, {realtime['samples']} |",
                   f"| gaps | {realtime['gaps']} |",
                   f"| most messages waiting in the recorder at once | {realtime['inbox_peak']} |",

@@ -137,8 +137,15 @@ class Node:
 
     # -- resources ----------------------------------------------------------
     def start(self) -> Node:
+        """``open()`` and run the node's thread."""
+        if self.session is None:
+            self.open()
+        self.thread.start()
+        return self
+
+    def open(self) -> None:
         """Open the session, declare status, outputs, control and the subscriptions, then
-        the liveliness token (last: a peer that sees it sees the rest), and run."""
+        the liveliness token (last: a peer that sees it sees the rest)."""
         self.session = open_session(self.ctx.network, self.listen, self.connect)
         self._status_pub = publisher(self.session, layout.status_key(self.prefix, self.name))
         self._liveliness = self.session.liveliness().declare_subscriber(
@@ -148,8 +155,6 @@ class Node:
                                                          self._on_query)
         self.declare()
         self._token = self.session.liveliness().declare_token(layout.alive_key(self.prefix, self.name))
-        self.thread.start()
-        return self
 
     def declare(self) -> None:
         """The node's own subscriptions (before its token is declared)."""

@@ -199,11 +199,12 @@ class Rig:
             self.nodes.append(node)
             if listen:
                 endpoints.append(listen)
+            node.open()
         self.endpoints = tuple(endpoints)
         self.session = open_session(self.options.network, None, endpoints)
         self._alive_sub = self.session.liveliness().declare_subscriber(
             f"{self.prefix}/alive/*", self._on_liveliness)
-        self._started = time.monotonic()
+        self._started = time.monotonic()  # the run's wall clock: from here, sessions open
         for node in self.nodes:
             node.start()
 
