@@ -11,7 +11,9 @@
    recorder reception);
 3. recorder memory (RSS of the recorder process) over a long fast run;
 4. ``--modes N ...`` (only this): fast mode of scenes/off-centre-modes.toml with
-   ``plant.modes`` = N, the whole rig and the plant alone, same run.
+   ``plant.modes`` = N, the whole rig and the plant alone, same run;
+5. ``--against DIR`` (only this): the rows of ``ab_rows`` measured by this checkout and by
+   the checkout in DIR (e.g. main), in alternating processes, best of all repeats.
 
 Prints a Markdown section for benchmarks/RESULTS-bridge.md.
 """
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import threading
@@ -28,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+# the checkout whose code is measured (``--against`` runs this script on another one)
+ROOT = Path(os.environ.get("BENCH_BRIDGE_ROOT", Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(ROOT))
 
 from analysis.classify import section_period  # noqa: E402
@@ -114,6 +118,48 @@ def modes_markdown(rows: list[dict], command: str) -> str:
         lines.append(f"| {row['modes']} | {row['channels']} | {row['rig_wall_s']:.2f} | {row['rig_rtf']:.2f} | "
                      f"{row['plant_wall_s']:.3f} | {row['plant_rtf']:.1f} | "
                      f"{row['plant_wall_s'] / first['plant_wall_s']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def ab_rows() -> dict:
+    """Best of 3 (s): chain + plant alone on the default scene, the rig on the default scene and
+    on it without gauges (the same channels for every layout), the plant alone on the
+    off-centre scene (0.6 s) with N = 1, 3, 5."""
+    scene = default_scene()
+    base = scene.source
+    no_gauges = parse_scene(base[:base.index("[gauges]")] + base[base.index("[rig]"):], "no-gauges.toml")
+    off = (ROOT / "scenes" / "off-centre-modes.toml").read_text()
+    rows: dict[str, list[float]] = {}
+    with tempfile.TemporaryDirectory(prefix="bench-ab-") as tmp:
+        for k in range(3):
+            rows.setdefault("plant, default scene", []).append(plant_alone(scene, scene.program.duration))
+            for name, s in (("rig, default scene", scene), ("rig, default scene without gauges", no_gauges)):
+                result = run_scene(s, Path(tmp) / f"{k}.mcap", RunOptions(pacing=Pacing.FAST))
+                rows.setdefault(name, []).append(result.wall_s)
+            for n in (1, 3, 5):
+                text = off.replace("modes = 3", f"modes = {n}").replace("holds = [0.3, 0.3, 0.3]",
+                                                                         "holds = [0.2, 0.2, 0.2]")
+                modal = parse_scene(text, f"modes-{n}.toml")
+                rows.setdefault(f"plant, off-centre N = {n}", []).append(plant_alone(modal, 0.6))
+    return {name: min(values) for name, values in rows.items()}
+
+
+def against(other: Path, rounds: int) -> str:
+    """``ab_rows`` of this checkout and of ``other`` in alternating processes; Markdown."""
+    import subprocess
+
+    best: dict[str, dict[str, float]] = {"this": {}, "other": {}}
+    for _ in range(rounds):
+        for label, root in (("other", other), ("this", ROOT)):
+            done = subprocess.run([sys.executable, __file__, "--ab-rows"], capture_output=True, text=True,
+                                  check=True, cwd=root,
+                                  env={**os.environ, "PYTHONPATH": str(root), "BENCH_BRIDGE_ROOT": str(root)})
+            for name, value in json.loads(done.stdout.strip().splitlines()[-1]).items():
+                best[label][name] = min(value, best[label].get(name, float("inf")))
+    lines = ["| row | other (s) | this (s) | this / other |", "|---|---|---|---|"]
+    for name, value in best["this"].items():
+        ref = best["other"][name]
+        lines.append(f"| {name} | {ref:.3f} | {value:.3f} | {value / ref:.2f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -268,7 +314,16 @@ def main() -> int:
     parser.add_argument("--modes-s", type=float, default=3.0, help="signal seconds of each --modes run")
     parser.add_argument("--repeats", type=int, default=3, help="runs of each --modes scene (best kept)")
     parser.add_argument("--append", type=Path, help="append the --modes Markdown section to this file")
+    parser.add_argument("--against", type=Path, help="compare ab_rows with the checkout in this folder")
+    parser.add_argument("--rounds", type=int, default=3, help="alternations of --against")
+    parser.add_argument("--ab-rows", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.ab_rows:
+        print(json.dumps(ab_rows()))
+        return 0
+    if args.against:
+        print(against(args.against.resolve(), args.rounds))
+        return 0
     if args.modes:
         with tempfile.TemporaryDirectory(prefix="bench-bridge-") as tmp:
             rows = bench_modes(Path(tmp), args.modes, args.modes_s, args.repeats)

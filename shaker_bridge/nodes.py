@@ -310,7 +310,7 @@ class Node:
             except zenoh.ZError:  # the query ended without (more) replies
                 break
             if reply is None:
-                self.ctx.abort.wait(0.005)
+                self.ctx.abort.wait(0.001)
                 continue
             if reply.ok is not None:
                 try:

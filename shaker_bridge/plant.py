@@ -6,8 +6,8 @@ deflection w(L/2) (m), the bending strain at each gauge (m/m) and the bead force
 summed over the ``plant.modes`` = N modes by ``fmu_model.modes.ModalProjection`` (N = 1
 is the ordinary case). The force is taken as linear between samples (first-order hold).
 The native plant feeds that history to ``fmu_model.modes.ModalSystemSolver`` node by
-node, a block in chunks of at most ``CHUNK_STEPS`` solver steps so that a stop is
-honoured within a fraction of a second; the FMU plant holds the mean force of each
+node, a block in chunks planned to take at most ``CHUNK_S`` so that a stop is honoured
+within a fraction of a second; the FMU plant holds the mean force of each
 sample interval over one co-simulation step (fmpy).
 """
 
@@ -26,9 +26,9 @@ from .beam_model import plant_modal_system, plant_model, plant_solver, substeps_
 from .plant_protocol import Plant, PlantOutputs
 from .scene import GaugeSpec, PlantKind, PlantSpec, Scene
 
-CHUNK_STEPS = 50_000  # most solver steps of one mode in one solver call (about 0.1 s)
-MAX_SOLVER_STEPS = 2e9  # most solver steps (x modes^2) a run may plan (about an hour of CPU)
-STEP_COST_S = 2.5e-6  # measured wall time of one solver step of one mode (s), for the estimate
+STEP_COST_S = 2e-6  # wall time of one solver step per mode (s): 1.5 us at N = 1, 10 us at N = 5, measured
+CHUNK_S = 0.25  # longest a solver call of the native plant is planned to take (s)
+MAX_SOLVER_STEPS = 2e9  # most solver steps x modes a run may plan (about an hour of computing)
 
 
 class PlantInterrupted(GranbeamError):
@@ -37,20 +37,19 @@ class PlantInterrupted(GranbeamError):
 
 def planned_cost(scene: Scene, duration: float) -> tuple[float, float]:
     """(solver steps, estimated wall seconds) of ``duration`` s of signal with ``scene``'s
-    plant: steps = duration x sample rate x substeps; the estimate takes a step of N modes
-    as N^2 single-mode steps (the cubic coupling sums N^2 products a mode)."""
+    plant: steps = duration x sample rate x substeps, each ``STEP_COST_S`` x N."""
     substeps = substeps_per_sample(scene.plant, scene.daq.sample_rate)
     steps = duration * scene.daq.sample_rate * substeps
-    return steps, steps * scene.plant.modes ** 2 * STEP_COST_S
+    return steps, steps * scene.plant.modes * STEP_COST_S
 
 
 def check_cost(scene: Scene, duration: float) -> tuple[float, float]:
     """``planned_cost``, refused with ``ParameterError`` naming ``plant.step`` past
-    ``MAX_SOLVER_STEPS`` (single-mode equivalents)."""
+    ``MAX_SOLVER_STEPS`` (steps x modes)."""
     steps, seconds = planned_cost(scene, duration)
-    if steps * scene.plant.modes ** 2 > MAX_SOLVER_STEPS:
+    if steps * scene.plant.modes > MAX_SOLVER_STEPS:
         fs = scene.daq.sample_rate
-        smallest = duration * scene.plant.modes ** 2 / MAX_SOLVER_STEPS
+        smallest = duration * scene.plant.modes / MAX_SOLVER_STEPS
         raise ParameterError("plant.step", scene.plant.step,
                              f">= {smallest:.3g} s for {duration:g} s of signal at {fs:g} Hz with "
                              f"{scene.plant.modes} mode(s): {steps:.3g} solver steps, about "
@@ -76,7 +75,9 @@ class NativePlant:
         self.sample_rate = sample_rate
         self.substeps = substeps_per_sample(spec, sample_rate)
         self.options = self.solver.options
-        self.chunk_samples = max(1, CHUNK_STEPS // (self.substeps * self.n_modes ** 2))
+        # each solver call has a fixed cost (about 9 ms at N = 5), so a block is split only
+        # when it would take longer than CHUNK_S
+        self.chunk_samples = max(1, int(CHUNK_S / (STEP_COST_S * self.n_modes * self.substeps)))
         self.interrupted = interrupted or (lambda: False)
         self.state = self.solver.initial_state()
         # load the numba kernels now (from the on-disk cache), not inside the first block

@@ -62,8 +62,8 @@ def test_bad_scene_values_exit_2_with_one_line(tmp_path, old, new, key):
 
 
 def test_plant_step_refusal_says_what_it_would_cost(tmp_path):
-    """plant.step = 1e-9 over the scene's 0.3 s at 20 kHz is 3e8 x ... steps: refused with the
-    count, the hours and the smallest step the rig takes."""
+    """plant.step = 1e-9 over 60 s at 20 kHz is 6e10 solver steps: refused with the count,
+    the hours and the smallest step the rig takes."""
     scene = _scene(FULL_SCENE, **{"holds = [0.15, 0.15]": "holds = [30.0, 30.0]", "step = 2.5e-6": "step = 1e-9"})
     with pytest.raises(Exception) as caught:
         Rig(scene, tmp_path / "x.mcap")
@@ -141,8 +141,8 @@ def test_two_ctrl_c_leave_at_once_with_a_finished_file(tmp_path):
 def test_sigterm_interrupts_a_long_block_within_a_second(tmp_path):
     """plant.step = 2e-8 (2500 solver steps a sample, one 1000-sample block takes seconds):
     SIGTERM while the beam is inside its first block ends the run within 1.5 s of the signal
-    (STOP_GRACE_S = 0.5 s, then the plant checks between chunks of 20 samples, about 0.1 s
-    each), not after the block."""
+    (STOP_GRACE_S = 0.5 s, then the plant checks between chunks planned at 0.25 s, 50
+    samples), not after the block."""
     text = (FULL_SCENE.replace("step = 2.5e-6", "step = 2e-8")
             .replace("block_size = 500", "block_size = 1000")
             .replace("holds = [0.15, 0.15]", "holds = [0.1, 0.1]"))
