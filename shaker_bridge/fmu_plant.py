@@ -97,7 +97,7 @@ class FmuPlant:
             raise GranbeamError(f"{self.path}: no parameter modes: rebuild the FMU")
         self.fmu.setInteger([self._refs["modes"]], [self.n_modes])
         names = [f"gauge_positions[{i + 1}]" for i in range(self.gauge_count)]
-        self.fmu.setReal([self._refs[k] for k in names], list(self.system.gauge_positions))
+        self.fmu.setReal([self._refs[k] for k in names], list(self.system.gauge_positions)[:self.gauge_count])
         self._outputs = [self._refs["midspan.deflection"], self._refs["bead_force"]] + [
             self._refs[f"strain[{i + 1}]"] for i in range(self.gauge_count)]
 

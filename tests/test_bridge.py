@@ -457,11 +457,9 @@ def test_cli_run_sigterm_finishes_the_file(tmp_path):
                                text=True)
     ready = threading.Event()
     deadline = time.monotonic() + 30
-    while not out.exists() and time.monotonic() < deadline:
-        ready.wait(0.1)  # the file appears when the recorder starts ...
-    size = out.stat().st_size
-    while out.stat().st_size == size and time.monotonic() < deadline:
-        ready.wait(0.1)  # ... and grows at the first flush of a chunk of data (1 s)
+    deadline = time.monotonic() + 60
+    while (not out.exists() or out.stat().st_size < 100_000) and time.monotonic() < deadline:
+        ready.wait(0.1)  # the file appears when the recorder starts and holds data after its flushes
     ready.wait(1.0)
     process.send_signal(signal.SIGTERM)
     stdout, stderr = process.communicate(timeout=60)
