@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -169,19 +170,25 @@ def run_command(args: argparse.Namespace) -> int:
                              recorder_process=args.recorder_process,
                              recorder=RecorderOptions(replace=args.force), nodes=nodes, record=args.record)
     rig = Rig(scene, out, options)
+    if not args.json:
+        print(rig.cost_line(), file=sys.stderr)
     live = None
     bar = None
     previous = {}
 
+    started = False
+
     def on_signal(signum, frame):
-        if rig.ctx.stop.is_set():
-            rig.ctx.abort.set()  # second signal: leave now
-        rig.stop()
+        name = signal.Signals(signum).name
+        rig.interrupt(name)  # the second one leaves at once
+        if rig.ctx.abort.is_set() and not started:  # still starting: unwind start() now
+            raise GranbeamError(f"interrupted by a second {name} while the rig was starting")
 
     for signum in (signal.SIGINT, signal.SIGTERM):
         previous[signum] = signal.signal(signum, on_signal)
     try:
         rig.start()
+        started = True
         if args.foxglove:
             from .live import FoxgloveView
 
@@ -222,7 +229,9 @@ def run_command(args: argparse.Namespace) -> int:
         for line in result.warnings + result.errors:
             print(f"  {line}")
         print(f"log: {Path(result.out).resolve()}")
-    return 0 if result.complete and not result.errors else 1
+        for reason in result.exit_reasons:
+            print(f"not a clean run: {reason}")
+    return 1 if result.exit_reasons else 0
 
 
 def _unreadable(path: Path, error: Exception, option: str) -> GranbeamError:

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import layout
-from ..metadata import run_metadata, strain_factors
+from ..metadata import run_metadata
 from ..pacing import Pacing
 from ..scene import Scene
 from . import channels as log_channels
@@ -70,7 +70,7 @@ class RigLogWriter:
         self._extra, self._attachments = extra_metadata, list(attachments)
         self.mcap = McapWriter(self.path, PROFILE, library, chunk_size=chunk_size, replace=replace)
         self.codings = log_channels.codings(scene)
-        self.specs = layout.channels(scene, strain_factors(scene))
+        self.specs = layout.channels(scene)
         self.channel_ids: dict[str, int] = {}
         self._status_ids: dict[str, int] = {}
         self._status_seq: dict[str, int] = {}
