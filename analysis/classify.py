@@ -1,4 +1,4 @@
-"""Classification of a forced response: period-n, chaotic, escaped, not settled (MODEL.md section 6).
+"""Classification of a forced response: period-n, chaotic, escaped, not settled (docs/model.md section 6).
 
 Inputs are what a sweep level records: the stroboscopic Poincare section (one
 point per forcing period, at forcing phase 0) and the displacement sampled

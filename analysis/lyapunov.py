@@ -1,4 +1,4 @@
-"""Lyapunov exponents of the fractional oscillator from the solver's finite state (MODEL.md section 6).
+"""Lyapunov exponents of the fractional oscillator from the solver's finite state (docs/model.md section 6).
 
 The fast-memory solver is a finite map z_{n+1} = Phi_n(z_n) on z = (x, v, p, W_1..W_M)
 (``fmu_model.kernels.run_fast``). Its exponents are computed by Benettin's method:
@@ -9,7 +9,7 @@ fifth, trivial direction (exponent 0) and is not part of the map. The vectors ri
 along the solver's own run (``Solver.run(..., tangents=Tangents(...))``); this module
 chooses the norm, the initial vectors and the warm-up, and reads the result.
 
-Several modes (``fmu_model.modes.ModalSystemSolver``, MODEL.md section 3): the state is
+Several modes (``fmu_model.modes.ModalSystemSolver``, docs/model.md section 3): the state is
 (x_i, v_i, p_i, W_ik) for modes i = 1..N, advanced by ``kernels.run_fast_modes`` (the
 N-dimensional implicit step differentiated by the implicit function theorem for the
 tangents). Same result type; the dimension is 3N + N M.

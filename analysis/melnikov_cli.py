@@ -1,4 +1,4 @@
-"""``granbeam melnikov`` and ``granbeam melnikov-map``: the Melnikov chaos threshold (MODEL.md section 5).
+"""``granbeam melnikov`` and ``granbeam melnikov-map``: the Melnikov chaos threshold (docs/model.md section 5).
 
 The numbers come from ``analysis.melnikov``; this module parses arguments and
 writes JSON, CSV and PNG files.
@@ -27,7 +27,7 @@ def register(subparsers) -> None:
     parser = opt.add_command(
         subparsers, "melnikov", handler="analysis.melnikov_cli:run_threshold",
         help="Melnikov chaos threshold of a preset",
-        description="Melnikov threshold amplitude of a preset (MODEL.md section 5): Fc per unit mass, "
+        description="Melnikov threshold amplitude of a preset (docs/model.md section 5): Fc per unit mass, "
         "F1 (modal force) and, for physical presets, F0 (N) at the drive point. "
         "With --q-table DIR, write the thresholds over q = 1.1 .. 1.9 as CSV and JSON instead.",
         examples=["granbeam melnikov                                  # validation preset, q = 1.1",

@@ -1,4 +1,4 @@
-"""``granbeam bifurcation | threshold | lyapunov``: the route to chaos (MODEL.md section 6).
+"""``granbeam bifurcation | threshold | lyapunov``: the route to chaos (docs/model.md section 6).
 
 See docs/route-to-chaos.md. Units are the preset's (per unit mass for
 'validation'); every bad value exits with status 2 and names its option.
@@ -93,7 +93,7 @@ def register(subparsers) -> None:
         subparsers, "threshold", handler="analysis.route_cli:run_threshold",
         help="chaos threshold by continuation and refinement, against Melnikov",
         description="Find the first chaotic F1 by a coarse continuation sweep refined around the "
-        "first chaotic level; compare with the Melnikov threshold (MODEL.md section 5).",
+        "first chaotic level; compare with the Melnikov threshold (docs/model.md section 5).",
         examples=["granbeam threshold --q 1.3",
                   "granbeam threshold --orders 1.2,1.5 --start 0.3 --stop 0.5 --coarse-step 0.005",
                   "granbeam threshold --orders study --out fig6/"])
@@ -507,7 +507,7 @@ def _lyapunov_config(args, amplitude: float):
 
 
 def _modal_lyapunov_setup(args, config):
-    """``--modes N``: the first N coupled sine modes of the preset's beam (MODEL.md section 3,
+    """``--modes N``: the first N coupled sine modes of the preset's beam (docs/model.md section 3,
     several modes) on the sweep's step; the drive is the point force F0 = F1 / sin(pi xi / L)
     at the rig's drive position. Returns (solver, config whose levels are F0)."""
     from fmu_model.modes import ModalSystemSolver, beam_modal_system

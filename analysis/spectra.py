@@ -1,4 +1,4 @@
-"""Power spectra, harmonic content and the Poincare section of a response (MODEL.md section 6).
+"""Power spectra, harmonic content and the Poincare section of a response (docs/model.md section 6).
 
 ``welch_spectrum`` is the Welch estimate (scipy.signal.welch) used for the
 figures; ``harmonic_content`` reads exact Fourier lines from a window of whole
@@ -49,7 +49,7 @@ class HarmonicContent:
 
     ``even_fraction``: power at DC and at even multiples of the forcing frequency,
     over all power at multiples of it (0 for an orbit with the symmetry
-    x(t + T/2) = -x(t), MODEL.md section 6: the second harmonic marks its breaking).
+    x(t + T/2) = -x(t), docs/model.md section 6: the second harmonic marks its breaking).
     ``broadband_fraction``: power off the lines k f / ``finest_subharmonic``, over
     all power except DC (about 0 for a period dividing finest_subharmonic,
     large for chaos).

@@ -1,4 +1,4 @@
-"""Continuation sweeps of the drive on the running system (MODEL.md section 6).
+"""Continuation sweeps of the drive on the running system (docs/model.md section 6).
 
 A sweep raises (or lowers) the drive amplitude F1, or the drive frequency omega,
 level by level. In ``continuation`` mode the whole solver state, the fractional

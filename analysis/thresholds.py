@@ -1,4 +1,4 @@
-"""Chaos thresholds per order q, numerical against Melnikov (MODEL.md sections 5-6).
+"""Chaos thresholds per order q, numerical against Melnikov (docs/model.md sections 5-6).
 
 ``find_threshold`` raises F1 by continuation in coarse steps from ``start`` (the
 run is ramped up from rest) until the beam escapes, then refines the first

@@ -1,4 +1,4 @@
-"""Vectorised Melnikov threshold map vs a scalar loop over the same grid (MODEL.md section 5).
+"""Vectorised Melnikov threshold map vs a scalar loop over the same grid (docs/model.md section 5).
 
 Run: .venv/bin/python benchmarks/bench_melnikov.py [--n 121] [--nf 161] [--repeat 3]
 

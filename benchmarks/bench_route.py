@@ -1,4 +1,4 @@
-"""Benchmark of the route-to-chaos study (MODEL.md section 6; docs/route-to-chaos.md).
+"""Benchmark of the route-to-chaos study (docs/model.md section 6; docs/route-to-chaos.md).
 
 1. The q = 1.1 continuation sweep F1 = 0.40 .. 0.456 in steps of 0.0005, 200 forcing
    periods a level (after the ramp from rest), with and without the Lyapunov exponent.

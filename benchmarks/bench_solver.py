@@ -1,6 +1,6 @@
 """Speed-accuracy trade of the fractional solver, and a peer (pycaputo) on the same problem.
 
-Validation preset (MODEL.md section 6), F1 = 0.35 from rest, t_final = 500, q in {1.1, 1.5, 1.9}.
+Validation preset (docs/model.md section 6), F1 = 0.35 from rest, t_final = 500, q in {1.1, 1.5, 1.9}.
 Reference: Richardson extrapolation of two full-memory runs (h = 5e-4 and 2.5e-4).
 Error: max |u - u_ref| over t = 1, 2, ..., 500. Wall time: best of three after compilation.
 

@@ -1,4 +1,4 @@
-"""The full (exact) memory strategy of ``Solver`` (MODEL.md section 3; ``memory.toeplitz_weights``).
+"""The full (exact) memory strategy of ``Solver`` (docs/model.md section 3; ``memory.toeplitz_weights``).
 
 The whole node history y_0..y_n of y = v - v0 is the state; node n needs
 I^beta y(t_n) = sum_j weights[n-j] y_j. Solved by recursive halving: each half's influence

@@ -1,4 +1,4 @@
-"""numba kernels of the scaled fractional Duffing oscillator (MODEL.md section 4).
+"""numba kernels of the scaled fractional Duffing oscillator (docs/model.md section 4).
 
     x'' + 2 zeta x' + x + kappa x^3 + b D^q x = a(tau)
 
@@ -208,7 +208,7 @@ def accumulate_exponential_memory(ys, decay, phi_prev, phi_next, memory):
 def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness, grid_shapes,
                    load_weights, b, w_prev, w_self, history_weight, decay, phi_prev, phi_next,
                    escape_level, stride, out_x, out_v, vectors, metric, renorm_every, log_growth):
-    """``run_fast`` for N modes (MODEL.md section 3, several modes): x, v, p, dv, dp (N,) and
+    """``run_fast`` for N modes (docs/model.md section 3, several modes): x, v, p, dv, dp (N,) and
     memory (N, K) are advanced in place over force.size - 1 steps; ``force`` is the scaled point
     force at the nodes, mode i receiving force * drive_i; the cubic load is in grid form
     (``fmu_model.restoring``: grid_shapes (G, N), load_weights (N, G)); out_x, out_v are

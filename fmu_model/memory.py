@@ -1,4 +1,4 @@
-"""Quadrature of the fractional memory term (MODEL.md section 3).
+"""Quadrature of the fractional memory term (docs/model.md section 3).
 
 For 1 < q < 2 and a start from rest the Caputo term is
 D^q x = d/dt I^beta y with y = x' - x'(0) and beta = 2 - q in (0, 1), where

@@ -1,4 +1,4 @@
-"""Several Galerkin modes (MODEL.md section 3, "Several modes").
+"""Several Galerkin modes (docs/model.md section 3, "Several modes").
 
 w(x, t) = sum_n sin(n pi x / L) U_n(t), n = 1..N. The linear and fractional terms
 stay diagonal; the cubic load couples the modes through the projection integrals
@@ -109,7 +109,7 @@ class ModalSystem:
         return np.sqrt(self.modal_stiffness / self.modal_mass)
 
     def scaled(self) -> ScaledModalSystem:
-        """Dimensionless form on the first mode's scales (MODEL.md section 4)."""
+        """Dimensionless form on the first mode's scales (docs/model.md section 4)."""
         m1, k1 = self.modal_mass[0], self.modal_stiffness[0]
         omega1 = math.sqrt(k1 / m1)
         g1111 = self.cubic_coupling[0, 0, 0, 0]
@@ -291,7 +291,7 @@ class ModalSystemSolver(BaseSolver):
 
 
 def beam_modal_system(beam_system: BeamSystem, n_modes: int) -> ModalSystem:
-    """The first ``n_modes`` sine modes of a ``BeamSystem`` (MODEL.md section 3).
+    """The first ``n_modes`` sine modes of a ``BeamSystem`` (docs/model.md section 3).
 
     Damping as ``BeamSystem.modal``: the measured modal damping (``Damping.modal``)
     on every mode when it is given, else Kelvin-Voigt, eta I n^4 pi^4 / (2 L^3) per mode.
@@ -318,7 +318,7 @@ def beam_modal_system(beam_system: BeamSystem, n_modes: int) -> ModalSystem:
 
 @dataclass(frozen=True, eq=False)
 class ModalProjection:
-    """Modal amplitudes U_n -> physical outputs (MODEL.md section 3), from each mode's own
+    """Modal amplitudes U_n -> physical outputs (docs/model.md section 3), from each mode's own
     ``BeamSystem`` factors, so one mode gives exactly the single-mode outputs:
 
         w(L/2)  = sum_n Phi_n(L/2) U_n

@@ -1,10 +1,10 @@
-"""Parameters of the granules-beam model (MODEL.md sections 1-4).
+"""Parameters of the granules-beam model (docs/model.md sections 1-4).
 
 Physical quantities are SI at every interface. ``BeamSystem`` is the buried
 beam of the rig; ``ModalOscillator`` is its single-mode Galerkin projection
-(MODEL.md section 3), or a modal model given directly (the validation preset,
+(docs/model.md section 3), or a modal model given directly (the validation preset,
 per unit mass); ``ScaledOscillator`` is the dimensionless form the solver
-integrates (MODEL.md section 4).
+integrates (docs/model.md section 4).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ def check_order(name: str, q: float) -> float:
 
 @dataclass(frozen=True)
 class Beam:
-    """Simply supported steel beam (MODEL.md section 1, Table 2). SI units."""
+    """Simply supported steel beam (docs/model.md section 1, Table 2). SI units."""
 
     length: float = 0.220  # m
     width: float = 0.028  # m
@@ -61,7 +61,7 @@ class Beam:
 
 @dataclass(frozen=True)
 class GranularLoad:
-    """Additional dynamic load of the beads (MODEL.md section 1), per unit beam length.
+    """Additional dynamic load of the beads (docs/model.md section 1), per unit beam length.
 
     ``linear_stiffness`` k_L (N/m^2), ``cubic_stiffness`` k_N (N/m^4, negative =
     softening), ``order`` q of the Caputo derivative, ``viscous_coefficient``
@@ -99,7 +99,7 @@ class Damping:
 
 @dataclass(frozen=True)
 class ModalOscillator:
-    """m U'' + c U' + k U + gamma_1 U^3 + beta_1 D^q U = F1 sin(omega t) (MODEL.md section 3).
+    """m U'' + c U' + k U + gamma_1 U^3 + beta_1 D^q U = F1 sin(omega t) (docs/model.md section 3).
 
     ``modal_mass`` m (kg), ``modal_damping`` c (N s/m), ``modal_stiffness`` k
     (N/m), ``cubic_stiffness`` gamma_1 (N/m^3; negative = softening),
@@ -154,7 +154,7 @@ class ModalOscillator:
         return replace(self, order=order)
 
     def scaled(self) -> ScaledOscillator:
-        """The dimensionless form of MODEL.md section 4."""
+        """The dimensionless form of docs/model.md section 4."""
         omega0 = self.natural_frequency
         if self.cubic_stiffness != 0.0:
             length = math.sqrt(self.modal_stiffness / abs(self.cubic_stiffness))
@@ -173,7 +173,7 @@ class ModalOscillator:
 
 @dataclass(frozen=True)
 class ScaledOscillator:
-    """x'' + 2 zeta x' + x + kappa x^3 + b D^q x = a(tau) (MODEL.md section 4).
+    """x'' + 2 zeta x' + x + kappa x^3 + b D^q x = a(tau) (docs/model.md section 4).
 
     u = length_scale * x, t = time_scale * tau, modal force = force_scale * a.
     kappa is -1 for the softening beam (saddles at x = +-1), +1 hardening, 0 linear.
@@ -216,7 +216,7 @@ class HarmonicDrive:
 
 @dataclass(frozen=True)
 class BeamSystem:
-    """The buried beam of the rig, projected on mode ``mode`` (MODEL.md sections 2-3).
+    """The buried beam of the rig, projected on mode ``mode`` (docs/model.md sections 2-3).
 
     ``drive_position`` xi (m) is where the force sensor meets the beam,
     ``gauge_positions`` (m) the strain gauges on the bottom surface.
@@ -262,14 +262,14 @@ class BeamSystem:
         """Bottom-surface bending strain per unit modal amplitude at each gauge (1/m).
 
         eps(x) = (T_h/2) w_xx(x) with w positive along the drive force, so a beam
-        pushed up by the exciter shortens its bottom fibres: eps < 0 (MODEL.md section 3).
+        pushed up by the exciter shortens its bottom fibres: eps < 0 (docs/model.md section 3).
         """
         n_pi_over_l = self.mode * math.pi / self.beam.length
         half_thickness = 0.5 * self.beam.thickness
         return tuple(-half_thickness * n_pi_over_l**2 * self.mode_shape(x) for x in self.gauge_positions)
 
     def modal(self) -> ModalOscillator:
-        """Single-mode Galerkin projection (MODEL.md section 3)."""
+        """Single-mode Galerkin projection (docs/model.md section 3)."""
         beam, load, n = self.beam, self.load, self.mode
         length = beam.length
         n4pi4 = n**4 * math.pi**4

@@ -1,4 +1,4 @@
-"""Named parameter sets: the numerical study and the rig at H = 45 mm (MODEL.md sections 1, 6)."""
+"""Named parameter sets: the numerical study and the rig at H = 45 mm (docs/model.md sections 1, 6)."""
 
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ class Preset:
 
 
 def validation(order: float = 1.1) -> Preset:
-    """MODEL.md section 6: m = 1, c = 0.4, k = 1, beta_1 = 0.1, gamma_1 = -1, omega = 0.8."""
+    """docs/model.md section 6: m = 1, c = 0.4, k = 1, beta_1 = 0.1, gamma_1 = -1, omega = 0.8."""
     oscillator = ModalOscillator(
         modal_mass=1.0,
         modal_damping=0.4,
@@ -56,7 +56,7 @@ def validation(order: float = 1.1) -> Preset:
     )
     return Preset(
         name="validation",
-        description="numerical study of the paper, per unit mass (MODEL.md section 6)",
+        description="numerical study of the paper, per unit mass (docs/model.md section 6)",
         oscillator=oscillator,
         drive=HarmonicDrive(amplitude=0.35, angular_frequency=0.8),
         t_final=500.0,
@@ -76,7 +76,7 @@ def experiment_h45(order: float | None = None) -> Preset:
     omega0 = system.modal().natural_frequency
     return Preset(
         name="experiment-h45",
-        description="rig of MODEL.md section 1 at H = 45 mm, first mode, drive at midspan (SI)",
+        description="rig of docs/model.md section 1 at H = 45 mm, first mode, drive at midspan (SI)",
         oscillator=system.modal(),
         drive=system.modal_drive(EXPERIMENT_FORCE, EXPERIMENT_FREQUENCY),
         t_final=0.2,

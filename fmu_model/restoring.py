@@ -1,4 +1,4 @@
-"""numba kernels of the elastic restoring force and its derivative (MODEL.md sections 3-4).
+"""numba kernels of the elastic restoring force and its derivative (docs/model.md sections 3-4).
 
 One mode (scaled): r(x) = x + kappa x^3. Several modes: r_i(x) = Omega_i^2 x_i + c_i(x), where
 the beads' cubic load c_i(x) = sum_jkl kappa_ijkl x_j x_k x_l is held in grid form

@@ -1,6 +1,6 @@
 """Orchestration of the fractional oscillator kernels: states, segments, escape.
 
-A ``Solver`` integrates one ``ModalOscillator`` in scaled units (MODEL.md
+A ``Solver`` integrates one ``ModalOscillator`` in scaled units (docs/model.md
 section 4) and reports in the oscillator's own units (SI for physical presets).
 Runs are segments: ``run`` takes a ``SolverState`` (including the whole memory)
 and returns a ``Trajectory`` with the state at its end, so the drive can change

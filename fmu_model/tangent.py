@@ -1,4 +1,4 @@
-"""Tangent map of the solver's discrete step (for Lyapunov exponents, MODEL.md section 6).
+"""Tangent map of the solver's discrete step (for Lyapunov exponents, docs/model.md section 6).
 
 The fast-memory solver advances the finite state z = (x, v, p, W_1 .. W_M) (see
 ``kernels.run_fast``) by the map z_{n+1} = Phi_n(z_n), where one step is
@@ -100,7 +100,7 @@ def orthonormalize(vectors, metric, log_growth):
     return True
 
 
-# -- several modes (MODEL.md section 3, "Several modes") ------------------------------------
+# -- several modes (docs/model.md section 3, "Several modes") ------------------------------------
 #
 # One step of ``kernels.run_fast_modes`` maps z = (x_i, v_i, p_i, W_ik) to z' with, per mode i,
 # the scalar formulas above (zeta_i, b_i, e_i, s_i per mode; w_prev, w_self, the memory weights

@@ -22,7 +22,7 @@ def plant_model(spec: PlantSpec, gauges: GaugeSpec | None = None) -> tuple[Modal
     """The oscillator the scene asks for and the beam it belongs to.
 
     ``damping_ratio`` zeta and ``fractional`` b replace the scaled values of
-    MODEL.md section 4 while the modal mass, stiffness and saddle stay the
+    docs/model.md section 4 while the modal mass, stiffness and saddle stay the
     beam's: c = 2 zeta m omega_0, beta_1 = b m omega_0^(2-q).
     """
     preset = get_preset(spec.preset)

@@ -1,4 +1,4 @@
-"""Signal models of the drive chain and the sensors, block by block (MODEL.md section 1).
+"""Signal models of the drive chain and the sensors, block by block (docs/model.md section 1).
 
 Each model is a small stateful object whose ``process`` maps one block of
 input samples to one block of output samples on the DAQ clock. Outputs depend

@@ -1,4 +1,4 @@
-"""The instruments of the rig as Zenoh nodes (MODEL.md section 1).
+"""The instruments of the rig as Zenoh nodes (docs/model.md section 1).
 
 Each node owns a Zenoh session, a liveliness token ``P/alive/<node>``, a
 status publisher and a control queryable, opened by ``start()`` (or ``with``) and

@@ -1,7 +1,7 @@
 """Scenes: what a virtual experiment models, parsed from TOML into frozen dataclasses.
 
 A scene names the plant (native solver or FMU), the generator program, the DAQ
-and which parts of the drive chain exist (MODEL.md section 1). A part that is
+and which parts of the drive chain exist (docs/model.md section 1). A part that is
 absent is ideal and costs nothing: no amplifier = 1 A/V without lag or clipping,
 no exciter = 1 N/A without limit, no force sensor / no gauges = no channel.
 Every key is checked where it enters: an unknown key or a value out of range
@@ -76,12 +76,12 @@ class PlantSpec:
 
     ``preset``: fmu_model preset the oscillator comes from (a physical one: SI).
     ``order``: Caputo order q replacing the preset's (None = keep).
-    ``damping_ratio`` / ``fractional``: scaled zeta and b (MODEL.md section 4)
+    ``damping_ratio`` / ``fractional``: scaled zeta and b (docs/model.md section 4)
     replacing the preset's, keeping its mass, stiffness and saddle (None = keep).
     ``tolerance``: relative error of the fast memory kernel.
     ``step``: largest solver step (s); the step used divides the DAQ interval.
     ``fmu``: path of a built FMU for kind = fmu (None = build one into the run's directory).
-    ``modes``: number N of Galerkin modes, 1 .. 5 (MODEL.md section 3, "Several modes"):
+    ``modes``: number N of Galerkin modes, 1 .. 5 (docs/model.md section 3, "Several modes"):
     1 = the single mode of the preset, N > 1 = modes 1 .. N coupled by the cubic load.
     ``drive_position``: xi (m from the left support) replacing the preset's (None = keep).
     """

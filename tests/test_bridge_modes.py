@@ -59,7 +59,7 @@ def test_one_mode_is_the_default_and_the_shipped_scene_has_three():
 
 def _reference(scene, force: np.ndarray) -> tuple[np.ndarray, ModalProjection]:
     """Modal amplitudes (samples, 3) of the recorded force history in one solver call,
-    the model built from fmu_model alone (MODEL.md section 3) with the scene's overrides:
+    the model built from fmu_model alone (docs/model.md section 3) with the scene's overrides:
     c = 2 zeta m omega_1 and beta_1 = b m omega_1^(2-q) on every mode."""
     p = scene.plant
     system = get_preset(p.preset).beam_system.with_order(p.order)

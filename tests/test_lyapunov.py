@@ -171,7 +171,7 @@ def _ode_benettin(damping, amplitude, omega, duration, transient, interval):
 
 @pytest.mark.slow
 def test_q_to_one_limit_matches_integer_order_benettin():
-    """As q -> 1, b D^q x -> b x' (MODEL.md section 5): 2 mu = 0.05, b = 0.05 at q = 1.001 is
+    """As q -> 1, b D^q x -> b x' (docs/model.md section 5): 2 mu = 0.05, b = 0.05 at q = 1.001 is
     the Duffing with d = 0.1. Chaotic finite-time exponents fluctuate by ~0.01 over 1000 time
     units (measured), so means over 3000 (fractional) and 1500 (ODE) differ by <~ 0.03
     (3 sigma): 20 % of lambda_1 ~ 0.16. The second fractional exponent is the near-neutral

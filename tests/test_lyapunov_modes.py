@@ -252,7 +252,7 @@ def _linear_step_matrix(solver):
 
 
 def test_decoupled_modes_in_the_q_to_one_limit_give_the_integer_order_exponents():
-    """q = 1.001, b = 0.1: b D^q x -> b x' (MODEL.md section 5), so mode i tends to
+    """q = 1.001, b = 0.1: b D^q x -> b x' (docs/model.md section 5), so mode i tends to
     x'' + (2 zeta_i + b) x' + Omega_i^2 x = 0 with roots lambda_i. The memory adds its own
     exponents (about -s_k for each exponential of the kernel, and 0 for the conserved
     x - integral v), interleaved with the oscillators' on the real line.

@@ -1,10 +1,10 @@
-"""The Melnikov criterion (MODEL.md section 5) against quadrature and limits computed here.
+"""The Melnikov criterion (docs/model.md section 5) against quadrature and limits computed here.
 
 References are independent of analysis.melnikov: scipy.integrate.quad of the
 Melnikov integral along the heteroclinic orbit, with the Caputo derivative of
 the orbit (alpha = -infinity) evaluated by QAWS quadrature of its definition and
 u0'' taken from the unperturbed equation of motion; the ordinary-damping
-integral for the q -> 1 limit; and the printed inequality of MODEL.md.
+integral for the q -> 1 limit; and the printed inequality of docs/model.md.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ TAIL = 40.0
 
 def caputo_of_orbit(t: float, order: float, w0: float, gamma: float) -> float:
     """D^q u0(t), alpha = -inf: 1/Gamma(2-q) int_{-inf}^t (t-s)^(1-q) u0''(s) ds by QAWS,
-    with u0'' = -w0^2 u0 + gamma u0^3 (the unperturbed equation, MODEL.md section 5)."""
+    with u0'' = -w0^2 u0 + gamma u0^3 (the unperturbed equation, docs/model.md section 5)."""
     phi = w0 / math.sqrt(2.0)
     amplitude = w0 / math.sqrt(gamma)
 
@@ -95,7 +95,7 @@ def test_heteroclinic_orbit_is_the_saddle_connection():
     w0, gamma = 1.7, 2.3
     t = np.linspace(-6.0, 6.0, 2001)
     u, v = heteroclinic_orbit(t, w0, gamma)
-    # the MODEL.md note: peak velocity omega_0^2 / sqrt(2 gamma), not omega_0^2 / (sqrt2 gamma)
+    # the docs/model.md note: peak velocity omega_0^2 / sqrt(2 gamma), not omega_0^2 / (sqrt2 gamma)
     assert v.max() == pytest.approx(w0**2 / math.sqrt(2.0 * gamma), rel=1e-12)
     # energy of the saddles omega_0^4 / (4 gamma) all along the orbit
     energy = 0.5 * v**2 + 0.5 * w0**2 * u**2 - 0.25 * gamma * u**4
@@ -141,7 +141,7 @@ def test_melnikov_function_matches_quadrature(w0, gamma, mu, beta, order, omega,
     numeric_threshold = (2.0 * mu * damping + beta * fractional) / gain
     assert threshold_force(w0, gamma, mu, beta, order, omega) == pytest.approx(numeric_threshold, rel=1e-9)
 
-    # the inequality exactly as printed in MODEL.md section 5, solved for F
+    # the inequality exactly as printed in docs/model.md section 5, solved for F
     rhs = (4.0 * mu * w0**3 + 3.0 * beta * math.pi ** (-order) * w0 ** (order + 2.0)
            * 2.0 ** ((1.0 - order) / 2.0) * order * (1.0 - order**2) / math.cos(order * math.pi / 2.0)
            * special.zeta(order + 1.0) / special.gamma(2.0 - order)) / (3.0 * math.sqrt(gamma))
@@ -219,7 +219,7 @@ def test_off_centre_drive_divides_by_the_mode_shape():
 
 
 def test_validation_thresholds_lie_below_the_published_chaos_onset():
-    # MODEL.md section 6: at q = 1.1 the numerical study finds chaos at F1 ~ 0.451, and the
+    # docs/model.md section 6: at q = 1.1 the numerical study finds chaos at F1 ~ 0.451, and the
     # first-order Melnikov threshold lies below it.
     value = preset_threshold(get_preset("validation", order=1.1), 0.8).modal_force
     assert 0.3 < value < 0.451

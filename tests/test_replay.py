@@ -40,7 +40,7 @@ from shaker_bridge.scene import parse_scene
 
 pytestmark = pytest.mark.integration
 
-F = 260.4  # Hz: Omega = 0.8 on the scaled beam of the default scene (MODEL.md section 6)
+F = 260.4  # Hz: Omega = 0.8 on the scaled beam of the default scene (docs/model.md section 6)
 
 # ideal chain (no amplifier, no exciter: the command in V is the force in N), quiet gauges:
 # the solver sees exactly the force the plant saw, and the period test resolves the splittings
@@ -167,7 +167,7 @@ def test_chaos_run_classes_match_the_solver(chaos_log):
     scene, path = chaos_log
     result = analyse_run(read_log(path))
     labels = [item.label for item in result.levels]
-    # the route of MODEL.md section 6: symmetric period 1, broken symmetry, period 2, chaos
+    # the route of docs/model.md section 6: symmetric period 1, broken symmetry, period 2, chaos
     assert labels == ["P1", "P1", "P2", "chaos"]
     assert [item.response.symmetric for item in result.levels[:3]] == [True, False, False]
     assert labels == solver_labels(scene, result.levels, result.options)
@@ -189,7 +189,7 @@ def test_chaos_run_classes_match_the_solver(chaos_log):
 
 
 def test_escape_is_a_class_not_an_error(tmp_path):
-    # a jump from 6 N to 7.9 N throws the beam over the saddle (MODEL.md section 4)
+    # a jump from 6 N to 7.9 N throws the beam over the saddle (docs/model.md section 4)
     scene = parse_scene(CHAOS_SCENE.replace("[6.0, 7.3, 7.5, 7.6]", "[6.0, 7.9, 7.0]")
                         .replace("[0.5, 0.8, 0.8, 0.8]", "[0.3, 0.3, 0.3]"))
     path = tmp_path / "escape.mcap"
@@ -212,7 +212,7 @@ def test_melnikov_threshold_from_the_recorded_scene(chaos_log):
     oscillator, system = plant_model(scene.plant, scene.gauges)  # from the TOML, not the log
     expected = chaos_threshold(oscillator, 2.0 * math.pi * F, system.drive_factor)
     assert result.melnikov_threshold_F0 == pytest.approx(expected.drive_force, rel=1e-12)
-    # first-order theory: the observed onset lies above the Melnikov bound (MODEL.md section 6)
+    # first-order theory: the observed onset lies above the Melnikov bound (docs/model.md section 6)
     assert result.observed_threshold_F0 > result.melnikov_threshold_F0
 
 

@@ -1,4 +1,4 @@
-"""Route to chaos: classification, spectra, continuation sweeps, thresholds, CLI (MODEL.md section 6)."""
+"""Route to chaos: classification, spectra, continuation sweeps, thresholds, CLI (docs/model.md section 6)."""
 
 from __future__ import annotations
 

@@ -86,7 +86,7 @@ def test_recursive_fft_history_equals_direct_sum(q):
 
 
 def test_order_one_limit_is_ordinary_damping():
-    """q -> 1: b D^q x -> b x', a damped Duffing with damping 2 mu + beta (MODEL.md section 5)."""
+    """q -> 1: b D^q x -> b x', a damped Duffing with damping 2 mu + beta (docs/model.md section 5)."""
     oscillator = validation(1.1)
     scaled = oscillator.scaled()
     damping = 2 * scaled.damping_ratio + scaled.fractional
@@ -108,7 +108,7 @@ def test_order_one_limit_is_ordinary_damping():
 
 @pytest.mark.parametrize("q", [1.2, 1.5, 1.8])
 def test_linear_steady_state_amplitude(q):
-    """gamma = 0: amplitude A / |1 - Omega^2 + 2 i zeta Omega + b (i Omega)^q| (MODEL.md section 4)."""
+    """gamma = 0: amplitude A / |1 - Omega^2 + 2 i zeta Omega + b (i Omega)^q| (docs/model.md section 4)."""
     oscillator = ModalOscillator(1.0, 0.4, 1.0, 0.0, 0.1, q)
     scaled = oscillator.scaled()
     trajectory = run(oscillator, 0.01, 400 * PERIOD, HarmonicDrive(0.1, OMEGA))
@@ -157,7 +157,7 @@ def test_incompatible_state_is_refused():
 
 
 def test_continuation_stays_bounded_where_a_start_from_rest_escapes():
-    """MODEL.md section 6 / issue: raising F1 on the running system stays in the well up to
+    """docs/model.md section 6 / issue: raising F1 on the running system stays in the well up to
     about 0.455 at q = 1.1, while a start from rest at 0.45 escapes in its transient."""
     oscillator = validation(1.1)
     step = PERIOD / 400
@@ -215,7 +215,7 @@ def test_experiment_preset_in_si():
     trajectory = solver.run(solver.initial_state(), 0.05, preset.drive)
     assert trajectory.status is RunStatus.COMPLETED
     saddle = preset.oscillator.saddle_amplitude
-    assert saddle == pytest.approx(50e-6, rel=0.02)  # MODEL.md section 4: about 50 um
+    assert saddle == pytest.approx(50e-6, rel=0.02)  # docs/model.md section 4: about 50 um
     peak = np.max(np.abs(trajectory.displacement))
     assert 0 < peak < saddle
     # quasi-static check of the units: far below resonance F1/k sets the scale of U

@@ -1,5 +1,5 @@
 """The gauges of a log: which is the centre one, their strain, their zero-phase filtering over
-a padded span, and whether they move in phase (single-mode assumption, MODEL.md section 3)."""
+a padded span, and whether they move in phase (single-mode assumption, docs/model.md section 3)."""
 
 from __future__ import annotations
 

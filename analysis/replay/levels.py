@@ -1,4 +1,4 @@
-"""Per-level analysis of a recorded run (MODEL.md sections 3, 5, 6; docs/replay.md).
+"""Per-level analysis of a recorded run (docs/model.md sections 3, 5, 6; docs/replay.md).
 
 The amplitude levels come from the generator settings on the command channel
 (``generator/command``). Each level is analysed over a window at its end (the
@@ -17,7 +17,7 @@ first ``settle_fraction`` of the level is left to the transient):
 - the Welch spectrum (``analysis.spectra.welch_spectrum``) and, when chaotic,
   the broadband band: the frequencies where the spectrum between the harmonic
   lines stands ``broadband_db`` above the noise floor;
-- whether the gauges move in phase (single-mode assumption, MODEL.md section
+- whether the gauges move in phase (single-mode assumption, docs/model.md section
   3): each gauge's correlation with the centre gauge, signed by the sign the
   single mode predicts, is >= ``in_phase_correlation`` and its fundamental is
   within ``in_phase_degrees`` of the centre gauge's.
