@@ -19,8 +19,8 @@ implicit function theorem:
 
 The loops that advance the state and its tangent vectors together are the solver's own
 (``kernels.run_fast``, ``kernels.run_fast_modes`` with tangent vectors); this module holds
-the derivative of one step and the re-orthonormalisation. Arrays and floats only (STYLE.md
-practice 1).
+the derivative of one step and the re-orthonormalisation. Arrays and floats only
+(docs/architecture.md).
 """
 
 from __future__ import annotations
