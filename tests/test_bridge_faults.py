@@ -29,7 +29,7 @@ from shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpo
 
 from test_bridge import FULL_SCENE, IDEAL_SCENE, _scene
 
-CLI = [sys.executable, "-m", "fmu_model.cli"]
+CLI = [sys.executable, "-m", "analysis.cli"]
 
 
 def _run_cli(args: list[str], cwd: Path, timeout: float = 60.0) -> subprocess.CompletedProcess:

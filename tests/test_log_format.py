@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from fmu_model.cli import main as granbeam
+from analysis.cli import main as granbeam
 from shaker_bridge.direct_log import write_direct_log
 from shaker_bridge.mcap_tools import info
 from shaker_bridge.messages import Block, end_of_stream

@@ -228,7 +228,7 @@ def test_recorder_process_finishes_its_file_when_its_parent_dies(tmp_path):
 
 
 def _run(cwd: Path, *argv: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "fmu_model.cli", "run", *argv, "--json"], cwd=cwd,
+    return subprocess.Popen([sys.executable, "-m", "analysis.cli", "run", *argv, "--json"], cwd=cwd,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, PYTHONPATH=str(ROOT)))
 

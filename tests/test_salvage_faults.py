@@ -16,7 +16,7 @@ from mcap.records import Chunk as ChunkRecord
 from mcap.records import Message as MessageRecord
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from fmu_model.cli import main as granbeam
+from analysis.cli import main as granbeam
 from fmu_model.errors import ParameterError
 from shaker_bridge.direct_log import write_direct_log
 from shaker_bridge.rig_log import read_run, salvage
