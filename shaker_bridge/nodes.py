@@ -662,6 +662,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--listen")
     parser.add_argument("--connect", action="append", default=[])
     parser.add_argument("--router")
+    parser.add_argument("--no-auth", action="store_true",
+                        help="no transport authentication (a rig opened with NetworkOptions(auth=False))")
     args = parser.parse_args(argv)
     scene = load_scene(args.scene)
     specs = layout.nodes(scene)
@@ -669,7 +671,7 @@ def main(argv: list[str] | None = None) -> int:
     if spec is None:
         raise ParameterError("--node", args.node, "a node of the scene: " + ", ".join(s.name for s in specs))
     peers = tuple(n.name for n in specs) + (layout.RECORDER,)
-    ctx = NodeContext(scene=scene, network=NetworkOptions(router=args.router), pacing=Pacing(args.pacing),
+    ctx = NodeContext(scene=scene, network=NetworkOptions(router=args.router, auth=not args.no_auth), pacing=Pacing(args.pacing),
                       duration=args.duration, peers=peers)
     with build_node(spec, ctx, args.listen, args.connect) as node:
         print(json.dumps({"ready": True, "node": node.name}), flush=True)

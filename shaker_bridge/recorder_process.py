@@ -59,6 +59,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--listen")
     parser.add_argument("--connect", action="append", default=[])
     parser.add_argument("--router")
+    parser.add_argument("--no-auth", action="store_true",
+                        help="no transport authentication (a rig opened with NetworkOptions(auth=False))")
     parser.add_argument("--summary", help="write the result as JSON here")
     parser.add_argument("--attach", action="append", default=[], help="NAME=PATH to attach")
     parser.add_argument("--extra", help="JSON object added to the run metadata")
@@ -77,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         attachments.append((name, "application/xml" if name.endswith(".xml") else "application/octet-stream",
                             Path(path).read_bytes()))
     options = RecorderOptions(message_delay=args.message_delay, timeout=args.timeout, replace=args.force)
-    recorder = Recorder(scene, args.out, NetworkOptions(router=args.router), args.listen, args.connect,
+    recorder = Recorder(scene, args.out, NetworkOptions(router=args.router, auth=not args.no_auth), args.listen, args.connect,
                         Pacing(args.pacing), args.duration, options,
                         json.loads(args.extra) if args.extra else None, attachments)
 

@@ -147,8 +147,12 @@ class Rig:
             if name not in names or name == "beam":
                 raise ParameterError("external_nodes", name, "nodes of the scene other than the beam: "
                                      + ", ".join(sorted(names - {"beam"})))
-        if options.network.router is not None:
-            probe_router(options.network.router)
+        network = options.network
+        if network.auth and network.router is not None and network.tls_dir is None:
+            raise ParameterError("--router", network.router, "with --tls DIR (the lab's certificates and "
+                                 "passwords, made by 'granbeam rig certs DIR') when authentication is on")
+        if network.router is not None:
+            probe_router(network.router)
         peers = tuple(n.name for n in self.node_specs) + (layout.RECORDER,)
         names = [n.name for n in self.node_specs]
         for name in options.nodes or ():

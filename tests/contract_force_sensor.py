@@ -1,9 +1,10 @@
-"""A force sensor written from docs/wire-contract.md alone (no granbeam import).
+"""A force sensor written from docs/wire-contract.md alone (no granbeam import; its schema file).
 
 Joins a rig through its TLS router as identity ``force_sensor``, reads the force
 channel, publishes ``force_sensor/voltage`` = sensitivity x force block for block,
 ends its stream and waits for the recorder's confirmation. The block encoding is
-``decode``/``encode`` only (v1 JSON today; a protobuf rig changes those two).
+``decode``/``encode`` only: protobuf ``SampleBlock`` payloads from the contract's schema file, a
+JSON header as the attachment.
 
     python tests/contract_force_sensor.py '{"router": ..., "lab": ..., "prefix": ...,
         "source": "exciter/force", "sensitivity": 0.0225, "timeout": 120}'
@@ -19,22 +20,51 @@ from pathlib import Path
 
 import numpy as np
 import zenoh
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 IDENTITY = "force_sensor"
 OUTPUT = "force_sensor/voltage"
 
 
+SCHEMA = Path(__file__).resolve().parent.parent / "shaker_bridge" / "rig_log" / "schemas" / "granbeam_rig.desc"
+
+
+def _sample_block():
+    """granbeam.rig.SampleBlock from the contract's schema file (a FileDescriptorSet of granbeam_rig.proto)."""
+    files = descriptor_pb2.FileDescriptorSet.FromString(SCHEMA.read_bytes())
+    pool = descriptor_pool.DescriptorPool()
+    for file in files.file:
+        pool.Add(file)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName("granbeam.rig.SampleBlock"))
+
+
+SampleBlock = _sample_block()
+
+
 def decode(payload: bytes, attachment: bytes | None) -> tuple[dict, np.ndarray]:
-    """A block's (header, samples): v1 JSON payload, null = NaN."""
-    message = json.loads(payload)
-    samples = np.array([np.nan if v is None else v for v in message.pop("samples")], dtype=float)
-    return message, samples
+    """A block's (header, samples): the header from the JSON attachment, the samples from the
+    protobuf payload in whichever of f64, f32 or counts_delta it carries (missing = NaN)."""
+    block = SampleBlock.FromString(payload)
+    header = json.loads(attachment)
+    if block.f64:
+        samples = np.array(block.f64, dtype=float)
+    elif block.f32:
+        samples = np.array(block.f32, dtype=np.float32).astype(float)
+    elif block.counts_delta:
+        samples = block.offset + block.scale * np.cumsum(np.array(block.counts_delta, dtype=np.int64))
+        samples[list(block.missing)] = np.nan
+    else:
+        samples = np.zeros(0)
+    return header, samples
 
 
 def encode(header: dict, samples: np.ndarray) -> tuple[bytes, bytes]:
-    """(payload, attachment) of a block: v1 JSON with the samples, the header alone."""
-    values = [None if np.isnan(v) else float(v) for v in samples]
-    return json.dumps({**header, "samples": values}).encode(), json.dumps(header).encode()
+    """(payload, attachment) of a block: SampleBlock with the samples as f64, the header as JSON."""
+    block = SampleBlock(channel=header["channel"], seq=header["seq"], index=header["index"], dt=header["dt"],
+                        unit=header["unit"], count=int(samples.size), eos=header["eos"],
+                        wall_time=header["wall_time"], origin_time=header["origin_time"])
+    block.f64.extend(float(v) for v in samples)
+    return block.SerializeToString(), json.dumps(header).encode()
 
 
 def session_config(cfg: dict) -> zenoh.Config:

@@ -178,7 +178,7 @@ def test_forged_messages_are_dropped_and_counted_and_the_stream_completes(tmp_pa
     published every genuine sample."""
     scene = _scene(IDEAL_SCENE, **{"holds = [0.1, 0.1]": "holds = [0.6, 0.6]", "test/ideal": "test/forge"})
     specs = {s.name: s for s in layout.nodes(scene)}
-    ctx = NodeContext(scene=scene, network=NetworkOptions(), pacing=Pacing.REALTIME, duration=1.2,
+    ctx = NodeContext(scene=scene, network=NetworkOptions(auth=False), pacing=Pacing.REALTIME, duration=1.2,
                       peers=("generator", "beam", "observer"))  # the nodes start when it is up
     from shaker_bridge.plant import NativePlant
 
@@ -188,7 +188,7 @@ def test_forged_messages_are_dropped_and_counted_and_the_stream_completes(tmp_pa
     beam = build_node(specs["beam"], ctx, listen[1], [listen[0]], plant=plant)
     key = layout.data_key(scene.rig.prefix, "generator/command")
     received: list[Block] = []
-    with generator, beam, open_session(NetworkOptions(), None, listen) as attacker:
+    with generator, beam, open_session(NetworkOptions(auth=False), None, listen) as attacker:
         sub = attacker.declare_subscriber(layout.data_key(scene.rig.prefix, "beam/displacement"),
                                           lambda s: received.append(Block.decode(s.payload.to_bytes())))
         token = attacker.liveliness().declare_token(layout.alive_key(scene.rig.prefix, "observer"))
@@ -241,14 +241,15 @@ def test_watchdog_brings_the_force_to_zero_after_the_generator_is_killed(tmp_pat
     options = RunOptions(pacing=Pacing.REALTIME, external_nodes=("generator",), handshake_timeout=10.0)
     forces: list[tuple[float, Block]] = []
     with Rig(scene, out, options) as rig:
-        listener = open_session(NetworkOptions(), None, list(rig.endpoints))
+        listener = open_session(rig.options.network, None, list(rig.endpoints))
         listener.declare_subscriber(layout.data_key(scene.rig.prefix, "exciter/force"),
                                     lambda s: forces.append((time.monotonic(), Block.decode(s.payload.to_bytes()))))
         command = [sys.executable, "-m", "shaker_bridge.nodes", "--scene", str(scene_file), "--node",
                    "generator", "--duration", "10", "--pacing", "realtime"]
         for endpoint in rig.endpoints:
             command += ["--connect", endpoint]
-        generator = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        generator = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     env=rig.child_environment("generator"))  # the run's secret, not argv
         try:
             deadline = time.monotonic() + 40
             while (not forces or forces[-1][1].index * scene.daq.sample_interval < 0.5) \

@@ -250,13 +250,28 @@ def _expected() -> dict:
     return json.loads((DATA / "v1-rig.expected.json").read_text())
 
 
+ADDED_SINCE_V1 = {"chain_status"}  # the replay reads the chain's final statuses now
+ADDED_PER_LEVEL = {"amplifier_clipped_samples", "exciter_limited_samples"}  # clipping shows per level
+
+
+def _same_as_before(report: dict, expected: dict) -> None:
+    """Everything the v1 code reported on the fixture is reported the same, to the last digit;
+    the only differences are the keys the replay has added since."""
+    assert set(report) - set(expected) <= ADDED_SINCE_V1 and set(expected) <= set(report)
+    assert {k: report[k] for k in expected if k != "levels"} == {k: v for k, v in expected.items() if k != "levels"}
+    for level, old in zip(report["levels"], expected["levels"], strict=True):
+        assert {k: level[k] for k in old} == old
+        assert set(level) - set(old) <= ADDED_PER_LEVEL
+
+
 def test_v1_log_analyses_as_before():
-    """analyze on the v1 fixture gives today's JSON (recorded with the v1 code) exactly."""
+    """analyze on the v1 fixture gives the JSON the v1 code recorded, number for number."""
     code, out = _cli("analyze", str(V1_LOG), "--json")
     assert code == 0
     report = json.loads(out)
     report.pop("file")
-    assert report == _expected()["analyze"]
+    _same_as_before(report, _expected()["analyze"])
+    assert report["chain_status"]["amplifier"]["clipped"] == 0
 
 
 def test_v1_log_info_as_before():
@@ -274,7 +289,7 @@ def test_v1_log_salvages_as_before(tmp_path):
     code, out = _cli("analyze", str(tmp_path / "out.mcap"), "--json")
     report = json.loads(out)
     report.pop("file")
-    assert report == _expected()["analyze"]
+    _same_as_before(report, _expected()["analyze"])
 
 
 def test_v1_log_reads_with_the_fixture_scene():

@@ -54,7 +54,7 @@ class Producer:
 
     def __init__(self, prefix: str, endpoint: str) -> None:
         self.prefix = prefix
-        self.session = open_session(NetworkOptions(), None, [endpoint])
+        self.session = open_session(NetworkOptions(auth=False), None, [endpoint])
         deadline = time.monotonic() + 20
         while not list(r for r in self.session.liveliness().get(layout.alive_key(prefix, layout.RECORDER),
                                                                  timeout=1.0) if r.ok is not None):
@@ -87,7 +87,7 @@ def recording(tmp_path):
     scene = parse_scene(SCENE)
     endpoint = loopback_endpoint(free_port())
     out = tmp_path / "run.mcap"
-    recorder = Recorder(scene, out, NetworkOptions(), endpoint, [], Pacing.FAST, 0.1,
+    recorder = Recorder(scene, out, NetworkOptions(auth=False), endpoint, [], Pacing.FAST, 0.1,
                         RecorderOptions(flush_interval=0.05, timeout=60.0))
     with recorder:
         producer = Producer(scene.rig.prefix, endpoint)
@@ -169,7 +169,7 @@ def test_a_full_disk_is_reported_at_once_and_the_file_salvages(tiny_disk, tmp_pa
     scene = parse_scene(SCENE.replace("holds = [0.1]", "holds = [100.0]"))
     endpoint = loopback_endpoint(free_port())
     out = tiny_disk / "full.mcap"
-    recorder = Recorder(scene, out, NetworkOptions(), endpoint, [], Pacing.FAST, 100.0,
+    recorder = Recorder(scene, out, NetworkOptions(auth=False), endpoint, [], Pacing.FAST, 100.0,
                         RecorderOptions(flush_interval=0.01, chunk_size=8 * 1024, timeout=60.0))
     with recorder:
         producer = Producer(scene.rig.prefix, endpoint)
@@ -206,7 +206,7 @@ def test_recorder_process_finishes_its_file_when_its_parent_dies(tmp_path):
         import subprocess, sys, time
         child = subprocess.Popen([sys.executable, "-m", "shaker_bridge.recorder", "--scene", {str(scene_file)!r},
                                   "--out", {str(out)!r}, "--duration", "0.1",
-                                  "--listen", "tcp/127.0.0.1:{free_port()}"], stdout=subprocess.PIPE, text=True)
+                                  "--listen", "tcp/127.0.0.1:{free_port()}", "--no-auth"], stdout=subprocess.PIPE, text=True)
         print(child.stdout.readline().strip(), flush=True)
         time.sleep(600)
     """)], stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))

@@ -232,11 +232,20 @@ def test_force_sensor_replaced_by_a_process_written_from_the_contract(router, la
     for name in package:
         assert list(replaced[name].seqs) == list(package[name].seqs), name
         assert np.array_equal(replaced[name].samples, package[name].samples), name
-    blocks, statuses = _validator("SampleBlockV1"), _validator("NodeStatus")
+    # statuses are JSON (NodeStatus); blocks are the contract's protobuf SampleBlock, decoded with
+    # the contract's own schema file and consistent with their channel and the DAQ clock
+    from contract_force_sensor import SampleBlock
+
+    statuses = _validator("NodeStatus")
     seen = set()
     with open(out, "rb") as stream:
         for _, channel, message in make_reader(stream).iter_messages():
-            payload = json.loads(message.data)
-            (statuses if "/status/" in channel.topic else blocks).validate(payload)
             seen.add(channel.topic)
+            if "/status/" in channel.topic:
+                statuses.validate(json.loads(message.data))
+            elif "/data/" in channel.topic:
+                block = SampleBlock.FromString(message.data)
+                assert channel.topic == f"{PREFIX}/data/{block.channel}"
+                assert block.dt == pytest.approx(1.0 / scene.daq.sample_rate, rel=1e-12)
+                assert block.eos or block.count == scene.daq.block_size
     assert f"{PREFIX}/status/force_sensor" in seen and f"{PREFIX}/data/force_sensor/voltage" in seen
