@@ -137,6 +137,27 @@ def test_counts_off_the_adc_grid_fall_back_to_float64():
     np.testing.assert_array_equal(decode_samples([raw]), samples)
 
 
+def test_fixed_point_model_channels_round_to_the_step_and_read_as_counts():
+    """A quantising coding rounds model values to the nearest step (at most half a step off,
+    NaN kept as missing); generic protobuf readers see plain ADC counts with scale and offset."""
+    step = 2.0**-20 * 7.6
+    samples = 7.6 * np.sin(np.arange(1000) * 0.082) + 1e-9
+    samples[3] = np.nan
+    coding = Coding(SampleCoding.COUNTS, scale=step, quantise=True)
+    payload = Block("exciter/force", 0, 0, 5e-5, "N", samples, coding=coding).encode()
+    raw = decode_raw(payload)
+    assert raw.kind is SampleCoding.COUNTS and raw.scale == step
+    back = decode_samples([raw])
+    good = np.isfinite(samples)
+    assert np.isnan(back[3]) and np.all(np.isfinite(back[good]))
+    error = np.abs(back[good] - samples[good])
+    assert np.max(error) <= 0.5 * step * (1 + 1e-9) and np.max(error) > 0.4 * step  # rounded, not exact
+    message = message_class("granbeam.rig.SampleBlock").FromString(payload)
+    counts = np.cumsum(np.asarray(message.counts_delta, dtype=np.int64))
+    np.testing.assert_array_equal(message.scale * counts[good].astype(float), back[good])
+    assert coding.as_metadata()["sample_coding"] == "counts" and "quantised" in coding.as_metadata()
+
+
 @pytest.mark.parametrize("payload", [b"", b"\xff" * 20, b"\x0a\x50abc", json.dumps({"seq": 1}).encode(),
                                      Block("x", 0, 0, 1.0, "V", np.ones(3)).encode()[:-5]])
 def test_malformed_payloads_raise_decode_errors(payload):
@@ -226,8 +247,14 @@ def test_scene_and_replay_parameters_come_from_the_log(small_log):
     assert len(run.plant["strain_factors_per_m"]) == 3
     meta = run.channels["gauge/0"].metadata
     assert meta["sample_coding"] == "counts" and float(meta["adc_scale"]) == scene.gauges.adc_step
-    assert run.channels["beam/displacement"].metadata["sample_coding"] == "f64"
-    assert run.channels["generator/command"].metadata["sample_coding"] == "f32"
+    # model channels in fixed point (rig_log/channels.py): the beam at 2**-22 of the saddle,
+    # the generator at 2**-20 of the program's largest level
+    beam = run.channels["beam/displacement"].metadata
+    assert beam["sample_coding"] == "counts" and "quantised" in beam
+    assert float(beam["adc_scale"]) == pytest.approx(2.0**-22 * run.plant["saddle_amplitude_m"], rel=1e-12)
+    command = run.channels["generator/command"].metadata
+    assert command["sample_coding"] == "counts"
+    assert float(command["adc_scale"]) == pytest.approx(2.0**-20 * max(scene.program.amplitudes), rel=1e-12)
 
 
 def test_existing_file_is_refused_unless_replaced(small_log, tmp_path):

@@ -39,11 +39,14 @@ class SampleCoding(Enum):
 
 @dataclass(frozen=True)
 class Coding:
-    """``kind`` with, for ADC counts, value = ``offset`` + ``scale`` x count (in the channel's unit)."""
+    """``kind`` with, for ADC counts, value = ``offset`` + ``scale`` x count (in the channel's unit).
+    ``quantise``: counts of a model channel, its values rounded to the nearest count (fixed
+    point, at most scale/2 off); without it samples off the count grid fall back to float64."""
 
     kind: SampleCoding = SampleCoding.F64
     scale: float = 0.0
     offset: float = 0.0
+    quantise: bool = False
 
     def __post_init__(self) -> None:
         if self.kind is SampleCoding.COUNTS and not (np.isfinite(self.scale) and self.scale > 0.0):
@@ -55,6 +58,8 @@ class Coding:
         out = {"sample_coding": self.kind.value}
         if self.kind is SampleCoding.COUNTS:
             out |= {"adc_scale": repr(self.scale), "adc_offset": repr(self.offset)}
+            if self.quantise:
+                out["quantised"] = "fixed point: model values rounded to adc_scale (at most half of it off)"
         return out
 
 
@@ -156,7 +161,8 @@ def encode_setting(setting: dict) -> bytes:
 
 def to_counts(samples: np.ndarray, coding: Coding) -> tuple[np.ndarray, np.ndarray] | None:
     """(int64 counts, positions without a value) if every finite sample lies on the ADC
-    grid of ``coding`` (to 1e-6 of a count), else None."""
+    grid of ``coding`` (to 1e-6 of a count) or ``coding.quantise`` rounds them onto it,
+    else None."""
     x = np.asarray(samples, dtype=np.float64)
     finite = np.isfinite(x)
     counts = np.zeros(x.size, dtype=np.int64)
@@ -164,7 +170,7 @@ def to_counts(samples: np.ndarray, coding: Coding) -> tuple[np.ndarray, np.ndarr
     if exact.size and np.max(np.abs(exact)) > 2.0**62:
         return None
     rounded = np.rint(exact)
-    if exact.size and np.max(np.abs(exact - rounded)) > 1e-6:
+    if not coding.quantise and exact.size and np.max(np.abs(exact - rounded)) > 1e-6:
         return None
     counts[finite] = rounded.astype(np.int64)
     return counts, np.flatnonzero(~finite)
@@ -172,7 +178,8 @@ def to_counts(samples: np.ndarray, coding: Coding) -> tuple[np.ndarray, np.ndarr
 
 def encode_block(header: dict, samples: np.ndarray, coding: Coding = F64) -> bytes:
     """SampleBlock bytes of ``header`` (the fields of ``messages.Block.header``) and
-    ``samples``; ADC counts fall back to float64 for samples off the ADC grid."""
+    ``samples``; ADC counts fall back to float64 for samples off the ADC grid (unless the
+    coding quantises) or beyond 2**62 counts."""
     samples = np.asarray(samples, dtype=np.float64)
     parts = [_string(F_CHANNEL, header["channel"]), _uint(F_SEQ, header["seq"]), _uint(F_INDEX, header["index"]),
              _double(F_DT, float(header["dt"])), _string(F_UNIT, header.get("unit", "")),
