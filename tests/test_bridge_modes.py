@@ -21,6 +21,7 @@ from shaker_bridge.chain import bridge_strain
 from shaker_bridge.mcap_tools import read_metadata, read_signals
 from shaker_bridge.plant import substeps_per_sample
 from shaker_bridge.rig import RunOptions, run_scene
+from shaker_bridge.rig_log.reader import read_run
 from shaker_bridge.scene import load_scene, parse_scene
 
 from test_bridge import ROOT
@@ -82,6 +83,15 @@ def _reference(scene, force: np.ndarray) -> tuple[np.ndarray, ModalProjection]:
     return modal_t, ModalProjection.of(system, p.modes)
 
 
+def _fixed_point_tolerance(path, channel: str, reference: np.ndarray) -> float:
+    """Largest allowed |logged - reference| of a beam channel re-run from the logged force:
+    half the channel's step, plus the response to the force's rounding (half a step,
+    2**-21 = 4.8e-7 of the largest level's force) times 10, the beam's dynamic gain
+    (Q = 1 / 2 zeta = 2.5 at resonance, more near the saddle; 1.7 measured on this scene)."""
+    meta = read_run(path).channels[channel].metadata
+    return 0.5 * float(meta["adc_scale"]) + 10.0 * 2.0**-21 * np.max(np.abs(reference))
+
+
 @pytest.fixture(scope="module")
 def three_mode_run(tmp_path_factory):
     scene = parse_scene(_scene_text(3))
@@ -108,24 +118,27 @@ def test_three_mode_log_matches_a_direct_modal_solve(three_mode_run):
     force = signals["exciter/force"].samples
     modal, projection = _reference(scene, force)
     assert modal.shape == (n, 3)
-    # the plant runs the same solver block by block from saved states: only rounding differs
-    # (1e-9 of the largest value; the strains are ~1e-5, the deflection ~1e-5 m)
+    # the plant runs the same solver block by block from saved states; what differs is the
+    # log's fixed point (rig_log/channels.py): each beam sample is at most half its step off,
+    # and the reference is driven by the logged force, rounded by up to half its step
+    # (2**-21 of the largest level's force)
     midspan = modal @ projection.midspan_factors
     np.testing.assert_allclose(signals["beam/displacement"].samples, midspan,
-                               rtol=0, atol=1e-9 * np.max(np.abs(midspan)))
+                               rtol=0, atol=_fixed_point_tolerance(out, "beam/displacement", midspan))
     lsb = 2.0 * scene.gauges.adc_range / 2**scene.gauges.adc_bits
     g = scene.gauges
     for i in range(3):
         strain = modal @ projection.strain_factors[i]
         assert np.max(np.abs(strain)) > 1e-6  # a real signal, well above the ADC step
         np.testing.assert_allclose(signals[f"beam/strain/{i}"].samples, strain,
-                                   rtol=0, atol=1e-9 * np.max(np.abs(strain)))
+                                   rtol=0, atol=_fixed_point_tolerance(out, f"beam/strain/{i}", strain))
         # gauge noise is 0 in this scene: the gauge differs from the strain by the ADC rounding,
         # half an LSB of bridge voltage = 0.5 lsb x 4 / (GF V_ex) in strain (x 1.01 for the
-        # bridge's nonlinearity at these strains)
+        # bridge's nonlinearity at these strains), plus the reference's response to the logged
+        # force's rounding (as in _fixed_point_tolerance)
         measured = bridge_strain(signals[f"gauge/{i}"].samples, g.gauge_factor, g.excitation)
         np.testing.assert_allclose(measured, strain, rtol=0,
-                                   atol=0.5 * lsb * 4.0 / (g.gauge_factor * g.excitation) * 1.01 + 1e-9
+                                   atol=0.5 * lsb * 4.0 / (g.gauge_factor * g.excitation) * 1.01 + 10.0 * 2.0**-21
                                    * np.max(np.abs(strain)))
     # the modes matter: the strain differs from what mode 1 alone would give with these U_1
     single = modal[:, 0] * projection.strain_factors[0, 0]
@@ -170,7 +183,7 @@ def test_direct_log_of_three_modes_rebuilds_the_model(tmp_path):
     modal, projection = _reference(scene, log.channels["exciter/force"].samples)
     strain = modal @ projection.strain_factors[1]
     np.testing.assert_allclose(log.channels["beam/strain/1"].samples, strain, rtol=0,
-                               atol=1e-9 * np.max(np.abs(strain)))
+                               atol=_fixed_point_tolerance(log.path, "beam/strain/1", strain))
 
 
 @pytest.mark.integration
