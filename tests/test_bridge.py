@@ -27,6 +27,7 @@ from shaker_bridge.pacing import Pacing
 from shaker_bridge.plant import plant_model, substeps_per_sample
 from shaker_bridge.recorder import RecorderOptions
 from shaker_bridge.rig import Rig, RunOptions, run_scene
+from shaker_bridge.rig_log.reader import read_run
 from shaker_bridge.scene import (AmplifierSpec, GaugeSpec, ProgramSpec, default_scene, load_scene,
                                  parse_scene)
 
@@ -263,9 +264,13 @@ def test_measured_force_follows_command_through_the_chain(full_run):
 
     Tolerance 1e-3: the amplifier's first-order hold sees the sine as linear between
     samples, a relative amplitude error (omega dt)^2 / 12 = 5.6e-4 at 260 Hz and 20 kHz;
-    the sensor noise (1e-4 V rms over 1500 samples) adds 3e-6 V to 0.07 V."""
+    the sensor noise (1e-4 V rms over 1500 samples) adds 3e-6 V to 0.07 V. The command's
+    fitted amplitude is exact up to the log's fixed point: M samples each rounded by a
+    uniform error of rms step / sqrt(12) give an amplitude error of rms
+    step / sqrt(12) x sqrt(2 / M); 6 of those allowed."""
     scene, _, out = full_run
     s = read_signals(out, scene.rig.prefix)
+    step = float(read_run(out).channels["generator/command"].metadata["adc_scale"])
     f = scene.program.frequency
     gain = abs(1.0 / complex(1.0, f / scene.amplifier.bandwidth)) * scene.amplifier.gain
     chain = gain * scene.exciter.force_constant * scene.force_sensor.sensitivity
@@ -274,7 +279,7 @@ def test_measured_force_follows_command_through_the_chain(full_run):
         t = s["force_sensor/voltage"].time[window]
         measured = _amplitude(t, s["force_sensor/voltage"].samples[window], f)
         commanded = _amplitude(t, s["generator/command"].samples[window], f)
-        assert commanded == pytest.approx(amplitude, rel=1e-9)
+        assert commanded == pytest.approx(amplitude, rel=1e-12, abs=6.0 * step / np.sqrt(12.0) * np.sqrt(2.0 / t.size))
         assert measured / commanded == pytest.approx(chain, rel=1e-3)
     # the command channel carries the levels
     levels = [(x["start"], x["amplitude"]) for x in s["generator/command"].settings]
