@@ -31,7 +31,7 @@ from analysis.replay import analyse_run, read_log
 from analysis.replay.report import write_report
 from shaker_bridge.direct_log import write_direct_log
 from shaker_bridge.rig_log.codec import decode_many, decode_raw, decode_samples
-from shaker_bridge.rig_log.mcap_file import McapWriter, Scanner
+from shaker_bridge.rig_log.mcap_file import ZSTD_LEVEL, McapWriter, Scanner
 from shaker_bridge.rig_log.schemas import BLOCK_SCHEMA_NAME, PROFILE_NAME, V1_BLOCK_SCHEMA_NAME
 from shaker_bridge.scene import default_scene, parse_scene
 
@@ -139,7 +139,7 @@ def sizes(path: Path) -> dict[str, tuple[int, int]]:
     for message in scanner.messages():
         payloads.setdefault(scanner.channels[message.channel_id].topic, []).append(bytes(message.data))
     out = {}
-    compressor = zstandard.ZstdCompressor(level=9)
+    compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
     for topic, items in payloads.items():
         samples = sum(decode_raw(p).count for p in items) if "/data/" in topic else 0
         out[topic] = (samples, len(compressor.compress(b"".join(items))))
@@ -200,7 +200,11 @@ def main() -> None:
         run = read_log(path)
         for topic, (count, size) in sorted(table.items()):
             name = topic.split("/data/")[-1]
-            coding = run.channels[name].metadata.get("sample_coding", "") if name in run.channels else "-"
+            meta = run.channels[name].metadata if name in run.channels else {}
+            coding = meta.get("sample_coding", "-")
+            if coding == "counts":
+                coding = (f"fixed point, step {float(meta['adc_scale']):.3g}" if "quantised" in meta
+                          else f"ADC counts, step {float(meta['adc_scale']):.3g}")
             per = f"{size / count:.2f}" if count else f"{size / 1e3:.1f} kB"
             print(f"| {topic} | {coding} | {per} |")
     with open("/proc/loadavg") as handle:
