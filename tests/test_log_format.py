@@ -257,6 +257,28 @@ def test_scene_and_replay_parameters_come_from_the_log(small_log):
     assert float(command["adc_scale"]) == pytest.approx(2.0**-20 * max(scene.program.amplitudes), rel=1e-12)
 
 
+def test_a_v2_log_with_float_channels_still_reads(small_log):
+    """tests/data/v2-float.mcap: SMALL_SCENE written by the writer before the model channels
+    went to fixed point (float32 and float64 blocks). It reads as it did, and each channel
+    equals today's log of the same scene: the ADC counts exactly, the model channels within
+    half today's step (plus float32's half ulp, 2**-24 relative, where it was float32)."""
+    scene, path = small_log
+    old, new = read_run(DATA / "v2-float.mcap"), read_run(path)
+    assert old.version == 2 and old.scene == scene and not old.gaps
+    kinds = {name: c.metadata["sample_coding"] for name, c in old.channels.items()}
+    assert kinds["beam/displacement"] == kinds["exciter/force"] == "f64"
+    assert kinds["generator/command"] == kinds["force_sensor/voltage"] == "f32"
+    assert set(old.channels) == set(new.channels)
+    for name, channel in old.channels.items():
+        meta = new.channels[name].metadata
+        a, b = channel.samples, new.channels[name].samples
+        if "quantised" not in meta:
+            np.testing.assert_array_equal(a, b, err_msg=name)
+            continue
+        ulp = 2.0**-24 * np.abs(a) if kinds[name] == "f32" else 0.0
+        assert np.all(np.abs(a - b) <= 0.5 * float(meta["adc_scale"]) * (1 + 1e-9) + ulp), name
+
+
 def test_existing_file_is_refused_unless_replaced(small_log, tmp_path):
     from fmu_model.errors import ParameterError
 
