@@ -209,7 +209,7 @@ def test_recorder_process_finishes_its_file_when_its_parent_dies(tmp_path):
                                   "--listen", "tcp/127.0.0.1:{free_port()}", "--no-auth"], stdout=subprocess.PIPE, text=True)
         print(child.stdout.readline().strip(), flush=True)
         time.sleep(600)
-    """)], stdout=subprocess.PIPE, text=True, env=_recorder_environment(tmp_path))
+    """)], stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
     ready = json.loads(parent.stdout.readline())
     assert ready["ready"]
     parent.send_signal(signal.SIGKILL)
@@ -225,18 +225,6 @@ def test_recorder_process_finishes_its_file_when_its_parent_dies(tmp_path):
         os.kill(ready["pid"], signal.SIGKILL)
         pytest.fail("the orphaned recorder kept running")
     assert info(out)["recorder"]["finished_by"] == "stop requested"
-
-
-def _recorder_environment(tmp_path: Path) -> dict[str, str]:
-    """A child's environment with the recorder's credentials of a fresh run keyring, as
-    ``Rig.child_environment`` gives it (every session authenticates)."""
-    from shaker_bridge.security import CREDENTIALS_ENV, Keyring
-
-    private = tmp_path / "keys"
-    private.mkdir(mode=0o700)
-    keyring = Keyring.for_run(private)
-    credentials = keyring.credentials(layout.RECORDER).to_file(private / "recorder.credentials")
-    return dict(os.environ, PYTHONPATH=str(ROOT), **{CREDENTIALS_ENV: str(credentials)})
 
 
 def _run(cwd: Path, *argv: str) -> subprocess.Popen:
