@@ -19,7 +19,7 @@ import numpy as np
 
 from fmu_model.errors import ParameterError
 
-from .kernels import N_FIELDS, counts_from_deltas, parse_many
+from .kernels import N_FIELDS, counts_from_deltas, deltas_to_varints, parse_many
 
 # field numbers of SampleBlock (schemas/granbeam_rig.proto)
 F_CHANNEL, F_SEQ, F_INDEX, F_DT, F_UNIT, F_COUNT, F_EOS, F_WALL, F_ORIGIN = range(1, 10)
@@ -192,8 +192,9 @@ def encode_block(header: dict, samples: np.ndarray, coding: Coding = F64) -> byt
     counts = to_counts(samples, coding) if coding.kind is SampleCoding.COUNTS else None
     if counts is not None:
         values, missing = counts
-        deltas = np.diff(values, prepend=np.int64(0))
-        parts += [_packed(F_COUNTS, encode_varints(zigzag(deltas))), _double(F_SCALE, coding.scale),
+        packed = np.empty(10 * values.size, dtype=np.uint8)
+        size = deltas_to_varints(values, packed)
+        parts += [_packed(F_COUNTS, packed[:size].tobytes()), _double(F_SCALE, coding.scale),
                   _double(F_OFFSET, coding.offset),
                   _packed(F_MISSING, encode_varints(missing.astype(np.uint64)))]
     elif coding.kind is SampleCoding.F32:

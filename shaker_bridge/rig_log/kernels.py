@@ -130,3 +130,22 @@ def counts_from_deltas(buf, counts, out):
     if pos != n:
         return -1
     return k
+
+
+@njit(cache=True)
+def deltas_to_varints(counts, out) -> int:
+    """Zigzag varints of counts[0], counts[1] - counts[0], ... into ``out`` (at least
+    10 bytes a count); returns the bytes written."""
+    pos = 0
+    previous = np.int64(0)
+    for k in range(counts.size):
+        delta = counts[k] - previous
+        previous = counts[k]
+        v = np.uint64((delta << 1) ^ (delta >> 63))
+        while v > 0x7F:
+            out[pos] = np.uint8((v & np.uint64(0x7F)) | np.uint64(0x80))
+            v >>= np.uint64(7)
+            pos += 1
+        out[pos] = np.uint8(v)
+        pos += 1
+    return pos
