@@ -101,6 +101,20 @@ def test_varints_and_zigzag_against_python_integers():
     assert np.array_equal(unzigzag(zigzag(signed)), signed)
 
 
+def test_count_deltas_kernel_equals_the_vectorised_varints():
+    """The encoder's one-pass kernel writes the zigzag varints of the differences, as the
+    numpy varints (checked above against the definition) do, up to counts of 2**62."""
+    from shaker_bridge.rig_log.kernels import deltas_to_varints
+
+    rng = np.random.default_rng(4)
+    counts = np.concatenate([rng.integers(-2**62, 2**62, 300), rng.integers(-300, 300, 300),
+                             [0, -1, 2**62, -(2**62), 5]]).astype(np.int64)
+    out = np.empty(10 * counts.size, dtype=np.uint8)
+    size = deltas_to_varints(counts, out)
+    assert out[:size].tobytes() == encode_varints(zigzag(np.diff(counts, prepend=np.int64(0))))
+    assert np.array_equal(np.cumsum(unzigzag(decode_varints(out[:size].tobytes()))), counts)
+
+
 @pytest.mark.parametrize("coding", [Coding(), F32, Coding(SampleCoding.COUNTS, scale=2.0**-24 * 0.02)])
 def test_blocks_decode_with_the_protobuf_library(coding):
     """What the hand-written codec writes is what protobuf itself reads, field by field."""
