@@ -101,6 +101,20 @@ def test_varints_and_zigzag_against_python_integers():
     assert np.array_equal(unzigzag(zigzag(signed)), signed)
 
 
+def test_count_deltas_kernel_equals_the_vectorised_varints():
+    """The encoder's one-pass kernel writes the zigzag varints of the differences, as the
+    numpy varints (checked above against the definition) do, up to counts of 2**62."""
+    from shaker_bridge.rig_log.kernels import deltas_to_varints
+
+    rng = np.random.default_rng(4)
+    counts = np.concatenate([rng.integers(-2**62, 2**62, 300), rng.integers(-300, 300, 300),
+                             [0, -1, 2**62, -(2**62), 5]]).astype(np.int64)
+    out = np.empty(10 * counts.size, dtype=np.uint8)
+    size = deltas_to_varints(counts, out)
+    assert out[:size].tobytes() == encode_varints(zigzag(np.diff(counts, prepend=np.int64(0))))
+    assert np.array_equal(np.cumsum(unzigzag(decode_varints(out[:size].tobytes()))), counts)
+
+
 @pytest.mark.parametrize("coding", [Coding(), F32, Coding(SampleCoding.COUNTS, scale=2.0**-24 * 0.02)])
 def test_blocks_decode_with_the_protobuf_library(coding):
     """What the hand-written codec writes is what protobuf itself reads, field by field."""
@@ -135,6 +149,27 @@ def test_counts_off_the_adc_grid_fall_back_to_float64():
     raw = decode_raw(Block("gauge/0", 0, 0, 1e-3, "V", samples, coding=coding).encode())
     assert raw.kind is SampleCoding.F64
     np.testing.assert_array_equal(decode_samples([raw]), samples)
+
+
+def test_fixed_point_model_channels_round_to_the_step_and_read_as_counts():
+    """A quantising coding rounds model values to the nearest step (at most half a step off,
+    NaN kept as missing); generic protobuf readers see plain ADC counts with scale and offset."""
+    step = 2.0**-20 * 7.6
+    samples = 7.6 * np.sin(np.arange(1000) * 0.082) + 1e-9
+    samples[3] = np.nan
+    coding = Coding(SampleCoding.COUNTS, scale=step, quantise=True)
+    payload = Block("exciter/force", 0, 0, 5e-5, "N", samples, coding=coding).encode()
+    raw = decode_raw(payload)
+    assert raw.kind is SampleCoding.COUNTS and raw.scale == step
+    back = decode_samples([raw])
+    good = np.isfinite(samples)
+    assert np.isnan(back[3]) and np.all(np.isfinite(back[good]))
+    error = np.abs(back[good] - samples[good])
+    assert np.max(error) <= 0.5 * step * (1 + 1e-9) and np.max(error) > 0.4 * step  # rounded, not exact
+    message = message_class("granbeam.rig.SampleBlock").FromString(payload)
+    counts = np.cumsum(np.asarray(message.counts_delta, dtype=np.int64))
+    np.testing.assert_array_equal(message.scale * counts[good].astype(float), back[good])
+    assert coding.as_metadata()["sample_coding"] == "counts" and "quantised" in coding.as_metadata()
 
 
 @pytest.mark.parametrize("payload", [b"", b"\xff" * 20, b"\x0a\x50abc", json.dumps({"seq": 1}).encode(),
@@ -226,8 +261,36 @@ def test_scene_and_replay_parameters_come_from_the_log(small_log):
     assert len(run.plant["strain_factors_per_m"]) == 3
     meta = run.channels["gauge/0"].metadata
     assert meta["sample_coding"] == "counts" and float(meta["adc_scale"]) == scene.gauges.adc_step
-    assert run.channels["beam/displacement"].metadata["sample_coding"] == "f64"
-    assert run.channels["generator/command"].metadata["sample_coding"] == "f32"
+    # model channels in fixed point (rig_log/channels.py): the beam at 2**-22 of the saddle,
+    # the generator at 2**-20 of the program's largest level
+    beam = run.channels["beam/displacement"].metadata
+    assert beam["sample_coding"] == "counts" and "quantised" in beam
+    assert float(beam["adc_scale"]) == pytest.approx(2.0**-22 * run.plant["saddle_amplitude_m"], rel=1e-12)
+    command = run.channels["generator/command"].metadata
+    assert command["sample_coding"] == "counts"
+    assert float(command["adc_scale"]) == pytest.approx(2.0**-20 * max(scene.program.amplitudes), rel=1e-12)
+
+
+def test_a_v2_log_with_float_channels_still_reads(small_log):
+    """tests/data/v2-float.mcap: SMALL_SCENE written by the writer before the model channels
+    went to fixed point (float32 and float64 blocks). It reads as it did, and each channel
+    equals today's log of the same scene: the ADC counts exactly, the model channels within
+    half today's step (plus float32's half ulp, 2**-24 relative, where it was float32)."""
+    scene, path = small_log
+    old, new = read_run(DATA / "v2-float.mcap"), read_run(path)
+    assert old.version == 2 and old.scene == scene and not old.gaps
+    kinds = {name: c.metadata["sample_coding"] for name, c in old.channels.items()}
+    assert kinds["beam/displacement"] == kinds["exciter/force"] == "f64"
+    assert kinds["generator/command"] == kinds["force_sensor/voltage"] == "f32"
+    assert set(old.channels) == set(new.channels)
+    for name, channel in old.channels.items():
+        meta = new.channels[name].metadata
+        a, b = channel.samples, new.channels[name].samples
+        if "quantised" not in meta:
+            np.testing.assert_array_equal(a, b, err_msg=name)
+            continue
+        ulp = 2.0**-24 * np.abs(a) if kinds[name] == "f32" else 0.0
+        assert np.all(np.abs(a - b) <= 0.5 * float(meta["adc_scale"]) * (1 + 1e-9) + ulp), name
 
 
 def test_existing_file_is_refused_unless_replaced(small_log, tmp_path):

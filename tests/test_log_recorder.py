@@ -137,9 +137,9 @@ def test_recorder_drops_and_counts_what_its_producers_did_not_send(recording):
     assert max(producer.progress) == 11  # all ten blocks and the end of stream, both channels
     run = read_run(out)
     assert set(run.channels) == {name for name, _ in CHANNELS}
-    np.testing.assert_array_equal(run.channels["beam/displacement"].samples, np.concatenate(sent["beam/displacement"]))
-    np.testing.assert_array_equal(run.channels["generator/command"].samples,  # float64: the force into the beam
-                                  np.concatenate(sent["generator/command"]))
+    for name, _ in CHANNELS:  # the producers' float64, rounded to the log's fixed point by the recorder
+        step = float(run.channels[name].metadata["adc_scale"])
+        np.testing.assert_array_equal(run.channels[name].samples, np.rint(np.concatenate(sent[name]) / step) * step)
     assert {(s["node"], s["state"]) for s in run.statuses} == {("beam", "finished"), ("generator", "finished")}
     assert result.final_statuses == ["beam", "generator"]
     recorded = info(out)["recorder"]
