@@ -620,12 +620,51 @@ def run_lyapunov(args: argparse.Namespace) -> int:
                       sum=estimate.total, dimension=estimate.dimension, zero_one=response.zero_one,
                       label=response.label, symmetric=response.symmetric,
                       broadband_fraction=response.broadband_fraction)
+        if response.label == "chaos":
+            report.update(_chaos_confirmed(solver, level.state, drive, config, args.periods * period,
+                                           estimate.largest, response.zero_one))
         if args.plot is not None:
             report["plot"] = str(_plot_convergence(args, solver, level.state, drive, period,
                                                    solver.natural_frequency))
     report["wall_s"] = time.perf_counter() - start
     print_lyapunov(report, args)
     return 0
+
+
+CONVERGED_SPREAD = 0.25  # chaos: the exponent of a second window agrees within 25 % of the first's
+
+
+def _chaos_confirmed(solver, state, drive, config, window: float, largest: float, k_value) -> dict:
+    """A chaos label needs a settled orbit and a converged exponent, from two independent
+    measurements: the largest exponent measured again over a second window of the same length,
+    continuing from the end of the first, must stay above the chaos mark and agree with the first
+    within ``CONVERGED_SPREAD``, and the 0-1 test on the section (at least 100 periods) must say
+    chaotic too. A transient still decaying, or an exponent that is an artefact of the step,
+    fails one of them; it is reported 'not settled' with the values."""
+    from .lyapunov import lyapunov_exponents
+
+    with opt.named():
+        again = lyapunov_exponents(solver, state, window, drive=drive, count=1,
+                                   renorm_every=config.renorm_every or 64)
+    mark = config.classifier.chaos_exponent * solver.natural_frequency
+    second = again.largest if again.status.value == "completed" else math.nan
+    spread = abs(second - largest) / max(abs(largest), abs(second)) if math.isfinite(second) else math.inf
+    reproduced = second > mark and spread <= CONVERGED_SPREAD
+    zero_one = k_value is not None and math.isfinite(k_value) and k_value > config.classifier.zero_one_threshold
+    out = {"exponent_second_window": second, "exponent_spread": spread,
+           "chaos_confirmed": reproduced and zero_one}
+    if not reproduced:
+        out["label"] = "not settled"
+        out["note"] = (f"largest exponent {largest:+.4g} did not reproduce over a second window "
+                       f"({second:+.4g}, spread {spread:.0%}, limit {CONVERGED_SPREAD:.0%}): a transient "
+                       "or a step artefact, not chaos; raise --settle or --periods, or lower --step")
+    elif not zero_one:
+        out["label"] = "not settled"
+        why = ("was not computed: it needs --periods >= 100" if k_value is None or not math.isfinite(k_value)
+               else f"says regular (K = {k_value:.3f} <= {config.classifier.zero_one_threshold:g})")
+        out["note"] = (f"a positive exponent ({largest:+.4g}) but the 0-1 test {why}: not labelled chaos; "
+                       "a settled chaotic orbit passes both (raise --settle or --periods)")
+    return out
 
 
 def print_lyapunov(report: dict, args: argparse.Namespace) -> None:
@@ -641,7 +680,13 @@ def print_lyapunov(report: dict, args: argparse.Namespace) -> None:
         return
     modes = "" if args.modes is None else f", {args.modes} modes (F0 = {opt.fmt(report['F0'], 'N')})"
     k_value = report["zero_one"]
-    k_text = "not computed (periodic section)" if k_value is None or not math.isfinite(k_value) else f"{k_value:.3f}"
+    if k_value is None or not math.isfinite(k_value):
+        periodic = report["label"].startswith("P")
+        k_text = "not computed (" + ("periodic section" if periodic else "fewer than 100 section points") + ")"
+    else:
+        k_text = f"{k_value:.3f}"
     print(f"F1 = {opt.fmt(args.F1, force)}{modes}, q = {opt.fmt(report['q'])}: exponents "
           + ", ".join(f"{x:+.5f}" for x in report["exponents"])
           + f" ({rate}), 0-1 test K = {k_text}, class {report['label']}")
+    if report.get("note"):
+        print(f"  {report['note']}")

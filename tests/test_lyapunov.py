@@ -197,3 +197,25 @@ def test_bad_input_names_the_parameter():
     full = Solver(preset.oscillator, SolverOptions(step=0.01, memory=MemoryMethod.FULL))
     with pytest.raises(ParameterError, match="memory"):
         lyapunov_exponents(full, full.initial_state(), 1.0)
+
+
+def test_cli_labels_chaos_only_when_the_exponent_reproduces_and_the_zero_one_test_agrees(capsys):
+    """A linear response far above resonance cannot be chaotic (its exponents are those of a
+    damped linear map, <= 0 in the limit), yet a barely settled one gives a small positive
+    exponent over a short window: it must not be labelled chaos. The study's chaotic level
+    (q = 1.1, F1 = 0.4535 > the published onset 0.451) must be, with both checks passing."""
+    import json
+
+    from analysis.cli import main
+
+    def run(*argv):
+        assert main(["lyapunov", *argv, "--json"]) == 0
+        return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+    short = run("--F1", "0.3", "--omega", "100", "--settle", "5", "--periods", "64")
+    assert short["exponents"][0] > 0.0 and short["label"] == "not settled" and short["chaos_confirmed"] is False
+    longer = run("--F1", "0.3", "--omega", "100", "--settle", "5", "--periods", "200")
+    assert longer["label"] != "chaos"
+    chaos = run("--F1", "0.4535", "--q", "1.1")
+    assert chaos["label"] == "chaos" and chaos["chaos_confirmed"] is True
+    assert chaos["exponent_spread"] <= 0.25 and chaos["zero_one"] > 0.9
