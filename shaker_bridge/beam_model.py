@@ -11,9 +11,8 @@ import math
 
 import numpy as np
 
-from fmu_model import BeamSystem, ModalOscillator, Solver, SolverOptions, get_preset
-from fmu_model.modes import ModalProjection, ModalSystem, ModalSystemSolver, beam_modal_system
-from fmu_model.solver import SolverState, Trajectory
+from fmu_model import BeamSystem, ModalOscillator, SolverOptions, get_preset
+from fmu_model.modes import ModalProjection, ModalSolver, ModalSystem, beam_modal_system, modal_solver
 
 from .scene import GaugeSpec, PlantSpec
 
@@ -61,45 +60,12 @@ def substeps_per_sample(spec: PlantSpec, sample_rate: float) -> int:
     return max(1, math.ceil((1.0 / sample_rate) / spec.step - 1e-9))
 
 
-class SingleModeSolver:
-    """``ModalSystemSolver``'s interface on the scalar kernels of ``Solver``, for N = 1:
-    fed the point force F0 (N), modal amplitudes as (samples, 1). Numbers equal the
-    N-mode solver's with one mode to rounding (1.7e-20 m over 1 s of a 2 N sine, measured);
-    it runs 1.6 x faster, which keeps the 20 kHz rig in real time on one core."""
-
-    def __init__(self, oscillator: ModalOscillator, drive_factor: float, options: SolverOptions) -> None:
-        self.solver = Solver(oscillator, options)
-        self.drive_factor = drive_factor
-        self.options = options
-
-    @property
-    def memory_terms(self) -> int:
-        return self.solver.memory_terms
-
-    def initial_state(self) -> SolverState:
-        return self.solver.initial_state()
-
-    def displacement(self, state: SolverState) -> np.ndarray:
-        """Modal amplitude (1,) of a state (m)."""
-        return np.atleast_1d(self.solver.displacement(state))
-
-    def run(self, state: SolverState, duration: float, record_every: int | None = None,
-            node_force: np.ndarray | None = None) -> Trajectory:
-        """``Solver.run`` on the modal force Phi(xi) F0 of the point force ``node_force`` (N)."""
-        trajectory = self.solver.run(state, duration, record_every=record_every,
-                                     node_force=node_force * self.drive_factor)
-        return dataclasses.replace(trajectory, displacement=trajectory.displacement.reshape(-1, 1))
-
-
 def plant_solver(spec: PlantSpec, sample_rate: float, gauges: GaugeSpec | None = None
-                 ) -> tuple[ModalSystemSolver | SingleModeSolver, BeamSystem, ModalProjection]:
+                 ) -> tuple[ModalSolver, BeamSystem, ModalProjection]:
     """The native solver of the scene's N-mode model at the rig's step (``substeps_per_sample``),
-    its beam and its projection. One mode runs on the scalar kernels (``SingleModeSolver``):
-    the same model, the fast path."""
+    its beam and its projection (``fmu_model.modes.modal_solver``: one mode runs on the scalar
+    kernels, the solver's own fast path)."""
     modal, system, projection = plant_modal_system(spec, gauges)
     substeps = substeps_per_sample(spec, sample_rate)
     options = SolverOptions(step=1.0 / sample_rate / substeps, tolerance=spec.tolerance)
-    if modal.n_modes == 1:
-        oscillator, _ = plant_model(spec, gauges)
-        return SingleModeSolver(oscillator, system.drive_factor, options), system, projection
-    return ModalSystemSolver(modal, options), system, projection
+    return modal_solver(modal, options), system, projection

@@ -12,8 +12,10 @@ from fmu_model.memory import MemoryMethod
 from fmu_model.modes import (
     ModalSystem,
     ModalSystemSolver,
+    SingleModeSolver,
     beam_modal_system,
     coupling_tensor,
+    modal_solver,
     projection_integral,
 )
 from fmu_model.parameters import BeamSystem
@@ -51,6 +53,21 @@ def test_one_mode_reproduces_the_single_mode_model():
     # same scheme and arithmetic; only the summation order of the cubic differs
     assert np.max(np.abs(trajectory.displacement[:, 0] - reference.displacement)) < 1e-12 * scale
     assert trajectory.bead_force[0] == pytest.approx(reference.bead_force, rel=1e-9)
+
+
+def test_one_mode_system_runs_on_the_scalar_fast_path_with_the_same_numbers():
+    """``modal_solver`` gives one mode the scalar kernels behind the N-mode interface (point
+    force in, (samples, N) out); the reference is ``ModalSystemSolver`` on the same system."""
+    system = beam_modal_system(BeamSystem(drive_position=0.08), 1)
+    options = SolverOptions(step=0.005 / float(system.natural_frequencies[0]))
+    fast, reference = modal_solver(system, options), ModalSystemSolver(system, options)
+    assert isinstance(fast, SingleModeSolver) and isinstance(modal_solver(beam_modal_system(
+        BeamSystem(drive_position=0.08), 2), options), ModalSystemSolver)
+    force = 3.0 * np.sin(2 * math.pi * 340.0 * options.step * np.arange(2001))
+    a = fast.run(fast.initial_state(), 2000 * options.step, record_every=1, node_force=force)
+    b = reference.run(reference.initial_state(), 2000 * options.step, record_every=1, node_force=force)
+    assert a.displacement.shape == b.displacement.shape and a.displacement.shape[1] == 1
+    assert np.max(np.abs(a.displacement - b.displacement)) < 1e-12 * np.abs(b.displacement).max()
 
 
 @pytest.mark.parametrize("q", [1.3, 1.7])
