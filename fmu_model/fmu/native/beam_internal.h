@@ -7,6 +7,7 @@
 
 #define GB_FAST_CHUNK 8192           /* solver.FAST_CHUNK: steps between checkpoints */
 #define GB_STEP_CACHE 4              /* step coefficients kept (per step length h) */
+#define GB_MAX_GRID (2 * GB_MAX_MODES)  /* modes.cubic_grid of a beam: 2N points */
 #define GB_MESSAGE_SIZE 512
 #define GB_SHORT_MESSAGE 256           /* a part of a message (a range, a run's outcome) */
 
@@ -46,6 +47,11 @@ typedef struct gb_system {
     double drive[GB_MAX_MODES];              /* d_i (N modes) */
     double coupling[GB_MAX_MODES * GB_MAX_MODES * GB_MAX_MODES * GB_MAX_MODES]; /* kappa_ijkl, n^4 */
     double cubic;                            /* kappa (one mode), kappa_1111 (N modes) */
+    /* modes.cubic_grid of the scaled coupling (N modes): c_i(x) = sum_g load_weights[i][g] y_g^3,
+     * y_g = sum_j grid_shapes[g][j] x_j, on n_grid = 2N points (restoring.py module docstring) */
+    int n_grid;
+    double grid_shapes[GB_MAX_GRID][GB_MAX_MODES];
+    double load_weights[GB_MAX_MODES][GB_MAX_GRID];
     double order, length_scale, time_scale, force_scale;
     double bead_scale[GB_MAX_MODES];         /* Solver.bead_force_scale (N per scaled unit) */
     double drive_factors[GB_MAX_MODES];      /* Phi_n(xi) */

@@ -1,7 +1,8 @@
 /* The step of the scaled fractional Duffing oscillator (docs/model.md section 4), as
  * kernels.py: x' = v, p' = a - 2 zeta v - x - kappa x^3, p = v + b I^beta (v - v0), the
  * trapezoidal rule for x and p and the product-trapezoidal rule on the sum-of-exponentials
- * memory for I^beta; one Newton solve a step (N-dimensional for N coupled modes).
+ * memory for I^beta; one Newton solve a step (N-dimensional and simplified for N coupled modes,
+ * the cubic load in the grid form of restoring.py).
  *
  * memory_in / memory: the memory at the segment's start and the array it advances in
  * (the first step reads memory_in and writes memory; they may be the same array), so a
@@ -172,134 +173,161 @@ int gb_run_fast(double *x, double *v, double *p, double *dv, double *dp, double 
     return status;
 }
 
-/* kernels.modal_restoring */
-static double modal_restoring(const double *x, const double *stiffness, const double *coupling, int n, int i)
-{
-    double cubic = 0.0;
-    const double *row = coupling + (long)i * n * n * n;
-    for (int j = 0; j < n; ++j)
-        for (int k = 0; k < n; ++k) {
-            double xjk = x[j] * x[k];
-            for (int m = 0; m < n; ++m) cubic += row[(j * n + k) * n + m] * xjk * x[m];
-        }
-    return stiffness[i] * x[i] + cubic;
-}
-
-/* kernels.solve_small: out = matrix^-1 rhs, partial pivoting; 0 when singular */
-static int solve_small(double *matrix, double *rhs, double *out, int n)
-{
-    for (int col = 0; col < n; ++col) {
-        int pivot = col;
-        for (int row = col + 1; row < n; ++row)
-            if (fabs(matrix[row * n + col]) > fabs(matrix[pivot * n + col])) pivot = row;
-        if (fabs(matrix[pivot * n + col]) < 1e-300) return 0;
-        if (pivot != col) {
-            for (int k = 0; k < n; ++k) {
-                double t = matrix[col * n + k];
-                matrix[col * n + k] = matrix[pivot * n + k];
-                matrix[pivot * n + k] = t;
-            }
-            double t = rhs[col];
-            rhs[col] = rhs[pivot];
-            rhs[pivot] = t;
-        }
-        for (int row = col + 1; row < n; ++row) {
-            double factor = matrix[row * n + col] / matrix[col * n + col];
-            for (int k = col; k < n; ++k) matrix[row * n + k] -= factor * matrix[col * n + k];
-            rhs[row] -= factor * rhs[col];
-        }
-    }
-    for (int row = n - 1; row >= 0; --row) {
-        double acc = rhs[row];
-        for (int k = row + 1; k < n; ++k) acc -= matrix[row * n + k] * out[k];
-        out[row] = acc / matrix[row * n + row];
-    }
-    return 1;
-}
-
-/* kernels.implicit_step_modes; the force on mode i is a(tau) d_i; e_i and stiff_i as implicit_step */
-static int implicit_step_modes(const double *x, const double *v, const double *p, const double *dv,
-                               double force_now, double force_next, const double *memory_other, double h,
-                               const gb_system *sys, const double *e, const double *stiff, const double *v0,
-                               double *x1, double *v1, double *p1)
+/* restoring.grid_values: y_g = sum_j grid_shapes[g][j] x_j */
+static void grid_values(const double *x, const gb_system *sys, double *y)
 {
     int n = sys->n;
-    const double *zeta = sys->damping_ratio, *stiffness = sys->stiffness, *b = sys->fractional;
-    const double *coupling = sys->coupling;
-    double f_now[GB_MAX_MODES], fn_next[GB_MAX_MODES], q[GB_MAX_MODES];
-    double x_base[GB_MAX_MODES], residual[GB_MAX_MODES], delta[GB_MAX_MODES];
-    double jacobian[GB_MAX_MODES * GB_MAX_MODES];
-    for (int i = 0; i < n; ++i) {
-        double fi_now = force_now * sys->drive[i];
-        fn_next[i] = force_next * sys->drive[i];
-        f_now[i] = fi_now - 2.0 * zeta[i] * v[i] - modal_restoring(x, stiffness, coupling, n, i);
-        q[i] = p[i] + 0.5 * h * (f_now[i] + fn_next[i]) - v0[i] - b[i] * memory_other[i] - h * zeta[i] * v0[i];
-        x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] / e[i];
-        x1[i] = x[i] + h * v[i] + 0.5 * h * dv[i];
+    for (int g = 0; g < sys->n_grid; ++g) {
+        double acc = 0.0;
+        for (int j = 0; j < n; ++j) acc += sys->grid_shapes[g][j] * x[j];
+        y[g] = acc;
     }
-    int converged = 0;
-    for (int it = 0; it < NEWTON_ITERATIONS; ++it) {
-        double size = 0.0;
-        for (int i = 0; i < n; ++i) {
-            const double *row = coupling + (long)i * n * n * n;
-            double cubic = 0.0;
-            for (int j = 0; j < n; ++j) {
-                double slope = 0.0;
-                for (int k = 0; k < n; ++k)
-                    for (int m = 0; m < n; ++m) slope += row[(j * n + k) * n + m] * x1[k] * x1[m];
-                cubic += slope * x1[j];
-                jacobian[i * n + j] = stiff[i] * 3.0 * slope;
-            }
-            jacobian[i * n + i] += 1.0 + stiff[i] * stiffness[i];
-            residual[i] = x1[i] - x_base[i] + stiff[i] * (stiffness[i] * x1[i] + cubic);
-            size = fmax(size, fabs(x1[i]));
+}
+
+/* restoring.modal_restoring: out_i = Omega_i^2 x_i + sum_g load_weights[i][g] y_g^3; y left
+ * holding y_g */
+static void modal_restoring(const double *x, const gb_system *sys, double *y, double *out)
+{
+    grid_values(x, sys, y);
+    for (int i = 0; i < sys->n; ++i) {
+        double acc = 0.0;
+        for (int g = 0; g < sys->n_grid; ++g) {
+            double yg = y[g];
+            acc += sys->load_weights[i][g] * (yg * yg * yg);
         }
-        if (!solve_small(jacobian, residual, delta, n)) break;
-        double step = 0.0;
-        for (int i = 0; i < n; ++i) {
-            x1[i] -= delta[i];
-            step = fmax(step, fabs(delta[i]));
-        }
-        if (!isfinite(step)) break;
-        if (step <= 1e-9 * (1.0 + size)) {
-            converged = 1;
-            break;
-        }
+        out[i] = sys->stiffness[i] * x[i] + acc;
     }
-    if (!converged) return GB_KERNEL_NO_CONVERGENCE;
-    for (int i = 0; i < n; ++i) {
-        double r_i = modal_restoring(x1, stiffness, coupling, n, i);
-        double y_next = (q[i] - 0.5 * h * r_i) / e[i];
-        v1[i] = v0[i] + y_next;
-        p1[i] = p[i] + 0.5 * h * (f_now[i] + fn_next[i] - 2.0 * zeta[i] * v1[i] - r_i);
-    }
-    return GB_KERNEL_OK;
 }
 
 /* kernels.run_fast_modes: x, v, p, dv, dp, history (n) in place; memory n x size rows; force
- * holds the scalar a(tau) at the nodes (mode i gets a d_i, modes.ModalSystemSolver._forces) */
+ * holds the scalar a(tau) at the nodes (mode i gets a d_i, modes.ModalSystemSolver._forces).
+ * The step as the Python loop writes it out: the trapezoidal right-hand side and the O(h^3)
+ * predictor per mode, then a simplified Newton on x1 - x_base + diag(s) r(x1) = 0 (r in grid
+ * form): the Jacobian I + diag(s) R(x1), LU-factored with partial pivoting at the predictor, is
+ * kept while each update is at most a tenth of the one before and refactored at the current
+ * iterate otherwise; converged when max |delta| <= 1e-9 (1 + max |x1|) (x1 before the update).
+ * r at the old node is carried over from the step before (computed from x at each call, as each
+ * Python call does). */
 int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, const double *v0,
                       const double *memory_in, double *memory, int size, const double *force, long nodes,
                       double h, const gb_system *sys, const gb_step *c, double escape_level, double *history,
                       int fresh, long *steps)
 {
-    int n = sys->n;
-    double other[GB_MAX_MODES], x1[GB_MAX_MODES], v1[GB_MAX_MODES], p1[GB_MAX_MODES];
-    double e[GB_MAX_MODES], stiff[GB_MAX_MODES];
+    int n = sys->n, n_grid = sys->n_grid;
+    const double *zeta = sys->damping_ratio, *stiffness = sys->stiffness, *b = sys->fractional;
+    const double *drive = sys->drive;
+    double x1[GB_MAX_MODES], v1[GB_MAX_MODES], p1[GB_MAX_MODES], r_old[GB_MAX_MODES], r_new[GB_MAX_MODES];
+    double f_now[GB_MAX_MODES], q[GB_MAX_MODES], e[GB_MAX_MODES], x_base[GB_MAX_MODES], stiff[GB_MAX_MODES];
+    double residual[GB_MAX_MODES], delta[GB_MAX_MODES], y[GB_MAX_GRID];
+    double jacobian[GB_MAX_MODES][GB_MAX_MODES];
+    int pivots[GB_MAX_MODES];
     const double *source = memory_in;
     for (int i = 0; i < n; ++i) {
         if (fresh) history[i] = memory_history(memory_in + (long)i * size, c->history_weight, size);
         dp[i] = 0.0;
-        e[i] = 1.0 + sys->fractional[i] * c->w_self + h * sys->damping_ratio[i];
+        e[i] = 1.0 + b[i] * c->w_self + h * zeta[i];
         stiff[i] = 0.25 * h * h / e[i];
     }
+    modal_restoring(x, sys, y, r_old);
     int status = GB_KERNEL_OK;
     long done = 0;
     for (long step = 0; step < nodes - 1; ++step) {
-        for (int i = 0; i < n; ++i) other[i] = history[i] + c->w_prev * (v[i] - v0[i]);
-        status = implicit_step_modes(x, v, p, dv, force[step], force[step + 1], other, h, sys, e, stiff, v0,
-                                     x1, v1, p1);
-        if (status != GB_KERNEL_OK) break;
+        double force_now = force[step], force_next = force[step + 1];
+        /* the implicit step: the trapezoidal rule's right-hand side and the predictor */
+        for (int i = 0; i < n; ++i) {
+            f_now[i] = force_now * drive[i] - 2.0 * zeta[i] * v[i] - r_old[i];
+            q[i] = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i]) - v0[i] -
+                   b[i] * (history[i] + c->w_prev * (v[i] - v0[i])) - h * zeta[i] * v0[i];
+            x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] / e[i];
+            x1[i] = x[i] + h * v[i] + 0.5 * h * dv[i];
+        }
+        /* simplified Newton */
+        int converged = 0, factored = 0;
+        double last = INFINITY;
+        for (int it = 0; it < NEWTON_ITERATIONS; ++it) {
+            double size_x = 0.0;
+            modal_restoring(x1, sys, y, r_new);
+            for (int i = 0; i < n; ++i) {
+                residual[i] = x1[i] - x_base[i] + stiff[i] * r_new[i];
+                size_x = fmax(size_x, fabs(x1[i]));
+            }
+            if (!factored) { /* J = I + diag(s) R(x1), LU with partial pivoting */
+                for (int i = 0; i < n; ++i)
+                    for (int j = 0; j < n; ++j) jacobian[i][j] = 0.0;
+                for (int g = 0; g < n_grid; ++g) {
+                    double yg = 3.0 * y[g] * y[g];
+                    for (int i = 0; i < n; ++i) {
+                        double factor = stiff[i] * sys->load_weights[i][g] * yg;
+                        for (int j = 0; j < n; ++j) jacobian[i][j] += factor * sys->grid_shapes[g][j];
+                    }
+                }
+                for (int i = 0; i < n; ++i) jacobian[i][i] += 1.0 + stiff[i] * stiffness[i];
+                int singular = 0;
+                for (int col = 0; col < n; ++col) {
+                    int pivot = col;
+                    for (int row = col + 1; row < n; ++row)
+                        if (fabs(jacobian[row][col]) > fabs(jacobian[pivot][col])) pivot = row;
+                    pivots[col] = pivot;
+                    if (fabs(jacobian[pivot][col]) < 1e-300) {
+                        singular = 1;
+                        break;
+                    }
+                    if (pivot != col)
+                        for (int k = 0; k < n; ++k) {
+                            double t = jacobian[col][k];
+                            jacobian[col][k] = jacobian[pivot][k];
+                            jacobian[pivot][k] = t;
+                        }
+                    for (int row = col + 1; row < n; ++row) {
+                        double factor = jacobian[row][col] / jacobian[col][col];
+                        jacobian[row][col] = factor;
+                        for (int k = col + 1; k < n; ++k) jacobian[row][k] -= factor * jacobian[col][k];
+                    }
+                }
+                if (singular) break;
+                factored = 1;
+            }
+            /* delta = J^-1 residual: the row swaps, then L and U */
+            for (int col = 0; col < n; ++col) {
+                int pivot = pivots[col];
+                if (pivot != col) {
+                    double t = residual[col];
+                    residual[col] = residual[pivot];
+                    residual[pivot] = t;
+                }
+            }
+            for (int col = 0; col < n; ++col)
+                for (int row = col + 1; row < n; ++row) residual[row] -= jacobian[row][col] * residual[col];
+            for (int row = n - 1; row >= 0; --row) {
+                double acc = residual[row];
+                for (int k = row + 1; k < n; ++k) acc -= jacobian[row][k] * delta[k];
+                delta[row] = acc / jacobian[row][row];
+            }
+            double change = 0.0;
+            for (int i = 0; i < n; ++i) {
+                x1[i] -= delta[i];
+                change = fmax(change, fabs(delta[i]));
+            }
+            if (!isfinite(change)) break;
+            if (change <= 1e-9 * (1.0 + size_x)) {
+                converged = 1;
+                break;
+            }
+            if (change > 0.1 * last) factored = 0;
+            last = change;
+        }
+        if (!converged) {
+            status = GB_KERNEL_NO_CONVERGENCE;
+            break;
+        }
+        /* the new node: r(x1), v1, p1 */
+        modal_restoring(x1, sys, y, r_new);
+        for (int i = 0; i < n; ++i) {
+            double y_next = (q[i] - 0.5 * h * r_new[i]) / e[i];
+            v1[i] = v0[i] + y_next;
+            p1[i] = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i] - 2.0 * zeta[i] * v1[i] - r_new[i]);
+        }
+        /* the memory of each mode and the state */
         double largest = 0.0;
         for (int i = 0; i < n; ++i) {
             history[i] = advance_memory(source + (long)i * size, memory + (long)i * size, v[i] - v0[i],
@@ -309,6 +337,7 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
             x[i] = x1[i];
             v[i] = v1[i];
             p[i] = p1[i];
+            r_old[i] = r_new[i];
             largest = fmax(largest, fabs(x[i]));
         }
         source = memory;

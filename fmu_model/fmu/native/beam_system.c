@@ -55,6 +55,26 @@ static int finite_all(const double *x, int n)
     return 1;
 }
 
+/* modes.cubic_grid of the scaled coupling: the trapezoidal rule on the 2N interior points of
+ * 2N + 1 intervals, shapes[g][j] = sin((g + 1)(j + 1) pi / (2N + 1)), weights[i][g] =
+ * (kappa_iiii 8 / (3 (2N + 1))) shapes[g][i]. cubic_grid takes this form when it reproduces the
+ * tensor (to 1e-13 of its largest entry) and falls back to the polarization identities
+ * otherwise; the tensor here is always the beam's own (cubic_stiffness P_ijkl, symmetrised and
+ * scaled by rows, built above), which the beam form reproduces exactly, so the fallback is
+ * never taken and is not mirrored. */
+static void cubic_grid(gb_system *sys)
+{
+    int n = sys->n, intervals = 2 * n + 1;
+    sys->n_grid = 2 * n;
+    for (int g = 0; g < 2 * n; ++g)
+        for (int j = 0; j < n; ++j) sys->grid_shapes[g][j] = sin((double)((g + 1) * (j + 1)) * GB_PI / intervals);
+    for (int i = 0; i < n; ++i) {
+        double diagonal = sys->coupling[((i * n + i) * n + i) * n + i];
+        double factor = diagonal * 8.0 / (3.0 * intervals);
+        for (int g = 0; g < 2 * n; ++g) sys->load_weights[i][g] = factor * sys->grid_shapes[g][i];
+    }
+}
+
 int gb_modal_system(const gb_parameters *par, gb_system *sys, char *message, size_t size)
 {
     double length = par->length;
@@ -212,6 +232,7 @@ int gb_modal_system(const gb_parameters *par, gb_system *sys, char *message, siz
             }
         }
         sys->cubic = g[0];
+        cubic_grid(sys);
         sys->length_scale = scale;
         sys->time_scale = 1.0 / omega1;
         sys->force_scale = k1 * scale;
