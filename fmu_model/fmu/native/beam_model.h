@@ -21,7 +21,11 @@
  *   internals (beam_internal.h)               Python
  *   gb_modal_system (beam_system.c)           parameters.py BeamSystem.modal, ModalOscillator.scaled;
  *                                             modes.py beam_modal_system, coupling_tensor,
- *                                             projection_integral, ModalSystem.scaled
+ *                                             projection_integral, ModalSystem.scaled,
+ *                                             cubic_grid (its beam form only: the C builds
+ *                                             the beam's own tensor, which that form
+ *                                             reproduces, so cubic_grid's polarization
+ *                                             fallback for other tensors is never taken)
  *   gb_projection (beam_system.c)             modes.py ModalProjection.of, midspan, strains,
  *                                             bead_point_force
  *   gb_soe_build (beam_memory.c)              memory.py sum_of_exponentials, _trapezoid_nodes, kernel
@@ -32,9 +36,13 @@
  *                                             step_coefficients
  *   gb_harmonic_samples (beam_kernels.c)      kernels.py harmonic_samples
  *   gb_run_fast (beam_kernels.c)              kernels.py run_fast (implicit_step, memory_history,
- *                                             advance_memory, restoring)
- *   gb_run_fast_modes (beam_kernels.c)        kernels.py run_fast_modes (implicit_step_modes,
- *                                             modal_restoring, solve_small)
+ *                                             advance_memory); restoring.py restoring
+ *   gb_run_fast_modes (beam_kernels.c)        kernels.py run_fast_modes (its inline step: the
+ *                                             simplified Newton, the LU with partial pivoting,
+ *                                             memory_history, advance_memory);
+ *                                             restoring.py modal_restoring, grid_values
+ *   (not mirrored)                            tangent.py (tangent_steps, tangent_steps_modes,
+ *                                             orthonormalize): the FMU carries no tangent vectors
  *
  * Variables are addressed by the value references of fmu/interface.py (the order of
  * interface.VARIABLES, from 0); GB_VR_* below is that table, and the tests check it
@@ -53,8 +61,9 @@
  * layer applies them with gb_set_* after gb_create and after gb_reset.
  *
  * Numbers: the same operations in the same order as the Python functions, except the sums
- * over the memory's exponentials (four partial sums, as numba's fastmath may reorder them)
- * and the library functions (libm's exp and tgamma for numpy's and Python's); outputs agree
+ * over the memory's exponentials (four partial sums, as numba's fastmath may reorder them),
+ * the N-mode kernel's sums over modes and grid points (in order here, which numba's fastmath
+ * may reorder or contract) and the library functions (libm's exp and tgamma for numpy's and Python's); outputs agree
  * with the Python solver to rounding times the trajectory's sensitivity (tests/test_native_model.py).
  */
 #ifndef GB_BEAM_MODEL_H
