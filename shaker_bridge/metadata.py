@@ -50,10 +50,8 @@ def plant_parameters(scene: Scene) -> dict:
 
 
 def _modes_parameters(scene: Scene) -> dict:
-    """Nothing for one mode (the log stays as it was); for N > 1 the modal system the
-    plant integrates and what its beam channels hold."""
-    if scene.plant.modes == 1:
-        return {}
+    """The modal system the plant integrates (N modes, one included) and what its beam
+    channels hold."""
     modal, _, projection = plant_modal_system(scene.plant, scene.gauges)
     return {
         "modes": modal.n_modes,
@@ -70,16 +68,6 @@ def _modes_parameters(scene: Scene) -> dict:
         "strain_channels": list(layout.strain_channels(scene)),
         "gauge_input": "gauge/i digitizes beam/strain/i (m/m)",
     }
-
-
-def strain_factors(scene: Scene) -> tuple[float, ...]:
-    """Strain per modal metre of each gauge (one mode); with several modes the gauges
-    read the beam's strain channels, so 1 each."""
-    if scene.gauges is None:
-        return ()
-    if scene.plant.modes > 1:
-        return (1.0,) * len(scene.gauges.positions)
-    return plant_model(scene.plant, scene.gauges)[1].strain_factors()
 
 
 def run_metadata(scene: Scene, pacing: Pacing, duration: float, extra: dict | None = None) -> dict[str, dict[str, str]]:

@@ -576,7 +576,7 @@ def test_salvage_skips_a_damaged_chunk_and_keeps_the_others(tmp_path):
     from mcap.records import Message as MessageRecord
     from mcap.stream_reader import StreamReader, breakup_chunk
 
-    from analysis.replay.direct_log import write_direct_log
+    from shaker_bridge.direct_log import write_direct_log
 
     log = write_direct_log(_scene(FULL_SCENE), tmp_path / "log.mcap", chunk_size=32 * 1024)
     with open(log, "rb") as stream:

@@ -160,7 +160,7 @@ def test_analyze_finds_the_gauges_out_of_phase_only_with_three_modes(three_mode_
     three = _analyze(out, capsys)
     assert [lv["gauges_in_phase"] for lv in three["levels"]] == [False, False]
     # the same scene, one mode, in the direct (no Zenoh) writer of the replay
-    from analysis.replay.direct_log import write_direct_log
+    from shaker_bridge.direct_log import write_direct_log
 
     one_path = write_direct_log(parse_scene(_scene_text(1, noise="2e-7")), tmp_path / "one.mcap")
     one = _analyze(one_path, capsys)
@@ -174,7 +174,7 @@ def test_analyze_finds_the_gauges_out_of_phase_only_with_three_modes(three_mode_
 
 def test_direct_log_of_three_modes_rebuilds_the_model(tmp_path):
     """The replay's reader rebuilds the 3-mode scene from the log's metadata."""
-    from analysis.replay.direct_log import write_direct_log
+    from shaker_bridge.direct_log import write_direct_log
     from analysis.replay.log import read_log
 
     scene = parse_scene(_scene_text(3, holds="[0.05, 0.05]"))

@@ -269,7 +269,7 @@ def test_period_extremes_separate_the_branches_of_period_2():
 @pytest.fixture(scope="module")
 def replay_result(tmp_path_factory):
     from analysis.replay import analyse_run, read_log
-    from analysis.replay.direct_log import write_direct_log
+    from shaker_bridge.direct_log import write_direct_log
     from shaker_bridge.scene import parse_scene
 
     scene = parse_scene("""

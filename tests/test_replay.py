@@ -7,7 +7,7 @@ them with the mcap Writer. The classes are checked against the solver's own
 classification of the same levels: ``fmu_model.solver.Solver`` under the same
 force history, sampled on the drive-period grid and classified by
 ``analysis.classify``. ``test_direct_log_equals_the_rig`` checks that the
-in-process writer of the benchmark (``analysis.replay.direct_log``) gives the
+in-process writer of the benchmark (``shaker_bridge.direct_log``) gives the
 rig's samples exactly.
 """
 
@@ -25,7 +25,7 @@ from mcap.writer import CompressionType, Writer
 from analysis.classify import classify
 from analysis.melnikov import chaos_threshold
 from analysis.replay import LogError, ReplayOptions, analyse_run, read_log
-from analysis.replay.direct_log import write_direct_log
+from shaker_bridge.direct_log import write_direct_log
 from analysis.signals import broadband_band, delay_section, fit_sine, noise_density
 from analysis.spectra import welch_spectrum
 from fmu_model import HarmonicDrive, Solver, SolverOptions
