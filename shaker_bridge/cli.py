@@ -100,16 +100,6 @@ def _tcp_endpoint(text: str, option: str, scheme: str) -> tuple[str, int]:
     return host.strip("[]"), int(port)
 
 
-def _check_reachable(host: str, port: int, option: str, what: str) -> None:
-    import socket
-
-    try:
-        with socket.create_connection((host, port), timeout=3.0):
-            pass
-    except OSError as error:
-        raise opt.OptionError(option, f"{host}:{port}: no {what} answers there ({error.strerror or error})") from None
-
-
 def _check_port_free(host: str, port: int) -> None:
     """The Foxglove server's port must be free before the rig starts (nothing half-written)."""
     import socket
@@ -128,9 +118,8 @@ def _check_run(args: argparse.Namespace):
 
     if args.duration is not None:
         opt.check_range("--duration", args.duration, 0.0, MAX_DURATION_S, low_open=True, unit="s")
-    if args.router is not None:
-        scheme = "tcp/" if args.router.startswith("tcp/") else "tls/"
-        _check_reachable(*_tcp_endpoint(args.router, "--router", scheme), "--router", "zenoh router")
+    if args.router is not None:  # its form here; that it answers, where the Rig takes it (rig.probe_router)
+        _tcp_endpoint(args.router, "--router", "tcp/" if args.router.startswith("tcp/") else "tls/")
     opt.check_count("--foxglove-port", args.foxglove_port, 1, 65535)
     if args.foxglove:
         try:
@@ -169,7 +158,8 @@ def run_command(args: argparse.Namespace) -> int:
                              network=NetworkOptions(router=args.router, tls_dir=args.tls),
                              recorder_process=args.recorder_process,
                              recorder=RecorderOptions(replace=args.force), nodes=nodes, record=args.record)
-    rig = Rig(scene, out, options)
+    with opt.named(router="--router"):
+        rig = Rig(scene, out, options)
     if not args.json:
         print(rig.cost_line(), file=sys.stderr)
     live = None

@@ -184,10 +184,7 @@ class Rig:
             return None
         if network.tls_dir is not None:
             return Keyring.from_lab(network.tls_dir)
-        if network.router is not None:
-            raise ParameterError("--router", network.router, "with --tls DIR (the lab's certificates and "
-                                 "passwords, made by 'granbeam rig certs DIR') when authentication is on")
-        return Keyring.for_run(Path(self._tmp.name))
+        return Keyring.for_run(Path(self._tmp.name))  # peers on 127.0.0.1 (__init__ refused a router without --tls)
 
     def _network(self, identity: str) -> NetworkOptions:
         network = self.options.network
