@@ -45,7 +45,7 @@ from .pacing import Pacing, VirtualClock
 from .plant import PlantInterrupted
 from .plant_protocol import Plant
 from .scene import Scene, load_scene
-from .zenoh_config import NetworkOptions, open_session
+from .zenoh_config import NetworkOptions, add_process_arguments, open_session, process_network
 
 log = logging.getLogger(__name__)
 
@@ -659,11 +659,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--node", required=True, choices=[r.value for r in NodeRole if r is not NodeRole.BEAM])
     parser.add_argument("--duration", type=float, required=True, help="s of signal")
     parser.add_argument("--pacing", choices=[p.value for p in Pacing], default="fast")
-    parser.add_argument("--listen")
-    parser.add_argument("--connect", action="append", default=[])
-    parser.add_argument("--router")
-    parser.add_argument("--no-auth", action="store_true",
-                        help="no transport authentication (a rig opened with NetworkOptions(auth=False))")
+    add_process_arguments(parser)
     args = parser.parse_args(argv)
     scene = load_scene(args.scene)
     specs = layout.nodes(scene)
@@ -671,7 +667,7 @@ def main(argv: list[str] | None = None) -> int:
     if spec is None:
         raise ParameterError("--node", args.node, "a node of the scene: " + ", ".join(s.name for s in specs))
     peers = tuple(n.name for n in specs) + (layout.RECORDER,)
-    ctx = NodeContext(scene=scene, network=NetworkOptions(router=args.router, auth=not args.no_auth), pacing=Pacing(args.pacing),
+    ctx = NodeContext(scene=scene, network=process_network(args), pacing=Pacing(args.pacing),
                       duration=args.duration, peers=peers)
     with build_node(spec, ctx, args.listen, args.connect) as node:
         print(json.dumps({"ready": True, "node": node.name}), flush=True)

@@ -24,7 +24,7 @@ from fmu_model.errors import GranbeamError
 from .pacing import Pacing
 from .recorder import LINGER_S, POLL_S, Recorder, RecorderOptions
 from .scene import load_scene
-from .zenoh_config import NetworkOptions
+from .zenoh_config import add_process_arguments, process_network
 
 PR_SET_PDEATHSIG = 1
 PARENT_POLL_S = 0.5
@@ -56,11 +56,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--out", required=True)
     parser.add_argument("--duration", type=float, required=True)
     parser.add_argument("--pacing", choices=[p.value for p in Pacing], default="fast")
-    parser.add_argument("--listen")
-    parser.add_argument("--connect", action="append", default=[])
-    parser.add_argument("--router")
-    parser.add_argument("--no-auth", action="store_true",
-                        help="no transport authentication (a rig opened with NetworkOptions(auth=False))")
+    add_process_arguments(parser)
     parser.add_argument("--summary", help="write the result as JSON here")
     parser.add_argument("--attach", action="append", default=[], help="NAME=PATH to attach")
     parser.add_argument("--extra", help="JSON object added to the run metadata")
@@ -79,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         attachments.append((name, "application/xml" if name.endswith(".xml") else "application/octet-stream",
                             Path(path).read_bytes()))
     options = RecorderOptions(message_delay=args.message_delay, timeout=args.timeout, replace=args.force)
-    recorder = Recorder(scene, args.out, NetworkOptions(router=args.router, auth=not args.no_auth), args.listen, args.connect,
+    recorder = Recorder(scene, args.out, process_network(args), args.listen, args.connect,
                         Pacing(args.pacing), args.duration, options,
                         json.loads(args.extra) if args.extra else None, attachments)
 

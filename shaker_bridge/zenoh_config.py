@@ -108,6 +108,20 @@ except GranbeamError as _error:
     _inherited, _inherited_error = None, str(_error)
 
 
+def add_process_arguments(parser) -> None:
+    """The network options of a rig part run as a process of its own (a node, the recorder)."""
+    parser.add_argument("--listen")
+    parser.add_argument("--connect", action="append", default=[])
+    parser.add_argument("--router")
+    parser.add_argument("--no-auth", action="store_true",
+                        help="no transport authentication (a rig opened with NetworkOptions(auth=False))")
+
+
+def process_network(args) -> NetworkOptions:
+    """The ``NetworkOptions`` of ``add_process_arguments``' values (credentials: inherited)."""
+    return NetworkOptions(router=args.router, auth=not args.no_auth)
+
+
 def _credentials(network: NetworkOptions) -> Credentials | None:
     if not network.auth:
         return None
