@@ -415,21 +415,20 @@ def _check_recorder_summary(metadata: dict[str, dict[str, str]], gaps: list[Gap]
                         "blocks were lost after recording (or the file was edited)")
 
 
-def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+def _scanned(path: str | Path) -> Scanner:
+    """A scanner that has walked the whole file (its metadata and attachments collected)."""
     scanner = Scanner(path)
     try:
         for _ in scanner.messages(lambda cid: True):
             pass
     except NotMcapError as error:
         raise LogError(str(error)) from None
-    return {record.name: dict(record.metadata) for record in scanner.metadata}
+    return scanner
+
+
+def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    return {record.name: dict(record.metadata) for record in _scanned(path).metadata}
 
 
 def read_attachments(path: str | Path) -> dict[str, bytes]:
-    scanner = Scanner(path)
-    try:
-        for _ in scanner.messages(lambda cid: True):
-            pass
-    except NotMcapError as error:
-        raise LogError(str(error)) from None
-    return {a.name: bytes(a.data) for a in scanner.attachments}
+    return {a.name: bytes(a.data) for a in _scanned(path).attachments}
