@@ -6,7 +6,7 @@ import zenoh, mcap and the solver.
 
 from __future__ import annotations
 
-import importlib
+from fmu_model.lazy import lazy_exports
 
 _EXPORTS = {
     "info": "mcap_tools", "read_signals": "mcap_tools", "salvage": "mcap_tools",
@@ -19,14 +19,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'shaker_bridge' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
