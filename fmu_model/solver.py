@@ -131,21 +131,6 @@ class SolverState:
                  signature=self.signature, escaped=self.escaped)
 
     @classmethod
-    def _owned(cls, method, time, phase, x, v, p, v0, memory, step, signature, escaped) -> SolverState:
-        """A state from arrays the caller gives up (no copy; they are made read-only): the
-        solver's own constructor for the states it returns, which must stay cheap."""
-        memory.setflags(write=False)
-        if x.__class__ is np.ndarray:  # several modes (v0 comes from a state: already read-only)
-            x.setflags(write=False)
-            v.setflags(write=False)
-            p.setflags(write=False)
-        state = cls.__new__(cls)
-        object.__setattr__(state, "__dict__", {"method": method, "time": time, "phase": phase, "x": x, "v": v, "p": p,
-                          "v0": v0, "memory": memory, "step": step, "signature": signature,
-                          "escaped": escaped})
-        return state
-
-    @classmethod
     def load(cls, path) -> SolverState:
         with np.load(path, allow_pickle=False) as data:
             def value(name):
@@ -194,6 +179,12 @@ class BaseSolver(abc.ABC):
       steps of the fast memory (``force``: the scaled point force at the nodes), recording
       every ``stride``-th node into out_x, out_v, the tangent vectors with it (``tangents`` =
       (vectors, metric, renorm_every, log_growth), no rows for none; ``kernels.run_fast``);
+      a layout may instead override ``_advance_forced``, which takes the ``Forcing`` and makes
+      the force itself (the base builds it with ``_forces`` and calls ``_advance_impl``);
+    - optionally ``_run_once(state, steps, h, forcing, record_every) -> Trajectory | None``: a
+      segment the loop would run in one kernel call, run so with least Python around it (the
+      ``Trajectory`` from ``_finish``), or None when the kernel stopped early (the loop then runs
+      the segment and confirms the escape) or the layout has no such path;
     - ``_working(state)``: a ``Working`` copy of a state; ``_output(count)``: the array of
       ``count`` recorded samples;
     - ``initial_state``, ``n_modes``, ``_signature_parts``, ``bead_force_scale``;
@@ -331,8 +322,9 @@ class BaseSolver(abc.ABC):
         values, the first at the state's time), linear between them. Records every
         ``record_every``-th step (None: no samples, only the final state). ``tangents``
         (fast memory only) are advanced along with the state (``Tangents``)."""
-        self.check_state(state)
-        steps, h = self.segment_steps(duration)
+        if state.signature != self.signature or state.escaped:
+            self.check_state(state)
+        steps, h = self._segment_cache.get(duration) or self.segment_steps(duration)
         if record_every is None:
             record_every = steps + 1  # no node is ever a multiple: nothing recorded
         elif not isinstance(record_every, int) or record_every < 1:
@@ -340,6 +332,11 @@ class BaseSolver(abc.ABC):
         forcing = self.scaled_forcing(drive, constant_force)
         if node_force is not None:
             forcing = forcing._replace(sampled=self._sampled(node_force, duration))
+        if (tangents is None and progress is None and self._memory is self._fast
+                and steps <= (FAST_CHUNK if record_every > steps else FAST_CHUNK // record_every * record_every)):
+            trajectory = self._run_once(state, steps, h, forcing, record_every)
+            if trajectory is not None:
+                return trajectory  # else it stopped early: the loop below runs it again and confirms
         segment = Segment(steps, h, forcing, record_every)
         if tangents is None:
             end = self._memory.advance(self, state, segment, progress, None)
@@ -394,14 +391,18 @@ class BaseSolver(abc.ABC):
                                  f"a divisor of the tangents' warm-up steps {tangents.warmup_steps}")
 
     def scaled_forcing(self, drive: HarmonicDrive | None, constant_force: float = 0.0) -> Forcing:
-        """The drive in scaled units (``Forcing``)."""
+        """The drive in scaled units (``Forcing``); the last one is kept, since a co-simulation
+        master keeps its drive and changes only the held force."""
         last_drive, last_constant, forcing = self._forcing_cache
-        if drive is last_drive and constant_force == last_constant and forcing is not None:
-            return forcing
-        s = self.scaled
-        use = drive or HarmonicDrive(0.0, 0.0)
-        forcing = Forcing(use.amplitude / s.force_scale, use.angular_frequency * s.time_scale,
-                          check_finite("constant_force", constant_force) / s.force_scale)
+        if drive is last_drive and forcing is not None:
+            if constant_force == last_constant:
+                return forcing
+            amplitude, omega = forcing.amplitude, forcing.angular_frequency
+        else:
+            use = drive or HarmonicDrive(0.0, 0.0)
+            amplitude = use.amplitude / self.scaled.force_scale
+            omega = use.angular_frequency * self.scaled.time_scale
+        forcing = Forcing(amplitude, omega, check_finite("constant_force", constant_force) / self.scaled.force_scale)
         self._forcing_cache = (drive, constant_force, forcing)
         return forcing
 
@@ -426,10 +427,25 @@ class BaseSolver(abc.ABC):
         amplitude, omega, constant, sampled = forcing
         force = kernels.harmonic_samples(amplitude, phase + omega * h * start, omega * h, constant,
                                          np.empty(count))
-        if sampled is not None:  # a sampled force at the solver's own step, linear in between
-            nodes = (start + np.arange(count)) * (h / self.h)
-            force += np.interp(nodes, np.arange(sampled.size), sampled)
+        if sampled is not None:
+            force += self._sampled_at(sampled, start, count, h)
         return force
+
+    def _sampled_at(self, sampled: np.ndarray, start: int, count: int, h: float) -> np.ndarray:
+        """The sampled force (at the solver's own step, linear in between) at nodes start ..
+        start+count-1 of a segment of step h."""
+        if h == self.h and start + count <= sampled.size:  # on its own nodes: the samples themselves
+            return sampled[start:start + count]
+        nodes = (start + np.arange(count)) * (h / self.h)
+        return np.interp(nodes, np.arange(sampled.size), sampled)
+
+    def _advance_forced(self, work: Working, forcing: Forcing, phase: float, start: int, count: int,
+                        h: float, coefficients: tuple, stride: int, out_x: np.ndarray, out_v: np.ndarray,
+                        tangents: tuple) -> tuple[int, int, int]:
+        """``_advance_impl`` over ``count`` steps from node ``start`` of a segment starting at
+        ``phase``, under ``forcing`` (see the class docstring)."""
+        return self._advance_impl(work, self._forces(forcing, phase, start, count + 1, h), coefficients,
+                                  stride, out_x, out_v, tangents)
 
     def step_coefficients(self, h: float) -> FastStep:
         """The fast-memory coefficients of one step of h (scaled time): what
@@ -495,25 +511,44 @@ class BaseSolver(abc.ABC):
                 f"step {step:.6g} failed at t = {t_coarse:.6g} but step {step / r:.6g} "
                 "did not escape in the rest of the segment: reduce step", None)
 
+    def _run_once(self, state: SolverState, steps: int, h: float, forcing: Forcing,
+                  record_every: int) -> Trajectory | None:
+        """See the class docstring (no such path here)."""
+        return None
+
     def _trajectory(self, state: SolverState, segment: Segment, end: SegmentEnd, status: RunStatus,
                     message: str, t_escape: float | None) -> Trajectory:
+        return self._finish(state, end.done, segment.h, segment.forcing.angular_frequency, segment.record_every,
+                            end.x, end.v, end.p, end.memory, end.dv, end.dp, end.out_x, end.out_v, status,
+                            message, t_escape)
+
+    def _finish(self, state, done, h, omega, every, x, v, p, memory, dv, dp, out_x, out_v, status, message,
+                t_escape) -> Trajectory:
+        """The ``Trajectory`` of a segment from ``state`` that ended after ``done`` steps of h
+        (scaled, drive at omega) at x, v, p, ``memory`` (given up to the new state), the changes
+        dv, dp of its last step and the records out_x, out_v of every ``every``-th node."""
         s = self.scaled
-        done, h, every = end.done, segment.h, segment.record_every
-        final = SolverState._owned(state.method, state.time + done * h,
-                                   math.fmod(state.phase + segment.forcing.angular_frequency * done * h,
-                                             2.0 * math.pi),
-                                   end.x, end.v, end.p, state.v0, end.memory, state.step, self.signature,
-                                   status is RunStatus.ESCAPED)
+        memory.setflags(write=False)
+        if x.__class__ is np.ndarray:  # several modes (v0 comes from a state: already read-only)
+            x.setflags(write=False)
+            v.setflags(write=False)
+            p.setflags(write=False)
+        final = SolverState.__new__(SolverState)  # frozen: fields set once, without __init__'s copies
+        object.__setattr__(final, "__dict__", {
+            "method": state.method, "time": state.time + done * h,
+            "phase": math.fmod(state.phase + omega * done * h, 2.0 * math.pi), "x": x, "v": v, "p": p,
+            "v0": state.v0, "memory": memory, "step": state.step, "signature": self.signature,
+            "escaped": status is RunStatus.ESCAPED})
         n_rec = done // every
         if n_rec:
             times = (state.time + np.arange(1, n_rec + 1) * every * h) * s.time_scale
-            displacement = end.out_x[:n_rec] * s.length_scale
-            velocity = end.out_v[:n_rec] * (s.length_scale / s.time_scale)
+            displacement = out_x[:n_rec] * s.length_scale
+            velocity = out_v[:n_rec] * (s.length_scale / s.time_scale)
         else:
             times, displacement, velocity = _NO_VALUES, self._no_samples, self._no_samples
         # b D^q x = d/dtau (p - v) (see kernels), over the last step
-        bead = (end.dp - end.dv) / h * self.bead_force_scale if done else 0.0
-        trajectory = Trajectory.__new__(Trajectory)  # frozen: fields set once, without __init__'s cost
+        bead = (dp - dv) / h * self.bead_force_scale if done else 0.0
+        trajectory = Trajectory.__new__(Trajectory)
         object.__setattr__(trajectory, "__dict__", {
             "time": times, "displacement": displacement, "velocity": velocity, "status": status,
             "message": message, "steps": done, "t_escape": t_escape, "bead_force": bead, "state": final})
@@ -553,11 +588,10 @@ class FastMemory(MemoryStrategy):
                 else:
                     growth = tangents.log_growth
                 arguments = (tangents.vectors, tangents.metric, tangents.renorm_every, growth)
-            force = solver._forces(forcing, state.phase, done, count + 1, h)
             first = done // every
-            status, advanced, covered = solver._advance_impl(
-                work, force, coefficients, every, out_x[first:] if first else out_x,
-                out_v[first:] if first else out_v, arguments)
+            status, advanced, covered = solver._advance_forced(
+                work, forcing, state.phase, done, count, h, coefficients, every,
+                out_x[first:] if first else out_x, out_v[first:] if first else out_v, arguments)
             if arguments is not _NO_TANGENTS:
                 status = _account(tangents, status, advanced, covered, warming, h, solver)
             done += advanced
@@ -641,12 +675,48 @@ class Solver(BaseSolver):
         return np.empty(count)
 
     def _kernel_arguments(self, h: float, step: FastStep) -> tuple:
+        """(run_fast's fixed arguments, the same packed for ``kernels.run_fast_segment``)."""
         s = self.scaled
+        packed = (np.array([h, s.damping_ratio, s.cubic, s.fractional, step.w_prev, step.w_self,
+                            self.escape_level]),
+                  np.array([step.history_weight, step.decay, step.phi_prev, step.phi_next]))
         return (h, s.damping_ratio, s.cubic, s.fractional, step.w_prev, step.w_self,
-                step.history_weight, step.decay, step.phi_prev, step.phi_next, self.escape_level)
+                step.history_weight, step.decay, step.phi_prev, step.phi_next, self.escape_level), packed
 
     def _advance_impl(self, work, force, coefficients, stride, out_x, out_v, tangents):
         status, steps, work.x, work.v, work.p, work.dv, work.dp, covered = kernels.run_fast(
-            work.x, work.v, work.p, work.dv, work.v0, work.memory, force, *coefficients, stride,
+            work.x, work.v, work.p, work.dv, work.v0, work.memory, force, *coefficients[0], stride,
             out_x, out_v, *tangents)
         return status, steps, covered
+
+    def _run_once(self, state, steps, h, forcing, record_every):
+        n_out = steps // record_every
+        if n_out:
+            out_x = np.empty(n_out)
+            out_v = np.empty(n_out)
+        else:
+            out_x = out_v = self._no_samples
+        amplitude, omega, constant, sampled = forcing
+        packed_coefficients, weights = self._kernel_coefficients(h)[1]
+        memory = state.memory.copy()
+        status, done, x, v, p, dv, dp = kernels.run_fast_segment(
+            state.x, state.v, state.p, 0.0, state.v0, memory, steps, amplitude, state.phase, omega * h, constant,
+            _NO_VALUES if sampled is None else self._sampled_at(sampled, 0, steps + 1, h), packed_coefficients,
+            weights, record_every, out_x, out_v)
+        if status != kernels.STATUS_OK:
+            return None
+        return self._finish(state, done, h, omega, record_every, x, v, p, memory, dv, dp, out_x, out_v,
+                            RunStatus.COMPLETED, "", None)
+
+    def _advance_forced(self, work, forcing, phase, start, count, h, coefficients, stride, out_x, out_v,
+                        tangents):
+        if tangents is not _NO_TANGENTS:
+            return super()._advance_forced(work, forcing, phase, start, count, h, coefficients, stride,
+                                           out_x, out_v, tangents)
+        amplitude, omega, constant, sampled = forcing
+        packed_coefficients, weights = coefficients[1]
+        status, steps, work.x, work.v, work.p, work.dv, work.dp = kernels.run_fast_segment(
+            work.x, work.v, work.p, work.dv, work.v0, work.memory, count, amplitude, phase + omega * h * start,
+            omega * h, constant, _NO_VALUES if sampled is None else self._sampled_at(sampled, start, count + 1, h),
+            packed_coefficients, weights, stride, out_x, out_v)
+        return status, steps, 0

@@ -635,8 +635,9 @@ for name in ("first", "second", "third"):
     host.step()
     hosts.append(host)
 from fmu_model import kernels
-stats = {{"misses": sum(sum(d.stats.cache_misses.values()) for d in (kernels.run_fast, kernels.harmonic_samples)),
-          "hits": sum(sum(d.stats.cache_hits.values()) for d in (kernels.run_fast, kernels.harmonic_samples)),
+KERNELS = (kernels.run_fast, kernels.run_fast_segment, kernels.harmonic_samples)
+stats = {{"misses": sum(sum(d.stats.cache_misses.values()) for d in KERNELS),
+          "hits": sum(sum(d.stats.cache_hits.values()) for d in KERNELS),
           "values": [h.get("midspan.deflection") for h in hosts]}}
 for host in hosts:
     host.close()

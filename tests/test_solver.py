@@ -263,8 +263,8 @@ def test_second_process_loads_compiled_kernels_from_cache():
         "from fmu_model import *; from fmu_model import kernels\n"
         "s = Solver(get_preset('validation', 1.5).oscillator, SolverOptions(step=0.01))\n"
         "s.run(s.initial_state(), 1.0, HarmonicDrive(0.3, 0.8))\n"
-        "st = kernels.run_fast.stats\n"
-        "print(sum(st.cache_hits.values()), sum(st.cache_misses.values()))\n"
+        "st = [k.stats for k in (kernels.run_fast, kernels.run_fast_segment)]\n"
+        "print(sum(sum(s.cache_hits.values()) for s in st), sum(sum(s.cache_misses.values()) for s in st))\n"
     )
     result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
     hits, misses = map(int, result.stdout.split())
