@@ -15,7 +15,7 @@ checkout (``PYTHONPATH=<checkout>``) compares two versions side by side on one m
 Segment overhead (issue 17): the cost of one ``Solver.run`` call for a segment of 20 internal
 steps at 20 kHz communication (experiment preset, step 1/(20 kHz * 20), no recording, the
 state carried from call to call as the rig's plant and the Python FMU do), against the kernel
-alone on the same 20 steps in the same run; CPU time (time.process_time) per call, best of 5
+it calls (``kernels.run_fast_segment``) alone on the same 20 steps in the same run; CPU time (time.process_time) per call, best of 5
 batches, so that other work on a shared machine counts less.
 """
 
@@ -106,18 +106,16 @@ def segment_overhead(calls=4000, batches=5):
             state = solver.run(state, segment, drive=drive, record_every=None).state
         best_run = min(best_run, (time.process_time() - start) / calls)
     steps, h = solver.segment_steps(segment)
-    c = solver.step_coefficients(h)
-    s = solver.scaled
-    force = solver.forces(solver.scaled_forcing(drive), state.phase, steps + 1, h)
-    memory, none, empty = state.memory.copy(), np.zeros((0, 0)), np.zeros(0)
+    forcing = solver.scaled_forcing(drive)
+    coefficients, weights = solver._kernel_arguments(h, solver.step_coefficients(h))[1]
+    memory, empty = state.memory.copy(), np.zeros(0)
     best_kernel = math.inf
     for _ in range(batches):
         start = time.process_time()
         for _ in range(calls):
-            kernels.run_fast(state.x, state.v, state.p, 0.0, state.v0, memory, force, h, s.damping_ratio,
-                             s.cubic, s.fractional, c.w_prev, c.w_self, c.history_weight, c.decay,
-                             c.phi_prev, c.phi_next, solver.escape_level, steps + 1, empty, empty, none,
-                             empty, 1, empty)
+            kernels.run_fast_segment(state.x, state.v, state.p, 0.0, state.v0, memory, steps, forcing.amplitude,
+                                     state.phase, forcing.angular_frequency * h, 0.0, empty, coefficients, weights,
+                                     steps + 1, empty, empty)
         best_kernel = min(best_kernel, (time.process_time() - start) / calls)
     return best_run * 1e6, best_kernel * 1e6
 

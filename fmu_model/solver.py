@@ -221,6 +221,7 @@ class BaseSolver(abc.ABC):
         self._no_samples = self._output(0)  # no elements: safe to share (and kernels need it writable)
         self._fast = FastMemory()
         self._memory = self._fast if options.memory is MemoryMethod.FAST else self._full_memory()
+        self._bead_scale = self.bead_force_scale  # read at every segment's end
 
     # -- the contract of a state layout -------------------------------------
     @abc.abstractmethod
@@ -547,7 +548,7 @@ class BaseSolver(abc.ABC):
         else:
             times, displacement, velocity = _NO_VALUES, self._no_samples, self._no_samples
         # b D^q x = d/dtau (p - v) (see kernels), over the last step
-        bead = (dp - dv) / h * self.bead_force_scale if done else 0.0
+        bead = (dp - dv) / h * self._bead_scale if done else 0.0
         trajectory = Trajectory.__new__(Trajectory)
         object.__setattr__(trajectory, "__dict__", {
             "time": times, "displacement": displacement, "velocity": velocity, "status": status,
@@ -697,7 +698,7 @@ class Solver(BaseSolver):
         else:
             out_x = out_v = self._no_samples
         amplitude, omega, constant, sampled = forcing
-        packed_coefficients, weights = self._kernel_coefficients(h)[1]
+        packed_coefficients, weights = (self._argument_cache.get(h) or self._kernel_coefficients(h))[1]
         memory = state.memory.copy()
         status, done, x, v, p, dv, dp = kernels.run_fast_segment(
             state.x, state.v, state.p, 0.0, state.v0, memory, steps, amplitude, state.phase, omega * h, constant,
