@@ -105,6 +105,10 @@ class FmuPlant:
                 "force_hold": "F_d = mean of the two samples, held over each DAQ interval",
                 "modes": self.n_modes}
 
+    def attachments(self) -> tuple[tuple[str, str, bytes], ...]:
+        """The FMU's modelDescription.xml."""
+        return (("modelDescription.xml", "application/xml", self.model_description),)
+
     def _read(self) -> list[float]:
         """[w(L/2) (m), bead force (N), strain at each gauge (m/m)] now."""
         return self.host.real(self._outputs)

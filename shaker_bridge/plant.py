@@ -95,6 +95,9 @@ class NativePlant:
                 "modes": self.n_modes, "chunk_samples": self.chunk_samples,
                 "bead_force": "at the last sample of each solver call (NaN between)"}
 
+    def attachments(self) -> tuple[tuple[str, str, bytes], ...]:
+        return ()
+
     def process(self, force: np.ndarray) -> PlantOutputs:
         """The beam at the sample times of ``force`` (point force F0, N)."""
         modal, bead = self._modal_run(np.asarray(force, dtype=float))

@@ -34,6 +34,9 @@ class Plant(Protocol):
     def describe(self) -> dict:
         """What the plant is and what it trades (solver step, memory, modes), for the log."""
 
+    def attachments(self) -> tuple[tuple[str, str, bytes], ...]:
+        """Files the log carries about the plant: (name, media type, content), none for most."""
+
     def process(self, force: np.ndarray) -> PlantOutputs:
         """Advance over the sample times of ``force`` (point force F0, N)."""
 

@@ -215,10 +215,7 @@ class Rig:
         workdir = Path(self._tmp.name)
         self.plant = make_plant(self.scene.plant, self.scene.daq.sample_rate, self.scene.gauges, workdir,
                                 interrupted=self._plant_interrupted)
-        attachments = []
-        model_description = getattr(self.plant, "model_description", None)
-        if model_description is not None:
-            attachments.append(("modelDescription.xml", "application/xml", model_description))
+        attachments = list(self.plant.attachments())
         extra = {"plant": self.plant.describe()}
         recorder_port = None if routed else free_port()
         recorder_listen = None if routed else loopback_endpoint(recorder_port)
