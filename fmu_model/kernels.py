@@ -226,7 +226,7 @@ def accumulate_exponential_memory(ys, decay, phi_prev, phi_next, memory):
             memory[i] = decay[i] * memory[i] + phi_prev[i] * ys[m - 1] + phi_next[i] * ys[m]
 
 
-@njit(cache=True, fastmath={"reassoc", "contract"})
+@njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True)
 def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness, grid_shapes,
                    load_weights, b, w_prev, w_self, history_weight, decay, phi_prev, phi_next,
                    escape_level, stride, out_x, out_v, vectors, metric, renorm_every, log_growth):
