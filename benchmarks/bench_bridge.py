@@ -133,8 +133,9 @@ def ab_rows() -> dict:
     with tempfile.TemporaryDirectory(prefix="bench-ab-") as tmp:
         for k in range(3):
             rows.setdefault("plant, default scene", []).append(plant_alone(scene, scene.program.duration))
-            for name, s in (("rig, default scene", scene), ("rig, default scene without gauges", no_gauges)):
-                result = run_scene(s, Path(tmp) / f"{k}.mcap", RunOptions(pacing=Pacing.FAST))
+            for i, (name, s) in enumerate((("rig, default scene", scene),
+                                           ("rig, default scene without gauges", no_gauges))):
+                result = run_scene(s, Path(tmp) / f"{k}-{i}.mcap", RunOptions(pacing=Pacing.FAST))
                 rows.setdefault(name, []).append(result.wall_s)
             for n in (1, 3, 5):
                 text = off.replace("modes = 3", f"modes = {n}").replace("holds = [0.3, 0.3, 0.3]",

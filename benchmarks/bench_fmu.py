@@ -43,6 +43,7 @@ RATES = (1_000.0, 20_000.0)  # Hz
 REPEATS = 3  # best of: the machine is shared, so the minimum is the least disturbed run
 F0 = 2.0  # N
 FREQUENCY = 350.0  # Hz
+RUN_CALLS = "Solver.run calls alone, one per step"
 MASTER = Path(__file__).resolve().parent.parent / "tests" / "c_master" / "granbeam_master.c"
 
 
@@ -68,6 +69,20 @@ def solver_single(duration: float, n_modes: int) -> tuple[float, float]:
     solver.run(solver.initial_state(), solver.options.step * 10, drive=drive)  # kernels loaded
     start = clocks()
     solver.run(solver.initial_state(), duration, drive=drive, record_every=NO_RECORDING)
+    return since(start)
+
+
+def solver_run_calls(duration: float, dt: float, n_modes: int) -> tuple[float, float]:
+    """``Solver.run`` alone, one call per communication step with the held force F_d of that
+    step, as the pythonfmu FMU's doStep calls it (without the outputs it then projects)."""
+    model = BeamModel.from_values(default_values({"modes": n_modes}))
+    solver, drive = model.solver, model.drive(0.0, FREQUENCY)
+    n = round(duration / dt)
+    held = [model.held_force(force_at(k * dt)) for k in range(n)]
+    state = solver.run(solver.initial_state(), dt, drive=drive, record_every=NO_RECORDING).state  # loaded
+    start = clocks()
+    for force in held:
+        state = solver.run(state, dt, drive=drive, constant_force=force, record_every=NO_RECORDING).state
     return since(start)
 
 
@@ -226,6 +241,7 @@ def main() -> int:
                 dt = 1.0 / rate
                 rows.append((n_modes, rate, "solver alone, one run per step", best(solver_per_step, duration, dt,
                                                                                    n_modes)))
+                rows.append((n_modes, rate, RUN_CALLS, best(solver_run_calls, duration, dt, n_modes)))
                 rows.append((n_modes, rate, "native FMU, fmpy", best(fmpy_run, native, duration, dt, n_modes)))
                 rows.append((n_modes, rate, "native FMU, fmpy (arrays made once)",
                              best(fmpy_lean_run, native, duration, dt, n_modes)))
@@ -306,6 +322,8 @@ def main() -> int:
             ("three modes, real-time factor in fmpy >= 3", f"{rtf_modes:.1f}", rtf_modes >= 3)):
         lines.append(f"| {text} | {value} | {'yes' if ok else 'no'} |")
     n_fast = round(duration * fast)
+    internal = BeamModel.from_values(default_values({"modes": 1})).solver.segment_steps(1.0 / fast)[0]
+    run_us = {n: cpu(n, fast, RUN_CALLS) / n_fast * 1e6 for n in MODES}
     per_step = {host: cpu(1, fast, host) / n_fast * 1e6 for host in
                 ("native FMU, C master", "native FMU, fmpy", "native FMU, fmpy (arrays made once)",
                  "pythonfmu FMU, fmpy")}
@@ -317,6 +335,11 @@ def main() -> int:
         f"{per_step['native FMU, fmpy (arrays made once)'] - per_step['native FMU, C master']:.1f} us) of "
         f"Python and ctypes; the pythonfmu FMU costs {per_step['pythonfmu FMU, fmpy']:.0f} us. A real-time "
         f"factor of 15 at 20 kHz leaves {1e6 / fast / 15:.1f} us a step for host and FMU together.",
+        "",
+        f"`Solver.run` per call at 20 kHz ({internal} internal steps a call; issue 17 target: under 10 us for "
+        f"a segment of 20 steps, CPU time): {run_us[1]:.1f} us with one mode, {run_us[3]:.1f} us with three "
+        f"(the '{RUN_CALLS}' rows; the 'solver alone, one run per step' rows add the seven outputs' "
+        "projection the FMU makes after each step).",
         "",
     ]
     text = "\n".join(lines)
