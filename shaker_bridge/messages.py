@@ -73,9 +73,12 @@ class Block:
     def decode(cls, payload: bytes) -> Block:
         try:
             raw = decode_raw(payload)
-            return cls(channel=raw.channel, seq=raw.seq, index=raw.index, dt=raw.dt, unit=raw.unit,
-                       samples=decode_samples([raw]), settings=raw.settings, eos=raw.eos,
-                       wall_time=raw.wall_time, origin_time=raw.origin_time)
+            block = cls.__new__(cls)  # frozen: fields set once, without __init__'s cost (a node decodes every block)
+            object.__setattr__(block, "__dict__", {
+                "channel": raw.channel, "seq": raw.seq, "index": raw.index, "dt": raw.dt, "unit": raw.unit,
+                "samples": decode_samples([raw]), "settings": raw.settings, "eos": raw.eos,
+                "wall_time": raw.wall_time, "origin_time": raw.origin_time, "coding": F64})
+            return block
         except (DecodeError, ValueError, TypeError) as error:
             raise ParameterError("message", bytes(payload[:80]),
                                  f"a {BLOCK_SCHEMA_NAME} protobuf message ({error})") from None

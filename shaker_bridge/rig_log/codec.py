@@ -19,7 +19,7 @@ import numpy as np
 
 from fmu_model.errors import ParameterError
 
-from .kernels import N_FIELDS, counts_from_deltas, deltas_to_varints, parse_many
+from .kernels import N_FIELDS, counts_from_deltas, deltas_to_varints, parse_fields, parse_many, samples_to_counts
 
 # field numbers of SampleBlock (schemas/granbeam_rig.proto)
 F_CHANNEL, F_SEQ, F_INDEX, F_DT, F_UNIT, F_COUNT, F_EOS, F_WALL, F_ORIGIN = range(1, 10)
@@ -163,17 +163,13 @@ def to_counts(samples: np.ndarray, coding: Coding) -> tuple[np.ndarray, np.ndarr
     """(int64 counts, positions without a value) if every finite sample lies on the ADC
     grid of ``coding`` (to 1e-6 of a count) or ``coding.quantise`` rounds them onto it,
     else None."""
-    x = np.asarray(samples, dtype=np.float64)
-    finite = np.isfinite(x)
-    counts = np.zeros(x.size, dtype=np.int64)
-    exact = (x[finite] - coding.offset) / coding.scale
-    if exact.size and np.max(np.abs(exact)) > 2.0**62:
+    x = np.ascontiguousarray(samples, dtype=np.float64)
+    counts = np.empty(x.size, dtype=np.int64)
+    missing = np.empty(x.size, dtype=np.int64)
+    n_missing = samples_to_counts(x, float(coding.offset), float(coding.scale), bool(coding.quantise), counts, missing)
+    if n_missing < 0:
         return None
-    rounded = np.rint(exact)
-    if not coding.quantise and exact.size and np.max(np.abs(exact - rounded)) > 1e-6:
-        return None
-    counts[finite] = rounded.astype(np.int64)
-    return counts, np.flatnonzero(~finite)
+    return counts, missing[:n_missing]
 
 
 def encode_block(header: dict, samples: np.ndarray, coding: Coding = F64) -> bytes:
@@ -295,11 +291,24 @@ _ERRORS = {1: "truncated field", 2: "unknown wire type", 3: "varint longer than 
 
 
 def decode_raw(payload: bytes) -> RawBlock:
-    """The fields of a SampleBlock payload; raises DecodeError for anything malformed."""
-    block = decode_many([payload])[0]
+    """The fields of a SampleBlock payload; raises DecodeError for anything malformed.
+    (``decode_many`` of one payload, without its arrays for many: one message is what a node
+    and the recorder decode at a time.)"""
+    joined = bytes(payload)
+    ints, floats, starts, stops = _ROW_INTS.copy(), _ROW_FLOATS.copy(), _ROW_STARTS.copy(), _ROW_INTS.copy()
+    error = parse_fields(np.frombuffer(joined, dtype=np.uint8), 0, len(joined), ints, floats, starts, stops)
+    a = starts.tolist()
+    present = [field for field in _KINDS if a[field] >= 0]
+    block = _Rows(joined).block(error, len(present), ints.tolist(), floats.tolist(), a, stops.tolist(), False,
+                                present[0] if present else 0, 0, len(joined))
     if isinstance(block, DecodeError):
         raise block
     return block
+
+
+_ROW_INTS = np.zeros(N_FIELDS, dtype=np.int64)
+_ROW_FLOATS = np.zeros(N_FIELDS)
+_ROW_STARTS = np.full(N_FIELDS, -1, dtype=np.int64)
 
 
 def decode_many(payloads: list) -> list[RawBlock | DecodeError]:
@@ -347,55 +356,65 @@ def _vector_checks(ints, floats, starts, stops, errors) -> tuple[list, list, lis
 
 def _blocks(joined: bytes, offsets, lengths, ints, floats, starts, stops, errors, good, n_kinds,
             row_field) -> list[RawBlock | DecodeError]:
-    view = memoryview(joined)
-    names: dict[bytes, str] = {}
-    settings_cache: dict[bytes, tuple] = {}
+    rows = _Rows(joined)
+    return [rows.block(int(errors[m]), count, i, f, a, b, ok, field, int(offsets[m]), int(lengths[m]))
+            for m, (i, f, a, b, ok, field, count) in enumerate(zip(ints.tolist(), floats.tolist(), starts.tolist(),
+                                                                    stops.tolist(), good, row_field, n_kinds))]
 
-    def text(a: int, b: int) -> str:
-        raw = joined[a:b]
-        name = names.get(raw)
+
+class _Rows:
+    """Builds the ``RawBlock`` of each parsed row of the messages in ``joined`` (names and the
+    usual single setting decoded once for all rows)."""
+
+    def __init__(self, joined: bytes) -> None:
+        self.joined = joined
+        self.view = memoryview(joined)
+        self.names: dict[bytes, str] = {}
+        self.settings: dict[bytes, tuple] = {}
+
+    def text(self, a: int, b: int) -> str:
+        raw = self.joined[a:b]
+        name = self.names.get(raw)
         if name is None:
-            name = names[raw] = raw.decode()
+            name = self.names[raw] = raw.decode()
         return name
 
-    kind_by_field = dict(_KINDS) | {0: None}
-    out: list[RawBlock | DecodeError] = []
-    for m, (i, f, a, b, ok, field, count) in enumerate(zip(ints.tolist(), floats.tolist(), starts.tolist(),
-                                                            stops.tolist(), good, row_field, n_kinds)):
-        if errors[m]:
-            out.append(DecodeError(_ERRORS.get(int(errors[m]), f"error {errors[m]}")))
-            continue
+    def block(self, error: int, count: int, i: list, f: list, a: list, b: list, ok: bool, field: int,
+              offset: int, length: int) -> RawBlock | DecodeError:
+        """Row (ints i, floats f, field spans a:b) of the message at ``offset``; ``ok``: the
+        vectorised checks passed (else ``_check`` runs); ``count``: its sample fields."""
+        if error:
+            return DecodeError(_ERRORS.get(error, f"error {error}"))
         if count > 1:
-            out.append(DecodeError("samples in two codings"))
-            continue
-        kind = kind_by_field[field]
+            return DecodeError("samples in two codings")
+        kind = _KIND_BY_FIELD[field]
+        view = self.view
         try:
             settings = ()
             if i[0] == 1:  # one setting (the command channel's usual case): the same in most blocks
-                key = joined[a[F_SETTINGS]:b[F_SETTINGS]]
-                settings = settings_cache.get(key)
+                key = self.joined[a[F_SETTINGS]:b[F_SETTINGS]]
+                settings = self.settings.get(key)
                 if settings is None:
-                    settings = settings_cache[key] = (_decode_setting(view, a[F_SETTINGS], b[F_SETTINGS]),)
+                    settings = self.settings[key] = (_decode_setting(view, a[F_SETTINGS], b[F_SETTINGS]),)
                 settings = tuple(dict(x) for x in settings)
             elif i[0]:
-                o = int(offsets[m])
                 settings = tuple(_decode_setting(view, *span) for fld, w, span
-                                 in _fields(view, o, o + int(lengths[m])) if fld == F_SETTINGS and w == 2)
+                                 in _fields(view, offset, offset + length) if fld == F_SETTINGS and w == 2)
             block = RawBlock(
-                text(a[F_CHANNEL], b[F_CHANNEL]) if a[F_CHANNEL] >= 0 else "", i[F_SEQ], i[F_INDEX], f[F_DT],
-                text(a[F_UNIT], b[F_UNIT]) if a[F_UNIT] >= 0 else "", i[F_COUNT], bool(i[F_EOS]), f[F_WALL],
+                self.text(a[F_CHANNEL], b[F_CHANNEL]) if a[F_CHANNEL] >= 0 else "", i[F_SEQ], i[F_INDEX], f[F_DT],
+                self.text(a[F_UNIT], b[F_UNIT]) if a[F_UNIT] >= 0 else "", i[F_COUNT], bool(i[F_EOS]), f[F_WALL],
                 f[F_ORIGIN], settings, kind, view[a[field]:b[field]] if kind is not None else b"", f[F_SCALE],
                 f[F_OFFSET], view[a[F_MISSING]:b[F_MISSING]] if a[F_MISSING] >= 0 else b"")
             if not ok:
                 _check(block)
         except UnicodeDecodeError as error:
-            out.append(DecodeError(f"a string field is not UTF-8 ({error.reason})"))
-            continue
+            return DecodeError(f"a string field is not UTF-8 ({error.reason})")
         except DecodeError as error:
-            out.append(error)
-            continue
-        out.append(block)
-    return out
+            return error
+        return block
+
+
+_KIND_BY_FIELD = dict(_KINDS) | {0: None}
 
 
 def _check(block: RawBlock) -> None:
@@ -429,17 +448,22 @@ def decode_samples(blocks: list[RawBlock]) -> np.ndarray:
         return np.frombuffer(b"".join(b.data for b in blocks), dtype="<f4").astype(np.float64)
     counts = np.array([b.count for b in blocks], dtype=np.int64)
     decoded = np.empty(int(counts.sum()), dtype=np.int64)
-    done = counts_from_deltas(np.frombuffer(b"".join(b.data for b in blocks), dtype=np.uint8), counts, decoded)
+    data = blocks[0].data if len(blocks) == 1 else b"".join(b.data for b in blocks)
+    done = counts_from_deltas(np.frombuffer(data, dtype=np.uint8), counts, decoded)
     if done != decoded.size:
         raise DecodeError(f"ADC counts do not match the blocks' sample counts ({done} of {decoded.size})")
-    starts = np.cumsum(counts) - counts
     values = decoded.astype(np.float64)
-    scales = np.array([b.scale for b in blocks])
-    offsets = np.array([b.offset for b in blocks])
-    if np.all(scales == scales[0]) and np.all(offsets == offsets[0]):
-        values = offsets[0] + scales[0] * values
+    if len(blocks) == 1:  # what a node or the recorder decodes: one block, one scale
+        values = blocks[0].offset + blocks[0].scale * values
+        starts = (0,)
     else:
-        values = np.repeat(offsets, counts) + np.repeat(scales, counts) * values
+        starts = np.cumsum(counts) - counts
+        scales = np.array([b.scale for b in blocks])
+        offsets = np.array([b.offset for b in blocks])
+        if np.all(scales == scales[0]) and np.all(offsets == offsets[0]):
+            values = offsets[0] + scales[0] * values
+        else:
+            values = np.repeat(offsets, counts) + np.repeat(scales, counts) * values
     for b, start in zip(blocks, starts):
         if b.missing:
             where = decode_varints(b.missing).astype(np.int64)

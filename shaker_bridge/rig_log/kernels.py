@@ -149,3 +149,40 @@ def deltas_to_varints(counts, out) -> int:
         out[pos] = np.uint8(v)
         pos += 1
     return pos
+
+
+@njit(cache=True)
+def samples_to_counts(x, offset, scale, quantise, counts, missing) -> int:
+    """counts[k] = rint((x[k] - offset) / scale) for the finite samples (0 for the others, whose
+    positions go to ``missing``); returns how many are missing, -1 when a count passes 2**62,
+    -2 when a sample is off the count grid by more than 1e-6 of a count and not ``quantise``."""
+    n_missing = 0
+    for k in range(x.size):
+        value = x[k]
+        if not np.isfinite(value):
+            counts[k] = 0
+            missing[n_missing] = k
+            n_missing += 1
+            continue
+        exact = (value - offset) / scale
+        if abs(exact) > 2.0**62:
+            return -1
+        rounded = np.rint(exact)
+        if not quantise and abs(exact - rounded) > 1e-6:
+            return -2
+        counts[k] = np.int64(rounded)
+    return n_missing
+
+
+@njit(cache=True)
+def fir_at(buffer, reversed_taps, ends, out):
+    """out[j] = sum_t buffer[ends[j] + t] reversed_taps[t]: an FIR filter's outputs at the
+    windows starting at ``ends`` (the preview's kept outputs only)."""
+    width = reversed_taps.size
+    for j in range(ends.size):
+        start = ends[j]
+        total = 0.0
+        for t in range(width):
+            total += buffer[start + t] * reversed_taps[t]
+        out[j] = total
+    return out

@@ -14,10 +14,11 @@ from __future__ import annotations
 import struct
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 from scipy.signal import firwin
 
 from fmu_model.errors import ParameterError
+
+from .kernels import fir_at
 
 TAPS_PER_STEP = 8
 
@@ -67,6 +68,6 @@ class Decimator:
         first = (self.delay - index) % self.step  # outputs k whose time index + k - delay is a multiple of step
         k = np.arange(first, x.size, self.step)
         times = index + k - self.delay
-        k, times = k[times >= 0], times[times >= 0]
-        windows = sliding_window_view(buffer, self.taps.size)[k]  # window k ends at sample k of this block
-        return times, windows @ self._reversed
+        kept = times >= 0
+        k, times = k[kept], times[kept]
+        return times, fir_at(buffer, self._reversed, k, np.empty(k.size))  # window k ends at sample k of this block
