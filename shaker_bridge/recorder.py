@@ -37,7 +37,7 @@ from fmu_model.errors import ParameterError
 from . import layout
 from .pacing import Pacing
 from .rig_log.accounts import Accounts
-from .rig_log.codec import DecodeError, RawBlock, decode_raw, decode_samples, encode_block
+from .rig_log.codec import DecodeError, decode_raw, recode
 from .rig_log.mcap_file import DiskFullError
 from .rig_log.writer import RigLogWriter
 from .scene import Scene
@@ -307,10 +307,10 @@ class Recorder:
                                        f"eos {raw.eos}, channel {raw.channel!r}")
             return
         coding = self.writer.codings[channel]
+        values = None
         if raw.count and raw.kind is not coding.kind:  # a producer that does not code as the log does
-            payload = encode_block(_header(raw), decode_samples([raw]), coding)
-            raw = decode_raw(payload)
-        self.writer.add_block(payload, raw)
+            payload, raw, values = recode(raw, coding)
+        self.writer.add_block(payload, raw, values)
         self.accounts.record(channel, raw)
         if raw.origin_time:
             latency = received - raw.origin_time
@@ -448,12 +448,6 @@ class Recorder:
             self.session.close()
         except zenoh.ZError as error:  # the file is finished already; a slow close loses nothing
             self.close_error = str(error)
-
-
-def _header(raw: RawBlock) -> dict:
-    return {"channel": raw.channel, "seq": raw.seq, "index": raw.index, "dt": raw.dt, "unit": raw.unit,
-            "eos": raw.eos, "wall_time": raw.wall_time, "origin_time": raw.origin_time,
-            "settings": list(raw.settings)}
 
 
 if __name__ == "__main__":  # ``python -m shaker_bridge.recorder`` (shaker_bridge.rig starts it so)

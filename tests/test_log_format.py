@@ -28,6 +28,7 @@ from shaker_bridge.rig_log.codec import (
     decode_samples,
     decode_varints,
     encode_varints,
+    recode,
     unzigzag,
     zigzag,
 )
@@ -177,6 +178,24 @@ def test_fixed_point_model_channels_round_to_the_step_and_read_as_counts():
 def test_malformed_payloads_raise_decode_errors(payload):
     with pytest.raises((DecodeError, ValueError)):
         decode_raw(payload)
+
+
+@pytest.mark.parametrize("coding", [Coding(SampleCoding.COUNTS, scale=2.0**-20, offset=0.25, quantise=True),
+                                    Coding(SampleCoding.COUNTS, scale=1e-3), F32])
+def test_recoding_gives_what_decoding_its_payload_gives(coding):
+    """The recorder recodes a float64 block into the log's coding without parsing the result:
+    its RawBlock and samples are those decode_raw and decode_samples read from the payload (a
+    missing sample, a setting; off-grid samples without quantise fall back to float64)."""
+    samples = np.sin(np.arange(500) * 0.07)
+    samples[7] = np.nan
+    setting = {"start": 0, "amplitude": 0.7, "frequency": 260.4, "sweep_rate": 0.0, "source": "program"}
+    raw = decode_raw(Block("exciter/force", 2, 1000, 5e-5, "N", samples, settings=(setting,),
+                           origin_time=12.5).encode())
+    payload, recoded, values = recode(raw, coding)
+    parsed = decode_raw(payload)
+    for mine, theirs in zip(recoded, parsed, strict=True):
+        assert (bytes(mine) == bytes(theirs)) if isinstance(mine, memoryview | bytes) else mine == theirs
+    np.testing.assert_array_equal(values, decode_samples([parsed]))
 
 
 def test_end_of_stream_round_trip():

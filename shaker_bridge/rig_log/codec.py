@@ -176,7 +176,25 @@ def encode_block(header: dict, samples: np.ndarray, coding: Coding = F64) -> byt
     """SampleBlock bytes of ``header`` (the fields of ``messages.Block.header``) and
     ``samples``; ADC counts fall back to float64 for samples off the ADC grid (unless the
     coding quantises) or beyond 2**62 counts."""
-    samples = np.asarray(samples, dtype=np.float64)
+    return _encode(header, np.asarray(samples, dtype=np.float64), coding)[0]
+
+
+def recode(raw: RawBlock, coding: Coding) -> tuple[bytes, RawBlock, np.ndarray]:
+    """``raw``'s block with its samples in ``coding`` (as ``encode_block``): the payload, its
+    ``RawBlock`` (what ``decode_raw`` of the payload gives, without parsing it) and its
+    samples as a reader decodes them (float64)."""
+    header = {"channel": raw.channel, "seq": raw.seq, "index": raw.index, "dt": raw.dt, "unit": raw.unit,
+              "eos": raw.eos, "wall_time": raw.wall_time, "origin_time": raw.origin_time,
+              "settings": raw.settings}
+    payload, kind, data, scale, offset, missing, values = _encode(header, decode_samples([raw]), coding)
+    if kind is None:
+        return payload, decode_raw(payload), values
+    return payload, raw._replace(kind=kind, data=data, scale=scale, offset=offset, missing=missing), values
+
+
+def _encode(header: dict, samples: np.ndarray, coding: Coding) -> tuple:
+    """``encode_block``: (payload, the samples' kind, data, scale, offset and missing fields as
+    ``decode_raw`` reads them, the samples as it decodes them); kind None without samples."""
     parts = [_string(F_CHANNEL, header["channel"]), _uint(F_SEQ, header["seq"]), _uint(F_INDEX, header["index"]),
              _double(F_DT, float(header["dt"])), _string(F_UNIT, header.get("unit", "")),
              _uint(F_COUNT, samples.size), _uint(F_EOS, 1 if header.get("eos") else 0),
@@ -186,18 +204,27 @@ def encode_block(header: dict, samples: np.ndarray, coding: Coding = F64) -> byt
         data = encode_setting(setting)
         parts.append(_tag(F_SETTINGS, 2) + _varint(len(data)) + data)
     counts = to_counts(samples, coding) if coding.kind is SampleCoding.COUNTS else None
+    scale = offset = 0.0
+    missing = b""
     if counts is not None:
-        values, missing = counts
+        values, where = counts
         packed = np.empty(10 * values.size, dtype=np.uint8)
-        size = deltas_to_varints(values, packed)
-        parts += [_packed(F_COUNTS, packed[:size].tobytes()), _double(F_SCALE, coding.scale),
-                  _double(F_OFFSET, coding.offset),
-                  _packed(F_MISSING, encode_varints(missing.astype(np.uint64)))]
+        data = packed[:deltas_to_varints(values, packed)].tobytes()
+        kind, scale, offset = SampleCoding.COUNTS, float(coding.scale), float(coding.offset)
+        missing = encode_varints(where.astype(np.uint64))
+        parts += [_packed(F_COUNTS, data), _double(F_SCALE, scale), _double(F_OFFSET, offset),
+                  _packed(F_MISSING, missing)]
+        decoded = offset + scale * values.astype(np.float64)  # as decode_samples reads them
+        decoded[where] = np.nan
     elif coding.kind is SampleCoding.F32:
-        parts.append(_packed(F_F32, samples.astype("<f4").tobytes()))
+        kind, data = SampleCoding.F32, samples.astype("<f4").tobytes()
+        parts.append(_packed(F_F32, data))
+        decoded = np.frombuffer(data, dtype="<f4").astype(np.float64)
     else:
-        parts.append(_packed(F_F64, samples.astype("<f8").tobytes()))
-    return b"".join(parts)
+        kind, data = SampleCoding.F64, samples.astype("<f8").tobytes()
+        parts.append(_packed(F_F64, data))
+        decoded = samples
+    return b"".join(parts), kind if data else None, data, scale, offset, missing, decoded
 
 
 # ----------------------------------------------------------------------------- decode

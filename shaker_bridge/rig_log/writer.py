@@ -148,9 +148,10 @@ class RigLogWriter:
         mcap.flush()
 
     # -- data ------------------------------------------------------------------------
-    def add_block(self, payload: bytes, raw: RawBlock | None = None) -> RawBlock:
-        """Write one SampleBlock payload (decoded here unless ``raw`` is given) with its
-        previews and level changes; a channel the scene does not have is refused."""
+    def add_block(self, payload: bytes, raw: RawBlock | None = None, values: np.ndarray | None = None) -> RawBlock:
+        """Write one SampleBlock payload (decoded here unless ``raw`` is given, and its samples
+        unless ``values`` are) with its previews and level changes; a channel the scene does
+        not have is refused."""
         raw = raw if raw is not None else decode_raw(payload)
         cid = self.channel_ids.get(raw.channel)
         if cid is None:
@@ -161,7 +162,7 @@ class RigLogWriter:
             self._level_changes(raw)
         preview = self._previews.get(raw.channel)
         if preview is not None and raw.count:
-            self._add_previews(preview, raw)
+            self._add_previews(preview, raw, decode_samples([raw]) if values is None else values)
         return raw
 
     def _level_changes(self, raw: RawBlock) -> None:
@@ -178,9 +179,9 @@ class RigLogWriter:
             t = ns(start * raw.dt)
             self.mcap.add_message(self._level_id, t, message.SerializeToString(), t, len(self._levels) - 1)
 
-    def _add_previews(self, preview: tuple[int, Decimator], raw: RawBlock) -> None:
+    def _add_previews(self, preview: tuple[int, Decimator], raw: RawBlock, samples: np.ndarray) -> None:
         cid, decimator = preview
-        indices, values = decimator.process(raw.index, decode_samples([raw]))
+        indices, values = decimator.process(raw.index, samples)
         self.mcap.add_fixed_messages(cid, np.round(indices * raw.dt * 1e9).astype(np.uint64),
                                      indices // decimator.step, double_values(values))
         self.preview_messages += len(indices)
