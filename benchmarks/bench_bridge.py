@@ -12,7 +12,8 @@
 3. recorder memory (RSS of the recorder process) over a long fast run;
 4. ``--modes N ...`` (only this): fast mode of scenes/off-centre-modes.toml with
    ``plant.modes`` = N, the whole rig and the plant alone, same run;
-5. ``--against DIR`` (only this): the rows of ``ab_rows`` measured by this checkout and by
+5. ``--realtime-modes N`` (only this): the real-time run of 2. with ``plant.modes`` = N;
+6. ``--against DIR`` (only this): the rows of ``ab_rows`` measured by this checkout and by
    the checkout in DIR (e.g. main), in alternating processes, best of all repeats.
 
 Prints a Markdown section for benchmarks/RESULTS-bridge.md.
@@ -199,13 +200,16 @@ def bench_fmu(workdir: Path, seconds: float = 0.5) -> dict:
             "gaps": result.gaps, "complete": result.complete, "first_level_max_rel_difference": difference}
 
 
-def bench_realtime(workdir: Path, seconds: float) -> dict:
+def bench_realtime(workdir: Path, seconds: float, modes: int | None = None) -> dict:
+    """The bench-20k scene in real time for ``seconds`` s (with ``plant.modes`` = ``modes``)."""
     scene = load_scene(ROOT / "scenes" / "bench-20k.toml")
-    out = workdir / "realtime.mcap"
+    if modes is not None:
+        scene = parse_scene(scene.source.replace("[plant]\n", f"[plant]\nmodes = {modes}\n", 1), f"bench-20k-{modes}.toml")
+    out = workdir / f"realtime-{modes}.mcap"
     result = run_scene(scene, out, RunOptions(pacing=Pacing.REALTIME, duration=seconds))
     latency = result.recorder.get("latency_s", {})
-    return {"signal_s": result.duration_s, "wall_s": result.wall_s, "rtf": result.realtime_factor,
-            "channels": len(result.recorder["channels"]), "messages": result.messages,
+    return {"modes": scene.plant.modes, "signal_s": result.duration_s, "wall_s": result.wall_s,
+            "rtf": result.realtime_factor, "channels": len(result.recorder["channels"]), "messages": result.messages,
             "samples": result.samples, "gaps": result.gaps, "inbox_peak": result.recorder.get("inbox_peak"),
             "overruns": result.overruns, "max_lateness_s": result.max_lateness_s,
             "latency_median_ms": 1e3 * latency.get("median", float("nan")),
@@ -318,7 +322,13 @@ def main() -> int:
     parser.add_argument("--against", type=Path, help="compare ab_rows with the checkout in this folder")
     parser.add_argument("--rounds", type=int, default=3, help="alternations of --against")
     parser.add_argument("--ab-rows", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--realtime-modes", type=int, metavar="N",
+                        help="only this: the real-time run (bench-20k, --realtime-s) with plant.modes = N")
     args = parser.parse_args()
+    if args.realtime_modes:
+        with tempfile.TemporaryDirectory(prefix="bench-bridge-") as tmp:
+            print(json.dumps(bench_realtime(Path(tmp), args.realtime_s, args.realtime_modes), indent=1))
+        return 0
     if args.ab_rows:
         print(json.dumps(ab_rows()))
         return 0

@@ -656,7 +656,7 @@ def test_instances_load_cached_kernels_and_the_host_exits_cleanly(fmu_path, runt
                               text=True, timeout=180)
         assert done.returncode == 0, done.stderr[-2000:]
         stats = json.loads(done.stdout.strip().splitlines()[-1])
-        assert stats["misses"] == 0 and stats["hits"] >= 2
+        assert stats["misses"] == 0 and stats["hits"] >= 1  # doStep's one kernel: run_fast_segment
         assert len(set(stats["values"])) == 1 and stats["values"][0] != 0.0
 
 
