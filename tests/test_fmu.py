@@ -635,8 +635,9 @@ for name in ("first", "second", "third"):
     host.step()
     hosts.append(host)
 from fmu_model import kernels
-stats = {{"misses": sum(sum(d.stats.cache_misses.values()) for d in (kernels.run_fast, kernels.harmonic_samples)),
-          "hits": sum(sum(d.stats.cache_hits.values()) for d in (kernels.run_fast, kernels.harmonic_samples)),
+KERNELS = (kernels.run_fast, kernels.run_fast_segment, kernels.harmonic_samples)
+stats = {{"misses": sum(sum(d.stats.cache_misses.values()) for d in KERNELS),
+          "hits": sum(sum(d.stats.cache_hits.values()) for d in KERNELS),
           "values": [h.get("midspan.deflection") for h in hosts]}}
 for host in hosts:
     host.close()
@@ -655,7 +656,7 @@ def test_instances_load_cached_kernels_and_the_host_exits_cleanly(fmu_path, runt
                               text=True, timeout=180)
         assert done.returncode == 0, done.stderr[-2000:]
         stats = json.loads(done.stdout.strip().splitlines()[-1])
-        assert stats["misses"] == 0 and stats["hits"] >= 2
+        assert stats["misses"] == 0 and stats["hits"] >= 1  # doStep's one kernel: run_fast_segment
         assert len(set(stats["values"])) == 1 and stats["values"][0] != 0.0
 
 
