@@ -448,9 +448,3 @@ class Recorder:
             self.session.close()
         except zenoh.ZError as error:  # the file is finished already; a slow close loses nothing
             self.close_error = str(error)
-
-
-if __name__ == "__main__":  # ``python -m shaker_bridge.recorder`` (shaker_bridge.rig starts it so)
-    from .recorder_process import run
-
-    run()

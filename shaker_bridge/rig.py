@@ -260,7 +260,7 @@ class Rig:
         workdir = Path(self._tmp.name)
         scene_file = workdir / f"{self.scene.name}.toml"
         scene_file.write_text(self.scene.source, encoding="utf-8")
-        command = [sys.executable, "-m", "shaker_bridge.recorder", "--scene", str(scene_file),
+        command = [sys.executable, "-m", "shaker_bridge.recorder_process", "--scene", str(scene_file),
                    "--out", str(self.out), "--duration", repr(self.duration),
                    "--pacing", self.options.pacing.value, "--summary", str(workdir / "recorder.json"),
                    "--extra", json.dumps(extra),

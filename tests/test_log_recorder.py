@@ -197,14 +197,14 @@ def test_a_full_disk_is_reported_at_once_and_the_file_salvages(tiny_disk, tmp_pa
 
 @pytest.mark.integration
 def test_recorder_process_finishes_its_file_when_its_parent_dies(tmp_path):
-    """A parent starts ``python -m shaker_bridge.recorder`` and is SIGKILLed (as the OOM
+    """A parent starts ``python -m shaker_bridge.recorder_process`` and is SIGKILLed (as the OOM
     killer would): the orphaned recorder finishes a readable file and exits within 5 s."""
     scene_file = tmp_path / "scene.toml"
     scene_file.write_text(SCENE)
     out = tmp_path / "orphan.mcap"
     parent = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
         import subprocess, sys, time
-        child = subprocess.Popen([sys.executable, "-m", "shaker_bridge.recorder", "--scene", {str(scene_file)!r},
+        child = subprocess.Popen([sys.executable, "-m", "shaker_bridge.recorder_process", "--scene", {str(scene_file)!r},
                                   "--out", {str(out)!r}, "--duration", "0.1",
                                   "--listen", "tcp/127.0.0.1:{free_port()}", "--no-auth"], stdout=subprocess.PIPE, text=True)
         print(child.stdout.readline().strip(), flush=True)
