@@ -3,7 +3,7 @@
 Each subcommand's parser lives with the package that owns the job (a module with
 ``register(subparsers)``, built on fmu_model.options) and names its handler as
 'module:function', imported only when that subcommand runs: building the parser
-loads no numpy, numba or scipy. The entry point sits in the top package, so no
+loads no numpy, numba or scipy, and a run builds only its own command's parser. The entry point sits in the top package, so no
 package imports one above it.
 
 Exit status: 0 done, 2 a value the user can change (one line on stderr), 130
@@ -20,16 +20,17 @@ import sys
 from fmu_model.errors import GranbeamError
 from fmu_model.options import Parser
 
-# modules that register subcommands, in the order of `granbeam --help`
-COMMAND_MODULES = (
-    "fmu_model.simulate_cli",
-    "analysis.melnikov_cli",
-    "analysis.route_cli",
-    "shaker_bridge.cli",
-    "shaker_bridge.rig_cli",
-    "analysis.replay_cli",
-    "fmu_model.fmu_cli",
-)
+# modules that register subcommands, in the order of `granbeam --help`, with the top-level
+# commands each registers: a run builds only its own command's parser
+COMMAND_MODULES = {
+    "fmu_model.simulate_cli": ("simulate",),
+    "analysis.melnikov_cli": ("melnikov", "melnikov-map"),
+    "analysis.route_cli": ("bifurcation", "threshold", "lyapunov"),
+    "shaker_bridge.cli": ("run", "mcap"),
+    "shaker_bridge.rig_cli": ("rig",),
+    "analysis.replay_cli": ("analyze",),
+    "fmu_model.fmu_cli": ("fmu",),
+}
 
 
 class _Version(argparse.Action):
@@ -45,7 +46,8 @@ class _Version(argparse.Action):
         parser.exit(0)
 
 
-def build_parser() -> Parser:
+def build_parser(command: str | None = None) -> Parser:
+    """The whole parser, or with ``command`` (a top-level name) only the module registering it."""
     parser = Parser(
         prog="granbeam",
         description="Fractional-order softening Duffing beam in granular media: simulation, "
@@ -57,9 +59,11 @@ def build_parser() -> Parser:
     parser.add_argument("--version", action=_Version, help="print the version and exit")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     subparsers.required = True
-    for module in COMMAND_MODULES:
+    modules = [m for m, names in COMMAND_MODULES.items() if command in names] or COMMAND_MODULES
+    for module in modules:
         importlib.import_module(module).register(subparsers)
-    subparsers.choices["simulate"].set_defaults(handler=simulate)
+    if "simulate" in subparsers.choices:
+        subparsers.choices["simulate"].set_defaults(handler=simulate)
     return parser
 
 
@@ -85,8 +89,8 @@ def _handler(spec):
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; returns its exit status, or raises SystemExit (2 for a value the
     user can change, 130 on Ctrl-C, 1 for a bug) after one line on stderr."""
-    parser = build_parser()
-    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser(argv[0] if argv else None).parse_args(argv)
     prog = getattr(args, "prog", f"granbeam {args.command}")
     try:
         return int(_handler(args.handler)(args) or 0)

@@ -38,7 +38,6 @@ from enum import Enum
 from typing import Sequence
 
 import numpy as np
-from scipy import special
 
 from fmu_model.errors import ParameterError
 from fmu_model.parameters import ORDER_MAX, ORDER_MIN, BeamSystem, ModalOscillator
@@ -82,14 +81,54 @@ def check_applicable(natural_frequency, gamma, mu, beta, order, angular_frequenc
              "cubic; a hardening or linear cubic has none")
     _require("mu", m, m >= 0.0, ">= 0 (1/s)")
     _require("beta", b, b >= 0.0, ">= 0")
-    _require("order", q, (q > ORDER_MIN) & (q < ORDER_MAX), f"{ORDER_MIN} < q < {ORDER_MAX}",
-             "the closed form of the fractional term holds only for 1 < q < 2")
+    _check_order(q)
     _require("angular_frequency", w, w > 0.0, "> 0 (rad/s)")
     return w0, g, m, b, q, w
 
 
+def _check_order(q: np.ndarray) -> None:
+    _require("order", q, (q > ORDER_MIN) & (q < ORDER_MAX), f"{ORDER_MIN} < q < {ORDER_MAX}",
+             "the closed form of the fractional term holds only for 1 < q < 2")
+
+
 def _scalar_or_array(x: np.ndarray):
     return float(x) if np.ndim(x) == 0 else x
+
+
+# ----------------------------------------------------------------------------- special functions
+
+ZETA_TERMS = 10  # N: the terms summed directly before the Euler-Maclaurin tail
+# Bernoulli numbers B_2, B_4, ..., B_16 over (2k)!: the tail's coefficients
+_TAIL = tuple(b / math.factorial(2 * k) for k, b in enumerate(
+    (1 / 6, -1 / 30, 1 / 42, -1 / 30, 5 / 66, -691 / 2730, 7 / 6, -3617 / 510), start=1))
+
+
+def riemann_zeta(s):
+    """zeta_R(s) for real s >= 2 (used at s = q + 1 in (2, 3)); floats or arrays.
+
+    Euler-Maclaurin with N = 10: sum_{n<N} n^-s + N^(1-s)/(s-1) + N^-s/2
+    + sum_{k=1}^{8} B_2k/(2k)! s(s+1)...(s+2k-2) N^(1-s-2k). For real s the
+    remainder is below the first omitted term (k = 9), under 1e-17 on [2, 3], so
+    rounding (a few ulp) sets the error.
+    """
+    s = np.asarray(s, dtype=float)
+    n = float(ZETA_TERMS)
+    total = sum(float(k) ** -s for k in range(ZETA_TERMS - 1, 0, -1))  # smallest terms first
+    total = total + n ** (1.0 - s) / (s - 1.0) + 0.5 * n**-s
+    rising, power = s, n ** (-1.0 - s)  # s(s+1)...(s+2k-2) and N^(1-s-2k) at k = 1
+    for k, coefficient in enumerate(_TAIL, start=1):
+        total = total + coefficient * rising * power
+        rising = rising * (s + 2 * k - 1) * (s + 2 * k)
+        power = power / (n * n)
+    return _scalar_or_array(total)
+
+
+_gamma = np.frompyfunc(math.gamma, 1, 1)
+
+
+def gamma_function(x):
+    """Gamma(x) for x > 0 (math.gamma, elementwise over arrays)."""
+    return _scalar_or_array(np.asarray(_gamma(np.asarray(x, dtype=float)), dtype=float))
 
 
 # ----------------------------------------------------------------------------- the pieces
@@ -110,7 +149,18 @@ def heteroclinic_orbit(t, natural_frequency: float, gamma: float) -> tuple[np.nd
 def order_integral(order):
     """J(q) = q (q^2-1) sec(q pi/2) zeta_R(q+1) / pi^q, the dimensionless I3 (negative on (1, 2))."""
     q = np.asarray(order, dtype=float)
-    value = q * (q * q - 1.0) / np.cos(0.5 * math.pi * q) * special.zeta(q + 1.0) / math.pi**q
+    value = q * (q * q - 1.0) / np.cos(0.5 * math.pi * q) * riemann_zeta(q + 1.0) / math.pi**q
+    return _scalar_or_array(value)
+
+
+def order_factor(order):
+    """2^(1-q/2) J(q) / Gamma(2-q): D_beta = beta omega_0^(q+2) order_factor / gamma (negative on (1, 2)).
+
+    Evaluated on the orders' own array, not broadcast over a map's frequencies.
+    """
+    q = np.asarray(order, dtype=float)
+    _check_order(q)
+    value = 2.0 ** (1.0 - q / 2.0) * np.asarray(order_integral(q)) / np.asarray(gamma_function(2.0 - q))
     return _scalar_or_array(value)
 
 
@@ -170,8 +220,7 @@ def melnikov_terms(natural_frequency, gamma, mu, beta, order, angular_frequency)
     with np.errstate(over="ignore"):
         gain = SQRT2 * math.pi * w / (np.sinh(x) * np.sqrt(g))
     damping = -4.0 * SQRT2 * m * w0**3 / (3.0 * g)
-    fractional = (2.0 ** (1.0 - q / 2.0) * b * w0 ** (q + 2.0) * order_integral(q)
-                  / (g * special.gamma(2.0 - q)))
+    fractional = b * w0 ** (q + 2.0) * order_factor(order) / g
     return MelnikovTerms(*(_scalar_or_array(np.asarray(v)) for v in (gain, damping, fractional, w)))
 
 

@@ -45,6 +45,20 @@ def test_every_subcommand_is_reachable():
                      "mcap info", "mcap salvage", "rig certs", "rig router", "analyze", "fmu build", "fmu check"}
 
 
+def _commands(parser: argparse.ArgumentParser) -> set[str]:
+    return set(next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices)
+
+
+def test_a_command_builds_only_the_parser_of_the_module_that_registers_it():
+    """``COMMAND_MODULES`` names what each module registers, so a run parses as the whole CLI would."""
+    for names in cli.COMMAND_MODULES.values():
+        for name in names:
+            assert _commands(build_parser(name)) == set(names)
+    everything = _commands(build_parser())
+    assert everything == {n for names in cli.COMMAND_MODULES.values() for n in names}
+    assert _commands(build_parser("no-such-command")) == everything  # argparse lists every choice
+
+
 @pytest.mark.parametrize("path, parser", LEAVES, ids=[" ".join(p) for p, _ in LEAVES])
 def test_help_shows_every_default_and_examples(path, parser):
     text = parser.format_help()
@@ -67,6 +81,28 @@ def test_help_and_version_import_no_numerics():
             "print(heavy, 'fmu_model.presets' in sys.modules)")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.stdout.strip() == "[] False", result.stderr  # not even the presets' dataclasses
+
+
+RUN_IMPORTS = """
+import contextlib, io, sys
+from analysis.cli import main
+with contextlib.redirect_stdout(io.StringIO()):
+    main(sys.argv[1:])
+print(sorted({m.split('.')[0] for m in sys.modules} & {'scipy', 'shaker_bridge', 'matplotlib', 'tqdm', 'numba'}))
+"""
+
+
+@pytest.mark.parametrize("argv, loaded", [
+    (["melnikov"], []),
+    (["melnikov", "--preset", "experiment-h45", "--q", "1.7", "--json"], []),
+])
+def test_a_run_imports_only_what_its_command_needs(argv, loaded):
+    """``granbeam melnikov`` needs numpy only: no scipy (zeta and Gamma are the module's own), and no
+    other command's module."""
+    result = subprocess.run([sys.executable, "-c", RUN_IMPORTS, *argv], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == str(loaded)
 
 
 def test_version_matches_the_package():

@@ -26,7 +26,9 @@ from analysis.melnikov import (
     melnikov_function,
     melnikov_terms,
     order_table,
+    gamma_function,
     preset_threshold,
+    riemann_zeta,
     threshold_force,
     threshold_map,
 )
@@ -79,6 +81,33 @@ def i3_by_quadrature(order: float, w0: float) -> float:
         return value
 
     return quad_over_orbit(lambda t: inner(t) / math.cosh(phi * t) ** 2, w0)
+
+
+APERY = 1.2020569031595942853997381615114  # zeta(3), a published constant (OEIS A002117)
+
+
+def test_riemann_zeta_matches_scipy_and_closed_forms():
+    """zeta_R(q + 1) over the whole range q in (1, 2) of the criterion.
+
+    The Euler-Maclaurin remainder is below 1e-17 there (docs of ``riemann_zeta``), so what is left
+    is rounding: about 3 ulp seen against 30-digit values; scipy's zeta (Cephes) is within about
+    2 ulp of them. 8 ulp of the value (at most 1.8e-15 on values in [1.2, 1.65]) bounds both
+    with room for the argument's own rounding.
+    """
+    s = np.linspace(2.0, 3.0, 20001)
+    reference = special.zeta(s)
+    assert np.all(np.abs(riemann_zeta(s) - reference) <= 8.0 * np.spacing(reference))
+    for value, exact in ((2.0, math.pi**2 / 6.0), (3.0, APERY), (4.0, math.pi**4 / 90.0)):
+        assert abs(riemann_zeta(value) - exact) <= 4.0 * np.spacing(exact)
+    assert isinstance(riemann_zeta(2.5), float) and riemann_zeta(np.array([2.5])).shape == (1,)
+
+
+def test_gamma_function_matches_scipy_over_the_orders():
+    """Gamma(2 - q) elementwise is math.gamma, which CPython states accurate to <= 10 ulp (5 ulp from
+    scipy's here); Gamma(1/2)^2 = pi."""
+    x = 2.0 - np.linspace(1.0005, 1.9995, 2001)
+    assert np.all(np.abs(gamma_function(x) - special.gamma(x)) <= 16.0 * np.spacing(special.gamma(x)))
+    assert gamma_function(0.5) ** 2 == pytest.approx(math.pi, rel=4e-16)
 
 
 @pytest.mark.parametrize("order", [1.1, 1.5, 1.9])
