@@ -23,3 +23,33 @@ def lazy_exports(package: str, exports: dict[str, str], namespace: dict) -> tupl
         return sorted(set(namespace) | set(exports))
 
     return __getattr__, __dir__
+
+
+
+# numba modules that probe an optional package when numba's CPU target first loads (the first
+# kernel call, even from the cache), and the package each probes
+_NUMBA_PROBES = {
+    # 0.3 s: BLAS or a plain loop for the inner product inside np.cov and np.corrcoef
+    "numba.np.arraymath": "scipy.linalg.cython_blas",
+    # 0.06 s: typing of cffi functions passed to a kernel
+    "numba.core.typing.cffi_utils": "cffi",
+}
+
+
+def load_numba_target_without_extras() -> None:
+    """Import numba's target modules without the optional packages they probe (scipy.linalg, cffi).
+
+    granbeam's kernels call neither np.cov/np.corrcoef nor cffi functions. np.dot and
+    np.linalg look for BLAS again when a kernel using them compiles, so they still work;
+    cffi functions would not type in this process. A module already loaded is left alone.
+    """
+    import sys
+
+    for module, probed in _NUMBA_PROBES.items():
+        if module in sys.modules or probed in sys.modules:
+            continue
+        sys.modules[probed] = None  # its import raises ImportError: numba's "not installed"
+        try:
+            importlib.import_module(module)
+        finally:
+            del sys.modules[probed]

@@ -67,6 +67,9 @@ def run(args: argparse.Namespace, plot: Callable | None = None) -> int:
             raise opt.OptionError("--plot", "needs granbeam's command line (analysis.cli) to draw the figure")
         opt.output_file(args.plot, "--plot", suffixes=FIGURE_SUFFIXES)
 
+    from .lazy import load_numba_target_without_extras
+
+    load_numba_target_without_extras()
     from .memory import MemoryMethod
     from .solver import Solver, SolverOptions
 

@@ -88,21 +88,33 @@ import contextlib, io, sys
 from analysis.cli import main
 with contextlib.redirect_stdout(io.StringIO()):
     main(sys.argv[1:])
-print(sorted({m.split('.')[0] for m in sys.modules} & {'scipy', 'shaker_bridge', 'matplotlib', 'tqdm', 'numba'}))
+heavy = ('numba', 'scipy.special', 'scipy.linalg', 'scipy.fft', 'cffi', 'shaker_bridge', 'matplotlib', 'tqdm')
+print(sorted(h for h in heavy if h in sys.modules))
 """
 
 
 @pytest.mark.parametrize("argv, loaded", [
     (["melnikov"], []),
     (["melnikov", "--preset", "experiment-h45", "--q", "1.7", "--json"], []),
+    (["simulate", "--t-final", "2", "--json"], ["numba"]),
 ])
 def test_a_run_imports_only_what_its_command_needs(argv, loaded):
-    """``granbeam melnikov`` needs numpy only: no scipy (zeta and Gamma are the module's own), and no
-    other command's module."""
+    """``granbeam melnikov`` needs numpy only: no scipy (zeta and Gamma are the module's own);
+    ``simulate`` loads numba's target without the scipy.linalg and cffi it probes; neither builds
+    another command's parser."""
     result = subprocess.run([sys.executable, "-c", RUN_IMPORTS, *argv], capture_output=True, text=True,
                             timeout=120)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == str(loaded)
+
+
+def test_numba_without_the_extras_it_probes_still_compiles_a_blas_call():
+    """np.dot finds BLAS when its kernel compiles, after the target loaded without scipy.linalg."""
+    code = ("from fmu_model.lazy import load_numba_target_without_extras as load; load(); "
+            "import sys, numba, numpy as np; assert 'scipy.linalg' not in sys.modules; "
+            "print(numba.njit(lambda a, b: np.dot(a, b))(np.arange(4.0), np.full(4, 0.5)))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert result.stdout.strip() == "3.0", result.stderr
 
 
 def test_version_matches_the_package():
