@@ -13,6 +13,7 @@ interrupted, 1 a bug (one line; ``GRANBEAM_DEBUG=1`` shows the traceback).
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import os
 import sys
@@ -89,6 +90,7 @@ def _handler(spec):
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; returns its exit status, or raises SystemExit (2 for a value the
     user can change, 130 on Ctrl-C, 1 for a bug) after one line on stderr."""
+    program = argv is None  # the process's own command line: the process ends after this call
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser(argv[0] if argv else None).parse_args(argv)
     prog = getattr(args, "prog", f"granbeam {args.command}")
@@ -106,6 +108,11 @@ def main(argv: list[str] | None = None) -> int:
             raise
         _fail(prog, f"internal error: {type(error).__name__}: {error} (a bug in granbeam; "
               "rerun with GRANBEAM_DEBUG=1 for the traceback)", 1)
+    finally:
+        if program:
+            # what the run built (numba's 1e5 objects) lives until the exit anyway; frozen, the
+            # interpreter's exit does not traverse it in collection after collection (0.3 s)
+            gc.freeze()
     return 0
 
 

@@ -8,7 +8,9 @@ one warm-up run (numba's cache and the OS file cache warm); the rounds go throug
 all commands in turn, so a change of the machine's load touches every row alike. The
 table gives the median and fastest wall time and the median CPU time (user + system
 of the child: what the wall time is on an idle core). Floors measured in the same
-run: an empty Python, and the imports a numerical subcommand cannot avoid.
+run: an empty Python, and the imports a numerical subcommand cannot avoid. A second table
+splits `granbeam simulate` into its phases, timed inside one process a round (the same calls
+in the same order as the command).
 """
 
 from __future__ import annotations
@@ -42,6 +44,81 @@ COMMANDS = [
     ("granbeam melnikov", CLI + ["melnikov"], "granbeam melnikov"),
     ("granbeam simulate (5e5 steps)", CLI + ["simulate", "--json"], "granbeam simulate"),
 ]
+
+
+# `granbeam simulate` phase by phase in one child process, the same calls in the same order as
+# the command; each phase prints (name, wall s, CPU s of this process)
+BREAKDOWN = r"""
+import json, sys, time
+marks = [("start", time.perf_counter(), time.process_time())]
+def mark(name):
+    marks.append((name, time.perf_counter(), time.process_time()))
+from analysis.cli import build_parser
+args = build_parser("simulate").parse_args(["simulate", "--json"])
+mark("CLI: parse the options (argparse, fmu_model.options)")
+import numpy
+mark("import numpy")
+import numba
+mark("import numba")
+from fmu_model.lazy import load_numba_target_without_extras
+load_numba_target_without_extras()
+mark("numba's array-math lowering, without scipy.linalg and cffi")
+from fmu_model import options as opt
+from fmu_model.memory import MemoryMethod
+from fmu_model.solver import Solver, SolverOptions
+preset = opt.preset_from_args(args)
+drive = opt.drive_from_args(preset, args)
+mark("import the solver and kernels (creates the dispatchers)")
+solver = Solver(preset.oscillator, SolverOptions(step=preset.step, memory=MemoryMethod.FAST))
+mark("build the solver (sum-of-exponentials memory kernel)")
+from numba.core.registry import cpu_target
+cpu_target.target_context.refresh()
+mark("numba's CPU target: typing and lowering registries, NRT")
+solver.run(solver.initial_state(), 10 * preset.step, drive)
+mark("load the 2 cached kernels (10-step run)")
+trajectory = solver.run(solver.initial_state(), preset.t_final, drive)
+mark(f"the run, {trajectory.steps} steps")
+from fmu_model.simulate_cli import summary
+print(json.dumps(opt.json_ready(summary(trajectory, 0.0, solver))), file=sys.stderr)
+mark("summary and JSON output")
+import gc
+gc.freeze()  # as analysis.cli.main does before the process exits
+print(json.dumps(marks))
+"""
+
+
+def breakdown(repeat: int) -> None:
+    """The phases of `granbeam simulate` (medians over ``repeat`` fresh processes)."""
+    command = [PY, "-c", BREAKDOWN]
+    run_once(command)  # warm-up
+    rows: dict[str, list[tuple[float, float]]] = {}
+    totals = []
+    for _ in range(repeat):
+        # perf_counter is CLOCK_MONOTONIC, one clock for parent and child: the child's first and
+        # last marks split off the interpreter's start-up and exit
+        start = time.perf_counter()
+        wall, cpu, out = run_once(command)
+        end = start + wall
+        totals.append(wall)
+        marks = json.loads(out)
+        phases = [("Python start-up to the first line (site, editable-install finder)",
+                   marks[0][1] - start, marks[0][2])]
+        phases += [(name, w - w0, c - c0) for (name, w, c), (_, w0, c0) in zip(marks[1:], marks)]
+        phases.append(("interpreter exit (objects frozen by analysis.cli.main)", end - marks[-1][1],
+                       cpu - marks[-1][2]))
+        for name, w, c in phases:
+            rows.setdefault(name, []).append((w, c))
+    print()
+    print("| `granbeam simulate` (5e5 steps), phase | wall median (s) | CPU median (s) |")
+    print("|---|---|---|")
+    wall_sum = cpu_sum = 0.0
+    for name, values in rows.items():
+        wall = statistics.median(v[0] for v in values)
+        cpu = statistics.median(v[1] for v in values)
+        wall_sum, cpu_sum = wall_sum + wall, cpu_sum + cpu
+        print(f"| {name} | {wall:.3f} | {cpu:.3f} |")
+    print(f"| sum of the phases | {wall_sum:.3f} | {cpu_sum:.3f} |")
+    print(f"| the whole process, median | {statistics.median(totals):.3f} | |")
 
 
 def run_once(command: list[str]) -> tuple[float, float, str]:
@@ -81,6 +158,7 @@ def main() -> None:
         if command[-1] == "--json":
             report = json.loads(outputs[label])
             print(f"| of which the solver's run ({report['steps']} steps, wall_s) | {report['wall_s']:.3f} | | | |")
+    breakdown(args.repeat)
     print(f"load average (1 min) at end: {os.getloadavg()[0]:.1f}")
 
 
