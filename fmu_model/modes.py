@@ -415,3 +415,23 @@ def modal_solver(system: ModalSystem, options: SolverOptions) -> ModalSolver:
         modal_stiffness=float(system.modal_stiffness[0]), cubic_stiffness=float(system.cubic_coupling[0, 0, 0, 0]),
         fractional_coefficient=system.fractional_coefficient, order=system.order)
     return SingleModeSolver(oscillator, float(system.drive_factors[0]), options)
+
+
+NODE_FACTOR = 1e-9  # |sin(n pi xi / L)| below this: the drive sits on a node of the mode
+
+
+def point_force_solver(system: BeamSystem, n_modes: int, options: SolverOptions) -> tuple[BaseSolver, float]:
+    """The solver of ``n_modes`` modes of ``system`` and its forcing per newton of point force at
+    the drive (the FMU's model). One mode: ``Solver`` on the system's own mode n
+    (``BeamSystem.modal()``, n may be > 1), forced by Phi_n(xi) per newton, the drive off the
+    mode's nodes. Several: ``ModalSystemSolver`` on modes 1 .. N (``system.mode`` = 1), which
+    takes the point force itself (gain 1)."""
+    if n_modes > 1:
+        if system.mode != 1:
+            raise ParameterError("modes", n_modes, f"1 when mode = {system.mode} (modes = N > 1 takes "
+                                 "modes 1 .. N; set mode = 1)")
+        return ModalSystemSolver(beam_modal_system(system, n_modes), options), 1.0
+    if abs(system.drive_factor) < NODE_FACTOR:
+        raise ParameterError("drive_position", system.drive_position,
+                             f"off the nodes of mode {system.mode} (the drive would not excite it)")
+    return Solver(system.modal(), options), system.drive_factor

@@ -2,11 +2,9 @@
 FMU variable values describes (the pythonfmu FMU's model and ``granbeam fmu check``'s reference).
 
 Each communication step is one ``Solver.run`` with the drive force held
-(docs/model.md sections 3-4). ``modes`` = 1: the single-mode ``Solver`` on
-``BeamSystem.modal()`` (mode ``mode``); ``modes`` = N > 1: ``ModalSystemSolver`` on
-modes 1..N (``beam_modal_system``). Which solver runs is chosen once, here, with the
-force gain it takes (the modal force Phi_n(xi) per newton for the single-mode
-solver, the point force itself for the modal one); everything after is the same.
+(docs/model.md sections 3-4). The solver of ``modes`` modes (mode ``mode`` alone, or modes
+1..N) and the force gain it takes come from ``modes.point_force_solver``, the outputs from
+``ModalProjection``: nothing here depends on the mode count.
 """
 
 from __future__ import annotations
@@ -18,13 +16,12 @@ import numpy as np
 
 from ..errors import ParameterError, check_non_negative
 from ..memory import MemoryMethod
-from ..modes import ModalProjection, ModalSystemSolver, beam_modal_system
+from ..modes import ModalProjection, point_force_solver
 from ..parameters import Beam, BeamSystem, Damping, GranularLoad, HarmonicDrive
-from ..solver import Solver, SolverOptions, SolverState
+from ..solver import BaseSolver, SolverOptions, SolverState
 from .interface import GAUGE_COUNT, MAX_MODES, VARIABLES, Role
 
 NO_RECORDING = None  # Solver.run keeps only the final state
-NODE_FACTOR = 1e-9  # |sin(n pi xi / L)| below this: the drive sits on a node of the mode
 TWO_PI = 2.0 * np.pi
 
 # parameter groups: FMU variable "<prefix>.<field>" for every field of the dataclass
@@ -60,13 +57,10 @@ def solver_options(values: dict[str, Any]) -> SolverOptions:
                          escape_refinement=int(values["solver.escape_refinement"]))
 
 
-def check_modes(n_modes: int, mode: int) -> int:
-    """``modes`` if valid with ``mode``: 1 .. MAX_MODES, and mode = 1 when several modes."""
+def check_modes(n_modes: int) -> int:
+    """``modes`` if in 1 .. MAX_MODES (with ``mode`` it is checked by ``modes.point_force_solver``)."""
     if not 1 <= n_modes <= MAX_MODES:
         raise ParameterError("modes", n_modes, f"an integer 1 .. {MAX_MODES}")
-    if n_modes > 1 and mode != 1:
-        raise ParameterError("modes", n_modes, f"1 when mode = {mode} (modes = N > 1 takes modes 1 .. N; "
-                             "set mode = 1)")
     return n_modes
 
 
@@ -81,7 +75,7 @@ class BeamModel:
     projection, and ``force_gain``: the solver's forcing per newton of point force at the drive."""
 
     system: BeamSystem
-    solver: Solver
+    solver: BaseSolver
     projection: ModalProjection
     force_gain: float
     key: tuple = field(repr=False)
@@ -93,16 +87,9 @@ class BeamModel:
                                 mode=int(values["mode"]), drive_position=values["drive_position"],
                                 gauge_positions=tuple(values[f"gauge_positions[{i + 1}]"]
                                                       for i in range(GAUGE_COUNT)))
-            n_modes = check_modes(int(values["modes"]), system.mode)
+            n_modes = check_modes(int(values["modes"]))
+            solver, gain = point_force_solver(system, n_modes, solver_options(values))
             projection = ModalProjection.of(system, n_modes)
-            options = solver_options(values)
-            if n_modes == 1:
-                if abs(system.drive_factor) < NODE_FACTOR:
-                    raise ParameterError("drive_position", system.drive_position,
-                                         f"off the nodes of mode {system.mode} (the drive would not excite it)")
-                solver, gain = Solver(system.modal(), options), system.drive_factor
-            else:
-                solver, gain = ModalSystemSolver(beam_modal_system(system, n_modes), options), 1.0
         except ParameterError as error:
             raise ParameterError(fmu_name(error.name), error.value, error.allowed) from None
         return cls(system=system, solver=solver, projection=projection, force_gain=gain, key=fixed_key(values))

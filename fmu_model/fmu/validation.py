@@ -33,7 +33,7 @@ def check_value(name: str, value: Any, values: dict[str, Any]) -> Any:
         elif name == "mode" and value < 1:
             raise ParameterError(name, value, "an integer >= 1")
         elif name == "modes":
-            check_modes(value, 1)  # the range here; mode = 1 is checked at initialization
+            check_modes(value)  # the range here; mode = 1 is checked at initialization
         elif name == "drive_position" or name.startswith("gauge_positions[") or prefix == "source":
             check_non_negative(name, value)
     except ParameterError as error:
