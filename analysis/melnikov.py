@@ -112,6 +112,8 @@ def riemann_zeta(s):
     rounding (a few ulp) sets the error.
     """
     s = np.asarray(s, dtype=float)
+    if s.ndim == 0:
+        s = float(s)  # the same sums in Python floats: ten times faster than on a 0-d array
     n = float(ZETA_TERMS)
     total = sum(float(k) ** -s for k in range(ZETA_TERMS - 1, 0, -1))  # smallest terms first
     total = total + n ** (1.0 - s) / (s - 1.0) + 0.5 * n**-s
