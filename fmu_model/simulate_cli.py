@@ -15,7 +15,9 @@ from pathlib import Path
 
 from . import options as opt
 
-PROGRESS_MIN_STEPS = 100_000  # shorter runs finish before a bar is worth drawing
+# steps from which a run takes about a second (fast memory ~0.2 us a step, full ~10 us at 1e5
+# steps): shorter runs finish before a bar (and the import of tqdm) is worth it
+PROGRESS_MIN_STEPS = {"fast": 5_000_000, "full": 100_000}
 DATA_SUFFIXES = (".npz", ".csv")
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 
@@ -77,7 +79,7 @@ def run(args: argparse.Namespace, plot: Callable | None = None) -> int:
         options = SolverOptions(step=step, memory=MemoryMethod(args.memory), tolerance=args.tolerance)
     solver = Solver(preset.oscillator, options)
     bar = None
-    if opt.progress_enabled(args) and steps >= PROGRESS_MIN_STEPS:
+    if opt.progress_enabled(args) and steps >= PROGRESS_MIN_STEPS[args.memory]:
         from tqdm import tqdm
 
         bar = tqdm(total=round(steps), unit="step", unit_scale=True, desc="simulate", leave=False)

@@ -111,3 +111,38 @@ def test_console_report_has_units_and_no_python_none(capsys):
     assert main(["simulate", "--F1", "0.3", "--t-final", "5", "--step", "0.01"]) == 0
     out = capsys.readouterr().out
     assert "(per unit mass, dimensionless time)" in out and "None" not in out
+
+
+def _stderr_at_a_terminal(*args) -> str:
+    """What ``granbeam simulate ARGS`` writes to stderr when stderr is a terminal (a pty)."""
+    import fcntl
+    import os
+    import pty
+    import struct
+    import termios
+
+    leader, follower = pty.openpty()
+    fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))  # a new pty has 0 columns
+    try:
+        subprocess.run([sys.executable, "-m", "analysis.cli", "simulate", *args], stdout=subprocess.DEVNULL,
+                       stderr=follower, timeout=300, check=True)
+        os.set_blocking(leader, False)
+        chunks = []
+        while True:
+            try:
+                chunk = os.read(leader, 65536)
+            except BlockingIOError:
+                break
+            if not chunk:
+                break
+            chunks.append(chunk)
+    finally:
+        os.close(follower)
+        os.close(leader)
+    return b"".join(chunks).decode(errors="replace")
+
+
+def test_progress_bar_only_for_runs_of_about_a_second_or_more():
+    """At a terminal the default 5e5 fast-memory steps (0.1 s) draw no bar; 1e5 full-memory steps do."""
+    assert "step" not in _stderr_at_a_terminal("--t-final", "500")
+    assert "simulate" in _stderr_at_a_terminal("--memory", "full", "--t-final", "100")
