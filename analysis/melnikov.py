@@ -81,18 +81,20 @@ def check_applicable(natural_frequency, gamma, mu, beta, order, angular_frequenc
              "cubic; a hardening or linear cubic has none")
     _require("mu", m, m >= 0.0, ">= 0 (1/s)")
     _require("beta", b, b >= 0.0, ">= 0")
-    _check_order(q)
+    _require("order", q, (q > ORDER_MIN) & (q < ORDER_MAX), f"{ORDER_MIN} < q < {ORDER_MAX}",
+             "the closed form of the fractional term holds only for 1 < q < 2")
     _require("angular_frequency", w, w > 0.0, "> 0 (rad/s)")
     return w0, g, m, b, q, w
 
 
-def _check_order(q: np.ndarray) -> None:
-    _require("order", q, (q > ORDER_MIN) & (q < ORDER_MAX), f"{ORDER_MIN} < q < {ORDER_MAX}",
-             "the closed form of the fractional term holds only for 1 < q < 2")
-
-
 def _scalar_or_array(x: np.ndarray):
     return float(x) if np.ndim(x) == 0 else x
+
+
+def _float_or_array(x) -> float | np.ndarray:
+    """A Python float for a scalar (arithmetic ten times faster than on a 0-d array), else a float array."""
+    array = np.asarray(x, dtype=float)
+    return float(array) if array.ndim == 0 else array
 
 
 # ----------------------------------------------------------------------------- special functions
@@ -111,9 +113,7 @@ def riemann_zeta(s):
     remainder is below the first omitted term (k = 9), under 1e-17 on [2, 3], so
     rounding (a few ulp) sets the error.
     """
-    s = np.asarray(s, dtype=float)
-    if s.ndim == 0:
-        s = float(s)  # the same sums in Python floats: ten times faster than on a 0-d array
+    s = _float_or_array(s)
     n = float(ZETA_TERMS)
     total = sum(float(k) ** -s for k in range(ZETA_TERMS - 1, 0, -1))  # smallest terms first
     total = total + n ** (1.0 - s) / (s - 1.0) + 0.5 * n**-s
@@ -125,12 +125,17 @@ def riemann_zeta(s):
     return _scalar_or_array(total)
 
 
-_gamma = np.frompyfunc(math.gamma, 1, 1)
+def _gamma(x: float) -> float:
+    return math.gamma(x) if x > 0.0 else math.nan
+
+
+_gamma_elementwise = np.frompyfunc(_gamma, 1, 1)
 
 
 def gamma_function(x):
-    """Gamma(x) for x > 0 (math.gamma, elementwise over arrays)."""
-    return _scalar_or_array(np.asarray(_gamma(np.asarray(x, dtype=float)), dtype=float))
+    """Gamma(x) for x > 0 (math.gamma, elementwise over arrays); nan for x <= 0."""
+    x = _float_or_array(x)
+    return _gamma(x) if isinstance(x, float) else np.asarray(_gamma_elementwise(x), dtype=float)
 
 
 # ----------------------------------------------------------------------------- the pieces
@@ -150,7 +155,7 @@ def heteroclinic_orbit(t, natural_frequency: float, gamma: float) -> tuple[np.nd
 
 def order_integral(order):
     """J(q) = q (q^2-1) sec(q pi/2) zeta_R(q+1) / pi^q, the dimensionless I3 (negative on (1, 2))."""
-    q = np.asarray(order, dtype=float)
+    q = _float_or_array(order)
     value = q * (q * q - 1.0) / np.cos(0.5 * math.pi * q) * riemann_zeta(q + 1.0) / math.pi**q
     return _scalar_or_array(value)
 
@@ -158,11 +163,11 @@ def order_integral(order):
 def order_factor(order):
     """2^(1-q/2) J(q) / Gamma(2-q): D_beta = beta omega_0^(q+2) order_factor / gamma (negative on (1, 2)).
 
-    Evaluated on the orders' own array, not broadcast over a map's frequencies.
+    For 1 < q < 2 (``check_applicable`` checks; nan for q >= 2). ``melnikov_terms`` evaluates it
+    on the orders' own array, not broadcast over a map's frequencies.
     """
-    q = np.asarray(order, dtype=float)
-    _check_order(q)
-    value = 2.0 ** (1.0 - q / 2.0) * np.asarray(order_integral(q)) / np.asarray(gamma_function(2.0 - q))
+    q = _float_or_array(order)
+    value = 2.0 ** (1.0 - q / 2.0) * order_integral(q) / gamma_function(2.0 - q)
     return _scalar_or_array(value)
 
 
