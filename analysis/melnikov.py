@@ -100,8 +100,9 @@ def _float_or_array(x) -> float | np.ndarray:
 # ----------------------------------------------------------------------------- special functions
 
 ZETA_TERMS = 10  # N: the terms summed directly before the Euler-Maclaurin tail
-# Bernoulli numbers B_2, B_4, ..., B_16 over (2k)!: the tail's coefficients
-_TAIL = tuple(b / math.factorial(2 * k) for k, b in enumerate(
+_HEAD = tuple(float(k) for k in range(ZETA_TERMS - 1, 0, -1))  # n = N-1 .. 1: smallest terms first
+# B_2k / (2k)! (Bernoulli numbers B_2 .. B_16) and the two factors the rising product gains a term
+_TAIL = tuple((b / math.factorial(2 * k), 2.0 * k - 1.0, 2.0 * k) for k, b in enumerate(
     (1 / 6, -1 / 30, 1 / 42, -1 / 30, 5 / 66, -691 / 2730, 7 / 6, -3617 / 510), start=1))
 
 
@@ -115,12 +116,11 @@ def riemann_zeta(s):
     """
     s = _float_or_array(s)
     n = float(ZETA_TERMS)
-    total = sum(float(k) ** -s for k in range(ZETA_TERMS - 1, 0, -1))  # smallest terms first
-    total = total + n ** (1.0 - s) / (s - 1.0) + 0.5 * n**-s
+    total = sum([k**-s for k in _HEAD]) + n ** (1.0 - s) / (s - 1.0) + 0.5 * n**-s
     rising, power = s, n ** (-1.0 - s)  # s(s+1)...(s+2k-2) and N^(1-s-2k) at k = 1
-    for k, coefficient in enumerate(_TAIL, start=1):
+    for coefficient, first, second in _TAIL:
         total = total + coefficient * rising * power
-        rising = rising * (s + 2 * k - 1) * (s + 2 * k)
+        rising = rising * (s + first) * (s + second)
         power = power / (n * n)
     return _scalar_or_array(total)
 
