@@ -1,6 +1,6 @@
 """Start-up of the command line: wall time of whole processes, as a user waits for them.
 
-    PYTHONPATH=$PWD python benchmarks/bench_cli.py [--repeat 7]
+    PYTHONPATH=$PWD python benchmarks/bench_cli.py [--repeat 7] [--against OTHER_CHECKOUT]
 
 Each command runs ``--repeat`` times in a fresh ``python -m analysis.cli`` process
 (hyperfine's method, by hand: ``time.perf_counter`` around ``subprocess.run``) after
@@ -8,9 +8,10 @@ one warm-up run (numba's cache and the OS file cache warm); the rounds go throug
 all commands in turn, so a change of the machine's load touches every row alike. The
 table gives the median and fastest wall time and the median CPU time (user + system
 of the child: what the wall time is on an idle core). Floors measured in the same
-run: an empty Python, and the imports a numerical subcommand cannot avoid. A second table
-splits `granbeam simulate` into its phases, timed inside one process a round (the same calls
-in the same order as the command).
+run: an empty Python, and the imports a numerical subcommand cannot avoid. With --against,
+the melnikov and simulate rows of another checkout (its directory as cwd and PYTHONPATH) run
+in the same rounds. A second table splits `granbeam simulate` into its phases, timed inside
+one process a round (the same calls in the same order as the command).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import time
 PY = sys.executable
 CLI = [PY, "-m", "analysis.cli"]
 TARGETS = {"granbeam --help": 0.3, "any --help": 0.3, "granbeam melnikov": 0.4, "granbeam simulate": 0.6}
+AGAINST = ("granbeam melnikov", "granbeam simulate")  # the rows --against repeats with the other checkout
 
 COMMANDS = [
     ("python -c pass (floor)", [PY, "-c", "pass"], None),
@@ -121,11 +123,12 @@ def breakdown(repeat: int) -> None:
     print(f"| the whole process, median | {statistics.median(totals):.3f} | |")
 
 
-def run_once(command: list[str]) -> tuple[float, float, str]:
-    """(wall s, CPU s of the child, stdout) of one process."""
+def run_once(command: list[str], tree: str | None = None) -> tuple[float, float, str]:
+    """(wall s, CPU s of the child, stdout) of one process; ``tree``: run another checkout's code."""
+    env = None if tree is None else {**os.environ, "PYTHONPATH": tree}
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    result = subprocess.run(command, capture_output=True, text=True, check=True)
+    result = subprocess.run(command, capture_output=True, text=True, check=True, cwd=tree, env=env)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -135,23 +138,30 @@ def run_once(command: list[str]) -> tuple[float, float, str]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=7)
+    parser.add_argument("--against", metavar="DIR",
+                        help="another checkout (e.g. the previous commit's worktree): its melnikov and simulate "
+                        "rows run in the same rounds")
     args = parser.parse_args()
+    commands = [(label, command, target, None) for label, command, target in COMMANDS]
+    if args.against:
+        commands += [(f"{label} [{args.against}]", command, target, args.against)
+                     for label, command, target in COMMANDS if target in AGAINST]
     print(f"load average (1 min) at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; "
           f"repeat {args.repeat}")
-    walls = {label: [] for label, _, _ in COMMANDS}
-    cpus = {label: [] for label, _, _ in COMMANDS}
+    walls = {label: [] for label, *_ in commands}
+    cpus = {label: [] for label, *_ in commands}
     outputs = {}
-    for label, command, _ in COMMANDS:
-        run_once(command)  # warm-up
+    for label, command, _, tree in commands:
+        run_once(command, tree)  # warm-up
     for _ in range(args.repeat):
-        for label, command, _ in COMMANDS:
-            wall, cpu, out = run_once(command)
+        for label, command, _, tree in commands:
+            wall, cpu, out = run_once(command, tree)
             walls[label].append(wall)
             cpus[label].append(cpu)
             outputs[label] = out
     print("| command | wall median (s) | wall fastest (s) | CPU median (s) | target (s) |")
     print("|---|---|---|---|---|")
-    for label, command, target in COMMANDS:
+    for label, command, target, _ in commands:
         goal = f"<= {TARGETS[target]}" if target else ""
         print(f"| `{label}` | {statistics.median(walls[label]):.3f} | {min(walls[label]):.3f} | "
               f"{statistics.median(cpus[label]):.3f} | {goal} |")
