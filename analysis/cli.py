@@ -3,8 +3,8 @@
 Each subcommand's parser lives with the package that owns the job (a module with
 ``register(subparsers)``, built on fmu_model.options) and names its handler as
 'module:function', imported only when that subcommand runs: building the parser
-loads no numpy, numba or scipy, and a run builds only its own command's parser. The entry point sits in the top package, so no
-package imports one above it.
+loads no numpy, numba or scipy, and a run builds only its own command's parser. The
+entry point sits in the top package, so no package imports one above it.
 
 Exit status: 0 done, 2 a value the user can change (one line on stderr), 130
 interrupted, 1 a bug (one line; ``GRANBEAM_DEBUG=1`` shows the traceback).

@@ -1,9 +1,11 @@
 """Public names of a package loaded on first use (PEP 562), so that importing a light module
-of the package (options, errors, the scene parser) does not import numba, scipy or zenoh."""
+of the package (options, errors, the scene parser) does not import numba, scipy or zenoh;
+and numba's target loaded without the optional packages it probes."""
 
 from __future__ import annotations
 
 import importlib
+import sys
 from collections.abc import Callable
 
 
@@ -25,7 +27,6 @@ def lazy_exports(package: str, exports: dict[str, str], namespace: dict) -> tupl
     return __getattr__, __dir__
 
 
-
 # numba modules that probe an optional package when numba's CPU target first loads (the first
 # kernel call, even from the cache), and the package each probes
 _NUMBA_PROBES = {
@@ -43,8 +44,6 @@ def load_numba_target_without_extras() -> None:
     np.linalg look for BLAS again when a kernel using them compiles, so they still work;
     cffi functions would not type in this process. A module already loaded is left alone.
     """
-    import sys
-
     for module, probed in _NUMBA_PROBES.items():
         if module in sys.modules or probed in sys.modules:
             continue
