@@ -38,7 +38,6 @@ from enum import Enum
 from typing import Sequence
 
 import numpy as np
-from scipy import special
 
 from fmu_model.errors import ParameterError
 from fmu_model.parameters import ORDER_MAX, ORDER_MIN, BeamSystem, ModalOscillator
@@ -92,6 +91,53 @@ def _scalar_or_array(x: np.ndarray):
     return float(x) if np.ndim(x) == 0 else x
 
 
+def _float_or_array(x) -> float | np.ndarray:
+    """A Python float for a scalar (arithmetic ten times faster than on a 0-d array), else a float array."""
+    array = np.asarray(x, dtype=float)
+    return float(array) if array.ndim == 0 else array
+
+
+# ----------------------------------------------------------------------------- special functions
+
+ZETA_TERMS = 10  # N: the terms summed directly before the Euler-Maclaurin tail
+_HEAD = tuple(float(k) for k in range(ZETA_TERMS - 1, 0, -1))  # n = N-1 .. 1: smallest terms first
+# B_2k / (2k)! (Bernoulli numbers B_2 .. B_16) and the two factors the rising product gains a term
+_TAIL = tuple((b / math.factorial(2 * k), 2.0 * k - 1.0, 2.0 * k) for k, b in enumerate(
+    (1 / 6, -1 / 30, 1 / 42, -1 / 30, 5 / 66, -691 / 2730, 7 / 6, -3617 / 510), start=1))
+
+
+def riemann_zeta(s):
+    """zeta_R(s) for real s >= 2 (used at s = q + 1 in (2, 3)); floats or arrays.
+
+    Euler-Maclaurin with N = 10: sum_{n<N} n^-s + N^(1-s)/(s-1) + N^-s/2
+    + sum_{k=1}^{8} B_2k/(2k)! s(s+1)...(s+2k-2) N^(1-s-2k). For real s the
+    remainder is below the first omitted term (k = 9), under 1e-17 on [2, 3], so
+    rounding (a few ulp) sets the error.
+    """
+    s = _float_or_array(s)
+    n = float(ZETA_TERMS)
+    total = sum([k**-s for k in _HEAD]) + n ** (1.0 - s) / (s - 1.0) + 0.5 * n**-s
+    rising, power = s, n ** (-1.0 - s)  # s(s+1)...(s+2k-2) and N^(1-s-2k) at k = 1
+    for coefficient, first, second in _TAIL:
+        total = total + coefficient * rising * power
+        rising = rising * (s + first) * (s + second)
+        power = power / (n * n)
+    return _scalar_or_array(total)
+
+
+def _gamma(x: float) -> float:
+    return math.gamma(x) if x > 0.0 else math.nan
+
+
+_gamma_elementwise = np.frompyfunc(_gamma, 1, 1)
+
+
+def gamma_function(x):
+    """Gamma(x) for x > 0 (math.gamma, elementwise over arrays); nan for x <= 0."""
+    x = _float_or_array(x)
+    return _gamma(x) if isinstance(x, float) else np.asarray(_gamma_elementwise(x), dtype=float)
+
+
 # ----------------------------------------------------------------------------- the pieces
 
 
@@ -109,8 +155,19 @@ def heteroclinic_orbit(t, natural_frequency: float, gamma: float) -> tuple[np.nd
 
 def order_integral(order):
     """J(q) = q (q^2-1) sec(q pi/2) zeta_R(q+1) / pi^q, the dimensionless I3 (negative on (1, 2))."""
-    q = np.asarray(order, dtype=float)
-    value = q * (q * q - 1.0) / np.cos(0.5 * math.pi * q) * special.zeta(q + 1.0) / math.pi**q
+    q = _float_or_array(order)
+    value = q * (q * q - 1.0) / np.cos(0.5 * math.pi * q) * riemann_zeta(q + 1.0) / math.pi**q
+    return _scalar_or_array(value)
+
+
+def order_factor(order):
+    """2^(1-q/2) J(q) / Gamma(2-q): D_beta = beta omega_0^(q+2) order_factor / gamma (negative on (1, 2)).
+
+    For 1 < q < 2 (``check_applicable`` checks; nan for q >= 2). ``melnikov_terms`` evaluates it
+    on the orders' own array, not broadcast over a map's frequencies.
+    """
+    q = _float_or_array(order)
+    value = 2.0 ** (1.0 - q / 2.0) * order_integral(q) / gamma_function(2.0 - q)
     return _scalar_or_array(value)
 
 
@@ -170,8 +227,7 @@ def melnikov_terms(natural_frequency, gamma, mu, beta, order, angular_frequency)
     with np.errstate(over="ignore"):
         gain = SQRT2 * math.pi * w / (np.sinh(x) * np.sqrt(g))
     damping = -4.0 * SQRT2 * m * w0**3 / (3.0 * g)
-    fractional = (2.0 ** (1.0 - q / 2.0) * b * w0 ** (q + 2.0) * order_integral(q)
-                  / (g * special.gamma(2.0 - q)))
+    fractional = b * w0 ** (q + 2.0) * order_factor(order) / g
     return MelnikovTerms(*(_scalar_or_array(np.asarray(v)) for v in (gain, damping, fractional, w)))
 
 
