@@ -310,15 +310,14 @@ def run_level(solver: BaseSolver, state: SolverState, drive: HarmonicDrive, conf
 
 
 def _observer(solver: BaseSolver, shapes):
-    """Modal samples (samples,) or (samples, N) -> the observed displacement (samples,)."""
-    if shapes is None:
-        if solver.n_modes > 1:
-            raise ParameterError("shapes", None, f"{solver.n_modes} factors, one per mode")
-        return lambda modal: modal if modal.ndim == 1 else modal[:, 0]
-    factors = np.asarray(shapes, dtype=float).reshape(-1)
+    """Modal samples, one row a sample and a column a mode in any layout the solver records,
+    -> the observed displacement sum_n shapes_n U_n (samples,); no shapes: the single mode."""
+    factors = np.ones(1) if shapes is None else np.asarray(shapes, dtype=float).reshape(-1)
     if factors.size != solver.n_modes:
-        raise ParameterError("shapes", factors.size, f"{solver.n_modes} factors, one per mode")
-    return lambda modal: modal @ factors if modal.ndim == 2 else modal * factors[0]
+        raise ParameterError("shapes", None if shapes is None else factors.size,
+                             f"{solver.n_modes} factors, one per mode")
+    n_modes = solver.n_modes
+    return lambda modal: np.reshape(modal, (-1, n_modes)) @ factors
 
 
 def _window_by_periods(solver, state, drive, config, observe):
