@@ -218,13 +218,17 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
 
     Each step is ``implicit_step`` per mode with an N-dimensional Newton solve of
     x1_i - x_base_i + s_i r_i(x1) = 0, r_i = ``restoring.modal_restoring``. The Newton iteration
-    is simplified: the Jacobian I + diag(s_i) R(x1) (R in grid form, ``fmu_model.restoring``),
-    LU-factored with partial pivoting at the predictor, is reused while each update is below a
-    tenth of the one before (the error then contracts as in Newton's method, to the same root),
-    refreshed otherwise; r at the old node is carried over from the step before. The step is
-    written out in this one loop, not as calls of helpers: numba counts references to every
-    array handed to a function, and at N = 1 .. 5 that bookkeeping cost more than the
-    arithmetic."""
+    is simplified: it starts with the linear part of the Jacobian, J0 = I + diag(s_i Omega_i^2)
+    (diagonal; the cubic part s_i R_c(x1) is small, s_i = h^2 / (4 e_i)), so an update costs no
+    factorisation. An update of J0 contracts the error linearly, so the error left after it is
+    about change^2 / (the change before); the iteration stops when that is below 1e-16 (1 + |x1|)
+    and the change below 1e-9 (1 + |x1|): the same root as Newton's method to rounding. If an
+    update is above a tenth of the one before, the whole Jacobian I + diag(s_i) R(x1) (R in grid
+    form, ``fmu_model.restoring``) is LU-factored with partial pivoting there and reused while the
+    updates keep contracting, refactored otherwise. The last pass of the loop evaluates r at the
+    new node, and r at the old node is carried over from the step before. The step is written
+    out in this one loop, not as calls of helpers: numba counts references to every array handed
+    to a function, and at N = 1 .. 5 that bookkeeping cost more than the arithmetic."""
     n = x.size
     n_terms = memory.shape[1]
     n_grid = grid_shapes.shape[0]
@@ -250,6 +254,11 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     matrix = np.empty((n, n))
     tangent_pivots = np.empty(n, dtype=np.int64)
     tangent_work = np.empty((5, n))
+    linear = np.empty(n)
+    for i in range(n):
+        e[i] = 1.0 + b[i] * w_self + h * zeta[i]
+        stiff[i] = 0.25 * h * h / e[i]
+        linear[i] = 1.0 + stiff[i] * stiffness[i]
     for i in range(n):
         history[i] = memory_history(memory[i], history_weight)
     modal_restoring(x, stiffness, grid_shapes, load_weights, y, r_old)
@@ -262,17 +271,16 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
         # -- the implicit step: the trapezoidal rule's right-hand side and the predictor
         for i in range(n):
             f_now[i] = force_now * drive[i] - 2.0 * zeta[i] * v[i] - r_old[i]
-            e[i] = 1.0 + b[i] * w_self + h * zeta[i]
             q[i] = (p[i] + 0.5 * h * (f_now[i] + force_next * drive[i]) - v0[i]
                     - b[i] * (history[i] + w_prev * (v[i] - v0[i])) - h * zeta[i] * v0[i])
             x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] / e[i]
-            stiff[i] = 0.25 * h * h / e[i]
             x1[i] = x[i] + h * v[i] + 0.5 * h * dv[i]
-        # -- simplified Newton
+        # -- simplified Newton; its last pass evaluates r at the new node
         converged = False
+        full = False
         factored = False
         last = math.inf
-        for _ in range(_NEWTON_ITERATIONS):
+        for iteration in range(_NEWTON_ITERATIONS + 1):
             for g in range(n_grid):  # r_new = r(x1) in grid form
                 acc = 0.0
                 for j in range(n):
@@ -287,78 +295,76 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
                 r_new[i] = stiffness[i] * x1[i] + acc
                 residual[i] = x1[i] - x_base[i] + stiff[i] * r_new[i]
                 size = max(size, abs(x1[i]))
-            if not factored:  # J = I + diag(s) R(x1), LU with partial pivoting
-                for i in range(n):
-                    for j in range(n):
-                        jacobian[i, j] = 0.0
-                for g in range(n_grid):
-                    yg = 3.0 * y[g] * y[g]
+            if converged or iteration == _NEWTON_ITERATIONS:
+                break
+            if full:
+                if not factored:  # J = I + diag(s) R(x1), LU with partial pivoting
                     for i in range(n):
-                        factor = stiff[i] * load_weights[i, g] * yg
                         for j in range(n):
-                            jacobian[i, j] += factor * grid_shapes[g, j]
-                for i in range(n):
-                    jacobian[i, i] += 1.0 + stiff[i] * stiffness[i]
-                singular = False
-                for col in range(n):
-                    pivot = col
-                    for row in range(col + 1, n):
-                        if abs(jacobian[row, col]) > abs(jacobian[pivot, col]):
-                            pivot = row
-                    pivots[col] = pivot
-                    if abs(jacobian[pivot, col]) < 1e-300:
-                        singular = True
+                            jacobian[i, j] = 0.0
+                    for g in range(n_grid):
+                        yg = 3.0 * y[g] * y[g]
+                        for i in range(n):
+                            factor = stiff[i] * load_weights[i, g] * yg
+                            for j in range(n):
+                                jacobian[i, j] += factor * grid_shapes[g, j]
+                    for i in range(n):
+                        jacobian[i, i] += 1.0 + stiff[i] * stiffness[i]
+                    singular = False
+                    for col in range(n):
+                        pivot = col
+                        for row in range(col + 1, n):
+                            if abs(jacobian[row, col]) > abs(jacobian[pivot, col]):
+                                pivot = row
+                        pivots[col] = pivot
+                        if abs(jacobian[pivot, col]) < 1e-300:
+                            singular = True
+                            break
+                        if pivot != col:
+                            for k in range(n):
+                                jacobian[col, k], jacobian[pivot, k] = jacobian[pivot, k], jacobian[col, k]
+                        for row in range(col + 1, n):
+                            factor = jacobian[row, col] / jacobian[col, col]
+                            jacobian[row, col] = factor
+                            for k in range(col + 1, n):
+                                jacobian[row, k] -= factor * jacobian[col, k]
+                    if singular:
                         break
+                    factored = True
+                for col in range(n):  # delta = J^-1 residual: the row swaps, then L and U
+                    pivot = pivots[col]
                     if pivot != col:
-                        for k in range(n):
-                            jacobian[col, k], jacobian[pivot, k] = jacobian[pivot, k], jacobian[col, k]
+                        residual[col], residual[pivot] = residual[pivot], residual[col]
+                for col in range(n):
                     for row in range(col + 1, n):
-                        factor = jacobian[row, col] / jacobian[col, col]
-                        jacobian[row, col] = factor
-                        for k in range(col + 1, n):
-                            jacobian[row, k] -= factor * jacobian[col, k]
-                if singular:
-                    break
-                factored = True
-            for col in range(n):  # delta = J^-1 residual: the row swaps, then L and U
-                pivot = pivots[col]
-                if pivot != col:
-                    residual[col], residual[pivot] = residual[pivot], residual[col]
-            for col in range(n):
-                for row in range(col + 1, n):
-                    residual[row] -= jacobian[row, col] * residual[col]
-            for row in range(n - 1, -1, -1):
-                acc = residual[row]
-                for k in range(row + 1, n):
-                    acc -= jacobian[row, k] * delta[k]
-                delta[row] = acc / jacobian[row, row]
+                        residual[row] -= jacobian[row, col] * residual[col]
+                for row in range(n - 1, -1, -1):
+                    acc = residual[row]
+                    for k in range(row + 1, n):
+                        acc -= jacobian[row, k] * delta[k]
+                    delta[row] = acc / jacobian[row, row]
+            else:  # J0 = I + diag(s_i Omega_i^2): the linear part, diagonal
+                for i in range(n):
+                    delta[i] = residual[i] / linear[i]
             change = 0.0
             for i in range(n):
                 x1[i] -= delta[i]
                 change = max(change, abs(delta[i]))
             if not math.isfinite(change):
                 break
-            if change <= 1e-9 * (1.0 + size):
-                converged = True
-                break
+            tolerance = 1e-9 * (1.0 + size)
+            # with J0 the error left is about change^2 / last (a linear contraction): <= 1e-16 (1 + size)
+            converged = change <= tolerance and (full or change == 0.0 or (
+                iteration > 0 and change * change <= 1e-7 * tolerance * last))
             if change > 0.1 * last:
+                full = True
                 factored = False
             last = change
         if not converged:
             status = STATUS_NO_CONVERGENCE
             break
-        # -- the new node: r(x1), v1, p1
-        for g in range(n_grid):
-            acc = 0.0
-            for j in range(n):
-                acc += grid_shapes[g, j] * x1[j]
-            y[g] = acc
+        # -- the new node: v1, p1
         for i in range(n):
-            acc = 0.0
-            for g in range(n_grid):
-                yg = y[g]
-                acc += load_weights[i, g] * (yg * yg * yg)
-            r_new[i] = stiffness[i] * x1[i] + acc
             y_next = (q[i] - 0.5 * h * r_new[i]) / e[i]
             v1[i] = v0[i] + y_next
             p1[i] = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i] - 2.0 * zeta[i] * v1[i] - r_new[i])
