@@ -203,9 +203,12 @@ static void modal_restoring(const double *x, const gb_system *sys, double *y, do
  * holds the scalar a(tau) at the nodes (mode i gets a d_i, modes.ModalSystemSolver._forces).
  * The step as the Python loop writes it out: the trapezoidal right-hand side and the O(h^3)
  * predictor per mode, then a simplified Newton on x1 - x_base + diag(s) r(x1) = 0 (r in grid
- * form): the Jacobian I + diag(s) R(x1), LU-factored with partial pivoting at the predictor, is
- * kept while each update is at most a tenth of the one before and refactored at the current
- * iterate otherwise; converged when max |delta| <= 1e-9 (1 + max |x1|) (x1 before the update).
+ * form): updates with the diagonal linear part J0 = I + diag(s Omega^2) while each is at most a
+ * tenth of the one before, converged when max |delta| <= 1e-9 (1 + max |x1|) (x1 before the
+ * update) and, after at least two J0 updates, delta^2 / (the update before) <= 1e-16 (1 + max |x1|);
+ * otherwise the whole Jacobian I + diag(s) R(x1), LU-factored with partial pivoting at the
+ * current iterate and refactored when an update is above a tenth of the one before. The last
+ * pass of the loop is r at the new node.
  * r at the old node is carried over from the step before (computed from x at each call, as each
  * Python call does). */
 int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, const double *v0,
@@ -218,7 +221,7 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
     const double *drive = sys->drive;
     double x1[GB_MAX_MODES], v1[GB_MAX_MODES], p1[GB_MAX_MODES], r_old[GB_MAX_MODES], r_new[GB_MAX_MODES];
     double f_now[GB_MAX_MODES], q[GB_MAX_MODES], e[GB_MAX_MODES], x_base[GB_MAX_MODES], stiff[GB_MAX_MODES];
-    double residual[GB_MAX_MODES], delta[GB_MAX_MODES], y[GB_MAX_GRID];
+    double residual[GB_MAX_MODES], delta[GB_MAX_MODES], y[GB_MAX_GRID], linear[GB_MAX_MODES];
     double jacobian[GB_MAX_MODES][GB_MAX_MODES];
     int pivots[GB_MAX_MODES];
     const double *source = memory_in;
@@ -227,6 +230,7 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
         dp[i] = 0.0;
         e[i] = 1.0 + b[i] * c->w_self + h * zeta[i];
         stiff[i] = 0.25 * h * h / e[i];
+        linear[i] = 1.0 + stiff[i] * stiffness[i];
     }
     modal_restoring(x, sys, y, r_old);
     int status = GB_KERNEL_OK;
@@ -241,67 +245,72 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
             x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] / e[i];
             x1[i] = x[i] + h * v[i] + 0.5 * h * dv[i];
         }
-        /* simplified Newton */
-        int converged = 0, factored = 0;
+        /* simplified Newton; its last pass evaluates r at the new node */
+        int converged = 0, full = 0, factored = 0;
         double last = INFINITY;
-        for (int it = 0; it < NEWTON_ITERATIONS; ++it) {
+        for (int it = 0; it <= NEWTON_ITERATIONS; ++it) {
             double size_x = 0.0;
             modal_restoring(x1, sys, y, r_new);
             for (int i = 0; i < n; ++i) {
                 residual[i] = x1[i] - x_base[i] + stiff[i] * r_new[i];
                 size_x = fmax(size_x, fabs(x1[i]));
             }
-            if (!factored) { /* J = I + diag(s) R(x1), LU with partial pivoting */
-                for (int i = 0; i < n; ++i)
-                    for (int j = 0; j < n; ++j) jacobian[i][j] = 0.0;
-                for (int g = 0; g < n_grid; ++g) {
-                    double yg = 3.0 * y[g] * y[g];
-                    for (int i = 0; i < n; ++i) {
-                        double factor = stiff[i] * sys->load_weights[i][g] * yg;
-                        for (int j = 0; j < n; ++j) jacobian[i][j] += factor * sys->grid_shapes[g][j];
-                    }
-                }
-                for (int i = 0; i < n; ++i) jacobian[i][i] += 1.0 + stiff[i] * stiffness[i];
-                int singular = 0;
-                for (int col = 0; col < n; ++col) {
-                    int pivot = col;
-                    for (int row = col + 1; row < n; ++row)
-                        if (fabs(jacobian[row][col]) > fabs(jacobian[pivot][col])) pivot = row;
-                    pivots[col] = pivot;
-                    if (fabs(jacobian[pivot][col]) < 1e-300) {
-                        singular = 1;
-                        break;
-                    }
-                    if (pivot != col)
-                        for (int k = 0; k < n; ++k) {
-                            double t = jacobian[col][k];
-                            jacobian[col][k] = jacobian[pivot][k];
-                            jacobian[pivot][k] = t;
+            if (converged || it == NEWTON_ITERATIONS) break;
+            if (full) {
+                if (!factored) { /* J = I + diag(s) R(x1), LU with partial pivoting */
+                    for (int i = 0; i < n; ++i)
+                        for (int j = 0; j < n; ++j) jacobian[i][j] = 0.0;
+                    for (int g = 0; g < n_grid; ++g) {
+                        double yg = 3.0 * y[g] * y[g];
+                        for (int i = 0; i < n; ++i) {
+                            double factor = stiff[i] * sys->load_weights[i][g] * yg;
+                            for (int j = 0; j < n; ++j) jacobian[i][j] += factor * sys->grid_shapes[g][j];
                         }
-                    for (int row = col + 1; row < n; ++row) {
-                        double factor = jacobian[row][col] / jacobian[col][col];
-                        jacobian[row][col] = factor;
-                        for (int k = col + 1; k < n; ++k) jacobian[row][k] -= factor * jacobian[col][k];
+                    }
+                    for (int i = 0; i < n; ++i) jacobian[i][i] += 1.0 + stiff[i] * stiffness[i];
+                    int singular = 0;
+                    for (int col = 0; col < n; ++col) {
+                        int pivot = col;
+                        for (int row = col + 1; row < n; ++row)
+                            if (fabs(jacobian[row][col]) > fabs(jacobian[pivot][col])) pivot = row;
+                        pivots[col] = pivot;
+                        if (fabs(jacobian[pivot][col]) < 1e-300) {
+                            singular = 1;
+                            break;
+                        }
+                        if (pivot != col)
+                            for (int k = 0; k < n; ++k) {
+                                double t = jacobian[col][k];
+                                jacobian[col][k] = jacobian[pivot][k];
+                                jacobian[pivot][k] = t;
+                            }
+                        for (int row = col + 1; row < n; ++row) {
+                            double factor = jacobian[row][col] / jacobian[col][col];
+                            jacobian[row][col] = factor;
+                            for (int k = col + 1; k < n; ++k) jacobian[row][k] -= factor * jacobian[col][k];
+                        }
+                    }
+                    if (singular) break;
+                    factored = 1;
+                }
+                /* delta = J^-1 residual: the row swaps, then L and U */
+                for (int col = 0; col < n; ++col) {
+                    int pivot = pivots[col];
+                    if (pivot != col) {
+                        double t = residual[col];
+                        residual[col] = residual[pivot];
+                        residual[pivot] = t;
                     }
                 }
-                if (singular) break;
-                factored = 1;
-            }
-            /* delta = J^-1 residual: the row swaps, then L and U */
-            for (int col = 0; col < n; ++col) {
-                int pivot = pivots[col];
-                if (pivot != col) {
-                    double t = residual[col];
-                    residual[col] = residual[pivot];
-                    residual[pivot] = t;
+                for (int col = 0; col < n; ++col)
+                    for (int row = col + 1; row < n; ++row) residual[row] -= jacobian[row][col] * residual[col];
+                for (int row = n - 1; row >= 0; --row) {
+                    double acc = residual[row];
+                    for (int k = row + 1; k < n; ++k) acc -= jacobian[row][k] * delta[k];
+                    delta[row] = acc / jacobian[row][row];
                 }
-            }
-            for (int col = 0; col < n; ++col)
-                for (int row = col + 1; row < n; ++row) residual[row] -= jacobian[row][col] * residual[col];
-            for (int row = n - 1; row >= 0; --row) {
-                double acc = residual[row];
-                for (int k = row + 1; k < n; ++k) acc -= jacobian[row][k] * delta[k];
-                delta[row] = acc / jacobian[row][row];
+            } else { /* J0 = I + diag(s Omega^2): the linear part, diagonal */
+                for (int i = 0; i < n; ++i) delta[i] = residual[i] / linear[i];
             }
             double change = 0.0;
             for (int i = 0; i < n; ++i) {
@@ -309,19 +318,20 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
                 change = fmax(change, fabs(delta[i]));
             }
             if (!isfinite(change)) break;
-            if (change <= 1e-9 * (1.0 + size_x)) {
-                converged = 1;
-                break;
+            double tolerance = 1e-9 * (1.0 + size_x);
+            converged = change <= tolerance &&
+                        (full || change == 0.0 || (it > 0 && change * change <= 1e-7 * tolerance * last));
+            if (change > 0.1 * last) {
+                full = 1;
+                factored = 0;
             }
-            if (change > 0.1 * last) factored = 0;
             last = change;
         }
         if (!converged) {
             status = GB_KERNEL_NO_CONVERGENCE;
             break;
         }
-        /* the new node: r(x1), v1, p1 */
-        modal_restoring(x1, sys, y, r_new);
+        /* the new node: v1, p1 */
         for (int i = 0; i < n; ++i) {
             double y_next = (q[i] - 0.5 * h * r_new[i]) / e[i];
             v1[i] = v0[i] + y_next;
