@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 
 from .restoring import modal_restoring, restoring
-from .tangent import orthonormalize, tangent_steps, tangent_steps_modes
+from .tangent import PHYSICAL, orthonormalize, tangent_steps
 
 STATUS_OK = 0
 STATUS_ESCAPED = 1  # |x| passed the escape level
@@ -213,8 +213,10 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     force at the nodes, mode i receiving force * drive_i; the cubic load is in grid form
     (``fmu_model.restoring``: grid_shapes (G, N), load_weights (N, G)); out_x, out_v are
     (records, N). Tangent vectors as in ``run_fast``, laid out as in
-    ``fmu_model.tangent`` (k x (3N + N K or 3N)), advanced out of line by
-    ``tangent.tangent_steps_modes``; a singular tangent system J stops them as a collapse does. Returns (status, steps done, steps covered by log_growth).
+    ``fmu_model.tangent`` (k x (3N + N K or 3N)) and advanced in this loop by that module's
+    N-mode formulas (R(x) carried over as R(x1) of the step before, J = I + diag(s) R(x1)
+    LU-factored once a step); a singular J stops them as a collapse does. Returns (status, steps
+    done, steps covered by log_growth).
 
     Each step is ``implicit_step`` per mode with an N-dimensional Newton solve of
     x1_i - x_base_i + s_i r_i(x1) = 0, r_i = ``restoring.modal_restoring``. The Newton iteration
@@ -253,7 +255,8 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     slope_new = np.empty((n, n))
     matrix = np.empty((n, n))
     tangent_pivots = np.empty(n, dtype=np.int64)
-    tangent_work = np.empty((5, n))
+    work = np.empty((5, n))
+    n_memory = (vectors.shape[1] - PHYSICAL * n) // n  # K, or 0 without the memory
     linear = np.empty(n)
     for i in range(n):
         e[i] = 1.0 + b[i] * w_self + h * zeta[i]
@@ -262,6 +265,18 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     for i in range(n):
         history[i] = memory_history(memory[i], history_weight)
     modal_restoring(x, stiffness, grid_shapes, load_weights, y, r_old)
+    if tracked:  # R(x) in grid form, for the tangent map of the first step
+        for i in range(n):
+            for j in range(n):
+                slope_old[i, j] = 0.0
+        for g in range(n_grid):
+            yg = 3.0 * y[g] * y[g]
+            for i in range(n):
+                factor = load_weights[i, g] * yg
+                for j in range(n):
+                    slope_old[i, j] += factor * grid_shapes[g, j]
+        for i in range(n):
+            slope_old[i, i] += stiffness[i]
     status = STATUS_OK
     steps = 0
     covered = 0
@@ -368,12 +383,79 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
             y_next = (q[i] - 0.5 * h * r_new[i]) / e[i]
             v1[i] = v0[i] + y_next
             p1[i] = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i] - 2.0 * zeta[i] * v1[i] - r_new[i])
-        if tracked and not tangent_steps_modes(vectors, tracked, x, x1, stiffness, grid_shapes,
-                                               load_weights, h, zeta, b, w_prev, w_self,
-                                               history_weight, decay, phi_prev, phi_next, y,
-                                               slope_old, slope_new, matrix, tangent_pivots,
-                                               tangent_work):
-            tracked = 0
+        if tracked:  # -- the tangent vectors: the derivative of the step (``fmu_model.tangent``)
+            for i in range(n):  # R(x1) in grid form, y_g at x1 from the Newton's last pass
+                for j in range(n):
+                    slope_new[i, j] = 0.0
+            for g in range(n_grid):
+                yg = 3.0 * y[g] * y[g]
+                for i in range(n):
+                    factor = load_weights[i, g] * yg
+                    for j in range(n):
+                        slope_new[i, j] += factor * grid_shapes[g, j]
+            for i in range(n):
+                slope_new[i, i] += stiffness[i]
+                for j in range(n):  # J = I + diag(s) R(x1)
+                    matrix[i, j] = stiff[i] * slope_new[i, j]
+                matrix[i, i] += 1.0
+            for col in range(n):  # LU with partial pivoting
+                pivot = col
+                for row in range(col + 1, n):
+                    if abs(matrix[row, col]) > abs(matrix[pivot, col]):
+                        pivot = row
+                tangent_pivots[col] = pivot
+                if abs(matrix[pivot, col]) < 1e-300:
+                    tracked = 0
+                    break
+                if pivot != col:
+                    for k in range(n):
+                        matrix[col, k], matrix[pivot, k] = matrix[pivot, k], matrix[col, k]
+                for row in range(col + 1, n):
+                    factor = matrix[row, col] / matrix[col, col]
+                    matrix[row, col] = factor
+                    for k in range(col + 1, n):
+                        matrix[row, k] -= factor * matrix[col, k]
+            for t in range(tracked):  # work rows: d_force_now, d_q, rhs, dx1, dy1
+                for i in range(n):
+                    d_history = 0.0
+                    base = PHYSICAL * n + i * n_memory
+                    for k in range(n_memory):
+                        d_history += history_weight[k] * vectors[t, base + k]
+                    acc = 0.0
+                    for j in range(n):
+                        acc += slope_old[i, j] * vectors[t, j]
+                    d_v = vectors[t, n + i]
+                    work[0, i] = -2.0 * zeta[i] * d_v - acc
+                    work[1, i] = vectors[t, 2 * n + i] + 0.5 * h * work[0, i] - b[i] * (d_history + w_prev * d_v)
+                    work[2, i] = vectors[t, i] + 0.5 * h * d_v + 0.5 * h * work[1, i] / e[i]
+                for col in range(n):  # dx1 = J^-1 rhs: the row swaps, then L and U
+                    pivot = tangent_pivots[col]
+                    if pivot != col:
+                        work[2, col], work[2, pivot] = work[2, pivot], work[2, col]
+                for col in range(n):
+                    for row in range(col + 1, n):
+                        work[2, row] -= matrix[row, col] * work[2, col]
+                for row in range(n - 1, -1, -1):
+                    acc = work[2, row]
+                    for k in range(row + 1, n):
+                        acc -= matrix[row, k] * work[3, k]
+                    work[3, row] = acc / matrix[row, row]
+                for i in range(n):
+                    acc = 0.0
+                    for j in range(n):
+                        acc += slope_new[i, j] * work[3, j]
+                    work[4, i] = (work[1, i] - 0.5 * h * acc) / e[i]
+                    d_v = vectors[t, n + i]
+                    vectors[t, 2 * n + i] += 0.5 * h * (work[0, i] - 2.0 * zeta[i] * work[4, i] - acc)
+                    base = PHYSICAL * n + i * n_memory
+                    for k in range(n_memory):
+                        vectors[t, base + k] = (decay[k] * vectors[t, base + k] + phi_prev[k] * d_v
+                                                + phi_next[k] * work[4, i])
+                    vectors[t, i] = work[3, i]
+                    vectors[t, n + i] = work[4, i]
+            for i in range(n):  # R at the old node of the next step
+                for j in range(n):
+                    slope_old[i, j] = slope_new[i, j]
         # -- the memory of each mode and the state
         largest = 0.0
         for i in range(n):

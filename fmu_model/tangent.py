@@ -19,7 +19,8 @@ implicit function theorem:
 
 The loops that advance the state and its tangent vectors together are the solver's own
 (``kernels.run_fast``, ``kernels.run_fast_modes`` with tangent vectors); this module holds
-the derivative of one step and the re-orthonormalisation. Arrays and floats only
+the derivative of one step (for N modes its formulas, applied in ``kernels.run_fast_modes``)
+and the re-orthonormalisation. Arrays and floats only
 (docs/architecture.md).
 """
 
@@ -31,7 +32,7 @@ from numba import njit
 
 from .restoring import restoring_slope
 
-__all__ = ["PHYSICAL", "orthonormalize", "tangent_step", "tangent_steps", "tangent_steps_modes"]
+__all__ = ["PHYSICAL", "orthonormalize", "tangent_step", "tangent_steps"]
 
 PHYSICAL = 3  # x, v, p come first in a tangent vector; the memory W_i follow
 
@@ -115,100 +116,7 @@ def orthonormalize(vectors, metric, log_growth):
 #     dW1_ik = decay_k dW_ik + phi_prev_k dv_i + phi_next_k dy1_i
 #
 # A tangent vector is laid out (dx_1..dx_N, dv_1..dv_N, dp_1..dp_N, dW_11..dW_1K, .., dW_NK);
-# for N = 1 that is the single-mode layout.
-
-
-@njit(cache=True, fastmath={"reassoc", "contract"})
-def tangent_steps_modes(vectors, count, x, x1, stiffness, grid_shapes, load_weights, h, zeta, b,
-                        w_prev, w_self, history_weight, decay, phi_prev, phi_next, y, slope_old,
-                        slope_new, matrix, pivots, work):
-    """The derivative of one step of ``kernels.run_fast_modes`` (old displacement ``x``, new
-    ``x1``) on the first ``count`` rows of ``vectors``: R at both nodes, J = I + diag(s) R(x1)
-    factored once, then each vector by the formulas above. Written out in one function
-    (no helper calls with arrays, see ``kernels.run_fast_modes``); ``y`` (G,), ``slope_old``,
-    ``slope_new``, ``matrix`` (N, N), ``pivots`` (N,), ``work`` (5, N) are scratch. Returns False
-    if J is singular. A tangent vector is laid out as in the comment above."""
-    n = zeta.size
-    n_grid = grid_shapes.shape[0]
-    n_memory = (vectors.shape[1] - PHYSICAL * n) // n
-    for which in range(2):  # R(x) and R(x1) in grid form (``fmu_model.restoring``)
-        for g in range(n_grid):
-            acc = 0.0
-            for j in range(n):
-                acc += grid_shapes[g, j] * (x[j] if which == 0 else x1[j])
-            y[g] = acc
-        out = slope_old if which == 0 else slope_new
-        for i in range(n):
-            for j in range(n):
-                out[i, j] = 0.0
-        for g in range(n_grid):
-            yg = 3.0 * y[g] * y[g]
-            for i in range(n):
-                factor = load_weights[i, g] * yg
-                for j in range(n):
-                    out[i, j] += factor * grid_shapes[g, j]
-        for i in range(n):
-            out[i, i] += stiffness[i]
-    for i in range(n):  # J = I + diag(s) R(x1)
-        e = 1.0 + b[i] * w_self + h * zeta[i]
-        stiff = 0.25 * h * h / e
-        for j in range(n):
-            matrix[i, j] = stiff * slope_new[i, j]
-        matrix[i, i] += 1.0
-    for col in range(n):  # LU with partial pivoting
-        pivot = col
-        for row in range(col + 1, n):
-            if abs(matrix[row, col]) > abs(matrix[pivot, col]):
-                pivot = row
-        pivots[col] = pivot
-        if abs(matrix[pivot, col]) < 1e-300:
-            return False
-        if pivot != col:
-            for k in range(n):
-                matrix[col, k], matrix[pivot, k] = matrix[pivot, k], matrix[col, k]
-        for row in range(col + 1, n):
-            factor = matrix[row, col] / matrix[col, col]
-            matrix[row, col] = factor
-            for k in range(col + 1, n):
-                matrix[row, k] -= factor * matrix[col, k]
-    for v in range(count):  # work rows: d_force_now, d_q, rhs, dx1, dy1
-        for i in range(n):
-            d_history = 0.0
-            base = PHYSICAL * n + i * n_memory
-            for k in range(n_memory):
-                d_history += history_weight[k] * vectors[v, base + k]
-            acc = 0.0
-            for j in range(n):
-                acc += slope_old[i, j] * vectors[v, j]
-            dv = vectors[v, n + i]
-            work[0, i] = -2.0 * zeta[i] * dv - acc
-            work[1, i] = vectors[v, 2 * n + i] + 0.5 * h * work[0, i] - b[i] * (d_history + w_prev * dv)
-            e = 1.0 + b[i] * w_self + h * zeta[i]
-            work[2, i] = vectors[v, i] + 0.5 * h * dv + 0.5 * h * work[1, i] / e
-        for col in range(n):  # dx1 = J^-1 rhs: the row swaps, then L and U
-            pivot = pivots[col]
-            if pivot != col:
-                work[2, col], work[2, pivot] = work[2, pivot], work[2, col]
-        for col in range(n):
-            for row in range(col + 1, n):
-                work[2, row] -= matrix[row, col] * work[2, col]
-        for row in range(n - 1, -1, -1):
-            acc = work[2, row]
-            for k in range(row + 1, n):
-                acc -= matrix[row, k] * work[3, k]
-            work[3, row] = acc / matrix[row, row]
-        for i in range(n):
-            e = 1.0 + b[i] * w_self + h * zeta[i]
-            acc = 0.0
-            for j in range(n):
-                acc += slope_new[i, j] * work[3, j]
-            work[4, i] = (work[1, i] - 0.5 * h * acc) / e
-            dv = vectors[v, n + i]
-            vectors[v, 2 * n + i] = vectors[v, 2 * n + i] + 0.5 * h * (work[0, i] - 2.0 * zeta[i] * work[4, i] - acc)
-            base = PHYSICAL * n + i * n_memory
-            for k in range(n_memory):
-                vectors[v, base + k] = (decay[k] * vectors[v, base + k] + phi_prev[k] * dv
-                                        + phi_next[k] * work[4, i])
-            vectors[v, i] = work[3, i]
-            vectors[v, n + i] = work[4, i]
-    return True
+# for N = 1 that is the single-mode layout. ``kernels.run_fast_modes`` applies these formulas in
+# its own step loop (R(x) is R(x1) of the step before; J LU-factored once a step): a call of a
+# function handed some 20 arrays cost about 0.4 us a step in numba's reference counting
+# (atomic increments and decrements), more than the N = 3 tangent map itself.

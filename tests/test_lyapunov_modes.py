@@ -28,32 +28,31 @@ def _step_map(solver, state, force):
     s = solver.scaled
     n, terms = solver.system.n_modes, c.soe.size
     v0 = np.array(state.v0)
-    none, empty = np.zeros((0, 0)), np.zeros(0)
+    none = np.zeros((0, 0))
 
     def split(z):
         return (np.array(z[:n]), np.array(z[n:2 * n]), np.array(z[2 * n:3 * n]),
                 np.array(z[3 * n:]).reshape(n, terms))
 
-    def apply(z):
+    def advance(z, vectors):
         x, v, p, memory = split(z)
         dv, dp = np.zeros(n), np.zeros(n)
+        metric, growth = np.ones(vectors.shape[1]), np.zeros(vectors.shape[0])
         status, steps, _ = kernels.run_fast_modes(
             x, v, p, dv, dp, v0, memory, force, s.drive, solver.h, s.damping_ratio, s.stiffness,
             solver.grid_shapes, solver.load_weights, s.fractional, c.w_prev, c.w_self,
             c.history_weight, c.decay, c.phi_prev, c.phi_next, 1e6, 1, np.empty((1, n)),
-            np.empty((1, n)), none, empty, 1, empty)
-        assert status == 0 and steps == 1
+            np.empty((1, n)), vectors, metric, 2, growth)
+        assert status == 0 and steps == 1  # one step, no re-orthonormalisation (every 2)
         return np.concatenate([x, v, p, memory.reshape(-1)])
 
+    def apply(z):
+        return advance(z, none)
+
     def derivative(z, column):
-        x1 = apply(z)[:n]
+        """The kernel's own tangent step: ``column`` carried along one step."""
         out = column.copy()[None, :]
-        scratch = (np.empty(solver.grid_shapes.shape[0]), np.empty((n, n)), np.empty((n, n)),
-                   np.empty((n, n)), np.empty(n, dtype=np.int64), np.empty((5, n)))
-        assert tangent.tangent_steps_modes(out, 1, np.array(z[:n]), x1, s.stiffness, solver.grid_shapes,
-                                           solver.load_weights, solver.h, s.damping_ratio, s.fractional,
-                                           c.w_prev, c.w_self, c.history_weight, c.decay, c.phi_prev,
-                                           c.phi_next, *scratch)
+        advance(z, out)
         return out[0]
 
     return apply, derivative
@@ -107,8 +106,8 @@ def test_tangent_map_matches_finite_differences_of_the_step_map(make_state):
         # Richardson-extrapolated central differences: truncation O(eps^4), measured <~ 3e-8
         # relative at 1e-2 and falling as eps^4; rounding ~ 1e-16 |z'| / eps on an output
         # (times the Newton solve's cancellations, hence the factor 100; measured errors fall
-        # as 1/eps below 1e-3); the Newton stopping error (update <= 1e-9, quadratic: ~1e-18
-        # left) over eps is far smaller. Each entry must agree to 1e-7 of itself or be
+        # as 1/eps below 1e-3); the Newton stopping error (<= 1e-16 (1 + |x1|) left, see
+        # ``kernels.run_fast_modes``) over eps is far smaller. Each entry must agree to 1e-7 of itself or be
         # below that rounding floor.
         noise = 100 * np.finfo(float).eps * (image + image[:3 * n].max()) / eps
         error = np.abs(exact - numeric)

@@ -41,8 +41,9 @@
  *                                             simplified Newton, the LU with partial pivoting,
  *                                             memory_history, advance_memory);
  *                                             restoring.py modal_restoring, grid_values
- *   (not mirrored)                            tangent.py (tangent_steps, tangent_steps_modes,
- *                                             orthonormalize): the FMU carries no tangent vectors
+ *   (not mirrored)                            tangent.py (tangent_steps, orthonormalize) and the
+ *                                             tangent block of kernels.py run_fast_modes: the FMU
+ *                                             carries no tangent vectors
  *
  * Variables are addressed by the value references of fmu/interface.py (the order of
  * interface.VARIABLES, from 0); GB_VR_* below is that table, and the tests check it
