@@ -228,9 +228,17 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     update is above a tenth of the one before, the whole Jacobian I + diag(s_i) R(x1) (R in grid
     form, ``fmu_model.restoring``) is LU-factored with partial pivoting there and reused while the
     updates keep contracting, refactored otherwise. The last pass of the loop evaluates r at the
-    new node, and r at the old node is carried over from the step before. The step is written
-    out in this one loop, not as calls of helpers: numba counts references to every array handed
-    to a function, and at N = 1 .. 5 that bookkeeping cost more than the arithmetic."""
+    new node, and r at the old node is carried over from the step before.
+
+    The step is written out in this one loop, not as calls of helpers: numba counts references
+    (atomic increments and decrements) to every array handed to a function, inlined ones too.
+    Measured side by side (2026-12-15, CPU time, a step with one tangent vector): the grid-form
+    slope R and the LU as ``inline="always"`` helpers (``restoring``-style, one source for the
+    Newton's whole Jacobian and the tangent map's J) cost +60, +106, +95 ns a step at N = 1, 3, 5
+    (+18, +11, +5 %; the plain step was unchanged, as the Newton's LU is rare), and handing the
+    tangent map's 22 arrays to a function cost 0.4 us a step. So R is written out here for the
+    Newton's whole Jacobian, the tangent map's J and R at a call's first node, and the LU for the
+    first two."""
     n = x.size
     n_terms = memory.shape[1]
     n_grid = grid_shapes.shape[0]
