@@ -465,16 +465,25 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
                 for j in range(n):
                     slope_old[i, j] = slope_new[i, j]
         # -- the memory of each mode and the state
+        for i in range(n % 2, n, 2):  # modes i, i + 1 in one pass: the weights loaded once for both
+            y_i, y1_i = v[i] - v0[i], v1[i] - v0[i]
+            y_j, y1_j = v[i + 1] - v0[i + 1], v1[i + 1] - v0[i + 1]
+            acc_i = 0.0
+            acc_j = 0.0
+            for k in range(n_terms):
+                w_ik = decay[k] * memory[i, k] + phi_prev[k] * y_i + phi_next[k] * y1_i
+                w_jk = decay[k] * memory[i + 1, k] + phi_prev[k] * y_j + phi_next[k] * y1_j
+                memory[i, k] = w_ik
+                memory[i + 1, k] = w_jk
+                acc_i += history_weight[k] * w_ik
+                acc_j += history_weight[k] * w_jk
+            history[i] = acc_i
+            history[i + 1] = acc_j
+        if n % 2:  # the first mode of an odd count on its own
+            history[0] = advance_memory(memory[0], v[0] - v0[0], v1[0] - v0[0], decay, phi_prev,
+                                        phi_next, history_weight)
         largest = 0.0
         for i in range(n):
-            y_old = v[i] - v0[i]
-            y_new = v1[i] - v0[i]
-            acc = 0.0
-            for k in range(n_terms):
-                w_ik = decay[k] * memory[i, k] + phi_prev[k] * y_old + phi_next[k] * y_new
-                memory[i, k] = w_ik
-                acc += history_weight[k] * w_ik
-            history[i] = acc
             dv[i] = v1[i] - v[i]
             dp[i] = p1[i] - p[i]
             x[i] = x1[i]
