@@ -4,12 +4,12 @@ Experiment preset (H = 45 mm), 350 Hz, centre drive and an off-centre drive (xi 
 at two force amplitudes, 0.1 s from rest (35 forcing periods), fast memory, step 0.005/omega_1.
 Difference: max |w(L/2, t) - w_5(L/2, t)| over the last 10 periods, relative to max |w_5(L/2)|.
 Cost: CPU time (time.process_time, so that other work on a shared machine counts less),
-best of ``--repeats``, each N against the single-mode ``Solver`` timed the same way in the same
-run (issue 17 targets: <= 3 x at N = 3, <= 6 x at N = 5). Lyapunov rows: the largest exponent
+best of ``--repeats`` rounds, each round timing the single-mode ``Solver`` and every N once in
+turn (so a burst of load on the shared machine falls on all rows alike) (issue 17 targets: <= 3 x at N = 3, <= 6 x at N = 5). Lyapunov rows: the largest exponent
 (one tangent vector with the memory) over the same 0.1 s, N modes against the single-mode
 ``Solver`` (target: <= 4 x at N = 3).
 
-    .venv/bin/python benchmarks/bench_modes.py [--out benchmarks] [--repeats 5]
+    .venv/bin/python benchmarks/bench_modes.py [--out benchmarks] [--repeats 9]
 """
 
 from __future__ import annotations
@@ -31,45 +31,47 @@ DURATION = 0.1
 MODES = (1, 2, 3, 5)
 
 
-def best_cpu(function, repeats):
-    """(best CPU seconds of ``repeats`` calls, the last result)."""
-    best, result = math.inf, None
+def best_cpu(functions, repeats):
+    """(best CPU seconds of each of ``functions``, their last results): each round calls every
+    function once, in turn, so that a neighbour's burst of load falls on all rows alike."""
+    best, results = [math.inf] * len(functions), [None] * len(functions)
     for _ in range(repeats):
-        start = time.process_time()
-        result = function()
-        best = min(best, time.process_time() - start)
-    return best, result
+        for k, function in enumerate(functions):
+            start = time.process_time()
+            results[k] = function()
+            best[k] = min(best[k], time.process_time() - start)
+    return best, results
 
 
-def midspan(system, n_modes, force, repeats):
+def midspan_run(system, n_modes, force):
+    """A compiled call: the N-mode run over DURATION from rest."""
     modal = beam_modal_system(system, n_modes)
     solver = ModalSystemSolver(modal, SolverOptions(step=0.005 / modal.natural_frequencies[0]))
     drive = HarmonicDrive(force, 2 * math.pi * FREQUENCY)
     solver.run(solver.initial_state(), 20 * solver.options.step, drive)  # compile
-    best, trajectory = best_cpu(lambda: solver.run(solver.initial_state(), DURATION, drive), repeats)
-    shapes = np.sin(np.arange(1, n_modes + 1) * math.pi / 2)
-    return trajectory.time, trajectory.displacement @ shapes, best, trajectory.status.value
+    return lambda: solver.run(solver.initial_state(), DURATION, drive)
 
 
-def single_mode_wall(system, force, repeats):
+def single_mode_run(system, force):
+    """A compiled call: the single-mode ``Solver`` over DURATION from rest."""
     oscillator = system.modal()
     solver = Solver(oscillator, SolverOptions(step=0.005 / oscillator.natural_frequency))
     drive = system.modal_drive(force, FREQUENCY)
     solver.run(solver.initial_state(), 20 * solver.options.step, drive)
-    return best_cpu(lambda: solver.run(solver.initial_state(), DURATION, drive), repeats)[0]
+    return lambda: solver.run(solver.initial_state(), DURATION, drive)
 
 
-def lyapunov_cost(solver, drive, repeats):
-    """CPU seconds of the largest exponent over DURATION from a settled state."""
+def lyapunov_run(solver, drive):
+    """A compiled call: the largest exponent over DURATION from the state after 0.02 s."""
     state = solver.run(solver.initial_state(), 0.02, drive, record_every=None).state
     lyapunov_exponents(solver, state, 200 * solver.options.step, drive=drive)  # compile
-    return best_cpu(lambda: lyapunov_exponents(solver, state, DURATION, drive=drive), repeats)
+    return lambda: lyapunov_exponents(solver, state, DURATION, drive=drive)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("benchmarks"))
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=9)
     args = parser.parse_args()
     base = get_preset("experiment-h45").beam_system
     lines = ["| drive position (mm) | F0 (N) | modes | CPU (s) | CPU / 1-mode solver | "
@@ -77,27 +79,36 @@ def main() -> None:
     for position in (0.110, 0.070):
         system = replace(base, drive_position=position)
         for force in (2.0, 10.0):
-            runs = {n: midspan(system, n, force, args.repeats) for n in MODES}
-            one = single_mode_wall(system, force, args.repeats)
-            t, reference, _, _ = runs[5]
+            calls = [single_mode_run(system, force)] + [midspan_run(system, n, force) for n in MODES]
+            costs, results = best_cpu(calls, args.repeats)
+            one = costs[0]
+            runs = dict(zip(MODES, zip(costs[1:], results[1:])))
+            shapes = {n: np.sin(np.arange(1, n + 1) * math.pi / 2) for n in MODES}
+            reference = runs[5][1]
+            t = reference.time
             late = t > t[-1] - 10 / FREQUENCY
-            scale = np.abs(reference[late]).max()
+            w5 = reference.displacement @ shapes[5]
+            scale = np.abs(w5[late]).max()
             for n in MODES:
-                _, w, wall, status = runs[n]
-                difference = np.abs(w[late] - reference[late]).max() / scale
-                lines.append(f"| {position * 1e3:.0f} | {force:g} | {n} | {wall:.4f} | {wall / one:.2f} | "
-                             f"{np.abs(w[late]).max() * 1e6:.3f} | {difference:.2e} | {status} |")
+                cpu, trajectory = runs[n]
+                w = trajectory.displacement @ shapes[n]
+                difference = np.abs(w[late] - w5[late]).max() / scale
+                lines.append(f"| {position * 1e3:.0f} | {force:g} | {n} | {cpu:.4f} | {cpu / one:.2f} | "
+                             f"{np.abs(w[late]).max() * 1e6:.3f} | {difference:.2e} | {trajectory.status.value} |")
                 print(lines[-1], flush=True)
     system = replace(base, drive_position=0.070)
     single = Solver(system.modal(), SolverOptions(step=0.005 / system.modal().natural_frequency))
-    one, reference = lyapunov_cost(single, system.modal_drive(10.0, FREQUENCY), args.repeats)
-    lyapunov = ["| modes | CPU (s) | CPU / 1-mode solver | largest exponent (1/s) | dimension |",
-                "|---|---|---|---|---|", f"| 1 (Solver) | {one:.4f} | 1.00 | {reference.largest:.2f} | "
-                f"{reference.dimension} |"]
+    calls = [lyapunov_run(single, system.modal_drive(10.0, FREQUENCY))]
     for n in MODES:
         modal = beam_modal_system(system, n)
         solver = ModalSystemSolver(modal, SolverOptions(step=0.005 / modal.natural_frequencies[0]))
-        cost, result = lyapunov_cost(solver, HarmonicDrive(10.0, 2 * math.pi * FREQUENCY), args.repeats)
+        calls.append(lyapunov_run(solver, HarmonicDrive(10.0, 2 * math.pi * FREQUENCY)))
+    costs, results = best_cpu(calls, args.repeats)
+    one, reference = costs[0], results[0]
+    lyapunov = ["| modes | CPU (s) | CPU / 1-mode solver | largest exponent (1/s) | dimension |",
+                "|---|---|---|---|---|", f"| 1 (Solver) | {one:.4f} | 1.00 | {reference.largest:.2f} | "
+                f"{reference.dimension} |"]
+    for n, cost, result in zip(MODES, costs[1:], results[1:]):
         lyapunov.append(f"| {n} | {cost:.4f} | {cost / one:.2f} | {result.largest:.2f} | {result.dimension} |")
         print(lyapunov[-1], flush=True)
     text = "\n".join(lines)
@@ -105,7 +116,7 @@ def main() -> None:
         "## Several modes: what they buy and cost\n\nCommand: `.venv/bin/python benchmarks/bench_modes.py`\n\n"
         f"Experiment preset at {FREQUENCY:g} Hz, {DURATION:g} s from rest, fast memory, step 0.005/omega_1; "
         "difference = max |w(L/2) - w_5(L/2)| over the last 10 periods / max |w_5(L/2)|; CPU = "
-        f"process time, best of {args.repeats}, the 1-mode Solver timed the same way in the same run.\n\n"
+        f"process time, best of {args.repeats} rounds, each round timing the 1-mode Solver and every N once in turn.\n\n"
         + text + "\n\nLyapunov exponent (one tangent vector with the memory) over the same 0.1 s, "
         "off-centre drive (70 mm), F0 = 10 N, from the state after 0.02 s:\n\n" + "\n".join(lyapunov) + "\n")
     print(text)
