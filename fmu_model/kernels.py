@@ -223,8 +223,10 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     is simplified: it starts with the linear part of the Jacobian, J0 = I + diag(s_i Omega_i^2)
     (diagonal; the cubic part s_i R_c(x1) is small, s_i = h^2 / (4 e_i)), so an update costs no
     factorisation. An update of J0 contracts the error linearly, so the error left after it is
-    about change^2 / (the change before); the iteration stops when that is below 1e-16 (1 + |x1|)
-    and the change below 1e-9 (1 + |x1|): the same root as Newton's method to rounding. If an
+    about change^2 / (the change before); the iteration stops, after two updates at least, when
+    that is below 1e-16 (1 + |x1|) and the change below 1e-9 (1 + |x1|): the same root as
+    Newton's method to rounding (1e-14 of the peak of x, v and the memory over the bench_modes
+    runs). If an
     update is above a tenth of the one before, the whole Jacobian I + diag(s_i) R(x1) (R in grid
     form, ``fmu_model.restoring``) is LU-factored with partial pivoting there and reused while the
     updates keep contracting, refactored otherwise. The last pass of the loop evaluates r at the
