@@ -225,8 +225,8 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     factorisation. An update of J0 contracts the error linearly, so the error left after it is
     about change^2 / (the change before); the iteration stops, after two updates at least, when
     that is below 1e-16 (1 + |x1|) and the change below 1e-9 (1 + |x1|): the same root as
-    Newton's method to rounding (1e-14 of the peak of x, v and the memory over the bench_modes
-    runs). If an
+    Newton's method to rounding (within 2.2e-14 of the peak of x, v and the memory over the
+    bench_modes runs). If an
     update is above a tenth of the one before, the whole Jacobian I + diag(s_i) R(x1) (R in grid
     form, ``fmu_model.restoring``) is LU-factored with partial pivoting there and reused while the
     updates keep contracting, refactored otherwise. The last pass of the loop evaluates r at the
@@ -436,7 +436,8 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
                         acc += slope_old[i, j] * vectors[t, j]
                     d_v = vectors[t, n + i]
                     work[0, i] = -2.0 * zeta[i] * d_v - acc
-                    work[1, i] = vectors[t, 2 * n + i] + 0.5 * h * work[0, i] - b[i] * (d_history + w_prev * d_v)
+                    work[1, i] = (vectors[t, 2 * n + i] + 0.5 * h * work[0, i]
+                                  - b[i] * (d_history + w_prev * d_v))
                     work[2, i] = vectors[t, i] + 0.5 * h * d_v + 0.5 * h * work[1, i] / e[i]
                 for col in range(n):  # dx1 = J^-1 rhs: the row swaps, then L and U
                     pivot = tangent_pivots[col]
