@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 
 from .restoring import modal_restoring, restoring
-from .tangent import orthonormalize, tangent_steps, tangent_steps_modes
+from .tangent import PHYSICAL, orthonormalize, tangent_steps
 
 STATUS_OK = 0
 STATUS_ESCAPED = 1  # |x| passed the escape level
@@ -235,18 +235,34 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     force at the nodes, mode i receiving force * drive_i; the cubic load is in grid form
     (``fmu_model.restoring``: grid_shapes (G, N), load_weights (N, G)); out_x, out_v are
     (records, N). Tangent vectors as in ``run_fast``, laid out as in
-    ``fmu_model.tangent`` (k x (3N + N K or 3N)), advanced out of line by
-    ``tangent.tangent_steps_modes``; a singular tangent system J stops them as a collapse does. Returns (status, steps done, steps covered by log_growth).
+    ``fmu_model.tangent`` (k x (3N + N K or 3N)) and advanced in this loop by that module's
+    N-mode formulas (R(x) carried over as R(x1) of the step before, J = I + diag(s) R(x1)
+    LU-factored once a step); a singular J stops them as a collapse does. Returns (status, steps
+    done, steps covered by log_growth).
 
     Each step is ``implicit_step`` per mode with an N-dimensional Newton solve of
     x1_i - x_base_i + s_i r_i(x1) = 0, r_i = ``restoring.modal_restoring``. The Newton iteration
-    is simplified: the Jacobian I + diag(s_i) R(x1) (R in grid form, ``fmu_model.restoring``),
-    LU-factored with partial pivoting at the predictor, is reused while each update is below a
-    tenth of the one before (the error then contracts as in Newton's method, to the same root),
-    refreshed otherwise; r at the old node is carried over from the step before. The step is
-    written out in this one loop, not as calls of helpers: numba counts references to every
-    array handed to a function, and at N = 1 .. 5 that bookkeeping cost more than the
-    arithmetic."""
+    is simplified: it starts with the linear part of the Jacobian, J0 = I + diag(s_i Omega_i^2)
+    (diagonal; the cubic part s_i R_c(x1) is small, s_i = h^2 / (4 e_i)), so an update costs no
+    factorisation. An update of J0 contracts the error linearly, so the error left after it is
+    about change^2 / (the change before); the iteration stops, after two updates at least, when
+    that is below 1e-16 (1 + |x1|) and the change below 1e-9 (1 + |x1|): the same root as
+    Newton's method to rounding (within 2.2e-14 of the peak of x, v and the memory over the
+    bench_modes runs). If an
+    update is above a tenth of the one before, the whole Jacobian I + diag(s_i) R(x1) (R in grid
+    form, ``fmu_model.restoring``) is LU-factored with partial pivoting there and reused while the
+    updates keep contracting, refactored otherwise. The last pass of the loop evaluates r at the
+    new node, and r at the old node is carried over from the step before.
+
+    The step is written out in this one loop, not as calls of helpers: numba counts references
+    (atomic increments and decrements) to every array handed to a function, inlined ones too.
+    Measured side by side (2026-12-15, CPU time, a step with one tangent vector): the grid-form
+    slope R and the LU as ``inline="always"`` helpers (``restoring``-style, one source for the
+    Newton's whole Jacobian and the tangent map's J) cost +60, +106, +95 ns a step at N = 1, 3, 5
+    (+18, +11, +5 %; the plain step was unchanged, as the Newton's LU is rare), and handing the
+    tangent map's 22 arrays to a function cost 0.4 us a step. So R is written out here for the
+    Newton's whole Jacobian, the tangent map's J and R at a call's first node, and the LU for the
+    first two."""
     n = x.size
     n_terms = memory.shape[1]
     n_grid = grid_shapes.shape[0]
@@ -271,10 +287,28 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     slope_new = np.empty((n, n))
     matrix = np.empty((n, n))
     tangent_pivots = np.empty(n, dtype=np.int64)
-    tangent_work = np.empty((5, n))
+    work = np.empty((5, n))
+    n_memory = (vectors.shape[1] - PHYSICAL * n) // n  # K, or 0 without the memory
+    linear = np.empty(n)
+    for i in range(n):
+        e[i] = 1.0 + b[i] * w_self + h * zeta[i]
+        stiff[i] = 0.25 * h * h / e[i]
+        linear[i] = 1.0 + stiff[i] * stiffness[i]
     for i in range(n):
         history[i] = memory_history(memory[i], history_weight)
     modal_restoring(x, stiffness, grid_shapes, load_weights, y, r_old)
+    if tracked:  # R(x) in grid form, for the tangent map of the first step
+        for i in range(n):
+            for j in range(n):
+                slope_old[i, j] = 0.0
+        for g in range(n_grid):
+            yg = 3.0 * y[g] * y[g]
+            for i in range(n):
+                factor = load_weights[i, g] * yg
+                for j in range(n):
+                    slope_old[i, j] += factor * grid_shapes[g, j]
+        for i in range(n):
+            slope_old[i, i] += stiffness[i]
     status = STATUS_OK
     steps = 0
     covered = 0
@@ -284,17 +318,16 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
         # -- the implicit step: the trapezoidal rule's right-hand side and the predictor
         for i in range(n):
             f_now[i] = force_now * drive[i] - 2.0 * zeta[i] * v[i] - r_old[i]
-            e[i] = 1.0 + b[i] * w_self + h * zeta[i]
             q[i] = (p[i] + 0.5 * h * (f_now[i] + force_next * drive[i]) - v0[i]
                     - b[i] * (history[i] + w_prev * (v[i] - v0[i])) - h * zeta[i] * v0[i])
             x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] / e[i]
-            stiff[i] = 0.25 * h * h / e[i]
             x1[i] = x[i] + h * v[i] + 0.5 * h * dv[i]
-        # -- simplified Newton
+        # -- simplified Newton; its last pass evaluates r at the new node
         converged = False
+        full = False
         factored = False
         last = math.inf
-        for _ in range(_NEWTON_ITERATIONS):
+        for iteration in range(_NEWTON_ITERATIONS + 1):
             for g in range(n_grid):  # r_new = r(x1) in grid form
                 acc = 0.0
                 for j in range(n):
@@ -309,98 +342,173 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
                 r_new[i] = stiffness[i] * x1[i] + acc
                 residual[i] = x1[i] - x_base[i] + stiff[i] * r_new[i]
                 size = max(size, abs(x1[i]))
-            if not factored:  # J = I + diag(s) R(x1), LU with partial pivoting
-                for i in range(n):
-                    for j in range(n):
-                        jacobian[i, j] = 0.0
-                for g in range(n_grid):
-                    yg = 3.0 * y[g] * y[g]
+            if converged or iteration == _NEWTON_ITERATIONS:
+                break
+            if full:
+                if not factored:  # J = I + diag(s) R(x1), LU with partial pivoting
                     for i in range(n):
-                        factor = stiff[i] * load_weights[i, g] * yg
                         for j in range(n):
-                            jacobian[i, j] += factor * grid_shapes[g, j]
-                for i in range(n):
-                    jacobian[i, i] += 1.0 + stiff[i] * stiffness[i]
-                singular = False
-                for col in range(n):
-                    pivot = col
-                    for row in range(col + 1, n):
-                        if abs(jacobian[row, col]) > abs(jacobian[pivot, col]):
-                            pivot = row
-                    pivots[col] = pivot
-                    if abs(jacobian[pivot, col]) < 1e-300:
-                        singular = True
+                            jacobian[i, j] = 0.0
+                    for g in range(n_grid):
+                        yg = 3.0 * y[g] * y[g]
+                        for i in range(n):
+                            factor = stiff[i] * load_weights[i, g] * yg
+                            for j in range(n):
+                                jacobian[i, j] += factor * grid_shapes[g, j]
+                    for i in range(n):
+                        jacobian[i, i] += 1.0 + stiff[i] * stiffness[i]
+                    singular = False
+                    for col in range(n):
+                        pivot = col
+                        for row in range(col + 1, n):
+                            if abs(jacobian[row, col]) > abs(jacobian[pivot, col]):
+                                pivot = row
+                        pivots[col] = pivot
+                        if abs(jacobian[pivot, col]) < 1e-300:
+                            singular = True
+                            break
+                        if pivot != col:
+                            for k in range(n):
+                                jacobian[col, k], jacobian[pivot, k] = jacobian[pivot, k], jacobian[col, k]
+                        for row in range(col + 1, n):
+                            factor = jacobian[row, col] / jacobian[col, col]
+                            jacobian[row, col] = factor
+                            for k in range(col + 1, n):
+                                jacobian[row, k] -= factor * jacobian[col, k]
+                    if singular:
                         break
+                    factored = True
+                for col in range(n):  # delta = J^-1 residual: the row swaps, then L and U
+                    pivot = pivots[col]
                     if pivot != col:
-                        for k in range(n):
-                            jacobian[col, k], jacobian[pivot, k] = jacobian[pivot, k], jacobian[col, k]
+                        residual[col], residual[pivot] = residual[pivot], residual[col]
+                for col in range(n):
                     for row in range(col + 1, n):
-                        factor = jacobian[row, col] / jacobian[col, col]
-                        jacobian[row, col] = factor
-                        for k in range(col + 1, n):
-                            jacobian[row, k] -= factor * jacobian[col, k]
-                if singular:
-                    break
-                factored = True
-            for col in range(n):  # delta = J^-1 residual: the row swaps, then L and U
-                pivot = pivots[col]
-                if pivot != col:
-                    residual[col], residual[pivot] = residual[pivot], residual[col]
-            for col in range(n):
-                for row in range(col + 1, n):
-                    residual[row] -= jacobian[row, col] * residual[col]
-            for row in range(n - 1, -1, -1):
-                acc = residual[row]
-                for k in range(row + 1, n):
-                    acc -= jacobian[row, k] * delta[k]
-                delta[row] = acc / jacobian[row, row]
+                        residual[row] -= jacobian[row, col] * residual[col]
+                for row in range(n - 1, -1, -1):
+                    acc = residual[row]
+                    for k in range(row + 1, n):
+                        acc -= jacobian[row, k] * delta[k]
+                    delta[row] = acc / jacobian[row, row]
+            else:  # J0 = I + diag(s_i Omega_i^2): the linear part, diagonal
+                for i in range(n):
+                    delta[i] = residual[i] / linear[i]
             change = 0.0
             for i in range(n):
                 x1[i] -= delta[i]
                 change = max(change, abs(delta[i]))
             if not math.isfinite(change):
                 break
-            if change <= 1e-9 * (1.0 + size):
-                converged = True
-                break
+            tolerance = 1e-9 * (1.0 + size)
+            # with J0 the error left is about change^2 / last (a linear contraction): <= 1e-16 (1 + size)
+            converged = change <= tolerance and (full or change == 0.0 or (
+                iteration > 0 and change * change <= 1e-7 * tolerance * last))
             if change > 0.1 * last:
+                full = True
                 factored = False
             last = change
         if not converged:
             status = STATUS_NO_CONVERGENCE
             break
-        # -- the new node: r(x1), v1, p1
-        for g in range(n_grid):
-            acc = 0.0
-            for j in range(n):
-                acc += grid_shapes[g, j] * x1[j]
-            y[g] = acc
+        # -- the new node: v1, p1
         for i in range(n):
-            acc = 0.0
-            for g in range(n_grid):
-                yg = y[g]
-                acc += load_weights[i, g] * (yg * yg * yg)
-            r_new[i] = stiffness[i] * x1[i] + acc
             y_next = (q[i] - 0.5 * h * r_new[i]) / e[i]
             v1[i] = v0[i] + y_next
             p1[i] = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i] - 2.0 * zeta[i] * v1[i] - r_new[i])
-        if tracked and not tangent_steps_modes(vectors, tracked, x, x1, stiffness, grid_shapes,
-                                               load_weights, h, zeta, b, w_prev, w_self,
-                                               history_weight, decay, phi_prev, phi_next, y,
-                                               slope_old, slope_new, matrix, tangent_pivots,
-                                               tangent_work):
-            tracked = 0
+        if tracked:  # -- the tangent vectors: the derivative of the step (``fmu_model.tangent``)
+            for i in range(n):  # R(x1) in grid form, y_g at x1 from the Newton's last pass
+                for j in range(n):
+                    slope_new[i, j] = 0.0
+            for g in range(n_grid):
+                yg = 3.0 * y[g] * y[g]
+                for i in range(n):
+                    factor = load_weights[i, g] * yg
+                    for j in range(n):
+                        slope_new[i, j] += factor * grid_shapes[g, j]
+            for i in range(n):
+                slope_new[i, i] += stiffness[i]
+                for j in range(n):  # J = I + diag(s) R(x1)
+                    matrix[i, j] = stiff[i] * slope_new[i, j]
+                matrix[i, i] += 1.0
+            for col in range(n):  # LU with partial pivoting
+                pivot = col
+                for row in range(col + 1, n):
+                    if abs(matrix[row, col]) > abs(matrix[pivot, col]):
+                        pivot = row
+                tangent_pivots[col] = pivot
+                if abs(matrix[pivot, col]) < 1e-300:
+                    tracked = 0
+                    break
+                if pivot != col:
+                    for k in range(n):
+                        matrix[col, k], matrix[pivot, k] = matrix[pivot, k], matrix[col, k]
+                for row in range(col + 1, n):
+                    factor = matrix[row, col] / matrix[col, col]
+                    matrix[row, col] = factor
+                    for k in range(col + 1, n):
+                        matrix[row, k] -= factor * matrix[col, k]
+            for t in range(tracked):  # work rows: d_force_now, d_q, rhs, dx1, dy1
+                for i in range(n):
+                    d_history = 0.0
+                    base = PHYSICAL * n + i * n_memory
+                    for k in range(n_memory):
+                        d_history += history_weight[k] * vectors[t, base + k]
+                    acc = 0.0
+                    for j in range(n):
+                        acc += slope_old[i, j] * vectors[t, j]
+                    d_v = vectors[t, n + i]
+                    work[0, i] = -2.0 * zeta[i] * d_v - acc
+                    work[1, i] = (vectors[t, 2 * n + i] + 0.5 * h * work[0, i]
+                                  - b[i] * (d_history + w_prev * d_v))
+                    work[2, i] = vectors[t, i] + 0.5 * h * d_v + 0.5 * h * work[1, i] / e[i]
+                for col in range(n):  # dx1 = J^-1 rhs: the row swaps, then L and U
+                    pivot = tangent_pivots[col]
+                    if pivot != col:
+                        work[2, col], work[2, pivot] = work[2, pivot], work[2, col]
+                for col in range(n):
+                    for row in range(col + 1, n):
+                        work[2, row] -= matrix[row, col] * work[2, col]
+                for row in range(n - 1, -1, -1):
+                    acc = work[2, row]
+                    for k in range(row + 1, n):
+                        acc -= matrix[row, k] * work[3, k]
+                    work[3, row] = acc / matrix[row, row]
+                for i in range(n):
+                    acc = 0.0
+                    for j in range(n):
+                        acc += slope_new[i, j] * work[3, j]
+                    work[4, i] = (work[1, i] - 0.5 * h * acc) / e[i]
+                    d_v = vectors[t, n + i]
+                    vectors[t, 2 * n + i] += 0.5 * h * (work[0, i] - 2.0 * zeta[i] * work[4, i] - acc)
+                    base = PHYSICAL * n + i * n_memory
+                    for k in range(n_memory):
+                        vectors[t, base + k] = (decay[k] * vectors[t, base + k] + phi_prev[k] * d_v
+                                                + phi_next[k] * work[4, i])
+                    vectors[t, i] = work[3, i]
+                    vectors[t, n + i] = work[4, i]
+            for i in range(n):  # R at the old node of the next step
+                for j in range(n):
+                    slope_old[i, j] = slope_new[i, j]
         # -- the memory of each mode and the state
+        for i in range(n % 2, n, 2):  # modes i, i + 1 in one pass: the weights loaded once for both
+            y_i, y1_i = v[i] - v0[i], v1[i] - v0[i]
+            y_j, y1_j = v[i + 1] - v0[i + 1], v1[i + 1] - v0[i + 1]
+            acc_i = 0.0
+            acc_j = 0.0
+            for k in range(n_terms):
+                w_ik = decay[k] * memory[i, k] + phi_prev[k] * y_i + phi_next[k] * y1_i
+                w_jk = decay[k] * memory[i + 1, k] + phi_prev[k] * y_j + phi_next[k] * y1_j
+                memory[i, k] = w_ik
+                memory[i + 1, k] = w_jk
+                acc_i += history_weight[k] * w_ik
+                acc_j += history_weight[k] * w_jk
+            history[i] = acc_i
+            history[i + 1] = acc_j
+        if n % 2:  # the first mode of an odd count on its own
+            history[0] = advance_memory(memory[0], v[0] - v0[0], v1[0] - v0[0], decay, phi_prev,
+                                        phi_next, history_weight)
         largest = 0.0
         for i in range(n):
-            y_old = v[i] - v0[i]
-            y_new = v1[i] - v0[i]
-            acc = 0.0
-            for k in range(n_terms):
-                w_ik = decay[k] * memory[i, k] + phi_prev[k] * y_old + phi_next[k] * y_new
-                memory[i, k] = w_ik
-                acc += history_weight[k] * w_ik
-            history[i] = acc
             dv[i] = v1[i] - v[i]
             dp[i] = p1[i] - p[i]
             x[i] = x1[i]
