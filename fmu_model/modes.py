@@ -334,6 +334,10 @@ class ModalProjection:
     midspan_factors: np.ndarray
     strain_factors: np.ndarray
 
+    def __post_init__(self) -> None:
+        # w(L/2) and the strains of U_n in one product (``observe``)
+        object.__setattr__(self, "_deflection_and_strains", np.vstack([self.midspan_factors, self.strain_factors]))
+
     @classmethod
     def of(cls, system: BeamSystem, n_modes: int = 1) -> ModalProjection:
         """One mode: the system's own mode n. Several: modes 1..n_modes (``system.mode`` must be 1)."""
@@ -354,18 +358,17 @@ class ModalProjection:
     def n_modes(self) -> int:
         return int(self.drive_factors.size)
 
-    def midspan(self, modal: float | np.ndarray) -> float:
-        """w(L/2) (m) of modal displacements U_n (m), or its rate of velocities (m/s)."""
-        return float(self.midspan_factors @ np.atleast_1d(modal))
-
-    def strains(self, modal: float | np.ndarray) -> tuple[float, ...]:
-        """Bottom-surface strain at each gauge (m/m) of modal displacements U_n (m)."""
-        return tuple(float(x) for x in self.strain_factors @ np.atleast_1d(modal))
+    def observe(self, displacement: float | np.ndarray, velocity: float | np.ndarray) -> list[float]:
+        """[w(L/2) (m), its rate (m/s), the strain at each gauge (m/m)] of modal displacements
+        U_n (m) and velocities (m/s) in two products, for callers that step in small segments."""
+        values = (self._deflection_and_strains @ np.atleast_1d(displacement)).tolist()
+        values.insert(1, float(self.midspan_factors @ np.atleast_1d(velocity)))
+        return values
 
     def bead_point_force(self, modal_bead_force: float | np.ndarray) -> float:
         """F_beads (N, positive along the drive) of the beads' modal forces B_n = beta_1 D^q U_n (N)."""
-        b = np.broadcast_to(np.asarray(modal_bead_force, dtype=float), (self.n_modes,))
         phi = self.drive_factors
+        b = phi * 0.0 + modal_bead_force  # (N,); a scalar is every mode's (np.broadcast_to costs 20 us)
         if self.n_modes == 1:  # written as the single-mode FMU always did (same rounding)
             return float(-b[0] / phi[0])
         return float(-(phi @ b) / (phi @ phi))

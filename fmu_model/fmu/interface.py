@@ -18,7 +18,7 @@ from ..solver import SolverOptions
 
 MODEL_NAME = "GranularBeam"  # modelName and modelIdentifier of both FMUs
 GAUGE_COUNT = 3
-MAX_MODES = 5  # Galerkin modes the FMU may carry (the cubic coupling costs N^4 per step)
+MAX_MODES = 5  # Galerkin modes the FMU may carry
 
 
 class Kind(enum.Enum):

@@ -69,6 +69,9 @@ def fixed_key(values: dict[str, Any]) -> tuple:
     return tuple(values[v.name] for v in VARIABLES if v.role is Role.FIXED)
 
 
+_OBSERVED = ("midspan.deflection", "midspan.velocity") + tuple(f"strain[{i + 1}]" for i in range(GAUGE_COUNT))
+
+
 @dataclass(frozen=True)
 class BeamModel:
     """What exitInitializationMode builds from the parameters: system, solver, output
@@ -111,10 +114,7 @@ class BeamModel:
     def outputs(self, state: SolverState, bead_force: float | np.ndarray) -> dict[str, float]:
         """The FMU's real outputs of a solver state and the run's ``Trajectory.bead_force``."""
         u = self.solver.displacement(state)
-        v = self.solver.velocity(state)
-        values = {"midspan.deflection": self.projection.midspan(u), "midspan.velocity": self.projection.midspan(v),
-                  "modal.displacement": float(np.atleast_1d(u)[0]),
-                  "bead_force": self.projection.bead_point_force(bead_force)}
-        for i, strain in enumerate(self.projection.strains(u)):
-            values[f"strain[{i + 1}]"] = strain
+        values = dict(zip(_OBSERVED, self.projection.observe(u, self.solver.velocity(state))))
+        values["modal.displacement"] = float(np.atleast_1d(u)[0])
+        values["bead_force"] = self.projection.bead_point_force(bead_force)
         return values
