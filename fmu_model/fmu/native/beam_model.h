@@ -10,13 +10,13 @@
  *
  *   public API (beam_model.c)                 Python (fmu_model/...)
  *   gb_create, gb_reset                       fmu/slave.py GranularBeamSlave.__init__ (start values)
- *   gb_set_real/_integer/_boolean             fmu/slave.py GranularBeamSlave._set, check_value
+ *   gb_set_real/_integer/_boolean             fmu/slave.py GranularBeamSlave._set, validation.py check_value
  *   gb_get_real/_integer/_boolean             fmu/slave.py getters (values, outputs, _min_step)
  *   gb_setup_experiment                       fmu/slave.py GranularBeamSlave.setup_experiment
  *   gb_initialize                             fmu/slave.py exit_initialization_mode, BeamModel.from_values
  *   gb_do_step                                fmu/slave.py GranularBeamSlave._step + solver.py Solver.run
  *   gb_get_state, gb_set_state                fmu/slave.py _get_fmu_state, _set_fmu_state (Snapshot)
- *   gb_serialize, gb_deserialize              fmu/slave.py Snapshot.to_bytes, Snapshot.from_bytes
+ *   gb_serialize, gb_deserialize              fmu/snapshot.py Snapshot.to_bytes, Snapshot.from_bytes
  *
  *   internals (beam_internal.h)               Python
  *   gb_modal_system (beam_system.c)           parameters.py BeamSystem.modal, ModalOscillator.scaled;
@@ -26,13 +26,13 @@
  *                                             the beam's own tensor, which that form
  *                                             reproduces, so cubic_grid's polarization
  *                                             fallback for other tensors is never taken)
- *   gb_projection (beam_system.c)             modes.py ModalProjection.of, midspan, strains,
+ *   gb_projection (beam_system.c)             modes.py ModalProjection.of, observe,
  *                                             bead_point_force
  *   gb_soe_build (beam_memory.c)              memory.py sum_of_exponentials, _trapezoid_nodes, kernel
  *   gb_soe_step_weights (beam_memory.c)       memory.py SumOfExponentials.step_weights, _exp_mean,
  *                                             _exp_first_moment, local_weights
  *   gb_solver_init (beam_solver.c)            solver.py Solver.__init__, modes.py ModalSystemSolver
- *   gb_run_segment (beam_solver.c)            solver.py Solver.run, _run_fast, _escape, _trajectory,
+ *   gb_run_segment (beam_solver.c)            solver.py Solver.run, _run_once, _confirm, _finish,
  *                                             step_coefficients
  *   gb_harmonic_samples (beam_kernels.c)      kernels.py harmonic_samples
  *   gb_run_fast (beam_kernels.c)              kernels.py run_fast (implicit_step, memory_history,

@@ -8,7 +8,7 @@
 #include "beam_internal.h"
 
 #define GB_PI 3.14159265358979323846
-#define NODE_FACTOR 1e-9  /* slave.NODE_FACTOR */
+#define NODE_FACTOR 1e-9  /* modes.NODE_FACTOR */
 
 static int refuse(char *message, size_t size, const char *name, double value, const char *allowed)
 {
@@ -95,7 +95,7 @@ int gb_modal_system(const gb_parameters *par, gb_system *sys, char *message, siz
             return refuse(message, size, name, par->gauges[g], allowed);
         }
     }
-    /* slave.check_modes */
+    /* fmu/model.py check_modes and modes.point_force_solver */
     if (!(1 <= par->modes && par->modes <= GB_MAX_MODES)) {
         snprintf(message, size, "modes = %d is out of range: allowed an integer 1 .. %d", par->modes, GB_MAX_MODES);
         return -1;
