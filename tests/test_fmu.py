@@ -47,8 +47,8 @@ def runtime(request):
 
 
 @pytest.fixture(scope="session")
-def fmu_path(tmp_path_factory, runtime):
-    return build_fmu(tmp_path_factory.mktemp(f"fmu_{runtime}") / "GranularBeam.fmu", runtime=runtime)
+def fmu_path(default_fmu, runtime):
+    return default_fmu(runtime)
 
 
 def pythonfmu_only(runtime):

@@ -39,8 +39,8 @@ ALLOWED_LIBRARIES = {"libc.so.6", "libm.so.6"}
 
 
 @pytest.fixture(scope="module")
-def native_fmu(tmp_path_factory):
-    return build_fmu(tmp_path_factory.mktemp("native") / "GranularBeam.fmu")
+def native_fmu(default_fmu):
+    return default_fmu("native")
 
 
 @pytest.fixture(scope="module")
@@ -265,8 +265,8 @@ def run_host(path, values, steps_forces, dt):
 
 
 @pytest.fixture(scope="module")
-def python_fmu(tmp_path_factory):
-    return build_fmu(tmp_path_factory.mktemp("python") / "Python.fmu", runtime="python")
+def python_fmu(default_fmu):
+    return default_fmu("python")
 
 
 # the program's levels x this: at q = 1.5 and 1.95 the beam (one mode, centre drive) leaves the
@@ -459,10 +459,10 @@ print(json.dumps(list(result["midspan.deflection"][1:])))
 def test_fmpy_in_a_fresh_venv_without_granbeam(native_fmu, tmp_path):
     """A virtual environment with fmpy (from PyPI, or the pip cache) and nothing of granbeam."""
     venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=300)
     python = venv / "bin" / "python"
-    install = subprocess.run([str(python), "-m", "pip", "install", "-q", "fmpy"], capture_output=True, text=True,
-                             timeout=600)
+    install = subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "-q", "fmpy"],
+                             capture_output=True, text=True, timeout=600)  # this pip: no ensurepip in the venv
     if install.returncode != 0:
         pytest.skip(f"fmpy could not be installed in a fresh venv: {install.stderr.strip()[-300:]}")
     script = tmp_path / "host.py"

@@ -23,10 +23,8 @@ SAME_CALLS = 1e-10
 
 
 @pytest.fixture(scope="module")
-def prebuilt(tmp_path_factory):
-    from fmu_model.fmu import build_fmu
-
-    return build_fmu(tmp_path_factory.mktemp("plant") / "GranularBeam.fmu")
+def prebuilt(default_fmu):
+    return default_fmu("native")
 
 
 def scene_plant(n_modes: int, fmu=None):
