@@ -27,7 +27,7 @@ def _step_map(solver, state, force):
     c = solver.step_coefficients(solver.h)
     s = solver.scaled
     n, terms = solver.system.n_modes, c.soe.size
-    v0 = np.array(state.v0)
+    v0 = state.v0  # read-only, as the solver passes it: one compiled signature of the kernel
     none, empty = np.zeros((0, 0)), np.zeros(0)
 
     def split(z):
@@ -235,6 +235,8 @@ def _linear_step_matrix(solver):
     s = solver.scaled
     n, terms = solver.system.n_modes, c.soe.size
     dimension = 3 * n + n * terms
+    v0 = np.zeros(n)
+    v0.setflags(write=False)  # as the solver passes it: one compiled signature of the kernel
     columns = []
     for j in range(dimension):
         z = np.zeros(dimension)
@@ -242,7 +244,7 @@ def _linear_step_matrix(solver):
         x, v, p = (np.array(z[i * n:(i + 1) * n]) for i in range(3))
         memory = z[3 * n:].reshape(n, terms).copy()
         status, _, _ = kernels.run_fast_modes(
-            x, v, p, np.zeros(n), np.zeros(n), np.zeros(n), memory, np.zeros(2), s.drive, solver.h,
+            x, v, p, np.zeros(n), np.zeros(n), v0, memory, np.zeros(2), s.drive, solver.h,
             s.damping_ratio, s.stiffness, solver.grid_shapes, solver.load_weights, s.fractional,
             c.w_prev, c.w_self, c.history_weight, c.decay, c.phi_prev, c.phi_next, 1e6, 1,
             np.empty((1, n)), np.empty((1, n)), np.zeros((0, 0)), np.zeros(0), 1, np.zeros(0))

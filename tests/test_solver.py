@@ -70,6 +70,7 @@ def test_recursive_fft_history_equals_direct_sum(q):
     scaled = validation(q).scaled()
     h, n = 0.01, 3000
     weights = toeplitz_weights(2 - q, h, n + 1)
+    weights.setflags(write=False)  # as the solver passes them: one compiled signature of the kernel
     force = 0.35 * np.sin(OMEGA * h * np.arange(n + 1))
     results = []
     for recursive in (True, False):
