@@ -456,15 +456,10 @@ print(json.dumps(list(result["midspan.deflection"][1:])))
 
 
 @pytest.mark.slow
-def test_fmpy_in_a_fresh_venv_without_granbeam(native_fmu, tmp_path):
-    """A virtual environment with fmpy (from PyPI, or the pip cache) and nothing of granbeam."""
-    venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=300)
-    python = venv / "bin" / "python"
-    install = subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "-q", "fmpy"],
-                             capture_output=True, text=True, timeout=600)  # this pip: no ensurepip in the venv
-    if install.returncode != 0:
-        pytest.skip(f"fmpy could not be installed in a fresh venv: {install.stderr.strip()[-300:]}")
+def test_fmpy_in_a_fresh_venv_without_granbeam(native_fmu, fresh_fmpy_venv, tmp_path):
+    """A virtual environment with fmpy (from PyPI, or the pip cache) and nothing of granbeam
+    (tests/conftest.py installs it while this file's other tests run)."""
+    python = fresh_fmpy_venv
     script = tmp_path / "host.py"
     script.write_text(FRESH_HOST)
     env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "HOME": str(tmp_path)}
