@@ -32,7 +32,7 @@ from shaker_bridge.rig_log.codec import (
     unzigzag,
     zigzag,
 )
-from shaker_bridge.rig_log.preview import Decimator
+from shaker_bridge.rig_log.preview import TAPS_PER_STEP, Decimator, low_pass_taps
 from shaker_bridge.rig_log.schemas import message_class
 from shaker_bridge.scene import parse_scene
 
@@ -246,9 +246,20 @@ def test_log_is_read_by_the_mcap_library_and_decodes_with_protobuf(small_log):
     assert [m.amplitude for m in levels] == list(scene.program.amplitudes)
 
 
+@pytest.mark.parametrize("step", [2, 5, 20, 80])
+def test_low_pass_taps_are_scipys_firwin_design(step):
+    """The previews' filter design equals scipy.signal.firwin with its defaults (Hamming
+    window, unit gain at 0 Hz) to rounding: a few ulp of the largest tap."""
+    from scipy.signal import firwin
+
+    count, cutoff = 2 * TAPS_PER_STEP * step + 1, 0.8 / step
+    taps = low_pass_taps(count, cutoff)
+    assert np.max(np.abs(taps - firwin(count, cutoff))) <= 8 * np.finfo(float).eps * np.max(taps)
+
+
 def test_previews_follow_the_signal_without_aliasing():
     """Decimating 20 kHz to 1 kHz: a 260 Hz sine (pass band) comes through at the preview
-    times within the filter's ripple (0.5 %: firwin, 161 taps), while a 9.7 kHz sine, which
+    times within the filter's ripple (0.5 %: Hamming-windowed sinc, 161 taps), while a 9.7 kHz sine, which
     would alias to 300 Hz, is attenuated below 1e-3; the block boundaries do not show."""
     fs, n = 20000.0, 20000
     t = np.arange(n) / fs
@@ -338,9 +349,16 @@ ADDED_PER_LEVEL = {"amplifier_clipped_samples", "exciter_limited_samples"}  # cl
 
 def _same_as_before(report: dict, expected: dict) -> None:
     """Everything the v1 code reported on the fixture is reported the same, to the last digit;
-    the only differences are the keys the replay has added since."""
+    the only differences are the keys the replay has added since. The Melnikov numbers (closed
+    forms of the scene's parameters, not of the log) hold to 1e-14: zeta(q + 1) and Gamma(2 - q)
+    are now evaluated by analysis.melnikov itself, within 8 ulp of the scipy values recorded."""
     assert set(report) - set(expected) <= ADDED_SINCE_V1 and set(expected) <= set(report)
-    assert {k: report[k] for k in expected if k != "levels"} == {k: v for k, v in expected.items() if k != "levels"}
+    exact = [k for k in expected if k not in ("levels", "melnikov")]
+    assert {k: report[k] for k in exact} == {k: expected[k] for k in exact}
+    theory, recorded = report["melnikov"], expected["melnikov"]
+    assert set(theory) == set(recorded)
+    for key, value in recorded.items():
+        assert theory[key] == (pytest.approx(value, rel=1e-14) if isinstance(value, float) else value), key
     for level, old in zip(report["levels"], expected["levels"], strict=True):
         assert {k: level[k] for k in old} == old
         assert set(level) - set(old) <= ADDED_PER_LEVEL

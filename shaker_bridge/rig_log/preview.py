@@ -14,7 +14,6 @@ from __future__ import annotations
 import struct
 
 import numpy as np
-from scipy.signal import firwin
 
 from fmu_model.errors import ParameterError
 
@@ -36,6 +35,16 @@ def double_values(values: np.ndarray) -> np.ndarray:
     return out
 
 
+def low_pass_taps(count: int, cutoff: float) -> np.ndarray:
+    """Linear-phase FIR low-pass of ``count`` (odd) taps, cut-off ``cutoff`` x the Nyquist
+    rate: the ideal filter's sinc under a Hamming window, unit gain at 0 Hz (the design of
+    scipy.signal.firwin's defaults, written here because importing scipy.signal costs about
+    2 s of every run's start)."""
+    offsets = np.arange(count) - 0.5 * (count - 1)
+    taps = cutoff * np.sinc(cutoff * offsets) * np.hamming(count)
+    return taps / taps.sum()
+
+
 class Decimator:
     """Previews of one channel sampled at ``sample_rate`` (Hz), about ``rate`` (Hz) out.
     Only the kept outputs are computed (a dot product of the taps with each one's window)."""
@@ -47,7 +56,7 @@ class Decimator:
         if self.step == 1:
             self.taps = np.ones(1)
         else:
-            self.taps = firwin(2 * TAPS_PER_STEP * self.step + 1, 0.8 / self.step)
+            self.taps = low_pass_taps(2 * TAPS_PER_STEP * self.step + 1, 0.8 / self.step)
         self.delay = (self.taps.size - 1) // 2  # samples
         self._reversed = self.taps[::-1].copy()
         self._history = np.zeros(self.taps.size - 1)
