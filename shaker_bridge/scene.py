@@ -21,7 +21,7 @@ from typing import Any
 
 from fmu_model.errors import ParameterError, check_finite
 
-MAX_MODES = 5  # Galerkin modes a plant may carry (as the FMU's ``modes``; the coupling costs N^4)
+MAX_MODES = 5  # Galerkin modes a plant may carry (as the FMU's ``modes``)
 BEAM_LENGTH = 0.220  # m, span of the experiment-h45 beam (the only preset a scene takes)
 NYQUIST_MARGIN = 0.45  # drive frequencies must stay below this fraction of the sample rate
 
