@@ -241,6 +241,12 @@ class BaseSolver(abc.ABC):
     def _output(self, count: int) -> np.ndarray:
         """Array for ``count`` recorded samples of x or v."""
 
+    def _records(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """The kernel's out_x, out_v for ``count`` recorded samples (the shared empty one for none)."""
+        if count:
+            return self._output(count), self._output(count)
+        return self._no_samples, self._no_samples
+
     @property
     @abc.abstractmethod
     def n_modes(self) -> int:
@@ -564,12 +570,7 @@ class FastMemory(MemoryStrategy):
         steps, h, forcing, every = segment
         coefficients = solver._kernel_coefficients(h)
         work = solver._working(state)
-        n_out = steps // every
-        if n_out:
-            out_x = solver._output(n_out)
-            out_v = solver._output(n_out)
-        else:
-            out_x = out_v = solver._no_samples
+        out_x, out_v = solver._records(steps // every)
         unit = every if every <= steps else 1
         if tangents is not None:
             unit = math.lcm(unit, tangents.renorm_every)
@@ -691,12 +692,7 @@ class Solver(BaseSolver):
         return status, steps, covered
 
     def _run_once(self, state, steps, h, forcing, record_every):
-        n_out = steps // record_every
-        if n_out:
-            out_x = np.empty(n_out)
-            out_v = np.empty(n_out)
-        else:
-            out_x = out_v = self._no_samples
+        out_x, out_v = self._records(steps // record_every)
         amplitude, omega, constant, sampled = forcing
         packed_coefficients, weights = (self._argument_cache.get(h) or self._kernel_coefficients(h))[1]
         memory = state.memory.copy()
