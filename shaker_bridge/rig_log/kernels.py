@@ -14,6 +14,25 @@ N_FIELDS = 17  # field numbers 1 .. 16 of SampleBlock (schemas/granbeam_rig.prot
 ERROR_NONE, ERROR_TRUNCATED, ERROR_WIRE, ERROR_VARINT = 0, 1, 2, 3
 
 
+@njit(cache=True, inline="always")
+def read_varint(buf, pos, n, max_shift):
+    """(error code, value as uint64, position after it) of the varint at buf[pos], buf[:n]
+    readable: ERROR_TRUNCATED when the bytes end first, ERROR_VARINT past ``max_shift`` bits."""
+    value = np.uint64(0)
+    shift = 0
+    while True:
+        if pos >= n:
+            return ERROR_TRUNCATED, value, pos
+        b = buf[pos]
+        pos += 1
+        value |= np.uint64(b & 0x7F) << np.uint64(shift)
+        if b < 0x80:
+            return ERROR_NONE, value, pos
+        shift += 7
+        if shift > max_shift:
+            return ERROR_VARINT, value, pos
+
+
 @njit(cache=True)
 def parse_many(buf, offsets, lengths, ints, floats, starts, stops, errors):
     """``parse_fields`` of every message buf[offsets[m]:offsets[m] + lengths[m]] into row m."""
@@ -30,35 +49,15 @@ def parse_fields(buf, begin, n, ints, floats, starts, stops):
     pos = begin
     settings = 0
     while pos < n:
-        key = np.uint64(0)
-        shift = 0
-        while True:
-            if pos >= n:
-                return ERROR_TRUNCATED
-            b = buf[pos]
-            pos += 1
-            key |= np.uint64(b & 0x7F) << np.uint64(shift)
-            if b < 0x80:
-                break
-            shift += 7
-            if shift > 63:
-                return ERROR_VARINT
+        error, key, pos = read_varint(buf, pos, n, 63)
+        if error:
+            return error
         field = int(key >> np.uint64(3))
         wire = int(key & np.uint64(7))
         if wire == 0:
-            value = np.uint64(0)
-            shift = 0
-            while True:
-                if pos >= n:
-                    return ERROR_TRUNCATED
-                b = buf[pos]
-                pos += 1
-                value |= np.uint64(b & 0x7F) << np.uint64(shift)
-                if b < 0x80:
-                    break
-                shift += 7
-                if shift > 63:
-                    return ERROR_VARINT
+            error, value, pos = read_varint(buf, pos, n, 63)
+            if error:
+                return error
             if field < N_FIELDS:
                 ints[field] = np.int64(value) if value < np.uint64(2**63) else -1
         elif wire == 1:
@@ -68,19 +67,10 @@ def parse_fields(buf, begin, n, ints, floats, starts, stops):
                 floats[field] = buf[pos:pos + 8].view(np.float64)[0]
             pos += 8
         elif wire == 2:
-            length = 0
-            shift = 0
-            while True:
-                if pos >= n:
-                    return ERROR_TRUNCATED
-                b = buf[pos]
-                pos += 1
-                length |= (b & 0x7F) << shift
-                if b < 0x80:
-                    break
-                shift += 7
-                if shift > 35:
-                    return ERROR_VARINT
+            error, value, pos = read_varint(buf, pos, n, 35)
+            if error:
+                return error
+            length = int(value)
             if pos + length > n:
                 return ERROR_TRUNCATED
             if field < N_FIELDS:
@@ -110,6 +100,7 @@ def counts_from_deltas(buf, counts, out):
     for b in range(counts.size):
         total = np.int64(0)
         for _ in range(counts[b]):
+            # read_varint written out: called here it costs 22 ns a sample instead of 6 (measured)
             value = np.uint64(0)
             shift = 0
             while True:
