@@ -88,13 +88,13 @@ def check_applicable(natural_frequency, gamma, mu, beta, order, angular_frequenc
 
 
 def _scalar_or_array(x: np.ndarray):
+    """A Python float for a scalar (arithmetic ten times faster than on a 0-d array), else ``x``."""
     return float(x) if np.ndim(x) == 0 else x
 
 
 def _float_or_array(x) -> float | np.ndarray:
-    """A Python float for a scalar (arithmetic ten times faster than on a 0-d array), else a float array."""
-    array = np.asarray(x, dtype=float)
-    return float(array) if array.ndim == 0 else array
+    """An input as a Python float or a float array."""
+    return _scalar_or_array(np.asarray(x, dtype=float))
 
 
 # ----------------------------------------------------------------------------- special functions
