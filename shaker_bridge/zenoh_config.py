@@ -2,7 +2,8 @@
 
 Defaults keep every session on the loopback interface: peer mode, multicast
 scouting and gossip off, each node listening on its own 127.0.0.1 port and
-connecting explicitly to the others. ``router`` switches a node to client mode
+connecting explicitly to the others; blocks go over TCP, never through zenoh's
+shared memory (``SHARED_MEMORY``). ``router`` switches a node to client mode
 connected to a zenoh router (a rig spread over hosts); then nothing listens.
 
 Every session authenticates (zenoh's user/password transport authentication):
@@ -36,6 +37,12 @@ LEASE_MS = 30_000  # a silent peer is gone after 30 s (a killed one at once: its
 # a peer session waits this long for peers to show up before open returns (zenoh: 500 ms); the
 # rig's peers are dialled explicitly and every node waits for all liveliness tokens anyway
 SCOUTING_DELAY_MS = 50
+# zenoh's shared-memory transport (on by default) would carry every payload over 3 KB, i.e.
+# every block, through a 16 MiB /dev/shm segment a session makes at its first such message:
+# that first block took 20-50 ms and the publisher's next put was held 2-20 ms, the overruns
+# at the start of a real-time run. Over TCP on 127.0.0.1 the first block takes what later
+# ones do (about 0.4 ms), and no segment is made.
+SHARED_MEMORY = {"enabled": False}
 
 
 @dataclass(frozen=True)
@@ -147,6 +154,7 @@ def _base_config(mode: str) -> zenoh.Config:
     config.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
                         str(BLOCK_PATIENCE_US))
     config.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    config.insert_json5("transport/shared_memory", json.dumps(SHARED_MEMORY))
     return config
 
 
@@ -298,7 +306,8 @@ def router_config_dict(scene: Scene, listen: str, tls_dir: Path | None, secure: 
             raise ParameterError("--listen", listen, "a tcp/ endpoint for an unauthenticated router")
         return {"mode": "router", "listen": {"endpoints": [listen]}, "connect": {"endpoints": []},
                 "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-                "transport": {"link": {"protocols": ["tcp"], "tx": _router_tx()}}}
+                "transport": {"link": {"protocols": ["tcp"], "tx": _router_tx()},
+                              "shared_memory": dict(SHARED_MEMORY)}}
     if tls_dir is None:
         raise ParameterError("--tls", None, "the lab directory (ca.pem, router.pem, router.key, passwords.txt)")
     keyring = Keyring.from_lab(tls_dir)
@@ -310,6 +319,7 @@ def router_config_dict(scene: Scene, listen: str, tls_dir: Path | None, secure: 
         "transport": {
             "auth": {"usrpwd": {"dictionary_file": str(keyring.dictionary)}},
             "link": {"protocols": ["tls"] if tls else ["tcp"], "tx": _router_tx()},
+            "shared_memory": dict(SHARED_MEMORY),
         },
         "access_control": access_control(scene, tls),
     }

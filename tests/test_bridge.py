@@ -17,12 +17,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 from mcap.reader import make_reader
 
 from fmu_model import HarmonicDrive, Solver, SolverOptions
 from fmu_model.errors import GranbeamError, ParameterError
 from shaker_bridge.chain import Amplifier, Generator, StrainGauges, bridge_strain, bridge_voltage
 from shaker_bridge.mcap_tools import info, read_attachments, read_metadata, read_signals, salvage
+from shaker_bridge.messages import Block
+from shaker_bridge.nodes import publisher
 from shaker_bridge.pacing import Pacing
 from shaker_bridge.plant import plant_model, substeps_per_sample
 from shaker_bridge.recorder import RecorderOptions
@@ -30,6 +33,7 @@ from shaker_bridge.rig import Rig, RunOptions, run_scene
 from shaker_bridge.rig_log.reader import read_run
 from shaker_bridge.scene import (AmplifierSpec, GaugeSpec, ProgramSpec, default_scene, load_scene,
                                  parse_scene)
+from shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, session_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -201,6 +205,53 @@ def test_bridge_and_adc():
 
 
 # -- rig runs -----------------------------------------------------------------------------------
+def _zenoh_shm_mappings() -> set[str]:
+    """The zenoh shared-memory segments (/dev/shm/*.zenoh) this process has mapped."""
+    with open("/proc/self/maps") as maps:
+        return {line.split()[-1] for line in maps if line.rstrip().endswith(".zenoh")}
+
+
+@pytest.mark.integration
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="reads the process's memory map (Linux)")
+@pytest.mark.parametrize("shared_memory", [None, "true"])
+def test_blocks_between_rig_sessions_go_over_tcp_not_shared_memory(shared_memory):
+    """Two sessions of the rig's configuration exchange a block of 1000 float64 samples (the
+    size zenoh's shared-memory transport would carry, > 3 KB): the block arrives and the
+    process maps no zenoh shared-memory segment. The same exchange with shared memory turned
+    back on (``shared_memory = "true"``) maps one, so the check sees it when it is used."""
+    network = NetworkOptions(auth=False)
+    listen = loopback_endpoint(free_port())
+    configs = [session_config(network, listen, []), session_config(network, None, [listen])]
+    if shared_memory is not None:
+        for config in configs:
+            config.insert_json5("transport/shared_memory/enabled", shared_memory)
+    before = _zenoh_shm_mappings()
+    block = Block("exciter/force", 0, 0, 5e-5, "N", np.linspace(0.0, 1.0, 1000))
+    arrived = threading.Event()
+    received = []
+    sender, receiver = (zenoh.open(config) for config in configs)
+    try:
+        def on_sample(sample):
+            received.append(Block.decode(sample.payload.to_bytes()))
+            arrived.set()
+
+        receiver.declare_subscriber("test/tcp/block", on_sample)
+        out = publisher(sender, "test/tcp/block")
+        deadline = time.monotonic() + 10.0
+        while not arrived.is_set() and time.monotonic() < deadline:  # until the subscription reaches the sender
+            out.put(block.encode(block.header()))
+            arrived.wait(0.05)
+    finally:
+        sender.close()
+        receiver.close()
+    assert received and np.array_equal(received[0].samples, block.samples)
+    mapped = _zenoh_shm_mappings() - before
+    if shared_memory is None:
+        assert not mapped
+    else:
+        assert mapped
+
+
 @pytest.fixture(scope="module")
 def full_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("full") / "full.mcap"
