@@ -9,6 +9,7 @@ gaps, dropped messages, errors); ``granbeam run`` exits non-zero when there is a
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import os
 import queue
@@ -176,6 +177,7 @@ class Rig:
         self._stop_seen: float | None = None
         self.interrupted_by: str | None = None
         self.endpoints: tuple[str, ...] = ()
+        self._frozen = False  # start() froze the collector's view of the process (gc.freeze)
 
     def _keyring(self, network: NetworkOptions) -> Keyring | None:
         """The identities' passwords: fresh ones for a run of peers on 127.0.0.1, the lab's
@@ -241,6 +243,12 @@ class Rig:
         self.session = open_session(self.options.network, None, endpoints)
         self._alive_sub = self.session.liveliness().declare_subscriber(
             f"{self.prefix}/alive/*", self._on_liveliness)
+        # what the process holds before the run (numba's, zenoh's and the modules' objects,
+        # about 1.5e5) stays out of the collector until close(): a full collection over it
+        # takes 80-150 ms with the GIL held, every node's thread stopped, in the run's fifth
+        # second or so; frozen, a collection goes over the run's own objects only
+        gc.freeze()
+        self._frozen = True
         self._started = time.monotonic()  # the run's wall clock: from here, sessions open
         for node in self.nodes:
             node.start()
@@ -453,6 +461,9 @@ class Rig:
                 pass
         if self._tmp is not None:
             self._tmp.cleanup()
+        if self._frozen:
+            self._frozen = False
+            gc.unfreeze()
 
 
 def probe_router(router: str) -> None:

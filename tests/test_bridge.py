@@ -6,6 +6,7 @@ off, free ports), MCAP files written and read back with the mcap reader.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import signal
@@ -394,6 +395,26 @@ def test_beam_response_equals_direct_solver_run(tmp_path, plant):
     error = np.abs(logged - reference)
     assert np.max(error[:n_level]) < 3e-4 * np.max(np.abs(reference[:n_level]))
     assert np.max(error) < 1.5e-3 * np.max(np.abs(reference))
+
+
+@pytest.mark.integration
+def test_rig_keeps_the_process_objects_out_of_collections_during_its_run_only(tmp_path):
+    """What the process held before the run is frozen (no full collection walks it while the
+    nodes run) from start() to close(), and handed back to the collector after."""
+    gc.unfreeze()
+    held = []  # an object of the process from before the run (a list: the collector tracks it)
+    gc.collect()
+    rig = Rig(_scene(IDEAL_SCENE, **{'prefix = "test/ideal"': 'prefix = "test/gc"'}), tmp_path / "gc.mcap")
+    try:
+        rig.start()
+        during = gc.get_freeze_count()
+        tracked_during = any(o is held for o in gc.get_objects(generation=2))
+        result = rig.wait()
+    finally:
+        rig.close()
+    assert result.complete and result.gaps == 0
+    assert during > 0 and not tracked_during
+    assert gc.get_freeze_count() == 0
 
 
 @pytest.mark.integration
