@@ -206,12 +206,15 @@ def bench_realtime(workdir: Path, seconds: float, modes: int | None = None) -> d
     if modes is not None:
         scene = parse_scene(scene.source.replace("[plant]\n", f"[plant]\nmodes = {modes}\n", 1), f"bench-20k-{modes}.toml")
     out = workdir / f"realtime-{modes}.mcap"
+    load_before = os.getloadavg()[0]
     result = run_scene(scene, out, RunOptions(pacing=Pacing.REALTIME, duration=seconds))
     latency = result.recorder.get("latency_s", {})
     return {"modes": scene.plant.modes, "signal_s": result.duration_s, "wall_s": result.wall_s,
             "rtf": result.realtime_factor, "channels": len(result.recorder["channels"]), "messages": result.messages,
             "samples": result.samples, "gaps": result.gaps, "inbox_peak": result.recorder.get("inbox_peak"),
-            "overruns": result.overruns, "max_lateness_s": result.max_lateness_s,
+            "overruns": result.overruns, "start_overruns": getattr(result, "start_overruns", None),  # first nodes.START_BLOCKS
+            "overruns_by_node": {name: status["overruns"] for name, status in result.nodes.items()},
+            "load_1min_before_after": [load_before, os.getloadavg()[0]], "max_lateness_s": result.max_lateness_s,
             "latency_median_ms": 1e3 * latency.get("median", float("nan")),
             "latency_p99_ms": 1e3 * latency.get("p99", float("nan")),
             "latency_max_ms": 1e3 * latency.get("max", float("nan")), "complete": result.complete}
@@ -289,6 +292,7 @@ def markdown(fast: dict, realtime: dict | None, memory: dict | None, command: st
                   f"| gaps | {realtime['gaps']} |",
                   f"| most messages waiting in the recorder at once | {realtime['inbox_peak']} |",
                   f"| overruns (a node finished a block > 1 block = 50 ms late) | {realtime['overruns']} |",
+                  f"| of them in the first 8 blocks (start-up) | {realtime['start_overruns']} |",
                   f"| max lateness over the block schedule | {1e3 * realtime['max_lateness_s']:.1f} ms |",
                   f"| end-to-end latency, generator release -> recorder: median / p99 / max | "
                   f"{realtime['latency_median_ms']:.1f} / {realtime['latency_p99_ms']:.1f} / "

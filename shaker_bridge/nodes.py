@@ -52,6 +52,7 @@ log = logging.getLogger(__name__)
 WINDOW_BLOCKS = 32  # blocks the generator may run ahead of what the recorder has written
 POLL_S = 0.2  # how often a waiting loop checks for an abort
 SOURCE_GRACE_S = 5.0  # silence after the source's node vanished before the stream counts as broken
+START_BLOCKS = 8  # a run's first blocks: their overruns (start-up costs) are also counted apart
 
 
 @dataclass
@@ -120,6 +121,7 @@ class Node:
         self.blocks = 0
         self.virtual_time = 0.0
         self.overruns = 0
+        self.start_overruns = 0  # of them, among the first START_BLOCKS blocks
         self.max_lateness = 0.0
         self.error: str | None = None
         self.warnings: list[str] = []
@@ -226,6 +228,8 @@ class Node:
         detail = self.detail()
         if self.dropped:
             detail["dropped"] = dict(self.dropped)
+        if self.ctx.pacing is Pacing.REALTIME:
+            detail["start_overruns"] = self.start_overruns
         return {"node": self.name, "seq": self._status_seq, "state": self.state,
                 "virtual_time": self.virtual_time, "blocks": self.blocks, "overruns": self.overruns,
                 "max_lateness_s": self.max_lateness, "error": self.error, "warnings": list(self.warnings),
@@ -271,6 +275,8 @@ class Node:
             self.max_lateness = max(self.max_lateness, lateness)
             if lateness > self.block_duration:
                 self.overruns += 1
+                if self.blocks <= START_BLOCKS:
+                    self.start_overruns += 1
 
     def finish_streams(self, index: int) -> None:
         """End of stream on every output, then the recorder's confirmation (bounded)."""
@@ -451,6 +457,8 @@ class GeneratorNode(Node):
             self.blocks = seq
             self.virtual_time = end_time
             self.overruns = self.clock.overruns
+            if seq <= START_BLOCKS:
+                self.start_overruns = self.overruns
             self.max_lateness = self.clock.max_lateness
             self.publish_status()
         self.finish_streams(self.generator.position)

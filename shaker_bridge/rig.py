@@ -99,6 +99,7 @@ class RunResult:
     interrupted_by: str | None = None
     dropped: dict = field(default_factory=dict)  # node -> {reason: messages dropped}
     solver_steps_planned: float = 0.0
+    start_overruns: int = 0  # of the overruns, those of the first nodes.START_BLOCKS blocks
 
     @property
     def exit_reasons(self) -> list[str]:
@@ -402,7 +403,8 @@ class Rig:
                          complete=bool(recorder.get("complete")) and self.interrupted_by is None,
                          escaped=self.plant.escaped, t_escape=self.plant.t_escape, warnings=warnings,
                          errors=errors, nodes=statuses, recorder=recorder, interrupted_by=self.interrupted_by,
-                         dropped=dropped, solver_steps_planned=self.solver_steps)
+                         dropped=dropped, solver_steps_planned=self.solver_steps,
+                         start_overruns=sum(n.start_overruns for n in self.nodes))
 
     def _finish_recorder(self, at_once: bool = False) -> dict:
         """The recorder's summary once its file is finished; ``at_once``: the streams will

@@ -6,6 +6,7 @@ off, free ports), MCAP files written and read back with the mcap reader.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import json
 import os
@@ -23,10 +24,11 @@ from mcap.reader import make_reader
 
 from fmu_model import HarmonicDrive, Solver, SolverOptions
 from fmu_model.errors import GranbeamError, ParameterError
+from shaker_bridge import layout
 from shaker_bridge.chain import Amplifier, Generator, StrainGauges, bridge_strain, bridge_voltage
 from shaker_bridge.mcap_tools import info, read_attachments, read_metadata, read_signals, salvage
 from shaker_bridge.messages import Block
-from shaker_bridge.nodes import publisher
+from shaker_bridge.nodes import START_BLOCKS, Node, NodeContext, publisher
 from shaker_bridge.pacing import Pacing
 from shaker_bridge.plant import plant_model, substeps_per_sample
 from shaker_bridge.recorder import RecorderOptions
@@ -206,6 +208,25 @@ def test_bridge_and_adc():
 
 
 # -- rig runs -----------------------------------------------------------------------------------
+def test_overruns_of_the_first_blocks_are_counted_apart():
+    """A node's overruns among the run's first START_BLOCKS blocks are also counted in
+    ``start_overruns`` (and reported in its real-time status): a block released 1 s before
+    it is finished (a block is 25 ms) is an overrun whatever the machine's speed."""
+    scene = _scene(IDEAL_SCENE)
+    spec = next(s for s in layout.nodes(scene) if s.name == "beam")
+    ctx = NodeContext(scene=scene, network=NetworkOptions(auth=False), pacing=Pacing.REALTIME, duration=0.2,
+                      peers=())
+    node = Node(spec, ctx, None, [])
+    for block in range(START_BLOCKS + 3):
+        node.blocks = block + 1  # as after emitting it
+        late = block in (0, START_BLOCKS - 1, START_BLOCKS, START_BLOCKS + 2)
+        node.note_lateness(time.time() - (1.0 if late else 0.0))
+    assert node.overruns == 4 and node.start_overruns == 2
+    assert node.status()["detail"]["start_overruns"] == 2
+    fast = Node(spec, dataclasses.replace(ctx, pacing=Pacing.FAST), None, [])
+    assert "start_overruns" not in fast.status()["detail"]
+
+
 def _zenoh_shm_mappings() -> set[str]:
     """The zenoh shared-memory segments (/dev/shm/*.zenoh) this process has mapped."""
     with open("/proc/self/maps") as maps:
