@@ -174,6 +174,10 @@ def run_command(args: argparse.Namespace) -> int:
         if rig.ctx.abort.is_set() and not started:  # still starting: unwind start() now
             raise GranbeamError(f"interrupted by a second {name} while the rig was starting")
 
+    progress = opt.progress_enabled(args)
+    if progress:
+        from tqdm import tqdm  # before the nodes start: importing it holds the GIL for about 10 ms
+
     for signum in (signal.SIGINT, signal.SIGTERM):
         previous[signum] = signal.signal(signum, on_signal)
     try:
@@ -185,9 +189,7 @@ def run_command(args: argparse.Namespace) -> int:
             live = FoxgloveView(rig, host=args.foxglove_host, port=args.foxglove_port)
             if not args.json:
                 print(f"Foxglove: open {live.url} (Open connection -> Foxglove WebSocket)")
-        if opt.progress_enabled(args):
-            from tqdm import tqdm
-
+        if progress:
             bar = tqdm(total=round(rig.duration, 3), unit="s", desc=scene.name, leave=False,
                        bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s [{elapsed}<{remaining}] {postfix}")
 
