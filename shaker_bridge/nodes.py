@@ -21,6 +21,7 @@ and logged once per reason; no message ends a node's thread.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import math
@@ -677,7 +678,9 @@ def main(argv: list[str] | None = None) -> int:
     peers = tuple(n.name for n in specs) + (layout.RECORDER,)
     ctx = NodeContext(scene=scene, network=process_network(args), pacing=Pacing(args.pacing),
                       duration=args.duration, peers=peers)
-    with build_node(spec, ctx, args.listen, args.connect) as node:
+    node = build_node(spec, ctx, args.listen, args.connect)
+    gc.freeze()  # as Rig.start: no full collection over the process's modules during the run
+    with node:
         print(json.dumps({"ready": True, "node": node.name}), flush=True)
         while not node.join(POLL_S):
             pass

@@ -246,7 +246,7 @@ class Rig:
             f"{self.prefix}/alive/*", self._on_liveliness)
         # what the process holds before the run (numba's, zenoh's and the modules' objects,
         # about 1.5e5) stays out of the collector until close(): a full collection over it
-        # takes 80-150 ms with the GIL held, every node's thread stopped, in the run's fifth
+        # takes 80-170 ms with the GIL held, every node's thread stopped, in the run's fifth
         # second or so; frozen, a collection goes over the run's own objects only
         gc.freeze()
         self._frozen = True
