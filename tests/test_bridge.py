@@ -235,7 +235,8 @@ def _zenoh_shm_mappings() -> set[str]:
 
 @pytest.mark.integration
 @pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="reads the process's memory map (Linux)")
-@pytest.mark.parametrize("shared_memory", [None, "true"])
+@pytest.mark.parametrize("shared_memory", [None, pytest.param("true", marks=pytest.mark.skipif(
+    not os.access("/dev/shm", os.W_OK), reason="zenoh's shared memory needs a writable /dev/shm"))])
 def test_blocks_between_rig_sessions_go_over_tcp_not_shared_memory(shared_memory):
     """Two sessions of the rig's configuration exchange a block of 1000 float64 samples (the
     size zenoh's shared-memory transport would carry, > 3 KB): the block arrives and the
