@@ -9,6 +9,7 @@ gaps, dropped messages, errors); ``granbeam run`` exits non-zero when there is a
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import os
 import queue
@@ -98,6 +99,7 @@ class RunResult:
     interrupted_by: str | None = None
     dropped: dict = field(default_factory=dict)  # node -> {reason: messages dropped}
     solver_steps_planned: float = 0.0
+    start_overruns: int = 0  # of the overruns, those of the first nodes.START_BLOCKS blocks
 
     @property
     def exit_reasons(self) -> list[str]:
@@ -176,6 +178,7 @@ class Rig:
         self._stop_seen: float | None = None
         self.interrupted_by: str | None = None
         self.endpoints: tuple[str, ...] = ()
+        self._frozen = False  # start() froze the collector's view of the process (gc.freeze)
 
     def _keyring(self, network: NetworkOptions) -> Keyring | None:
         """The identities' passwords: fresh ones for a run of peers on 127.0.0.1, the lab's
@@ -241,6 +244,12 @@ class Rig:
         self.session = open_session(self.options.network, None, endpoints)
         self._alive_sub = self.session.liveliness().declare_subscriber(
             f"{self.prefix}/alive/*", self._on_liveliness)
+        # what the process holds before the run (numba's, zenoh's and the modules' objects,
+        # about 1.5e5) stays out of the collector until close(): a full collection over it
+        # takes 80-170 ms with the GIL held, every node's thread stopped, in the run's fifth
+        # second or so; frozen, a collection goes over the run's own objects only
+        gc.freeze()
+        self._frozen = True
         self._started = time.monotonic()  # the run's wall clock: from here, sessions open
         for node in self.nodes:
             node.start()
@@ -394,7 +403,8 @@ class Rig:
                          complete=bool(recorder.get("complete")) and self.interrupted_by is None,
                          escaped=self.plant.escaped, t_escape=self.plant.t_escape, warnings=warnings,
                          errors=errors, nodes=statuses, recorder=recorder, interrupted_by=self.interrupted_by,
-                         dropped=dropped, solver_steps_planned=self.solver_steps)
+                         dropped=dropped, solver_steps_planned=self.solver_steps,
+                         start_overruns=sum(n.start_overruns for n in self.nodes))
 
     def _finish_recorder(self, at_once: bool = False) -> dict:
         """The recorder's summary once its file is finished; ``at_once``: the streams will
@@ -453,6 +463,9 @@ class Rig:
                 pass
         if self._tmp is not None:
             self._tmp.cleanup()
+        if self._frozen:
+            self._frozen = False
+            gc.unfreeze()
 
 
 def probe_router(router: str) -> None:

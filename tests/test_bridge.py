@@ -6,6 +6,8 @@ off, free ports), MCAP files written and read back with the mcap reader.
 
 from __future__ import annotations
 
+import dataclasses
+import gc
 import json
 import os
 import signal
@@ -17,12 +19,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 from mcap.reader import make_reader
 
 from fmu_model import HarmonicDrive, Solver, SolverOptions
 from fmu_model.errors import GranbeamError, ParameterError
+from shaker_bridge import layout
 from shaker_bridge.chain import Amplifier, Generator, StrainGauges, bridge_strain, bridge_voltage
 from shaker_bridge.mcap_tools import info, read_attachments, read_metadata, read_signals, salvage
+from shaker_bridge.messages import Block
+from shaker_bridge.nodes import START_BLOCKS, Node, NodeContext, publisher
 from shaker_bridge.pacing import Pacing
 from shaker_bridge.plant import plant_model, substeps_per_sample
 from shaker_bridge.recorder import RecorderOptions
@@ -30,6 +36,7 @@ from shaker_bridge.rig import Rig, RunOptions, run_scene
 from shaker_bridge.rig_log.reader import read_run
 from shaker_bridge.scene import (AmplifierSpec, GaugeSpec, ProgramSpec, default_scene, load_scene,
                                  parse_scene)
+from shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, session_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -201,6 +208,73 @@ def test_bridge_and_adc():
 
 
 # -- rig runs -----------------------------------------------------------------------------------
+def test_overruns_of_the_first_blocks_are_counted_apart():
+    """A node's overruns among the run's first START_BLOCKS blocks are also counted in
+    ``start_overruns`` (and reported in its real-time status): a block released 1 s before
+    it is finished (a block is 25 ms) is an overrun whatever the machine's speed."""
+    scene = _scene(IDEAL_SCENE)
+    spec = next(s for s in layout.nodes(scene) if s.name == "beam")
+    ctx = NodeContext(scene=scene, network=NetworkOptions(auth=False), pacing=Pacing.REALTIME, duration=0.2,
+                      peers=())
+    node = Node(spec, ctx, None, [])
+    for block in range(START_BLOCKS + 3):
+        node.blocks = block + 1  # as after emitting it
+        late = block in (0, START_BLOCKS - 1, START_BLOCKS, START_BLOCKS + 2)
+        node.note_lateness(time.time() - (1.0 if late else 0.0))
+    assert node.overruns == 4 and node.start_overruns == 2
+    assert node.status()["detail"]["start_overruns"] == 2
+    fast = Node(spec, dataclasses.replace(ctx, pacing=Pacing.FAST), None, [])
+    assert "start_overruns" not in fast.status()["detail"]
+
+
+def _zenoh_shm_mappings() -> set[str]:
+    """The zenoh shared-memory segments (/dev/shm/*.zenoh) this process has mapped."""
+    with open("/proc/self/maps") as maps:
+        return {line.split()[-1] for line in maps if line.rstrip().endswith(".zenoh")}
+
+
+@pytest.mark.integration
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="reads the process's memory map (Linux)")
+@pytest.mark.parametrize("shared_memory", [None, pytest.param("true", marks=pytest.mark.skipif(
+    not os.access("/dev/shm", os.W_OK), reason="zenoh's shared memory needs a writable /dev/shm"))])
+def test_blocks_between_rig_sessions_go_over_tcp_not_shared_memory(shared_memory):
+    """Two sessions of the rig's configuration exchange a block of 1000 float64 samples (the
+    size zenoh's shared-memory transport would carry, > 3 KB): the block arrives and the
+    process maps no zenoh shared-memory segment. The same exchange with shared memory turned
+    back on (``shared_memory = "true"``) maps one, so the check sees it when it is used."""
+    network = NetworkOptions(auth=False)
+    listen = loopback_endpoint(free_port())
+    configs = [session_config(network, listen, []), session_config(network, None, [listen])]
+    if shared_memory is not None:
+        for config in configs:
+            config.insert_json5("transport/shared_memory/enabled", shared_memory)
+    before = _zenoh_shm_mappings()
+    block = Block("exciter/force", 0, 0, 5e-5, "N", np.linspace(0.0, 1.0, 1000))
+    arrived = threading.Event()
+    received = []
+    sender, receiver = (zenoh.open(config) for config in configs)
+    try:
+        def on_sample(sample):
+            received.append(Block.decode(sample.payload.to_bytes()))
+            arrived.set()
+
+        receiver.declare_subscriber("test/tcp/block", on_sample)
+        out = publisher(sender, "test/tcp/block")
+        deadline = time.monotonic() + 10.0
+        while not arrived.is_set() and time.monotonic() < deadline:  # until the subscription reaches the sender
+            out.put(block.encode(block.header()))
+            arrived.wait(0.05)
+    finally:
+        sender.close()
+        receiver.close()
+    assert received and np.array_equal(received[0].samples, block.samples)
+    mapped = _zenoh_shm_mappings() - before
+    if shared_memory is None:
+        assert not mapped
+    else:
+        assert mapped
+
+
 @pytest.fixture(scope="module")
 def full_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("full") / "full.mcap"
@@ -343,6 +417,26 @@ def test_beam_response_equals_direct_solver_run(tmp_path, plant):
     error = np.abs(logged - reference)
     assert np.max(error[:n_level]) < 3e-4 * np.max(np.abs(reference[:n_level]))
     assert np.max(error) < 1.5e-3 * np.max(np.abs(reference))
+
+
+@pytest.mark.integration
+def test_rig_keeps_the_process_objects_out_of_collections_during_its_run_only(tmp_path):
+    """What the process held before the run is frozen (no full collection walks it while the
+    nodes run) from start() to close(), and handed back to the collector after."""
+    gc.unfreeze()
+    held = []  # an object of the process from before the run (a list: the collector tracks it)
+    gc.collect()
+    rig = Rig(_scene(IDEAL_SCENE, **{'prefix = "test/ideal"': 'prefix = "test/gc"'}), tmp_path / "gc.mcap")
+    try:
+        rig.start()
+        during = gc.get_freeze_count()
+        tracked_during = any(o is held for o in gc.get_objects(generation=2))
+        result = rig.wait()
+    finally:
+        rig.close()
+    assert result.complete and result.gaps == 0
+    assert during > 0 and not tracked_during
+    assert gc.get_freeze_count() == 0
 
 
 @pytest.mark.integration
