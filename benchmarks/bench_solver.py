@@ -107,15 +107,15 @@ def segment_overhead(calls=4000, batches=5):
         best_run = min(best_run, (time.process_time() - start) / calls)
     steps, h = solver.segment_steps(segment)
     forcing = solver.scaled_forcing(drive)
-    coefficients, weights = solver._kernel_arguments(h, solver.step_coefficients(h))[1]
+    coefficients = solver._kernel_arguments(h, solver.step_coefficients(h))[1]
     memory, empty = state.memory.copy(), np.zeros(0)
     best_kernel = math.inf
     for _ in range(batches):
         start = time.process_time()
         for _ in range(calls):
             kernels.run_fast_segment(state.x, state.v, state.p, 0.0, state.v0, memory, steps, forcing.amplitude,
-                                     state.phase, forcing.angular_frequency * h, 0.0, empty, coefficients, weights,
-                                     steps + 1, empty, empty)
+                                     state.phase, forcing.angular_frequency * h, 0.0, empty, coefficients, steps + 1,
+                                     empty, empty)
         best_kernel = min(best_kernel, (time.process_time() - start) / calls)
     return best_run * 1e6, best_kernel * 1e6
 

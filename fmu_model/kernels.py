@@ -197,23 +197,25 @@ def harmonic_samples(amplitude, phase, phase_step, constant, out):
 
 @njit(cache=True, nogil=True)
 def run_fast_segment(x, v, p, dv, v0, memory, steps, amplitude, phase, phase_step, constant, sampled,
-                     coefficients, weights, stride, out_x, out_v):
+                     coefficients, stride, out_x, out_v):
     """``run_fast`` over ``steps`` steps without tangent vectors, for segments so short that the
-    call costs more than the steps (numba unboxes every argument, and an array costs several
+    call costs more than the steps (numba unboxes every argument, and an array costs about two
     floats): the force at the nodes is made here (``harmonic_samples`` of amplitude, phase,
-    phase_step, constant, plus ``sampled``: steps + 1 values, or none) and the fixed arrays
-    come packed: ``coefficients`` = (h, zeta, kappa, b, w_prev, w_self, escape_level),
-    ``weights`` rows = (history_weight, decay, phi_prev, phi_next). Returns (status, steps
-    done, x, v, p, dv, dp) as ``run_fast``. Releases the GIL: the rig's other threads run
-    meanwhile."""
+    phase_step, constant, plus ``sampled``: steps + 1 values, or none) and the fixed numbers
+    come in one array: ``coefficients`` = (h, zeta, kappa, b, w_prev, w_self, escape_level,
+    then history_weight, decay, phi_prev, phi_next, K = memory.size values each). Returns
+    (status, steps done, x, v, p, dv, dp) as ``run_fast``. Releases the GIL: the rig's other
+    threads run meanwhile."""
     force = harmonic_samples(amplitude, phase, phase_step, constant, np.empty(steps + 1))
     none = np.empty(0)  # no tangent vectors
     if sampled.size:
         force += sampled
     c = coefficients
+    k = memory.size
     status, done, x, v, p, dv, dp, _ = run_fast(
-        x, v, p, dv, v0, memory, force, c[0], c[1], c[2], c[3], c[4], c[5], weights[0], weights[1],
-        weights[2], weights[3], c[6], stride, out_x, out_v, np.empty((0, 0)), none, 1, none)
+        x, v, p, dv, v0, memory, force, c[0], c[1], c[2], c[3], c[4], c[5], c[7:7 + k], c[7 + k:7 + 2 * k],
+        c[7 + 2 * k:7 + 3 * k], c[7 + 3 * k:7 + 4 * k], c[6], stride, out_x, out_v, np.empty((0, 0)), none, 1,
+        none)
     return status, done, x, v, p, dv, dp
 
 

@@ -85,13 +85,14 @@ class SolverOptions:
             raise ParameterError("escape_refinement", self.escape_refinement, "an integer 1 .. 64")
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, slots=True)
 class SolverState:
     """Everything a run needs to go on, in scaled units.
 
     ``memory`` is the sum-of-exponentials history W (fast) or the node history
     y_0..y_n of y = v - v0 (full, at fixed ``step``). ``signature`` ties the state
-    to the solver that made it, so it cannot be resumed by an incompatible one.
+    to the solver that made it, so it cannot be resumed by an incompatible one. The state is
+    immutable: its fields cannot be set and its arrays are read-only (copies of what it was given).
     """
 
     method: MemoryMethod
@@ -144,7 +145,7 @@ class SolverState:
                        escaped=bool(data["escaped"]))
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, slots=True)
 class Trajectory:
     """A segment's samples in the oscillator's units, how it ended, and the final state."""
 
@@ -161,6 +162,21 @@ class Trajectory:
     @property
     def escaped(self) -> bool:
         return self.status is RunStatus.ESCAPED
+
+
+class _StateFields:
+    """The fields of a ``SolverState`` the solver made itself, set one by one (then the object
+    becomes a ``SolverState``: Python allows ``__class__`` assignment between classes of the
+    same slots). A frozen dataclass sets each field through ``object.__setattr__``: 1.2 us a
+    state here against 0.5 us; validation and copies are for states made from outside."""
+
+    __slots__ = SolverState.__slots__
+
+
+class _TrajectoryFields:
+    """The fields of a ``Trajectory``, set as ``_StateFields`` sets a state's."""
+
+    __slots__ = Trajectory.__slots__
 
 
 
@@ -540,12 +556,13 @@ class BaseSolver(abc.ABC):
             x.setflags(write=False)
             v.setflags(write=False)
             p.setflags(write=False)
-        final = SolverState.__new__(SolverState)  # frozen: fields set once, without __init__'s copies
-        object.__setattr__(final, "__dict__", {
-            "method": state.method, "time": state.time + done * h,
-            "phase": math.fmod(state.phase + omega * done * h, 2.0 * math.pi), "x": x, "v": v, "p": p,
-            "v0": state.v0, "memory": memory, "step": state.step, "signature": self.signature,
-            "escaped": status is RunStatus.ESCAPED})
+        final = _StateFields()
+        final.method = state.method
+        final.time = state.time + done * h
+        final.phase = math.fmod(state.phase + omega * done * h, 2.0 * math.pi)
+        final.x, final.v, final.p, final.v0, final.memory = x, v, p, state.v0, memory
+        final.step, final.signature, final.escaped = state.step, self.signature, status is RunStatus.ESCAPED
+        final.__class__ = SolverState
         n_rec = done // every
         if n_rec:
             times = (state.time + np.arange(1, n_rec + 1) * every * h) * s.time_scale
@@ -555,10 +572,11 @@ class BaseSolver(abc.ABC):
             times, displacement, velocity = _NO_VALUES, self._no_samples, self._no_samples
         # b D^q x = d/dtau (p - v) (see kernels), over the last step
         bead = (dp - dv) / h * self._bead_scale if done else 0.0
-        trajectory = Trajectory.__new__(Trajectory)
-        object.__setattr__(trajectory, "__dict__", {
-            "time": times, "displacement": displacement, "velocity": velocity, "status": status,
-            "message": message, "steps": done, "t_escape": t_escape, "bead_force": bead, "state": final})
+        trajectory = _TrajectoryFields()
+        trajectory.time, trajectory.displacement, trajectory.velocity = times, displacement, velocity
+        trajectory.status, trajectory.message, trajectory.steps = status, message, done
+        trajectory.t_escape, trajectory.bead_force, trajectory.state = t_escape, bead, final
+        trajectory.__class__ = Trajectory
         return trajectory
 
 
@@ -679,9 +697,9 @@ class Solver(BaseSolver):
     def _kernel_arguments(self, h: float, step: FastStep) -> tuple:
         """(run_fast's fixed arguments, the same packed for ``kernels.run_fast_segment``)."""
         s = self.scaled
-        packed = (np.array([h, s.damping_ratio, s.cubic, s.fractional, step.w_prev, step.w_self,
-                            self.escape_level]),
-                  np.array([step.history_weight, step.decay, step.phi_prev, step.phi_next]))
+        packed = np.concatenate(([h, s.damping_ratio, s.cubic, s.fractional, step.w_prev, step.w_self,
+                                  self.escape_level], step.history_weight, step.decay, step.phi_prev,
+                                 step.phi_next))
         return (h, s.damping_ratio, s.cubic, s.fractional, step.w_prev, step.w_self,
                 step.history_weight, step.decay, step.phi_prev, step.phi_next, self.escape_level), packed
 
@@ -694,12 +712,12 @@ class Solver(BaseSolver):
     def _run_once(self, state, steps, h, forcing, record_every):
         out_x, out_v = self._records(steps // record_every)
         amplitude, omega, constant, sampled = forcing
-        packed_coefficients, weights = (self._argument_cache.get(h) or self._kernel_coefficients(h))[1]
+        packed = (self._argument_cache.get(h) or self._kernel_coefficients(h))[1]
         memory = state.memory.copy()
         status, done, x, v, p, dv, dp = kernels.run_fast_segment(
             state.x, state.v, state.p, 0.0, state.v0, memory, steps, amplitude, state.phase, omega * h, constant,
-            _NO_VALUES if sampled is None else self._sampled_at(sampled, 0, steps + 1, h), packed_coefficients,
-            weights, record_every, out_x, out_v)
+            _NO_VALUES if sampled is None else self._sampled_at(sampled, 0, steps + 1, h), packed, record_every,
+            out_x, out_v)
         if status != kernels.STATUS_OK:
             return None
         return self._finish(state, done, h, omega, record_every, x, v, p, memory, dv, dp, out_x, out_v,
@@ -711,9 +729,8 @@ class Solver(BaseSolver):
             return super()._advance_forced(work, forcing, phase, start, count, h, coefficients, stride,
                                            out_x, out_v, tangents)
         amplitude, omega, constant, sampled = forcing
-        packed_coefficients, weights = coefficients[1]
         status, steps, work.x, work.v, work.p, work.dv, work.dp = kernels.run_fast_segment(
             work.x, work.v, work.p, work.dv, work.v0, work.memory, count, amplitude, phase + omega * h * start,
             omega * h, constant, _NO_VALUES if sampled is None else self._sampled_at(sampled, start, count + 1, h),
-            packed_coefficients, weights, stride, out_x, out_v)
+            coefficients[1], stride, out_x, out_v)
         return status, steps, 0
