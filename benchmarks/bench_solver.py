@@ -15,8 +15,9 @@ checkout (``PYTHONPATH=<checkout>``) compares two versions side by side on one m
 Segment overhead (issue 17): the cost of one ``Solver.run`` call for a segment of 20 internal
 steps at 20 kHz communication (experiment preset, step 1/(20 kHz * 20), no recording, the
 state carried from call to call as the rig's plant and the Python FMU do), against the kernel
-it calls (``kernels.run_fast_segment``) alone on the same 20 steps in the same run; CPU time (time.process_time) per call, best of 5
-batches, so that other work on a shared machine counts less.
+it calls (``kernels.run_fast_segment`` through its compiled entry point, ``kernels.SEGMENT``, and
+through numba's dispatcher) alone on the same 20 steps in the same run; CPU time
+(time.process_time) per call, best of 5 batches, so that other work on a shared machine counts less.
 """
 
 from __future__ import annotations
@@ -88,7 +89,8 @@ def pycaputo_peer(q, step, horizons, budget_s):
 
 
 def segment_overhead(calls=4000, batches=5):
-    """(us a Solver.run call, us a kernel call) for 20-step segments at 20 kHz (module docstring)."""
+    """(us a Solver.run call, us a kernel call as Solver.run makes it, us the same kernel call through
+    numba's dispatcher) for 20-step segments at 20 kHz (module docstring)."""
     from fmu_model import kernels
 
     preset = get_preset("experiment-h45")
@@ -109,15 +111,17 @@ def segment_overhead(calls=4000, batches=5):
     forcing = solver.scaled_forcing(drive)
     coefficients = solver._kernel_arguments(h, solver.step_coefficients(h))[1]
     memory, empty = state.memory.copy(), np.zeros(0)
-    best_kernel = math.inf
-    for _ in range(batches):
-        start = time.process_time()
-        for _ in range(calls):
-            kernels.run_fast_segment(state.x, state.v, state.p, 0.0, state.v0, memory, steps, forcing.amplitude,
-                                     state.phase, forcing.angular_frequency * h, 0.0, empty, coefficients, steps + 1,
-                                     empty, empty)
-        best_kernel = min(best_kernel, (time.process_time() - start) / calls)
-    return best_run * 1e6, best_kernel * 1e6
+    kernel = []
+    for call in (kernels.SEGMENT.call, kernels.run_fast_segment):
+        best = math.inf
+        for _ in range(batches):
+            start = time.process_time()
+            for _ in range(calls):
+                call(state.x, state.v, state.p, 0.0, state.v0, memory, steps, forcing.amplitude, state.phase,
+                     forcing.angular_frequency * h, 0.0, empty, coefficients, steps + 1, empty, empty)
+            best = min(best, (time.process_time() - start) / calls)
+        kernel.append(best * 1e6)
+    return best_run * 1e6, kernel[0], kernel[1]
 
 
 def comparison_rows() -> list[str]:
@@ -172,11 +176,12 @@ def comparison_rows() -> list[str]:
 
 
 def overhead_lines() -> list[str]:
-    run_us, kernel_us = segment_overhead()
+    run_us, kernel_us, dispatched_us = segment_overhead()
     return ["", "Segment overhead (20 internal steps a call at 20 kHz communication, CPU time a call):", "",
-            "| row | Solver.run (us) | kernel alone (us) | Python around the kernel (us) |",
-            "|---|---|---|---|",
-            f"| segment overhead | {run_us:.1f} | {kernel_us:.1f} | {run_us - kernel_us:.1f} |"]
+            "| row | Solver.run (us) | kernel alone, as Solver.run calls it (us) | Python around the kernel (us) "
+            "| kernel through numba's dispatcher (us) |",
+            "|---|---|---|---|---|",
+            f"| segment overhead | {run_us:.1f} | {kernel_us:.1f} | {run_us - kernel_us:.1f} | {dispatched_us:.1f} |"]
 
 
 def main() -> None:

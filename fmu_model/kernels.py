@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 
 from .restoring import modal_restoring, restoring
 from .tangent import PHYSICAL, orthonormalize, tangent_steps
@@ -217,6 +217,44 @@ def run_fast_segment(x, v, p, dv, v0, memory, steps, amplitude, phase, phase_ste
         c[7 + 2 * k:7 + 3 * k], c[7 + 3 * k:7 + 4 * k], c[6], stride, out_x, out_v, np.empty((0, 0)), none, 1,
         none)
     return status, done, x, v, p, dv, dp
+
+
+class Direct:
+    """A kernel called without numba's dispatch once it is compiled for ``signature`` (a tuple of
+    numba types): ``call(*args)``. numba's dispatcher resolves the type of every argument on every
+    call (about 0.6 us of ``run_fast_segment``'s 16 arguments); the overload's ``entry_point``, a
+    function numba does not document, skips that. The first calls go through the dispatcher; after
+    the one that compiles (or loads) ``signature``, ``call`` is the entry point if it returns what the
+    dispatcher returned on copies of those arguments, else the dispatcher for good (so a numba
+    without it costs the dispatch, nothing else). The entry point converts scalars to the
+    signature's types but does not check arrays: a caller must hand it arrays of the signature's
+    dtype, ndim and layout only."""
+
+    __slots__ = ("dispatcher", "signature", "call")
+
+    def __init__(self, dispatcher, signature: tuple) -> None:
+        self.dispatcher, self.signature = dispatcher, signature
+        self.call = self._first
+
+    def _first(self, *args):
+        spare = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
+        result = self.dispatcher(*args)
+        try:
+            compiled = self.dispatcher.overloads.get(self.signature)
+            if compiled is None:
+                return result  # not compiled for the signature (other argument types): again next call
+            entry = compiled.entry_point
+            self.call = entry if entry(*spare) == result else self.dispatcher
+        except (AttributeError, KeyError, TypeError, ValueError, SystemError):  # numba's internals changed
+            self.call = self.dispatcher
+        return result
+
+
+_ARRAY = types.Array(types.float64, 1, "C")
+SEGMENT = Direct(run_fast_segment, (types.float64,) * 5 + (_ARRAY, types.int64) + (types.float64,) * 4
+                 + (_ARRAY, _ARRAY, types.int64, _ARRAY, _ARRAY))
+"""``run_fast_segment`` for float x, v, p, dv, v0, amplitude, phase, phase_step, constant, int steps
+and stride and float64 1-D C arrays memory, sampled, coefficients, out_x, out_v (writable)."""
 
 
 @njit(cache=True)

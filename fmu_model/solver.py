@@ -238,6 +238,8 @@ class BaseSolver(abc.ABC):
         self._fast = FastMemory()
         self._memory = self._fast if options.memory is MemoryMethod.FAST else self._full_memory()
         self._bead_scale = self.bead_force_scale  # read at every segment's end
+        self._memory_shape = np.shape(self.initial_state().memory) if self._soe is not None else None
+        self._made = None  # the last state this solver made that can go on: run need not check it
 
     # -- the contract of a state layout -------------------------------------
     @abc.abstractmethod
@@ -345,7 +347,7 @@ class BaseSolver(abc.ABC):
         values, the first at the state's time), linear between them. Records every
         ``record_every``-th step (None: no samples, only the final state). ``tangents``
         (fast memory only) are advanced along with the state (``Tangents``)."""
-        if state.signature != self.signature or state.escaped:
+        if state is not self._made:
             self.check_state(state)
         steps, h = self._segment_cache.get(duration) or self.segment_steps(duration)
         if record_every is None:
@@ -392,13 +394,17 @@ class BaseSolver(abc.ABC):
         return cached
 
     def check_state(self, state: SolverState) -> None:
-        """Refuse a state this solver cannot continue (other parameters, or escaped)."""
+        """Refuse a state this solver cannot continue (other parameters, escaped, or a memory of
+        another shape)."""
         if state.signature != self.signature:
             raise ParameterError("state", state.signature,
                                  f"a state made by a solver with signature {self.signature} "
                                  "(same oscillator, memory method and options)")
         if state.escaped:
             raise ParameterError("state", "escaped", "a state that has not escaped; start from rest")
+        if self._memory_shape is not None and np.shape(state.memory) != self._memory_shape:
+            raise ParameterError("state", f"memory of shape {np.shape(state.memory)}",
+                                 f"shape {self._memory_shape} (this solver's memory terms)")
 
     def _check_tangents(self, tangents: Tangents, record_every: int, steps: int) -> None:
         if self.options.memory is not MemoryMethod.FAST:
@@ -551,18 +557,21 @@ class BaseSolver(abc.ABC):
         (scaled, drive at omega) at x, v, p, ``memory`` (given up to the new state), the changes
         dv, dp of its last step and the records out_x, out_v of every ``every``-th node."""
         s = self.scaled
-        memory.setflags(write=False)
+        memory.setflags(False)  # write=False (positional: 0.15 us less)
         if x.__class__ is np.ndarray:  # several modes (v0 comes from a state: already read-only)
-            x.setflags(write=False)
-            v.setflags(write=False)
-            p.setflags(write=False)
+            x.setflags(False)
+            v.setflags(False)
+            p.setflags(False)
+        escaped = status is RunStatus.ESCAPED
         final = _StateFields()
         final.method = state.method
         final.time = state.time + done * h
         final.phase = math.fmod(state.phase + omega * done * h, 2.0 * math.pi)
         final.x, final.v, final.p, final.v0, final.memory = x, v, p, state.v0, memory
-        final.step, final.signature, final.escaped = state.step, self.signature, status is RunStatus.ESCAPED
+        final.step, final.signature, final.escaped = state.step, self.signature, escaped
         final.__class__ = SolverState
+        if not escaped:
+            self._made = final
         n_rec = done // every
         if n_rec:
             times = (state.time + np.arange(1, n_rec + 1) * every * h) * s.time_scale
@@ -710,14 +719,15 @@ class Solver(BaseSolver):
         return status, steps, covered
 
     def _run_once(self, state, steps, h, forcing, record_every):
+        # kernels.SEGMENT's types: the memory is a copy of a state's (check_state holds its shape),
+        # the rest is the solver's own (floats, ints, float64 1-D arrays)
         out_x, out_v = self._records(steps // record_every)
         amplitude, omega, constant, sampled = forcing
-        packed = (self._argument_cache.get(h) or self._kernel_coefficients(h))[1]
         memory = state.memory.copy()
-        status, done, x, v, p, dv, dp = kernels.run_fast_segment(
+        status, done, x, v, p, dv, dp = kernels.SEGMENT.call(
             state.x, state.v, state.p, 0.0, state.v0, memory, steps, amplitude, state.phase, omega * h, constant,
-            _NO_VALUES if sampled is None else self._sampled_at(sampled, 0, steps + 1, h), packed, record_every,
-            out_x, out_v)
+            _NO_VALUES if sampled is None else self._sampled_at(sampled, 0, steps + 1, h),
+            (self._argument_cache.get(h) or self._kernel_coefficients(h))[1], record_every, out_x, out_v)
         if status != kernels.STATUS_OK:
             return None
         return self._finish(state, done, h, omega, record_every, x, v, p, memory, dv, dp, out_x, out_v,

@@ -1,6 +1,7 @@
 """The fractional solver against closed forms, integer-order limits and its own full-memory reference."""
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -313,3 +314,87 @@ def test_full_memory_escape_is_confirmed_on_the_rebuilt_fast_state():
         times.append(escape.t_escape)
     assert 60.0 < times[0] < 160.0
     assert times[0] == pytest.approx(times[1], rel=1e-6)
+
+
+def test_short_segments_equal_the_run_loop_bit_for_bit():
+    """A segment of one kernel call takes the short path (``kernels.SEGMENT``'s compiled entry
+    point, the state and trajectory filled without validation); with a progress callback the
+    same segments go through the run loop and numba's dispatch. Both give the same numbers, bit
+    for bit, with a held force that changes every segment, recorded or not, and a sampled force."""
+    solver = Solver(get_preset("experiment-h45").oscillator, SolverOptions(step=1 / 20000 / 20))
+    drive = HarmonicDrive(10.0, 2 * math.pi * 350.0)
+    states = [solver.initial_state(), solver.initial_state()]
+    for k in range(300):
+        kwargs = dict(drive=drive, constant_force=3.0 * math.sin(0.05 * k), record_every=None if k % 3 else 2)
+        if k % 7 == 0:
+            kwargs["node_force"] = 0.5 * np.cos(0.3 * np.arange(21) + k)
+        short = solver.run(states[0], 20 * solver.options.step, **kwargs)
+        loop = solver.run(states[1], 20 * solver.options.step, progress=lambda steps: None, **kwargs)
+        for name in ("time", "displacement", "velocity"):
+            assert np.array_equal(getattr(short, name), getattr(loop, name)), (k, name)
+        assert short.bead_force == loop.bead_force and short.steps == loop.steps == 20
+        for name in ("time", "phase", "x", "v", "p", "v0", "step"):
+            assert getattr(short.state, name) == getattr(loop.state, name), (k, name)
+        assert np.array_equal(short.state.memory, loop.state.memory)
+        states = [short.state, loop.state]
+    assert kernels.SEGMENT.call != kernels.SEGMENT._first  # resolved after the first call
+
+
+def test_a_state_the_solver_made_is_immutable_and_stays_as_it_was():
+    solver = Solver(validation(1.3), SolverOptions(step=0.01))
+    first = solver.run(solver.initial_state(), 1.0, HarmonicDrive(0.3, OMEGA)).state
+    kept = (first.x, first.v, first.p, first.time, first.memory.copy())
+    with pytest.raises(AttributeError):
+        first.x = 0.0
+    with pytest.raises(ValueError):
+        first.memory[0] = 1.0
+    later = solver.run(first, 1.0, HarmonicDrive(0.5, OMEGA), record_every=None).state
+    assert later.memory is not first.memory and not later.memory.flags.writeable
+    assert (first.x, first.v, first.p, first.time) == kept[:4] and np.array_equal(first.memory, kept[4])
+    again = solver.run(first, 1.0, HarmonicDrive(0.5, OMEGA), record_every=None).state  # not the last one made
+    assert again.x == later.x and np.array_equal(again.memory, later.memory)
+
+
+def test_a_state_with_a_memory_of_another_shape_is_refused():
+    solver = Solver(validation(1.3), SolverOptions(step=0.01))
+    state = solver.initial_state()
+    for memory in (np.zeros(state.memory.size + 1), np.zeros((1, state.memory.size))):
+        wrong = SolverState(method=state.method, time=0.0, phase=0.0, x=0.0, v=0.0, p=0.0, v0=0.0,
+                            memory=memory, step=state.step, signature=state.signature)
+        with pytest.raises(ParameterError, match="state.*memory of shape"):
+            solver.run(wrong, 0.1)
+
+
+def test_direct_kernel_call_falls_back_to_numba_dispatch():
+    """``kernels.Direct`` keeps the dispatcher when the arguments are not of its signature (it
+    tries again on the next call), and for good when the dispatcher has no compiled overloads or
+    an entry point that disagrees with it (numba's internals changed); the results are the
+    dispatcher's."""
+    float_sig = (kernels.types.float64, kernels.types.float64)
+
+    def plain(a, b):
+        return a + b
+
+    direct = kernels.Direct(plain, float_sig)
+    assert direct.call(1.0, 2.0) == 3.0 and direct.call is plain  # no .overloads: plain for good
+
+    class Disagreeing:
+        overloads = {float_sig: SimpleNamespace(entry_point=lambda a, b: a - b)}
+
+        def __call__(self, a, b):
+            return a + b
+
+    dispatcher = Disagreeing()
+    direct = kernels.Direct(dispatcher, float_sig)
+    assert direct.call(1.0, 2.0) == 3.0 and direct.call is dispatcher
+
+    @kernels.njit
+    def add(a, b):
+        return a + b
+
+    direct = kernels.Direct(add, float_sig)
+    assert direct.call(1, 2) == 3 and direct.call == direct._first  # compiled for ints only: retried
+    assert direct.call(1.0, 2.5) == 3.5 and direct.call != direct._first
+    assert direct.call(1, 2) == 3.0  # the float64 overload, converting other scalars to its types
+    if all(hasattr(compiled, "entry_point") for compiled in add.overloads.values()):
+        assert direct.call is not add  # this numba has the entry point: dispatch is skipped
