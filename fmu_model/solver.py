@@ -37,6 +37,7 @@ from .segments import (_NO_TANGENTS, _NO_VALUES, FAST_CHUNK, Checkpoint, FastSte
                        MemoryStrategy, Segment, SegmentEnd, Tangents, Working)
 from .tangent import PHYSICAL, orthonormalize
 
+_new_tuple = tuple.__new__
 
 
 class RunStatus(enum.Enum):
@@ -431,7 +432,10 @@ class BaseSolver(abc.ABC):
             use = drive or HarmonicDrive(0.0, 0.0)
             amplitude = use.amplitude / self.scaled.force_scale
             omega = use.angular_frequency * self.scaled.time_scale
-        forcing = Forcing(amplitude, omega, check_finite("constant_force", constant_force) / self.scaled.force_scale)
+        if constant_force.__class__ is not float or not math.isfinite(constant_force):
+            constant_force = check_finite("constant_force", constant_force)
+        # tuple.__new__: a Forcing without its Python-level __new__ (0.3 us less a changed force)
+        forcing = _new_tuple(Forcing, (amplitude, omega, constant_force / self.scaled.force_scale, None))
         self._forcing_cache = (drive, constant_force, forcing)
         return forcing
 

@@ -398,3 +398,13 @@ def test_direct_kernel_call_falls_back_to_numba_dispatch():
     assert direct.call(1, 2) == 3.0  # the float64 overload, converting other scalars to its types
     if all(hasattr(compiled, "entry_point") for compiled in add.overloads.values()):
         assert direct.call is not add  # this numba has the entry point: dispatch is skipped
+
+
+@pytest.mark.parametrize("force", [math.nan, math.inf, "1.0 N", None])
+def test_bad_held_force_names_itself(force):
+    solver = Solver(validation(1.3), SolverOptions(step=0.01))
+    state = solver.run(solver.initial_state(), 0.1, constant_force=0.2).state
+    with pytest.raises(ParameterError, match="constant_force"):
+        solver.run(state, 0.1, constant_force=force)
+    same = solver.run(state, 0.1, constant_force=np.float64(0.2))  # not a float: converted, as 0.2
+    assert same.state.x == solver.run(state, 0.1, constant_force=0.2).state.x
