@@ -38,6 +38,7 @@ from .segments import (_NO_TANGENTS, _NO_VALUES, FAST_CHUNK, Checkpoint, FastSte
 from .tangent import PHYSICAL, orthonormalize
 
 _new_tuple = tuple.__new__
+_TWO_PI = 2.0 * math.pi
 
 
 class RunStatus(enum.Enum):
@@ -46,6 +47,10 @@ class RunStatus(enum.Enum):
     COMPLETED = "completed"
     ESCAPED = "escaped"  # left the potential well; confirmed at a finer step
     STEP_TOO_LARGE = "step too large"  # the coarse step failed where a finer one did not
+
+
+# the members on the short path, read once: RunStatus.X is an Enum class attribute, 0.16 us a read here
+_COMPLETED, _ESCAPED = RunStatus.COMPLETED, RunStatus.ESCAPED
 
 
 @dataclass(frozen=True)
@@ -162,7 +167,7 @@ class Trajectory:
 
     @property
     def escaped(self) -> bool:
-        return self.status is RunStatus.ESCAPED
+        return self.status is _ESCAPED
 
 
 class _StateFields:
@@ -370,7 +375,7 @@ class BaseSolver(abc.ABC):
             self._check_tangents(tangents, record_every, steps)
             end = self._fast.advance(self, state, segment, progress, tangents)
         if end.status == kernels.STATUS_OK:
-            return self._trajectory(state, segment, end, RunStatus.COMPLETED, "", None)
+            return self._trajectory(state, segment, end, _COMPLETED, "", None)
         return self._trajectory(state, segment, end, *self._confirm(state, segment, end, True))
 
     def segment_steps(self, duration: float) -> tuple[int, float]:
@@ -560,17 +565,16 @@ class BaseSolver(abc.ABC):
         """The ``Trajectory`` of a segment from ``state`` that ended after ``done`` steps of h
         (scaled, drive at omega) at x, v, p, ``memory`` (given up to the new state), the changes
         dv, dp of its last step and the records out_x, out_v of every ``every``-th node."""
-        s = self.scaled
         memory.setflags(False)  # write=False (positional: 0.15 us less)
         if x.__class__ is np.ndarray:  # several modes (v0 comes from a state: already read-only)
             x.setflags(False)
             v.setflags(False)
             p.setflags(False)
-        escaped = status is RunStatus.ESCAPED
+        escaped = status is _ESCAPED
         final = _StateFields()
         final.method = state.method
         final.time = state.time + done * h
-        final.phase = math.fmod(state.phase + omega * done * h, 2.0 * math.pi)
+        final.phase = math.fmod(state.phase + omega * done * h, _TWO_PI)
         final.x, final.v, final.p, final.v0, final.memory = x, v, p, state.v0, memory
         final.step, final.signature, final.escaped = state.step, self.signature, escaped
         final.__class__ = SolverState
@@ -578,6 +582,7 @@ class BaseSolver(abc.ABC):
             self._made = final
         n_rec = done // every
         if n_rec:
+            s = self.scaled
             times = (state.time + np.arange(1, n_rec + 1) * every * h) * s.time_scale
             displacement = out_x[:n_rec] * s.length_scale
             velocity = out_v[:n_rec] * (s.length_scale / s.time_scale)
@@ -735,7 +740,7 @@ class Solver(BaseSolver):
         if status != kernels.STATUS_OK:
             return None
         return self._finish(state, done, h, omega, record_every, x, v, p, memory, dv, dp, out_x, out_v,
-                            RunStatus.COMPLETED, "", None)
+                            _COMPLETED, "", None)
 
     def _advance_forced(self, work, forcing, phase, start, count, h, coefficients, stride, out_x, out_v,
                         tangents):
