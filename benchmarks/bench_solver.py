@@ -17,7 +17,8 @@ steps at 20 kHz communication (experiment preset, step 1/(20 kHz * 20), no recor
 state carried from call to call as the rig's plant and the Python FMU do), against the kernel
 it calls (``kernels.run_fast_segment`` through its compiled entry point, ``kernels.SEGMENT``, and
 through numba's dispatcher) alone on the same 20 steps in the same run; CPU time
-(time.process_time) per call, best of 5 batches, so that other work on a shared machine counts less.
+(time.process_time) per call, best of 25 batches of 800 calls, so that other work on a shared machine
+counts less (a batch is 7-10 ms: most batches run without a neighbour's burst).
 """
 
 from __future__ import annotations
@@ -88,7 +89,7 @@ def pycaputo_peer(q, step, horizons, budget_s):
     return results
 
 
-def segment_overhead(calls=4000, batches=5):
+def segment_overhead(calls=800, batches=25):
     """(us a Solver.run call, us a kernel call as Solver.run makes it, us the same kernel call through
     numba's dispatcher) for 20-step segments at 20 kHz (module docstring)."""
     from fmu_model import kernels
