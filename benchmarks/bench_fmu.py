@@ -10,6 +10,7 @@ every step), over ``--duration`` s of simulated time, one and three modes:
   observer), and the native FMU in the C master of tests/c_master (no Python in its process),
   at 1 kHz and 20 kHz communication;
 - real-time factor = simulated time / wall time (> 1: faster than real time);
+- one ``Solver.run`` call per 20 kHz step (issue 17) also as the best of 40 batches of 200 calls;
 - instantiation (instantiate .. end of the first doStep): the native FMU in the C master and in
   a fresh fmpy process; the pythonfmu FMU in a fresh process with an empty and a filled numba cache.
 
@@ -84,6 +85,23 @@ def solver_run_calls(duration: float, dt: float, n_modes: int) -> tuple[float, f
     for force in held:
         state = solver.run(state, dt, drive=drive, constant_force=force, record_every=NO_RECORDING).state
     return since(start)
+
+
+def solver_run_call_best(dt: float, n_modes: int, batches: int = 40, calls: int = 200) -> float:
+    """CPU seconds of one ``Solver.run`` call as in ``solver_run_calls``, the best of ``batches``
+    batches of ``calls`` calls in a row (a batch is a few ms: most run without a neighbour's burst
+    on the shared machine, which a whole run rarely does)."""
+    model = BeamModel.from_values(default_values({"modes": n_modes}))
+    solver, drive = model.solver, model.drive(0.0, FREQUENCY)
+    held = [model.held_force(force_at(k * dt)) for k in range(batches * calls)]
+    state = solver.run(solver.initial_state(), dt, drive=drive, record_every=NO_RECORDING).state  # loaded
+    best_call = math.inf
+    for b in range(batches):
+        start = time.process_time()
+        for force in held[b * calls:(b + 1) * calls]:
+            state = solver.run(state, dt, drive=drive, constant_force=force, record_every=NO_RECORDING).state
+        best_call = min(best_call, (time.process_time() - start) / calls)
+    return best_call
 
 
 def solver_per_step(duration: float, dt: float, n_modes: int) -> float:
@@ -235,6 +253,7 @@ def main() -> int:
         python = build_fmu(tmp / "Python.fmu", runtime="python")
         master = CMaster(native, tmp / "master")
         floors = {n: best(solver_single, duration, n) for n in MODES}
+        best_calls = {n: solver_run_call_best(1.0 / RATES[-1], n) for n in MODES}
         master_instantiate = []
         for n_modes in MODES:
             for rate in RATES:
@@ -324,6 +343,7 @@ def main() -> int:
     n_fast = round(duration * fast)
     internal = BeamModel.from_values(default_values({"modes": 1})).solver.segment_steps(1.0 / fast)[0]
     run_us = {n: cpu(n, fast, RUN_CALLS) / n_fast * 1e6 for n in MODES}
+    best_us = {n: best_calls[n] * 1e6 for n in MODES}
     per_step = {host: cpu(1, fast, host) / n_fast * 1e6 for host in
                 ("native FMU, C master", "native FMU, fmpy", "native FMU, fmpy (arrays made once)",
                  "pythonfmu FMU, fmpy")}
@@ -338,8 +358,9 @@ def main() -> int:
         "",
         f"`Solver.run` per call at 20 kHz ({internal} internal steps a call; issue 17 target: under 10 us for "
         f"a segment of 20 steps, CPU time): {run_us[1]:.1f} us with one mode, {run_us[3]:.1f} us with three "
-        f"(the '{RUN_CALLS}' rows; the 'solver alone, one run per step' rows add the seven outputs' "
-        "projection the FMU makes after each step).",
+        f"(the '{RUN_CALLS}' rows: the whole run's mean; the 'solver alone, one run per step' rows add the "
+        f"seven outputs' projection the FMU makes after each step); {best_us[1]:.1f} us and {best_us[3]:.1f} us "
+        "in the best of 40 batches of 200 calls (the same calls, least disturbed by the shared machine).",
         "",
     ]
     text = "\n".join(lines)
