@@ -37,6 +37,8 @@ from .segments import (_NO_TANGENTS, _NO_VALUES, FAST_CHUNK, Checkpoint, FastSte
                        MemoryStrategy, Segment, SegmentEnd, Tangents, Working)
 from .tangent import PHYSICAL, orthonormalize
 
+_new_tuple = tuple.__new__
+_TWO_PI = 2.0 * math.pi
 
 
 class RunStatus(enum.Enum):
@@ -45,6 +47,10 @@ class RunStatus(enum.Enum):
     COMPLETED = "completed"
     ESCAPED = "escaped"  # left the potential well; confirmed at a finer step
     STEP_TOO_LARGE = "step too large"  # the coarse step failed where a finer one did not
+
+
+# the members on the short path, read once: RunStatus.X is an Enum class attribute, 0.16 us a read here
+_COMPLETED, _ESCAPED = RunStatus.COMPLETED, RunStatus.ESCAPED
 
 
 @dataclass(frozen=True)
@@ -85,13 +91,14 @@ class SolverOptions:
             raise ParameterError("escape_refinement", self.escape_refinement, "an integer 1 .. 64")
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, slots=True)
 class SolverState:
     """Everything a run needs to go on, in scaled units.
 
     ``memory`` is the sum-of-exponentials history W (fast) or the node history
     y_0..y_n of y = v - v0 (full, at fixed ``step``). ``signature`` ties the state
-    to the solver that made it, so it cannot be resumed by an incompatible one.
+    to the solver that made it, so it cannot be resumed by an incompatible one. The state is
+    immutable: its fields cannot be set and its arrays are read-only (copies of what it was given).
     """
 
     method: MemoryMethod
@@ -144,7 +151,7 @@ class SolverState:
                        escaped=bool(data["escaped"]))
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, slots=True)
 class Trajectory:
     """A segment's samples in the oscillator's units, how it ended, and the final state."""
 
@@ -160,7 +167,22 @@ class Trajectory:
 
     @property
     def escaped(self) -> bool:
-        return self.status is RunStatus.ESCAPED
+        return self.status is _ESCAPED
+
+
+class _StateFields:
+    """The fields of a ``SolverState`` the solver made itself, set one by one (then the object
+    becomes a ``SolverState``: Python allows ``__class__`` assignment between classes of the
+    same slots). A frozen dataclass sets each field through ``object.__setattr__``: 1.2 us a
+    state here against 0.5 us; validation and copies are for states made from outside."""
+
+    __slots__ = SolverState.__slots__
+
+
+class _TrajectoryFields:
+    """The fields of a ``Trajectory``, set as ``_StateFields`` sets a state's."""
+
+    __slots__ = Trajectory.__slots__
 
 
 
@@ -222,6 +244,8 @@ class BaseSolver(abc.ABC):
         self._fast = FastMemory()
         self._memory = self._fast if options.memory is MemoryMethod.FAST else self._full_memory()
         self._bead_scale = self.bead_force_scale  # read at every segment's end
+        self._memory_shape = np.shape(self.initial_state().memory) if self._soe is not None else None
+        self._made = None  # the last state this solver made that can go on: run need not check it
 
     # -- the contract of a state layout -------------------------------------
     @abc.abstractmethod
@@ -329,7 +353,7 @@ class BaseSolver(abc.ABC):
         values, the first at the state's time), linear between them. Records every
         ``record_every``-th step (None: no samples, only the final state). ``tangents``
         (fast memory only) are advanced along with the state (``Tangents``)."""
-        if state.signature != self.signature or state.escaped:
+        if state is not self._made:
             self.check_state(state)
         steps, h = self._segment_cache.get(duration) or self.segment_steps(duration)
         if record_every is None:
@@ -351,7 +375,7 @@ class BaseSolver(abc.ABC):
             self._check_tangents(tangents, record_every, steps)
             end = self._fast.advance(self, state, segment, progress, tangents)
         if end.status == kernels.STATUS_OK:
-            return self._trajectory(state, segment, end, RunStatus.COMPLETED, "", None)
+            return self._trajectory(state, segment, end, _COMPLETED, "", None)
         return self._trajectory(state, segment, end, *self._confirm(state, segment, end, True))
 
     def segment_steps(self, duration: float) -> tuple[int, float]:
@@ -376,13 +400,17 @@ class BaseSolver(abc.ABC):
         return cached
 
     def check_state(self, state: SolverState) -> None:
-        """Refuse a state this solver cannot continue (other parameters, or escaped)."""
+        """Refuse a state this solver cannot continue (other parameters, escaped, or a memory of
+        another shape)."""
         if state.signature != self.signature:
             raise ParameterError("state", state.signature,
                                  f"a state made by a solver with signature {self.signature} "
                                  "(same oscillator, memory method and options)")
         if state.escaped:
             raise ParameterError("state", "escaped", "a state that has not escaped; start from rest")
+        if self._memory_shape is not None and np.shape(state.memory) != self._memory_shape:
+            raise ParameterError("state", f"memory of shape {np.shape(state.memory)}",
+                                 f"shape {self._memory_shape} (this solver's memory terms)")
 
     def _check_tangents(self, tangents: Tangents, record_every: int, steps: int) -> None:
         if self.options.memory is not MemoryMethod.FAST:
@@ -409,7 +437,10 @@ class BaseSolver(abc.ABC):
             use = drive or HarmonicDrive(0.0, 0.0)
             amplitude = use.amplitude / self.scaled.force_scale
             omega = use.angular_frequency * self.scaled.time_scale
-        forcing = Forcing(amplitude, omega, check_finite("constant_force", constant_force) / self.scaled.force_scale)
+        if constant_force.__class__ is not float or not math.isfinite(constant_force):
+            constant_force = check_finite("constant_force", constant_force)
+        # tuple.__new__: a Forcing without its Python-level __new__ (0.3 us less a changed force)
+        forcing = _new_tuple(Forcing, (amplitude, omega, constant_force / self.scaled.force_scale, None))
         self._forcing_cache = (drive, constant_force, forcing)
         return forcing
 
@@ -534,20 +565,24 @@ class BaseSolver(abc.ABC):
         """The ``Trajectory`` of a segment from ``state`` that ended after ``done`` steps of h
         (scaled, drive at omega) at x, v, p, ``memory`` (given up to the new state), the changes
         dv, dp of its last step and the records out_x, out_v of every ``every``-th node."""
-        s = self.scaled
-        memory.setflags(write=False)
+        memory.setflags(False)  # write=False (positional: 0.15 us less)
         if x.__class__ is np.ndarray:  # several modes (v0 comes from a state: already read-only)
-            x.setflags(write=False)
-            v.setflags(write=False)
-            p.setflags(write=False)
-        final = SolverState.__new__(SolverState)  # frozen: fields set once, without __init__'s copies
-        object.__setattr__(final, "__dict__", {
-            "method": state.method, "time": state.time + done * h,
-            "phase": math.fmod(state.phase + omega * done * h, 2.0 * math.pi), "x": x, "v": v, "p": p,
-            "v0": state.v0, "memory": memory, "step": state.step, "signature": self.signature,
-            "escaped": status is RunStatus.ESCAPED})
+            x.setflags(False)
+            v.setflags(False)
+            p.setflags(False)
+        escaped = status is _ESCAPED
+        final = _StateFields()
+        final.method = state.method
+        final.time = state.time + done * h
+        final.phase = math.fmod(state.phase + omega * done * h, _TWO_PI)
+        final.x, final.v, final.p, final.v0, final.memory = x, v, p, state.v0, memory
+        final.step, final.signature, final.escaped = state.step, self.signature, escaped
+        final.__class__ = SolverState
+        if not escaped:
+            self._made = final
         n_rec = done // every
         if n_rec:
+            s = self.scaled
             times = (state.time + np.arange(1, n_rec + 1) * every * h) * s.time_scale
             displacement = out_x[:n_rec] * s.length_scale
             velocity = out_v[:n_rec] * (s.length_scale / s.time_scale)
@@ -555,10 +590,11 @@ class BaseSolver(abc.ABC):
             times, displacement, velocity = _NO_VALUES, self._no_samples, self._no_samples
         # b D^q x = d/dtau (p - v) (see kernels), over the last step
         bead = (dp - dv) / h * self._bead_scale if done else 0.0
-        trajectory = Trajectory.__new__(Trajectory)
-        object.__setattr__(trajectory, "__dict__", {
-            "time": times, "displacement": displacement, "velocity": velocity, "status": status,
-            "message": message, "steps": done, "t_escape": t_escape, "bead_force": bead, "state": final})
+        trajectory = _TrajectoryFields()
+        trajectory.time, trajectory.displacement, trajectory.velocity = times, displacement, velocity
+        trajectory.status, trajectory.message, trajectory.steps = status, message, done
+        trajectory.t_escape, trajectory.bead_force, trajectory.state = t_escape, bead, final
+        trajectory.__class__ = Trajectory
         return trajectory
 
 
@@ -679,9 +715,9 @@ class Solver(BaseSolver):
     def _kernel_arguments(self, h: float, step: FastStep) -> tuple:
         """(run_fast's fixed arguments, the same packed for ``kernels.run_fast_segment``)."""
         s = self.scaled
-        packed = (np.array([h, s.damping_ratio, s.cubic, s.fractional, step.w_prev, step.w_self,
-                            self.escape_level]),
-                  np.array([step.history_weight, step.decay, step.phi_prev, step.phi_next]))
+        packed = np.concatenate(([h, s.damping_ratio, s.cubic, s.fractional, step.w_prev, step.w_self,
+                                  self.escape_level], step.history_weight, step.decay, step.phi_prev,
+                                 step.phi_next))
         return (h, s.damping_ratio, s.cubic, s.fractional, step.w_prev, step.w_self,
                 step.history_weight, step.decay, step.phi_prev, step.phi_next, self.escape_level), packed
 
@@ -692,18 +728,19 @@ class Solver(BaseSolver):
         return status, steps, covered
 
     def _run_once(self, state, steps, h, forcing, record_every):
+        # kernels.SEGMENT's types: the memory is a copy of a state's (check_state holds its shape),
+        # the rest is the solver's own (floats, ints, float64 1-D arrays)
         out_x, out_v = self._records(steps // record_every)
         amplitude, omega, constant, sampled = forcing
-        packed_coefficients, weights = (self._argument_cache.get(h) or self._kernel_coefficients(h))[1]
         memory = state.memory.copy()
-        status, done, x, v, p, dv, dp = kernels.run_fast_segment(
+        status, done, x, v, p, dv, dp = kernels.SEGMENT.call(
             state.x, state.v, state.p, 0.0, state.v0, memory, steps, amplitude, state.phase, omega * h, constant,
-            _NO_VALUES if sampled is None else self._sampled_at(sampled, 0, steps + 1, h), packed_coefficients,
-            weights, record_every, out_x, out_v)
+            _NO_VALUES if sampled is None else self._sampled_at(sampled, 0, steps + 1, h),
+            (self._argument_cache.get(h) or self._kernel_coefficients(h))[1], record_every, out_x, out_v)
         if status != kernels.STATUS_OK:
             return None
         return self._finish(state, done, h, omega, record_every, x, v, p, memory, dv, dp, out_x, out_v,
-                            RunStatus.COMPLETED, "", None)
+                            _COMPLETED, "", None)
 
     def _advance_forced(self, work, forcing, phase, start, count, h, coefficients, stride, out_x, out_v,
                         tangents):
@@ -711,9 +748,8 @@ class Solver(BaseSolver):
             return super()._advance_forced(work, forcing, phase, start, count, h, coefficients, stride,
                                            out_x, out_v, tangents)
         amplitude, omega, constant, sampled = forcing
-        packed_coefficients, weights = coefficients[1]
         status, steps, work.x, work.v, work.p, work.dv, work.dp = kernels.run_fast_segment(
             work.x, work.v, work.p, work.dv, work.v0, work.memory, count, amplitude, phase + omega * h * start,
             omega * h, constant, _NO_VALUES if sampled is None else self._sampled_at(sampled, start, count + 1, h),
-            packed_coefficients, weights, stride, out_x, out_v)
+            coefficients[1], stride, out_x, out_v)
         return status, steps, 0
