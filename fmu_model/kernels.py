@@ -38,14 +38,16 @@ _NEWTON_ITERATIONS = 40
 @njit(cache=True, inline="always")
 def implicit_step(x, v, p, dv, force_now, force_next, memory_other, h, zeta, kappa, b, w_self, v0):
     """One trapezoidal step. ``memory_other`` is I^beta y at the new node without
-    the term w_self * y_next; ``dv`` is the velocity change of the previous step
-    (for the predictor). Returns (status, x, v, p) at the new node."""
+    the term w_self * y_next; ``dv`` is the predicted velocity change of this step
+    (``predicted_change``, for the predictor). Returns (status, x, v, p) at the new node."""
     f_now = force_now - 2.0 * zeta * v - restoring(x, kappa)
     e = 1.0 + b * w_self + h * zeta
     q = p + 0.5 * h * (f_now + force_next) - v0 - b * memory_other - h * zeta * v0
     x_base = x + 0.5 * h * (v + v0) + 0.5 * h * q / e
     stiff = 0.25 * h * h / e
-    guess = x + h * v + 0.5 * h * dv  # O(h^3) predictor: Newton then needs about one update
+    # x1 = x + h (v + v1) / 2 with v1 = v + dv: with dv from the velocity's cubic extrapolation,
+    # 2e-12 of the peak of x over the bench_modes runs, so that one Newton update reaches rounding
+    guess = x + h * v + 0.5 * h * dv
     converged = False
     for _ in range(_NEWTON_ITERATIONS):
         residual = guess - x_base + stiff * restoring(guess, kappa)
@@ -64,6 +66,20 @@ def implicit_step(x, v, p, dv, force_now, force_next, memory_other, h, zeta, kap
     v_next = v0 + y_next
     p_next = p + 0.5 * h * (f_now + force_next - 2.0 * zeta * v_next - restoring(guess, kappa))
     return STATUS_OK, guess, v_next, p_next
+
+
+@njit(cache=True, inline="always")
+def predicted_change(d, d1, d2, known):
+    """The change over the coming step of a quantity whose last ``known`` (0 .. 3) changes were
+    d, d1, d2 (newest first): the quantity extrapolated as a constant, linearly, quadratically or
+    cubically in the step."""
+    if known >= 3:
+        return 3.0 * (d - d1) + d2
+    if known == 2:
+        return 2.0 * d - d1
+    if known == 1:
+        return d
+    return 0.0
 
 
 @njit(cache=True, inline="always")
@@ -115,17 +131,20 @@ def run_fast(x, v, p, dv_prev, v0, memory, force, h, zeta, kappa, b, w_prev, w_s
     tracked = vectors.shape[0]
     dv = dv_prev
     dp = 0.0
+    dv1 = dv2 = 0.0  # the velocity changes of the two steps before dv's
+    known = 1
     for n in range(force.size - 1):
         y = v - v0
-        status, x1, v1, p1 = implicit_step(x, v, p, dv, force[n], force[n + 1],
-                                           history + w_prev * y, h, zeta, kappa, b, w_self, v0)
+        status, x1, v1, p1 = implicit_step(x, v, p, predicted_change(dv, dv1, dv2, known), force[n],
+                                           force[n + 1], history + w_prev * y, h, zeta, kappa, b, w_self, v0)
         if status != STATUS_OK:
             break
         history = advance_memory(memory, y, v1 - v0, decay, phi_prev, phi_next, history_weight)
         if tracked:
             tangent_steps(vectors, x, x1, h, zeta, kappa, b, w_prev, w_self, history_weight, decay,
                           phi_prev, phi_next, tracked)
-        dv = v1 - v
+        dv2, dv1, dv = dv1, dv, v1 - v
+        known = min(known + 1, 3)
         dp = p1 - p
         x, v, p = x1, v1, p1
         steps += 1
@@ -162,9 +181,12 @@ def run_full_block(lo, hi, first, p, v0, xs, vs, ys, accumulated, weights, force
         memory_other = accumulated[n]
         for j in range(lo, n):
             memory_other += weights[n - j] * ys[j]
-        dv = vs[n - 1] - vs[n - 2] if n - 2 >= first else 0.0
-        status, x1, v1, p1 = implicit_step(xs[n - 1], vs[n - 1], p, dv, force[n - 1], force[n],
-                                           memory_other, h, zeta, kappa, b, w_self, v0)
+        known = min(n - 1 - first, 3)  # velocity changes up to node n - 1 in this segment
+        dv = vs[n - 1] - vs[n - 2] if known >= 1 else 0.0
+        dv1 = vs[n - 2] - vs[n - 3] if known >= 2 else 0.0
+        dv2 = vs[n - 3] - vs[n - 4] if known >= 3 else 0.0
+        status, x1, v1, p1 = implicit_step(xs[n - 1], vs[n - 1], p, predicted_change(dv, dv1, dv2, known),
+                                           force[n - 1], force[n], memory_other, h, zeta, kappa, b, w_self, v0)
         if status != STATUS_OK:
             return status, n - 1, p, dp
         xs[n] = x1
@@ -241,18 +263,27 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     done, steps covered by log_growth).
 
     Each step is ``implicit_step`` per mode with an N-dimensional Newton solve of
-    x1_i - x_base_i + s_i r_i(x1) = 0, r_i = ``restoring.modal_restoring``. The Newton iteration
-    is simplified: it starts with the linear part of the Jacobian, J0 = I + diag(s_i Omega_i^2)
-    (diagonal; the cubic part s_i R_c(x1) is small, s_i = h^2 / (4 e_i)), so an update costs no
-    factorisation. An update of J0 contracts the error linearly, so the error left after it is
-    about change^2 / (the change before); the iteration stops, after two updates at least, when
-    that is below 1e-16 (1 + |x1|) and the change below 1e-9 (1 + |x1|): the same root as
-    Newton's method to rounding (within 2.2e-14 of the peak of x, v and the memory over the
-    bench_modes runs). If an
-    update is above a tenth of the one before, the whole Jacobian I + diag(s_i) R(x1) (R in grid
-    form, ``fmu_model.restoring``) is LU-factored with partial pivoting there and reused while the
-    updates keep contracting, refactored otherwise. The last pass of the loop evaluates r at the
-    new node, and r at the old node is carried over from the step before.
+    x1_i - x_base_i + s_i r_i(x1) = 0, r_i = Omega_i^2 x1_i + c_i(x1) (``restoring.modal_restoring``,
+    c the cubic load), s_i = h^2 / (4 e_i). The predictor is the root of the linear part with c
+    extrapolated: x1_i = (x_base_i - s_i c_i) / (1 + s_i Omega_i^2), c cubically in the step from
+    its last three changes in the call (``predicted_change``; constant, linear, quadratic at the
+    call's first three steps). The predictor's error is s_i times c's extrapolation error, below
+    rounding here, so one pass of the cubic load (three before) usually ends the step: 1.00-1.15
+    passes a step over the bench_modes runs. The Newton iteration is simplified: it starts with the
+    linear part of the Jacobian, J0 = I + diag(s_i Omega_i^2) (diagonal; the cubic part s_i R_c(x1)
+    is ~1e-6 of it here), so an update costs no factorisation. It stops when the cubic part's
+    change over the update d is below rounding: by |c(x - d) - c(x)| <= load_bound (max |y_g| +
+    shape_bound |d|)^2 |d| (the grid form's sums of |weights| and |shapes|), when 0.5 h times that
+    (what it moves v1 and p1 by) is <= 1e-17 (1 + |x1|); then x1 - d is the new node and r is
+    carried to it by its linear part, r - Omega^2 d. Otherwise, as before: converged after two
+    updates at least when the error left, about change^2 / (the change before) for a linear
+    contraction, is below 1e-16 (1 + |x1|) and the change below 1e-9 (1 + |x1|), with one more pass
+    for r at the new node. (A bound of 1e-16 left errors of 7e-14 of the peak after 0.1 s, since
+    they add up step after step; 1e-17 keeps every output within 3e-15 of the peak of the
+    three-pass Newton's, measured over all bench_modes runs.) If an update is above a tenth of the
+    one before, the whole Jacobian I + diag(s_i) R(x1) (R in grid form, ``fmu_model.restoring``) is
+    LU-factored with partial pivoting there and reused while the updates keep contracting,
+    refactored otherwise. r at the old node is carried over from the step before.
 
     The step is written out in this one loop, not as calls of helpers: numba counts references
     (atomic increments and decrements) to every array handed to a function, inlined ones too.
@@ -290,6 +321,26 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     work = np.empty((5, n))
     n_memory = (vectors.shape[1] - PHYSICAL * n) // n  # K, or 0 without the memory
     linear = np.empty(n)
+    cubic = np.empty(n)  # the cubic load c(x1) of the Newton's last pass
+    cubic_old = np.empty(n)  # c at the current node, and its last three changes (newest first)
+    dc = np.empty(n)
+    dc1 = np.empty(n)
+    dc2 = np.empty(n)
+    known = 0  # changes of c known in this call
+    # |c(x - d) - c(x)|_i <= sum_g |load_weights[i, g]| 3 (|y_g| + |(S d)_g|)^2 |(S d)_g|
+    #                     <= load_bound (max |y_g| + shape_bound max |d|)^2 max |d|
+    shape_bound = 0.0
+    for g in range(n_grid):
+        acc = 0.0
+        for j in range(n):
+            acc += abs(grid_shapes[g, j])
+        shape_bound = max(shape_bound, acc)
+    load_bound = 0.0
+    for i in range(n):
+        acc = 0.0
+        for g in range(n_grid):
+            acc += abs(load_weights[i, g])
+        load_bound = max(load_bound, 3.0 * acc * shape_bound)
     for i in range(n):
         e[i] = 1.0 + b[i] * w_self + h * zeta[i]
         stiff[i] = 0.25 * h * h / e[i]
@@ -297,6 +348,8 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     for i in range(n):
         history[i] = memory_history(memory[i], history_weight)
     modal_restoring(x, stiffness, grid_shapes, load_weights, y, r_old)
+    for i in range(n):
+        cubic_old[i] = r_old[i] - stiffness[i] * x[i]
     if tracked:  # R(x) in grid form, for the tangent map of the first step
         for i in range(n):
             for j in range(n):
@@ -312,6 +365,8 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     status = STATUS_OK
     steps = 0
     covered = 0
+    until_record = stride
+    record = 0
     for step in range(force.size - 1):
         force_now = force[step]
         force_next = force[step + 1]
@@ -321,27 +376,39 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
             q[i] = (p[i] + 0.5 * h * (f_now[i] + force_next * drive[i]) - v0[i]
                     - b[i] * (history[i] + w_prev * (v[i] - v0[i])) - h * zeta[i] * v0[i])
             x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] / e[i]
-            x1[i] = x[i] + h * v[i] + 0.5 * h * dv[i]
-        # -- simplified Newton; its last pass evaluates r at the new node
+            # the predictor: the root of the linear part with c extrapolated (``predicted_change``)
+            c_next = cubic_old[i] + predicted_change(dc[i], dc1[i], dc2[i], known)
+            x1[i] = (x_base[i] - stiff[i] * c_next) / linear[i]
+        # -- simplified Newton; its last pass evaluates r at the new node, or r is carried to it
+        # by its linear part when the cubic part's change is below rounding
         converged = False
         full = False
         factored = False
         last = math.inf
         for iteration in range(_NEWTON_ITERATIONS + 1):
+            peak = 0.0
+            size = 0.0
             for g in range(n_grid):  # r_new = r(x1) in grid form
                 acc = 0.0
                 for j in range(n):
                     acc += grid_shapes[g, j] * x1[j]
                 y[g] = acc
-            size = 0.0
+                peak = max(peak, abs(acc))
+            update = not (full or converged or iteration == _NEWTON_ITERATIONS)
+            change = 0.0
             for i in range(n):
                 acc = 0.0
                 for g in range(n_grid):
                     yg = y[g]
                     acc += load_weights[i, g] * (yg * yg * yg)
+                cubic[i] = acc
                 r_new[i] = stiffness[i] * x1[i] + acc
                 residual[i] = x1[i] - x_base[i] + stiff[i] * r_new[i]
                 size = max(size, abs(x1[i]))
+                if update:  # J0 = I + diag(s_i Omega_i^2): the linear part, diagonal
+                    delta[i] = residual[i] / linear[i]
+                    x1[i] -= delta[i]
+                    change = max(change, abs(delta[i]))
             if converged or iteration == _NEWTON_ITERATIONS:
                 break
             if full:
@@ -390,14 +457,18 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
                     for k in range(row + 1, n):
                         acc -= jacobian[row, k] * delta[k]
                     delta[row] = acc / jacobian[row, row]
-            else:  # J0 = I + diag(s_i Omega_i^2): the linear part, diagonal
                 for i in range(n):
-                    delta[i] = residual[i] / linear[i]
-            change = 0.0
-            for i in range(n):
-                x1[i] -= delta[i]
-                change = max(change, abs(delta[i]))
+                    x1[i] -= delta[i]
+                    change = max(change, abs(delta[i]))
             if not math.isfinite(change):
+                break
+            reach = peak + shape_bound * change
+            if 0.5 * h * load_bound * reach * reach * change <= 1e-17 * (1.0 + size):
+                # r(x1 - delta) = r(x1) - Omega^2 delta + (the cubic part's change, which moves
+                # v1 and p1 by less than 0.5 h times this bound: rounding)
+                for i in range(n):
+                    r_new[i] -= stiffness[i] * delta[i]
+                converged = True
                 break
             tolerance = 1e-9 * (1.0 + size)
             # with J0 the error left is about change^2 / last (a linear contraction): <= 1e-16 (1 + size)
@@ -416,7 +487,7 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
             v1[i] = v0[i] + y_next
             p1[i] = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i] - 2.0 * zeta[i] * v1[i] - r_new[i])
         if tracked:  # -- the tangent vectors: the derivative of the step (``fmu_model.tangent``)
-            for i in range(n):  # R(x1) in grid form, y_g at x1 from the Newton's last pass
+            for i in range(n):  # R(x1) in grid form, y_g from the Newton's last pass (at x1 to rounding)
                 for j in range(n):
                     slope_new[i, j] = 0.0
             for g in range(n_grid):
@@ -509,6 +580,10 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
                                         phi_next, history_weight)
         largest = 0.0
         for i in range(n):
+            dc2[i] = dc1[i]
+            dc1[i] = dc[i]
+            dc[i] = cubic[i] - cubic_old[i]
+            cubic_old[i] = cubic[i]
             dv[i] = v1[i] - v[i]
             dp[i] = p1[i] - p[i]
             x[i] = x1[i]
@@ -516,12 +591,15 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
             p[i] = p1[i]
             r_old[i] = r_new[i]
             largest = max(largest, abs(x[i]))
+        known = min(known + 1, 3)
         steps += 1
-        if steps % stride == 0:
-            row = steps // stride - 1
+        until_record -= 1
+        if until_record == 0:  # every stride-th node (a count down: no integer division a step)
+            until_record = stride
             for i in range(n):
-                out_x[row, i] = x[i]
-                out_v[row, i] = v[i]
+                out_x[record, i] = x[i]
+                out_v[record, i] = v[i]
+            record += 1
         if tracked and steps % renorm_every == 0:
             if orthonormalize(vectors, metric, log_growth):
                 covered = steps

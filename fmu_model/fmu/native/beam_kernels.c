@@ -29,7 +29,8 @@ static double restoring(double x, double kappa)
 }
 
 /* kernels.implicit_step; e = 1 + b w_self + h zeta and stiff = h^2 / (4 e), the same every
- * step of a run, come from the caller */
+ * step of a run, come from the caller; dv is the predicted velocity change of the step
+ * (predicted_change) */
 static int implicit_step(double x, double v, double p, double dv, double force_now, double force_next,
                          double memory_other, double h, double zeta, double kappa, double b, double e,
                          double stiff, double v0, double *x_out, double *v_out, double *p_out)
@@ -58,6 +59,17 @@ static int implicit_step(double x, double v, double p, double dv, double force_n
     *v_out = v_next;
     *p_out = p + 0.5 * h * (f_now + force_next - 2.0 * zeta * v_next - r);
     return GB_KERNEL_OK;
+}
+
+/* kernels.predicted_change: the change over the coming step of a quantity whose last known
+ * (0 .. 3) changes were d, d1, d2 (newest first), extrapolated as a constant, linearly,
+ * quadratically or cubically */
+static double predicted_change(double d, double d1, double d2, int known)
+{
+    if (known >= 3) return 3.0 * (d - d1) + d2;
+    if (known == 2) return 2.0 * d - d1;
+    if (known == 1) return d;
+    return 0.0;
 }
 
 /* kernels.memory_history; four partial sums (the reassociation numba's fastmath allows) */
@@ -128,7 +140,8 @@ void gb_harmonic_samples(double amplitude, double phase, double phase_step, doub
 }
 
 /* kernels.run_fast: advance nodes - 1 steps; *dv in: the velocity change of the step
- * before; out with *dp: the changes of the last step. *history: the memory's history
+ * before (with the later ones, the predictor's cubic extrapolation within the call); out with
+ * *dp: the changes of the last step. *history: the memory's history
  * sum, computed from memory_in first when fresh (each call of the Python kernel) and
  * carried out (a run the Python kernel does in one call). Returns the kernel status. */
 int gb_run_fast(double *x, double *v, double *p, double *dv, double *dp, double v0, const double *memory_in,
@@ -140,17 +153,22 @@ int gb_run_fast(double *x, double *v, double *p, double *dv, double *dp, double 
     double e = 1.0 + b * w_self + h * zeta;
     double stiff = 0.25 * h * h / e;
     double xs = *x, vs = *v, ps = *p, dvs = *dv, dps = 0.0;
+    double dv1 = 0.0, dv2 = 0.0; /* the velocity changes of the two steps before dvs's */
+    int known = 1;
     const double *source = memory_in;
     int status = GB_KERNEL_OK;
     long done = 0;
     for (long n = 0; n < nodes - 1; ++n) {
         double y = vs - v0, x1, v1, p1;
-        status = implicit_step(xs, vs, ps, dvs, force[n], force[n + 1], history + w_prev * y, h, zeta, kappa,
-                               b, e, stiff, v0, &x1, &v1, &p1);
+        status = implicit_step(xs, vs, ps, predicted_change(dvs, dv1, dv2, known), force[n], force[n + 1],
+                               history + w_prev * y, h, zeta, kappa, b, e, stiff, v0, &x1, &v1, &p1);
         if (status != GB_KERNEL_OK) break;
         history = advance_memory(source, memory, y, v1 - v0, c, size);
         source = memory;
+        dv2 = dv1;
+        dv1 = dvs;
         dvs = v1 - vs;
+        known = known < 3 ? known + 1 : 3;
         dps = p1 - ps;
         xs = x1;
         vs = v1;
@@ -201,14 +219,18 @@ static void modal_restoring(const double *x, const gb_system *sys, double *y, do
 
 /* kernels.run_fast_modes: x, v, p, dv, dp, history (n) in place; memory n x size rows; force
  * holds the scalar a(tau) at the nodes (mode i gets a d_i, modes.ModalSystemSolver._forces).
- * The step as the Python loop writes it out: the trapezoidal right-hand side and the O(h^3)
- * predictor per mode, then a simplified Newton on x1 - x_base + diag(s) r(x1) = 0 (r in grid
- * form): updates with the diagonal linear part J0 = I + diag(s Omega^2) while each is at most a
- * tenth of the one before, converged when max |delta| <= 1e-9 (1 + max |x1|) (x1 before the
- * update) and, after at least two J0 updates, delta^2 / (the update before) <= 1e-16 (1 + max |x1|);
- * otherwise the whole Jacobian I + diag(s) R(x1), LU-factored with partial pivoting at the
- * current iterate and refactored when an update is above a tenth of the one before. The last
- * pass of the loop is r at the new node.
+ * The step as the Python loop writes it out: the trapezoidal right-hand side per mode and the
+ * predictor x1 = (x_base - s c) / (1 + s Omega^2), the root of the linear part with the cubic
+ * load c extrapolated from its last changes in the call (predicted_change), then a simplified
+ * Newton on x1 - x_base + diag(s) r(x1) = 0 (r in grid form): updates with the diagonal linear
+ * part J0 = I + diag(s Omega^2) while each is at most a tenth of the one before, otherwise the
+ * whole Jacobian I + diag(s) R(x1), LU-factored with partial pivoting at the current iterate and
+ * refactored when an update is above a tenth of the one before. It stops when the cubic part's
+ * change over the update is below rounding by the bound 0.5 h load_bound (max |y| + shape_bound
+ * max |delta|)^2 max |delta| <= 1e-17 (1 + max |x1|), r carried to the new node by its linear part;
+ * or, converged when max |delta| <= 1e-9 (1 + max |x1|) (x1 before the update) and, after at
+ * least two J0 updates, delta^2 / (the update before) <= 1e-16 (1 + max |x1|), with one more pass
+ * for r at the new node.
  * r at the old node is carried over from the step before (computed from x at each call, as each
  * Python call does). */
 int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, const double *v0,
@@ -222,6 +244,9 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
     double x1[GB_MAX_MODES], v1[GB_MAX_MODES], p1[GB_MAX_MODES], r_old[GB_MAX_MODES], r_new[GB_MAX_MODES];
     double f_now[GB_MAX_MODES], q[GB_MAX_MODES], e[GB_MAX_MODES], x_base[GB_MAX_MODES], stiff[GB_MAX_MODES];
     double residual[GB_MAX_MODES], delta[GB_MAX_MODES], y[GB_MAX_GRID], linear[GB_MAX_MODES];
+    /* the cubic load of the Newton's last pass, at the current node and its last three changes */
+    double cubic[GB_MAX_MODES], cubic_old[GB_MAX_MODES], dc[GB_MAX_MODES], dc1[GB_MAX_MODES], dc2[GB_MAX_MODES];
+    int known = 0; /* changes of the cubic load known in this call */
     double jacobian[GB_MAX_MODES][GB_MAX_MODES];
     int pivots[GB_MAX_MODES];
     const double *source = memory_in;
@@ -233,6 +258,19 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
         linear[i] = 1.0 + stiff[i] * stiffness[i];
     }
     modal_restoring(x, sys, y, r_old);
+    for (int i = 0; i < n; ++i) cubic_old[i] = r_old[i] - stiffness[i] * x[i];
+    /* |c(x - d) - c(x)|_i <= load_bound (max |y_g| + shape_bound max |d|)^2 max |d| */
+    double shape_bound = 0.0, load_bound = 0.0;
+    for (int g = 0; g < n_grid; ++g) {
+        double acc = 0.0;
+        for (int j = 0; j < n; ++j) acc += fabs(sys->grid_shapes[g][j]);
+        shape_bound = fmax(shape_bound, acc);
+    }
+    for (int i = 0; i < n; ++i) {
+        double acc = 0.0;
+        for (int g = 0; g < n_grid; ++g) acc += fabs(sys->load_weights[i][g]);
+        load_bound = fmax(load_bound, 3.0 * acc * shape_bound);
+    }
     int status = GB_KERNEL_OK;
     long done = 0;
     for (long step = 0; step < nodes - 1; ++step) {
@@ -243,17 +281,30 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
             q[i] = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i]) - v0[i] -
                    b[i] * (history[i] + c->w_prev * (v[i] - v0[i])) - h * zeta[i] * v0[i];
             x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] / e[i];
-            x1[i] = x[i] + h * v[i] + 0.5 * h * dv[i];
+            double c_next = cubic_old[i] + predicted_change(dc[i], dc1[i], dc2[i], known);
+            x1[i] = (x_base[i] - stiff[i] * c_next) / linear[i];
         }
-        /* simplified Newton; its last pass evaluates r at the new node */
+        /* simplified Newton; its last pass evaluates r at the new node, or r is carried to it by
+         * its linear part when the cubic part's change is below rounding */
         int converged = 0, full = 0, factored = 0;
         double last = INFINITY;
         for (int it = 0; it <= NEWTON_ITERATIONS; ++it) {
-            double size_x = 0.0;
-            modal_restoring(x1, sys, y, r_new);
+            double size_x = 0.0, peak = 0.0, change = 0.0;
+            grid_values(x1, sys, y);
+            for (int g = 0; g < n_grid; ++g) peak = fmax(peak, fabs(y[g]));
+            int update = !(full || converged || it == NEWTON_ITERATIONS);
             for (int i = 0; i < n; ++i) {
+                double acc = 0.0;
+                for (int g = 0; g < n_grid; ++g) acc += sys->load_weights[i][g] * (y[g] * y[g] * y[g]);
+                cubic[i] = acc;
+                r_new[i] = stiffness[i] * x1[i] + acc;
                 residual[i] = x1[i] - x_base[i] + stiff[i] * r_new[i];
                 size_x = fmax(size_x, fabs(x1[i]));
+                if (update) { /* J0 = I + diag(s Omega^2): the linear part, diagonal */
+                    delta[i] = residual[i] / linear[i];
+                    x1[i] -= delta[i];
+                    change = fmax(change, fabs(delta[i]));
+                }
             }
             if (converged || it == NEWTON_ITERATIONS) break;
             if (full) {
@@ -309,15 +360,18 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
                     for (int k = row + 1; k < n; ++k) acc -= jacobian[row][k] * delta[k];
                     delta[row] = acc / jacobian[row][row];
                 }
-            } else { /* J0 = I + diag(s Omega^2): the linear part, diagonal */
-                for (int i = 0; i < n; ++i) delta[i] = residual[i] / linear[i];
-            }
-            double change = 0.0;
-            for (int i = 0; i < n; ++i) {
-                x1[i] -= delta[i];
-                change = fmax(change, fabs(delta[i]));
+                for (int i = 0; i < n; ++i) {
+                    x1[i] -= delta[i];
+                    change = fmax(change, fabs(delta[i]));
+                }
             }
             if (!isfinite(change)) break;
+            double reach = peak + shape_bound * change;
+            if (0.5 * h * load_bound * reach * reach * change <= 1e-17 * (1.0 + size_x)) {
+                for (int i = 0; i < n; ++i) r_new[i] -= stiffness[i] * delta[i];
+                converged = 1;
+                break;
+            }
             double tolerance = 1e-9 * (1.0 + size_x);
             converged = change <= tolerance &&
                         (full || change == 0.0 || (it > 0 && change * change <= 1e-7 * tolerance * last));
@@ -342,6 +396,10 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
         for (int i = 0; i < n; ++i) {
             history[i] = advance_memory(source + (long)i * size, memory + (long)i * size, v[i] - v0[i],
                                         v1[i] - v0[i], c, size);
+            dc2[i] = dc1[i];
+            dc1[i] = dc[i];
+            dc[i] = cubic[i] - cubic_old[i];
+            cubic_old[i] = cubic[i];
             dv[i] = v1[i] - v[i];
             dp[i] = p1[i] - p[i];
             x[i] = x1[i];
@@ -351,6 +409,7 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
             largest = fmax(largest, fabs(x[i]));
         }
         source = memory;
+        known = known < 3 ? known + 1 : 3;
         ++done;
         if (largest > escape_level) {
             status = GB_KERNEL_ESCAPED;
