@@ -9,13 +9,23 @@ turn (so a burst of load on the shared machine falls on all rows alike) (issue 1
 (one tangent vector with the memory) over the same 0.1 s, N modes against the single-mode
 ``Solver`` (target: <= 4 x at N = 3).
 
-    .venv/bin/python benchmarks/bench_modes.py [--out benchmarks] [--repeats 9]
+Page faults: a run records every step, and a 3-mode run's four record arrays (out_x, out_v and
+their scaled copies, about 1 MB each) are freed at its end; glibc then hands the top of the heap
+back to the kernel (trimming) and the next run faults it in again (1086 minor faults, about 4 ms a
+3-mode run on the shared VM, none for the 1-mode Solver's 0.3 MB arrays). That is the allocator,
+not the solver, so by default the script keeps freed memory in the heap (``mallopt``, glibc only);
+``--default-malloc`` measures without. The faults of each row's last run are reported.
+
+    .venv/bin/python benchmarks/bench_modes.py [--out benchmarks] [--repeats 9] [--default-malloc]
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import math
+import platform
+import resource
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -32,15 +42,28 @@ MODES = (1, 2, 3, 5)
 
 
 def best_cpu(functions, repeats):
-    """(best CPU seconds of each of ``functions``, their last results): each round calls every
-    function once, in turn, so that a neighbour's burst of load falls on all rows alike."""
-    best, results = [math.inf] * len(functions), [None] * len(functions)
+    """(best CPU seconds of each of ``functions``, their last results, the minor page faults of
+    their last calls): each round calls every function once, in turn, so that a neighbour's burst
+    of load falls on all rows alike."""
+    best, results, faults = [math.inf] * len(functions), [None] * len(functions), [0] * len(functions)
     for _ in range(repeats):
         for k, function in enumerate(functions):
+            before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
             start = time.process_time()
             results[k] = function()
             best[k] = min(best[k], time.process_time() - start)
-    return best, results
+            faults[k] = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+    return best, results, faults
+
+
+def keep_freed_memory() -> bool:
+    """Stop glibc from returning freed heap memory to the kernel (module docstring); False where
+    it is not glibc."""
+    if platform.libc_ver()[0] != "glibc":
+        return False
+    libc = ctypes.CDLL(None)
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    return bool(libc.mallopt(m_trim_threshold, 1 << 30)) and bool(libc.mallopt(m_mmap_threshold, 1 << 30))
 
 
 def midspan_run(system, n_modes, force):
@@ -72,17 +95,21 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("benchmarks"))
     parser.add_argument("--repeats", type=int, default=9)
+    parser.add_argument("--default-malloc", action="store_true",
+                        help="leave glibc's trimming of freed memory on (module docstring)")
     args = parser.parse_args()
+    kept = not args.default_malloc and keep_freed_memory()
     base = get_preset("experiment-h45").beam_system
     lines = ["| drive position (mm) | F0 (N) | modes | CPU (s) | CPU / 1-mode solver | "
-             "max midspan (um) | difference to 5 modes | status |", "|---|---|---|---|---|---|---|---|"]
+             "max midspan (um) | difference to 5 modes | status | page faults / run |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for position in (0.110, 0.070):
         system = replace(base, drive_position=position)
         for force in (2.0, 10.0):
             calls = [single_mode_run(system, force)] + [midspan_run(system, n, force) for n in MODES]
-            costs, results = best_cpu(calls, args.repeats)
+            costs, results, faults = best_cpu(calls, args.repeats)
             one = costs[0]
-            runs = dict(zip(MODES, zip(costs[1:], results[1:])))
+            runs = dict(zip(MODES, zip(costs[1:], results[1:], faults[1:])))
             shapes = {n: np.sin(np.arange(1, n + 1) * math.pi / 2) for n in MODES}
             reference = runs[5][1]
             t = reference.time
@@ -90,11 +117,12 @@ def main() -> None:
             w5 = reference.displacement @ shapes[5]
             scale = np.abs(w5[late]).max()
             for n in MODES:
-                cpu, trajectory = runs[n]
+                cpu, trajectory, faulted = runs[n]
                 w = trajectory.displacement @ shapes[n]
                 difference = np.abs(w[late] - w5[late]).max() / scale
                 lines.append(f"| {position * 1e3:.0f} | {force:g} | {n} | {cpu:.4f} | {cpu / one:.2f} | "
-                             f"{np.abs(w[late]).max() * 1e6:.3f} | {difference:.2e} | {trajectory.status.value} |")
+                             f"{np.abs(w[late]).max() * 1e6:.3f} | {difference:.2e} | {trajectory.status.value} | "
+                             f"{faulted} |")
                 print(lines[-1], flush=True)
     system = replace(base, drive_position=0.070)
     single = Solver(system.modal(), SolverOptions(step=0.005 / system.modal().natural_frequency))
@@ -103,7 +131,7 @@ def main() -> None:
         modal = beam_modal_system(system, n)
         solver = ModalSystemSolver(modal, SolverOptions(step=0.005 / modal.natural_frequencies[0]))
         calls.append(lyapunov_run(solver, HarmonicDrive(10.0, 2 * math.pi * FREQUENCY)))
-    costs, results = best_cpu(calls, args.repeats)
+    costs, results, _ = best_cpu(calls, args.repeats)
     one, reference = costs[0], results[0]
     lyapunov = ["| modes | CPU (s) | CPU / 1-mode solver | largest exponent (1/s) | dimension |",
                 "|---|---|---|---|---|", f"| 1 (Solver) | {one:.4f} | 1.00 | {reference.largest:.2f} | "
@@ -113,10 +141,14 @@ def main() -> None:
         print(lyapunov[-1], flush=True)
     text = "\n".join(lines)
     (args.out / "RESULTS-modes.md").write_text(
-        "## Several modes: what they buy and cost\n\nCommand: `.venv/bin/python benchmarks/bench_modes.py`\n\n"
+        "## Several modes: what they buy and cost\n\nCommand: `.venv/bin/python benchmarks/bench_modes.py"
+        + (" --default-malloc" if args.default_malloc else "") + "`\n\n"
         f"Experiment preset at {FREQUENCY:g} Hz, {DURATION:g} s from rest, fast memory, step 0.005/omega_1; "
         "difference = max |w(L/2) - w_5(L/2)| over the last 10 periods / max |w_5(L/2)|; CPU = "
-        f"process time, best of {args.repeats} rounds, each round timing the 1-mode Solver and every N once in turn.\n\n"
+        f"process time, best of {args.repeats} rounds, each round timing the 1-mode Solver and every N once in turn; "
+        + ("freed memory kept in the heap (glibc's trimming off, see the script's docstring); " if kept else
+           "glibc's default trimming of freed memory; ")
+        + "page faults: minor faults of the row's last run.\n\n"
         + text + "\n\nLyapunov exponent (one tangent vector with the memory) over the same 0.1 s, "
         "off-centre drive (70 mm), F0 = 10 N, from the state after 0.02 s:\n\n" + "\n".join(lyapunov) + "\n")
     print(text)

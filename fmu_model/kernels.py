@@ -300,8 +300,8 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     tracked = vectors.shape[0]
     history = np.empty(n)
     x1 = np.empty(n)
-    v1 = np.empty(n)
-    p1 = np.empty(n)
+    y_old = np.empty(n)  # v - v0 at the step's two nodes
+    y_new = np.empty(n)
     r_old = np.empty(n)
     r_new = np.empty(n)
     f_now = np.empty(n)
@@ -321,6 +321,8 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     work = np.empty((5, n))
     n_memory = (vectors.shape[1] - PHYSICAL * n) // n  # K, or 0 without the memory
     linear = np.empty(n)
+    inv_e = np.empty(n)
+    inv_linear = np.empty(n)
     cubic = np.empty(n)  # the cubic load c(x1) of the Newton's last pass
     cubic_old = np.empty(n)  # c at the current node, and its last three changes (newest first)
     dc = np.empty(n)
@@ -345,6 +347,8 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
         e[i] = 1.0 + b[i] * w_self + h * zeta[i]
         stiff[i] = 0.25 * h * h / e[i]
         linear[i] = 1.0 + stiff[i] * stiffness[i]
+        inv_e[i] = 1.0 / e[i]  # products instead of divisions in the step
+        inv_linear[i] = 1.0 / linear[i]
     for i in range(n):
         history[i] = memory_history(memory[i], history_weight)
     modal_restoring(x, stiffness, grid_shapes, load_weights, y, r_old)
@@ -375,10 +379,10 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
             f_now[i] = force_now * drive[i] - 2.0 * zeta[i] * v[i] - r_old[i]
             q[i] = (p[i] + 0.5 * h * (f_now[i] + force_next * drive[i]) - v0[i]
                     - b[i] * (history[i] + w_prev * (v[i] - v0[i])) - h * zeta[i] * v0[i])
-            x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] / e[i]
+            x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] * inv_e[i]
             # the predictor: the root of the linear part with c extrapolated (``predicted_change``)
             c_next = cubic_old[i] + predicted_change(dc[i], dc1[i], dc2[i], known)
-            x1[i] = (x_base[i] - stiff[i] * c_next) / linear[i]
+            x1[i] = (x_base[i] - stiff[i] * c_next) * inv_linear[i]
         # -- simplified Newton; its last pass evaluates r at the new node, or r is carried to it
         # by its linear part when the cubic part's change is below rounding
         converged = False
@@ -406,7 +410,7 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
                 residual[i] = x1[i] - x_base[i] + stiff[i] * r_new[i]
                 size = max(size, abs(x1[i]))
                 if update:  # J0 = I + diag(s_i Omega_i^2): the linear part, diagonal
-                    delta[i] = residual[i] / linear[i]
+                    delta[i] = residual[i] * inv_linear[i]
                     x1[i] -= delta[i]
                     change = max(change, abs(delta[i]))
             if converged or iteration == _NEWTON_ITERATIONS:
@@ -481,11 +485,35 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
         if not converged:
             status = STATUS_NO_CONVERGENCE
             break
-        # -- the new node: v1, p1
+        # -- the new node: v1, p1, and the state moves there (y = v - v0 at both nodes kept for the
+        # memory); every stride-th node is recorded (a count down: no integer division a step)
+        until_record -= 1
+        largest = 0.0
         for i in range(n):
-            y_next = (q[i] - 0.5 * h * r_new[i]) / e[i]
-            v1[i] = v0[i] + y_next
-            p1[i] = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i] - 2.0 * zeta[i] * v1[i] - r_new[i])
+            y_next = (q[i] - 0.5 * h * r_new[i]) * inv_e[i]
+            v1_i = v0[i] + y_next
+            p1_i = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i] - 2.0 * zeta[i] * v1_i - r_new[i])
+            y_old[i] = v[i] - v0[i]
+            y_new[i] = v1_i - v0[i]
+            dc2[i] = dc1[i]
+            dc1[i] = dc[i]
+            dc[i] = cubic[i] - cubic_old[i]
+            cubic_old[i] = cubic[i]
+            dv[i] = v1_i - v[i]
+            dp[i] = p1_i - p[i]
+            x[i] = x1[i]
+            v[i] = v1_i
+            p[i] = p1_i
+            r_old[i] = r_new[i]
+            largest = max(largest, abs(x1[i]))
+            if until_record == 0:
+                out_x[record, i] = x1[i]
+                out_v[record, i] = v1_i
+        if until_record == 0:
+            until_record = stride
+            record += 1
+        known = min(known + 1, 3)
+        steps += 1
         if tracked:  # -- the tangent vectors: the derivative of the step (``fmu_model.tangent``)
             for i in range(n):  # R(x1) in grid form, y_g from the Newton's last pass (at x1 to rounding)
                 for j in range(n):
@@ -560,10 +588,10 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
             for i in range(n):  # R at the old node of the next step
                 for j in range(n):
                     slope_old[i, j] = slope_new[i, j]
-        # -- the memory of each mode and the state
+        # -- the memory of each mode
         for i in range(n % 2, n, 2):  # modes i, i + 1 in one pass: the weights loaded once for both
-            y_i, y1_i = v[i] - v0[i], v1[i] - v0[i]
-            y_j, y1_j = v[i + 1] - v0[i + 1], v1[i + 1] - v0[i + 1]
+            y_i, y1_i = y_old[i], y_new[i]
+            y_j, y1_j = y_old[i + 1], y_new[i + 1]
             acc_i = 0.0
             acc_j = 0.0
             for k in range(n_terms):
@@ -576,30 +604,8 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
             history[i] = acc_i
             history[i + 1] = acc_j
         if n % 2:  # the first mode of an odd count on its own
-            history[0] = advance_memory(memory[0], v[0] - v0[0], v1[0] - v0[0], decay, phi_prev,
-                                        phi_next, history_weight)
-        largest = 0.0
-        for i in range(n):
-            dc2[i] = dc1[i]
-            dc1[i] = dc[i]
-            dc[i] = cubic[i] - cubic_old[i]
-            cubic_old[i] = cubic[i]
-            dv[i] = v1[i] - v[i]
-            dp[i] = p1[i] - p[i]
-            x[i] = x1[i]
-            v[i] = v1[i]
-            p[i] = p1[i]
-            r_old[i] = r_new[i]
-            largest = max(largest, abs(x[i]))
-        known = min(known + 1, 3)
-        steps += 1
-        until_record -= 1
-        if until_record == 0:  # every stride-th node (a count down: no integer division a step)
-            until_record = stride
-            for i in range(n):
-                out_x[record, i] = x[i]
-                out_v[record, i] = v[i]
-            record += 1
+            history[0] = advance_memory(memory[0], y_old[0], y_new[0], decay, phi_prev, phi_next,
+                                        history_weight)
         if tracked and steps % renorm_every == 0:
             if orthonormalize(vectors, metric, log_growth):
                 covered = steps

@@ -244,6 +244,7 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
     double x1[GB_MAX_MODES], v1[GB_MAX_MODES], p1[GB_MAX_MODES], r_old[GB_MAX_MODES], r_new[GB_MAX_MODES];
     double f_now[GB_MAX_MODES], q[GB_MAX_MODES], e[GB_MAX_MODES], x_base[GB_MAX_MODES], stiff[GB_MAX_MODES];
     double residual[GB_MAX_MODES], delta[GB_MAX_MODES], y[GB_MAX_GRID], linear[GB_MAX_MODES];
+    double inv_e[GB_MAX_MODES], inv_linear[GB_MAX_MODES]; /* products instead of divisions in the step */
     /* the cubic load of the Newton's last pass, at the current node and its last three changes */
     double cubic[GB_MAX_MODES], cubic_old[GB_MAX_MODES], dc[GB_MAX_MODES], dc1[GB_MAX_MODES], dc2[GB_MAX_MODES];
     int known = 0; /* changes of the cubic load known in this call */
@@ -256,6 +257,8 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
         e[i] = 1.0 + b[i] * c->w_self + h * zeta[i];
         stiff[i] = 0.25 * h * h / e[i];
         linear[i] = 1.0 + stiff[i] * stiffness[i];
+        inv_e[i] = 1.0 / e[i];
+        inv_linear[i] = 1.0 / linear[i];
     }
     modal_restoring(x, sys, y, r_old);
     for (int i = 0; i < n; ++i) cubic_old[i] = r_old[i] - stiffness[i] * x[i];
@@ -280,9 +283,9 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
             f_now[i] = force_now * drive[i] - 2.0 * zeta[i] * v[i] - r_old[i];
             q[i] = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i]) - v0[i] -
                    b[i] * (history[i] + c->w_prev * (v[i] - v0[i])) - h * zeta[i] * v0[i];
-            x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] / e[i];
+            x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] * inv_e[i];
             double c_next = cubic_old[i] + predicted_change(dc[i], dc1[i], dc2[i], known);
-            x1[i] = (x_base[i] - stiff[i] * c_next) / linear[i];
+            x1[i] = (x_base[i] - stiff[i] * c_next) * inv_linear[i];
         }
         /* simplified Newton; its last pass evaluates r at the new node, or r is carried to it by
          * its linear part when the cubic part's change is below rounding */
@@ -301,7 +304,7 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
                 residual[i] = x1[i] - x_base[i] + stiff[i] * r_new[i];
                 size_x = fmax(size_x, fabs(x1[i]));
                 if (update) { /* J0 = I + diag(s Omega^2): the linear part, diagonal */
-                    delta[i] = residual[i] / linear[i];
+                    delta[i] = residual[i] * inv_linear[i];
                     x1[i] -= delta[i];
                     change = fmax(change, fabs(delta[i]));
                 }
@@ -387,7 +390,7 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
         }
         /* the new node: v1, p1 */
         for (int i = 0; i < n; ++i) {
-            double y_next = (q[i] - 0.5 * h * r_new[i]) / e[i];
+            double y_next = (q[i] - 0.5 * h * r_new[i]) * inv_e[i];
             v1[i] = v0[i] + y_next;
             p1[i] = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i] - 2.0 * zeta[i] * v1[i] - r_new[i]);
         }
