@@ -377,8 +377,10 @@ class ModalProjection:
 class SingleModeSolver:
     """``ModalSystemSolver``'s interface on the scalar kernels of ``Solver``, for N = 1 (the
     fast path inside the solver): fed the point force F0 (N), modal amplitudes as (samples, 1).
-    Numbers equal the N-mode solver's with one mode to rounding (1.7e-20 m over 1 s of a 2 N
-    sine, measured); it runs 1.6 x faster, which keeps the 20 kHz rig in real time."""
+    Numbers equal the N-mode solver's with one mode to rounding (4.2e-21 m, 9e-16 of the peak, over
+    1 s of a 2 N sine, measured); it runs 1.1 x faster over such a run (1.6 x before the N-mode
+    kernel's one-pass Newton), and its short segments cost less to call, which keeps the 20 kHz rig
+    in real time."""
 
     def __init__(self, oscillator: ModalOscillator, drive_factor: float, options: SolverOptions) -> None:
         self.solver = Solver(oscillator, options)

@@ -50,8 +50,10 @@ def test_one_mode_reproduces_the_single_mode_model():
     trajectory = modes.run(modes.initial_state(), 0.05, HarmonicDrive(force, 2 * math.pi * frequency))
     assert modes.memory_terms == single.memory_terms
     scale = np.abs(reference.displacement).max()
-    # same scheme and arithmetic; only the summation order of the cubic differs
-    assert np.max(np.abs(trajectory.displacement[:, 0] - reference.displacement)) < 1e-12 * scale
+    # same scheme; the Newton iterations differ (the scalar one full from the velocity's
+    # extrapolation, the N-mode one simplified from the cubic load's, stopped by its rounding
+    # bound) and the summation order of the cubic: equal to rounding (6e-16 measured)
+    assert np.max(np.abs(trajectory.displacement[:, 0] - reference.displacement)) < 1e-13 * scale
     assert trajectory.bead_force[0] == pytest.approx(reference.bead_force, rel=1e-9)
 
 
@@ -67,7 +69,7 @@ def test_one_mode_system_runs_on_the_scalar_fast_path_with_the_same_numbers():
     a = fast.run(fast.initial_state(), 2000 * options.step, record_every=1, node_force=force)
     b = reference.run(reference.initial_state(), 2000 * options.step, record_every=1, node_force=force)
     assert a.displacement.shape == b.displacement.shape and a.displacement.shape[1] == 1
-    assert np.max(np.abs(a.displacement - b.displacement)) < 1e-12 * np.abs(b.displacement).max()
+    assert np.max(np.abs(a.displacement - b.displacement)) < 1e-13 * np.abs(b.displacement).max()
 
 
 @pytest.mark.parametrize("q", [1.3, 1.7])
