@@ -279,8 +279,8 @@ def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness
     updates at least when the error left, about change^2 / (the change before) for a linear
     contraction, is below 1e-16 (1 + |x1|) and the change below 1e-9 (1 + |x1|), with one more pass
     for r at the new node. (A bound of 1e-16 left errors of 7e-14 of the peak after 0.1 s, since
-    they add up step after step; 1e-17 keeps every output within 3e-15 of the peak of the
-    three-pass Newton's, measured over all bench_modes runs.) If an update is above a tenth of the
+    they add up step after step; with 1e-17 x and v stay within 3e-15 and the memory within
+    1.5e-14 of their peaks of the three-pass Newton's, measured over all bench_modes runs.) If an update is above a tenth of the
     one before, the whole Jacobian I + diag(s_i) R(x1) (R in grid form, ``fmu_model.restoring``) is
     LU-factored with partial pivoting there and reused while the updates keep contracting,
     refactored otherwise. r at the old node is carried over from the step before.
