@@ -10,11 +10,12 @@ turn (so a burst of load on the shared machine falls on all rows alike) (issue 1
 ``Solver`` (target: <= 4 x at N = 3).
 
 Page faults: a run records every step, and a 3-mode run's four record arrays (out_x, out_v and
-their scaled copies, about 1 MB each) are freed at its end; glibc then hands the top of the heap
-back to the kernel (trimming) and the next run faults it in again (1086 minor faults, about 4 ms a
-3-mode run on the shared VM, none for the 1-mode Solver's 0.3 MB arrays). That is the allocator,
-not the solver, so by default the script keeps freed memory in the heap (``mallopt``, glibc only);
-``--default-malloc`` measures without. The faults of each row's last run are reported.
+their scaled copies, about 1 MB each) are freed at its end; glibc may then hand the top of the
+heap back to the kernel (trimming), and the next run faults it in again (in a loop of 1-mode and
+3-mode runs alone: 1086 minor faults, about 4 ms a 3-mode run on the shared VM, none for the
+1-mode Solver's 0.3 MB arrays). That is the allocator, not the solver, so by default the script
+keeps freed memory in the heap (``mallopt``, glibc only); ``--default-malloc`` measures without.
+The faults of each row's last run are reported.
 
     .venv/bin/python benchmarks/bench_modes.py [--out benchmarks] [--repeats 9] [--default-malloc]
 """
