@@ -309,7 +309,7 @@ class Recorder:
         coding = self.writer.codings[channel]
         values = None
         if raw.count and raw.kind is not coding.kind:  # a producer that does not code as the log does
-            payload, raw, values = recode(raw, coding)
+            payload, raw, values = recode(raw, coding, payload)
         self.writer.add_block(payload, raw, values)
         self.accounts.record(channel, raw)
         if raw.origin_time:

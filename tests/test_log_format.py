@@ -27,6 +27,7 @@ from shaker_bridge.rig_log.codec import (
     decode_raw,
     decode_samples,
     decode_varints,
+    encode_block,
     encode_varints,
     recode,
     unzigzag,
@@ -182,20 +183,28 @@ def test_malformed_payloads_raise_decode_errors(payload):
 
 @pytest.mark.parametrize("coding", [Coding(SampleCoding.COUNTS, scale=2.0**-20, offset=0.25, quantise=True),
                                     Coding(SampleCoding.COUNTS, scale=1e-3), F32])
-def test_recoding_gives_what_decoding_its_payload_gives(coding):
+@pytest.mark.parametrize("missing", [True, False])
+@pytest.mark.parametrize("with_payload", [True, False])
+def test_recoding_gives_what_decoding_its_payload_gives(coding, missing, with_payload):
     """The recorder recodes a float64 block into the log's coding without parsing the result:
     its RawBlock and samples are those decode_raw and decode_samples read from the payload (a
-    missing sample, a setting; off-grid samples without quantise fall back to float64)."""
+    missing sample, a setting; off-grid samples without quantise fall back to float64). Given
+    the original payload (the kernel that keeps the header's bytes), the payload is the one
+    ``encode_block`` writes."""
     samples = np.sin(np.arange(500) * 0.07)
-    samples[7] = np.nan
+    if missing:
+        samples[7] = np.nan
     setting = {"start": 0, "amplitude": 0.7, "frequency": 260.4, "sweep_rate": 0.0, "source": "program"}
-    raw = decode_raw(Block("exciter/force", 2, 1000, 5e-5, "N", samples, settings=(setting,),
-                           origin_time=12.5).encode())
-    payload, recoded, values = recode(raw, coding)
+    block = Block("exciter/force", 2, 1000, 5e-5, "N", samples, settings=(setting,), origin_time=12.5)
+    header = block.header()
+    original = block.encode(header)
+    raw = decode_raw(original)
+    payload, recoded, values = recode(raw, coding, original if with_payload else None)
     parsed = decode_raw(payload)
     for mine, theirs in zip(recoded, parsed, strict=True):
         assert (bytes(mine) == bytes(theirs)) if isinstance(mine, memoryview | bytes) else mine == theirs
     np.testing.assert_array_equal(values, decode_samples([parsed]))
+    assert payload == encode_block(header, samples, coding)
 
 
 def test_end_of_stream_round_trip():

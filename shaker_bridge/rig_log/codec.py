@@ -19,7 +19,15 @@ import numpy as np
 
 from fmu_model.errors import ParameterError
 
-from .kernels import N_FIELDS, counts_from_deltas, deltas_to_varints, parse_fields, parse_many, samples_to_counts
+from .kernels import (
+    N_FIELDS,
+    counts_from_deltas,
+    deltas_to_varints,
+    parse_fields,
+    parse_many,
+    recode_f64_to_counts,
+    samples_to_counts,
+)
 
 # field numbers of SampleBlock (schemas/granbeam_rig.proto)
 F_CHANNEL, F_SEQ, F_INDEX, F_DT, F_UNIT, F_COUNT, F_EOS, F_WALL, F_ORIGIN = range(1, 10)
@@ -179,10 +187,24 @@ def encode_block(header: dict, samples: np.ndarray, coding: Coding = F64) -> byt
     return _encode(header, np.asarray(samples, dtype=np.float64), coding)[0]
 
 
-def recode(raw: RawBlock, coding: Coding) -> tuple[bytes, RawBlock, np.ndarray]:
+def recode(raw: RawBlock, coding: Coding, payload: bytes | None = None) -> tuple[bytes, RawBlock, np.ndarray]:
     """``raw``'s block with its samples in ``coding`` (as ``encode_block``): the payload, its
     ``RawBlock`` (what ``decode_raw`` of the payload gives, without parsing it) and its
-    samples as a reader decodes them (float64)."""
+    samples as a reader decodes them (float64). Given ``payload`` (the bytes ``raw`` was
+    decoded from), float64 samples go to ADC counts in one kernel call that keeps the other
+    fields' bytes as they are (the same bytes as ``encode_block`` for blocks it wrote)."""
+    if payload is not None and raw.count and raw.kind is SampleCoding.F64 and coding.kind is SampleCoding.COUNTS:
+        buf = np.frombuffer(payload, dtype=np.uint8)
+        out = np.empty(buf.size + 10 * raw.count + 32, dtype=np.uint8)
+        values = np.empty(raw.count)
+        spans = np.zeros(2, dtype=np.int64)
+        scale, offset = float(coding.scale), float(coding.offset)
+        size = recode_f64_to_counts(buf, offset, scale, bool(coding.quantise), out, values, spans)
+        if size >= 0:
+            recoded = out[:size].tobytes()
+            start, stop = spans.tolist()
+            return recoded, raw._replace(kind=SampleCoding.COUNTS, data=memoryview(recoded)[start:stop], scale=scale,
+                                         offset=offset, missing=b""), values
     header = {"channel": raw.channel, "seq": raw.seq, "index": raw.index, "dt": raw.dt, "unit": raw.unit,
               "eos": raw.eos, "wall_time": raw.wall_time, "origin_time": raw.origin_time,
               "settings": raw.settings}

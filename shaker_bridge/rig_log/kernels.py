@@ -167,13 +167,115 @@ def samples_to_counts(x, offset, scale, quantise, counts, missing) -> int:
 
 @njit(cache=True)
 def fir_at(buffer, reversed_taps, ends, out):
-    """out[j] = sum_t buffer[ends[j] + t] reversed_taps[t]: an FIR filter's outputs at the
-    windows starting at ``ends`` (the preview's kept outputs only)."""
+    """out[j] = sum_t buffer[ends[j] + t] reversed_taps[t] (t = 0, 1, ... in this order): an FIR
+    filter's outputs at the windows starting at ``ends`` (the preview's kept outputs only).
+    Four outputs a pass: four independent sums instead of one chain of dependent additions
+    (each sum in the same order, so the same values)."""
     width = reversed_taps.size
-    for j in range(ends.size):
+    m = ends.size
+    j = 0
+    while j + 4 <= m:
+        a, b, c, d = ends[j], ends[j + 1], ends[j + 2], ends[j + 3]
+        sa = sb = sc = sd = 0.0
+        for t in range(width):
+            w = reversed_taps[t]
+            sa += buffer[a + t] * w
+            sb += buffer[b + t] * w
+            sc += buffer[c + t] * w
+            sd += buffer[d + t] * w
+        out[j], out[j + 1], out[j + 2], out[j + 3] = sa, sb, sc, sd
+        j += 4
+    for j in range(j, m):
         start = ends[j]
         total = 0.0
         for t in range(width):
             total += buffer[start + t] * reversed_taps[t]
         out[j] = total
     return out
+
+
+@njit(cache=True)
+def recode_f64_to_counts(buf, offset, scale, quantise, out, values, spans) -> int:
+    """The SampleBlock in ``buf`` with its float64 samples (field 11) as ADC counts: every other
+    field copied into ``out`` as it is, then the counts (field 13, as ``samples_to_counts`` and
+    ``deltas_to_varints`` code them) and the nonzero ``scale`` and ``offset`` (fields 14, 15);
+    ``values`` (one a sample) get offset + scale x count, what a reader decodes. Returns the
+    bytes written, with the counts' bytes at out[spans[0]:spans[1]]; or -1 when this fast path
+    does not apply (a malformed message, a sample field other than one float64 field, a
+    non-finite sample, a count past 2**62, a sample off the grid without ``quantise``).
+    ``out`` holds at least ``buf.size + 10 x samples + 32`` bytes."""
+    n = buf.size
+    pos = 0
+    o = 0
+    data_start = -1
+    data_stop = -1
+    while pos < n:
+        field_start = pos
+        error, key, pos = read_varint(buf, pos, n, 63)
+        if error:
+            return -1
+        field = int(key >> np.uint64(3))
+        wire = int(key & np.uint64(7))
+        if wire == 0:
+            error, value, pos = read_varint(buf, pos, n, 63)
+            if error:
+                return -1
+        elif wire == 1:
+            pos += 8
+        elif wire == 2:
+            error, value, pos = read_varint(buf, pos, n, 35)
+            if error:
+                return -1
+            if field == 11:
+                if data_start >= 0:
+                    return -1
+                data_start = pos
+                data_stop = pos + int(value)
+            pos += int(value)
+        elif wire == 5:
+            pos += 4
+        else:
+            return -1
+        if pos > n:
+            return -1
+        if 11 <= field <= 16:
+            if field != 11:
+                return -1
+        else:
+            for k in range(field_start, pos):  # a loop: numba's slice assignment is ~1 ns a byte
+                out[o] = buf[k]
+                o += 1
+    count = values.size
+    if data_start < 0 or data_stop - data_start != 8 * count:
+        return -1
+    x = buf[data_start:data_stop].view(np.float64)
+    counts = np.empty(count, dtype=np.int64)
+    missing = np.empty(count, dtype=np.int64)
+    if samples_to_counts(x, offset, scale, quantise, counts, missing) != 0:
+        return -1  # off the grid, too large, or a missing sample: the general encoder handles it
+    varints = np.empty(10 * count, dtype=np.uint8)
+    length = deltas_to_varints(counts, varints)
+    out[o] = np.uint8(13 << 3 | 2)
+    o += 1
+    v = np.uint64(length)
+    while v > 0x7F:
+        out[o] = np.uint8((v & np.uint64(0x7F)) | np.uint64(0x80))
+        v >>= np.uint64(7)
+        o += 1
+    out[o] = np.uint8(v)
+    o += 1
+    spans[0] = o
+    for k in range(length):
+        out[o + k] = varints[k]
+    o += length
+    spans[1] = o
+    fixed = np.array([scale, offset])
+    raw = fixed.view(np.uint8)
+    for j in range(2):
+        if fixed[j] != 0.0:
+            out[o] = np.uint8((14 + j) << 3 | 1)
+            out[o + 1:o + 9] = raw[8 * j:8 * j + 8]
+            o += 9
+    for k in range(count):
+        values[k] = offset + scale * np.float64(counts[k])
+    return o

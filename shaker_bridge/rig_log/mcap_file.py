@@ -16,6 +16,7 @@ the walk; schemas and channels come from any chunk and from the summary.
 from __future__ import annotations
 
 import errno
+import functools
 import mmap
 import os
 import struct
@@ -75,6 +76,13 @@ def message_record(channel_id: int, sequence: int, log_time: int, publish_time: 
                               publish_time) + data
 
 
+@functools.lru_cache(maxsize=8)
+def _fixed_records(width: int) -> np.dtype:
+    """Message records whose data is ``width`` bytes, as a packed numpy record type."""
+    return np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("seq", "<u4"), ("log", "<u8"),
+                     ("publish", "<u8"), ("data", "u1", (width,))])
+
+
 class _OutFile:
     """os-level writes; ENOSPC / EFBIG / SIGXFSZ become ``DiskFullError`` at once."""
 
@@ -107,6 +115,13 @@ class _OutFile:
         os.close(self.fd)
 
 
+def _index_pairs(entries: list) -> bytes:
+    """A message index's (log time, offset) pairs, uint64 little-endian, in the order added."""
+    if not any(isinstance(e, np.ndarray) for e in entries):
+        return np.asarray(entries, dtype="<u8").tobytes()
+    return np.concatenate([e if isinstance(e, np.ndarray) else np.array([e], dtype="<u8") for e in entries]).tobytes()
+
+
 @dataclass
 class _Lane:
     channels: list[int] = field(default_factory=list)
@@ -114,7 +129,8 @@ class _Lane:
     size: int = 0
     start: int | None = None
     end: int = 0
-    index: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
+    # per channel, in order: (log time, offset) of a message or a (n, 2) uint64 array of a batch
+    index: dict[int, list[tuple[int, int] | np.ndarray]] = field(default_factory=dict)
     messages: int = 0
 
 
@@ -132,6 +148,8 @@ class McapWriter:
         self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
+        self._schema_records: dict[int, bytes] = {}  # each definition serialised once (every chunk repeats it)
+        self._channel_records: dict[int, bytes] = {}
         self._channel_lane: dict[int, str] = {}
         self._lanes: dict[str, _Lane] = defaultdict(_Lane)
         self._chunk_indexes: list[ChunkIndex] = []
@@ -191,6 +209,7 @@ class McapWriter:
                 return sid
         sid = len(self.schemas) + 1
         self.schemas[sid] = Schema(id=sid, name=name, encoding=encoding, data=data)
+        self._schema_records[sid] = _record(self.schemas[sid])
         return sid
 
     def register_channel(self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str],
@@ -199,6 +218,7 @@ class McapWriter:
         channel = Channel(id=cid, topic=topic, message_encoding=message_encoding, schema_id=schema_id,
                           metadata=dict(metadata))
         self.channels[cid] = channel
+        self._channel_records[cid] = _record(channel)
         self._channel_lane[cid] = lane
         state = self._lanes[lane]
         state.channels.append(cid)
@@ -208,7 +228,7 @@ class McapWriter:
 
     def _definitions(self, channel_ids: list[int]) -> bytes:
         schemas = sorted({self.channels[c].schema_id for c in channel_ids} - {0})
-        return b"".join([_record(self.schemas[s]) for s in schemas] + [_record(self.channels[c]) for c in channel_ids])
+        return b"".join([self._schema_records[s] for s in schemas] + [self._channel_records[c] for c in channel_ids])
 
     # -- messages ----------------------------------------------------------------
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
@@ -238,14 +258,15 @@ class McapWriter:
         if not lane.records:
             self._append(lane, self._definitions(lane.channels))
         width = payloads.shape[1]
-        records = np.zeros(n, dtype=np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("seq", "<u4"),
-                                              ("log", "<u8"), ("publish", "<u8"), ("data", "u1", (width,))]))
+        records = np.empty(n, dtype=_fixed_records(width))  # every byte is a field: all set below
         records["op"], records["length"], records["channel"] = OP_MESSAGE, 22 + width, channel_id
         records["seq"] = np.asarray(sequences, dtype=np.uint64) & 0xFFFFFFFF
         records["log"] = records["publish"] = log_times
         records["data"] = payloads
-        offsets = lane.size + np.arange(n, dtype=np.int64) * records.itemsize
-        lane.index.setdefault(channel_id, []).extend(zip(log_times.tolist(), offsets.tolist()))
+        entries = np.empty((n, 2), dtype="<u8")
+        entries[:, 0] = log_times
+        entries[:, 1] = np.arange(lane.size, lane.size + n * records.itemsize, records.itemsize)
+        lane.index.setdefault(channel_id, []).append(entries)
         self._append(lane, records.tobytes())
         first, last = int(log_times.min()), int(log_times.max())
         lane.start = first if lane.start is None else min(lane.start, first)
@@ -277,7 +298,7 @@ class McapWriter:
         offsets = {}
         for cid, entries in lane.index.items():
             offsets[cid] = offset + len(chunk) + len(indexes)
-            pairs = np.asarray(entries, dtype="<u8").tobytes()
+            pairs = _index_pairs(entries)
             indexes += _RECORD_HEAD.pack(OP_MESSAGE_INDEX, 2 + 4 + len(pairs)) + struct.pack("<HI", cid, len(pairs)) + pairs
         self._write(chunk + indexes)
         self._chunk_indexes.append(ChunkIndex(

@@ -61,6 +61,7 @@ class Decimator:
         self._reversed = self.taps[::-1].copy()
         self._history = np.zeros(self.taps.size - 1)
         self._next_index: int | None = None
+        self._windows: dict[tuple[int, int], np.ndarray] = {}  # (first, block size) -> outputs k kept
 
     def process(self, index: int, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(DAQ indices, values) of the previews finished by this block (which starts at
@@ -75,8 +76,10 @@ class Decimator:
         buffer = np.concatenate((self._history, x))
         self._history = buffer[buffer.size - (self.taps.size - 1):]
         first = (self.delay - index) % self.step  # outputs k whose time index + k - delay is a multiple of step
-        k = np.arange(first, x.size, self.step)
-        times = index + k - self.delay
-        kept = times >= 0
-        k, times = k[kept], times[kept]
-        return times, fir_at(buffer, self._reversed, k, np.empty(k.size))  # window k ends at sample k of this block
+        k = self._windows.get((first, x.size))
+        if k is None:  # blocks of one size repeat a few patterns: made once each
+            k = self._windows[(first, x.size)] = np.arange(first, x.size, self.step)
+        start = index - self.delay
+        if k.size and start + k[0] < 0:
+            k = k[k >= -start]
+        return start + k, fir_at(buffer, self._reversed, k, np.empty(k.size))  # window k ends at sample k of this block
