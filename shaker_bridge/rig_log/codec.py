@@ -10,6 +10,8 @@ it against the protobuf library itself).
 
 from __future__ import annotations
 
+import functools
+import math
 import struct
 from dataclasses import dataclass
 from enum import Enum
@@ -81,7 +83,12 @@ class DecodeError(ValueError):
 # ----------------------------------------------------------------------------- varints
 
 
+_ONE_BYTE = tuple(bytes((v,)) for v in range(0x80))  # the varints of 0 .. 127
+
+
 def _varint(value: int) -> bytes:
+    if value < 0x80:
+        return _ONE_BYTE[value]
     out = bytearray()
     while value > 0x7F:
         out.append((value & 0x7F) | 0x80)
@@ -90,6 +97,7 @@ def _varint(value: int) -> bytes:
     return bytes(out)
 
 
+@functools.lru_cache(maxsize=None)
 def _tag(field: int, wire: int) -> bytes:
     return _varint((field << 3) | wire)
 
@@ -144,13 +152,17 @@ def unzigzag(values: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- encode
 
 
+@functools.lru_cache(maxsize=1024)  # channel names and units: a few, in every block
 def _string(field: int, text: str) -> bytes:
     data = text.encode()
     return _tag(field, 2) + _varint(len(data)) + data if data else b""
 
 
+_TAG_DOUBLE = struct.Struct("<Bd")  # a one-byte tag (fields 1 .. 15) and a fixed64
+
+
 def _double(field: int, value: float) -> bytes:
-    return _tag(field, 1) + struct.pack("<d", value) if value != 0.0 else b""
+    return _TAG_DOUBLE.pack(field << 3 | 1, value) if value != 0.0 else b""
 
 
 def _uint(field: int, value: int) -> bytes:
@@ -243,7 +255,7 @@ def _encode(header: dict, samples: np.ndarray, coding: Coding) -> tuple:
         parts.append(_packed(F_F32, data))
         decoded = np.frombuffer(data, dtype="<f4").astype(np.float64)
     else:
-        kind, data = SampleCoding.F64, samples.astype("<f8").tobytes()
+        kind, data = SampleCoding.F64, samples.astype("<f8", copy=False).tobytes()
         parts.append(_packed(F_F64, data))
         decoded = samples
     return b"".join(parts), kind if data else None, data, scale, offset, missing, decoded
@@ -469,7 +481,7 @@ _KIND_BY_FIELD = dict(_KINDS) | {0: None}
 def _check(block: RawBlock) -> None:
     if not block.channel:
         raise DecodeError("no channel name")
-    if not (np.isfinite(block.dt) and block.dt > 0.0):
+    if not (math.isfinite(block.dt) and block.dt > 0.0):
         raise DecodeError(f"sample interval dt = {block.dt!r} s (must be > 0)")
     if not (0 <= block.count <= MAX_COUNT and 0 <= block.index <= MAX_INDEX and 0 <= block.seq <= MAX_INDEX):
         raise DecodeError(f"count {block.count}, index {block.index} or seq {block.seq} out of range")
@@ -477,7 +489,7 @@ def _check(block: RawBlock) -> None:
         raise DecodeError(f"{len(block.data)} sample bytes for {block.count} {block.kind.value} samples")
     if block.kind is None and block.count:
         raise DecodeError(f"count {block.count} without samples")
-    if block.kind is SampleCoding.COUNTS and not (np.isfinite(block.scale) and block.scale > 0.0):
+    if block.kind is SampleCoding.COUNTS and not (math.isfinite(block.scale) and block.scale > 0.0):
         raise DecodeError(f"ADC scale {block.scale!r} (must be > 0)")
 
 
@@ -524,6 +536,8 @@ def decode_samples(blocks: list[RawBlock]) -> np.ndarray:
 
 def warm_up() -> None:
     """Load (or compile) the numba kernels now, before a run, not at its first block."""
-    block = encode_block({"channel": "warm/up", "seq": 0, "index": 0, "dt": 1.0}, np.arange(3.0),
-                         Coding(SampleCoding.COUNTS, scale=1.0))
+    counts = Coding(SampleCoding.COUNTS, scale=1.0)
+    block = encode_block({"channel": "warm/up", "seq": 0, "index": 0, "dt": 1.0}, np.arange(3.0), counts)
     decode_samples([decode_raw(block)])
+    wire = encode_block({"channel": "warm/up", "seq": 0, "index": 0, "dt": 1.0}, np.arange(3.0))
+    recode(decode_raw(wire), counts, wire)

@@ -84,6 +84,7 @@ class RigLogWriter:
     # -- life cycle ------------------------------------------------------------------
     def open(self) -> RigLogWriter:
         warm_up()
+        Decimator(2.0, 1.0).process(0, np.zeros(64))  # the preview filter's kernel, loaded before the run
         records = run_metadata(self.scene, self._pacing, self._duration, self._extra)  # before the file exists
         self.mcap.open()
         try:
