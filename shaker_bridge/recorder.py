@@ -48,6 +48,7 @@ LINGER_S = 10.0  # a finished recorder process answers end-of-stream questions t
 POLL_S = 0.2  # how often the writing loop looks at its stop flag and deadlines
 FINAL_STATUS_S = 5.0  # after the last end of stream, wait this long at most for the nodes' final statuses
 FINAL_STATES = ("finished", "failed")
+BATCH = 64  # messages written at most between two looks at the stop flag, credit and pending questions
 
 
 @dataclass(frozen=True)
@@ -256,9 +257,12 @@ class Recorder:
                 except queue.Empty:
                     item = None
                 if item is not None:
-                    self._take(*item)
-                    if self.options.message_delay:
-                        self._stop.wait(self.options.message_delay)
+                    items = [item]  # and what is queued already (only this thread takes): the bookkeeping once
+                    items += [self._inbox.get_nowait() for _ in range(min(self._inbox.qsize(), BATCH - 1))]
+                    for item in items:
+                        self._take(*item)
+                        if self.options.message_delay:
+                            self._stop.wait(self.options.message_delay)
                     self._send_progress()
                 self._answer_pending()
                 if time.monotonic() - last_flush >= self.options.flush_interval:
