@@ -52,7 +52,7 @@ OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 0x07, 0x0
 OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0B, 0x0C, 0x0D, 0x0E, 0x0F
 KNOWN_OPCODES = frozenset(range(0x01, 0x10))
 MAX_CHUNK_BYTES = 1 << 31  # refuse to inflate a chunk claiming more (a damaged size field)
-ZSTD_LEVEL = 3  # on the delta-coded counts: 0.4 % larger than level 9 at a fifth of its CPU (13 ms a 2 MB default-scene log, 72 ms at 9)
+ZSTD_LEVEL = 1  # on the delta-coded counts: 1 % larger than level 3 at half its CPU (6 vs 11 ms a default-scene log), 0.4 % larger at 3 than at 9
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time
 _RECORD_HEAD = struct.Struct("<BQ")
 
