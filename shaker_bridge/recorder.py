@@ -387,6 +387,13 @@ class Recorder:
     def _finish(self) -> None:
         try:
             self._answer_pending()
+            try:
+                self.writer.write_previews()  # before the summary counts them
+            except DiskFullError as error:
+                if self.error is None:
+                    self._disk_full(error)
+            except OSError as error:
+                self.error = self.error or f"finishing the file: {error}"
             summary = self._summary()
             try:
                 self.writer.finish({k: v for k, v in summary.items() if k not in ("out",)})

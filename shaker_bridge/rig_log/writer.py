@@ -48,6 +48,7 @@ from .schemas import (
 )
 
 PREVIEW_LANE = "preview"
+PREVIEW_BATCH = 5000  # samples of a channel filtered and written as previews at once (per block: ~10x the cost)
 
 
 def ns(seconds: float) -> int:
@@ -75,6 +76,8 @@ class RigLogWriter:
         self._status_ids: dict[str, int] = {}
         self._status_seq: dict[str, int] = {}
         self._previews: dict[str, tuple[int, Decimator]] = {}
+        self._pending: dict[str, list[tuple[int, float, np.ndarray]]] = {}  # channel -> blocks (index, dt, samples)
+        self._pending_samples: dict[str, int] = {}
         self._preview_rate = preview_rate
         self._levels: set[int] = set()
         self._level_id = 0
@@ -161,10 +164,41 @@ class RigLogWriter:
         self.mcap.add_message(cid, t, payload, t, raw.seq)
         if raw.settings:
             self._level_changes(raw)
-        preview = self._previews.get(raw.channel)
-        if preview is not None and raw.count:
-            self._add_previews(preview, raw, decode_samples([raw]) if values is None else values)
+        if raw.channel in self._previews and raw.count:
+            self._queue_previews(raw, decode_samples([raw]) if values is None else values)
         return raw
+
+    def _queue_previews(self, raw: RawBlock, samples: np.ndarray) -> None:
+        """Previews go out for runs of contiguous blocks of a channel, ``PREVIEW_BATCH`` samples at
+        a time (the same values as block by block: the filter carries its history either way)."""
+        channel = raw.channel
+        pending = self._pending.get(channel)
+        if pending:
+            index, _, last = pending[-1]
+            if index + last.size != raw.index:  # not contiguous: the filter restarts at this block
+                self._write_previews(channel)
+        self._pending.setdefault(channel, []).append((raw.index, raw.dt, samples))
+        self._pending_samples[channel] = self._pending_samples.get(channel, 0) + samples.size
+        if self._pending_samples[channel] >= PREVIEW_BATCH:
+            self._write_previews(channel)
+
+    def write_previews(self) -> None:
+        """The previews of every block added so far (``flush`` and ``finish`` call this)."""
+        for channel in list(self._pending):
+            self._write_previews(channel)
+
+    def _write_previews(self, channel: str) -> None:
+        blocks = self._pending.pop(channel, [])
+        self._pending_samples[channel] = 0
+        if not blocks:
+            return
+        index, dt, _ = blocks[0]
+        samples = blocks[0][2] if len(blocks) == 1 else np.concatenate([b[2] for b in blocks])
+        cid, decimator = self._previews[channel]
+        indices, values = decimator.process(index, samples)
+        self.mcap.add_fixed_messages(cid, np.round(indices * dt * 1e9).astype(np.uint64),
+                                     indices // decimator.step, double_values(values))
+        self.preview_messages += len(indices)
 
     def _level_changes(self, raw: RawBlock) -> None:
         LevelChange = message_class(LEVEL_SCHEMA_NAME)
@@ -179,13 +213,6 @@ class RigLogWriter:
                                   force=setting["amplitude"] * self.scene.force_per_volt)
             t = ns(start * raw.dt)
             self.mcap.add_message(self._level_id, t, message.SerializeToString(), t, len(self._levels) - 1)
-
-    def _add_previews(self, preview: tuple[int, Decimator], raw: RawBlock, samples: np.ndarray) -> None:
-        cid, decimator = preview
-        indices, values = decimator.process(raw.index, samples)
-        self.mcap.add_fixed_messages(cid, np.round(indices * raw.dt * 1e9).astype(np.uint64),
-                                     indices // decimator.step, double_values(values))
-        self.preview_messages += len(indices)
 
     def add_status(self, node: str, payload: bytes, virtual_time: float) -> None:
         """A node's JSON status (log time = its virtual time)."""
@@ -204,10 +231,13 @@ class RigLogWriter:
         return sum(self._status_seq.values())
 
     def flush(self) -> None:
+        """Write the pending previews and every open chunk."""
+        self.write_previews()
         self.mcap.flush()
 
     def finish(self, summary: dict) -> None:
         """The recorder's ``summary`` (values JSON-encoded), then the MCAP summary and footer."""
+        self.write_previews()
         self.mcap.add_metadata("summary", {k: json.dumps(v) for k, v in summary.items()})
         self.mcap.finish()
         self.finished = True
