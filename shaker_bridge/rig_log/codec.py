@@ -503,10 +503,9 @@ def decode_samples(blocks: list[RawBlock]) -> np.ndarray:
     kind = kinds.pop() if kinds else None
     if kind is None:
         return np.zeros(0)
-    if kind is SampleCoding.F64:
-        return np.frombuffer(b"".join(b.data for b in blocks), dtype="<f8").astype(np.float64)
-    if kind is SampleCoding.F32:
-        return np.frombuffer(b"".join(b.data for b in blocks), dtype="<f4").astype(np.float64)
+    if kind in _SIZES:  # one block (what a node decodes): its bytes as they are, copied once by astype
+        data = blocks[0].data if len(blocks) == 1 else b"".join(b.data for b in blocks)
+        return np.frombuffer(data, dtype="<f8" if kind is SampleCoding.F64 else "<f4").astype(np.float64)
     counts = np.array([b.count for b in blocks], dtype=np.int64)
     decoded = np.empty(int(counts.sum()), dtype=np.int64)
     data = blocks[0].data if len(blocks) == 1 else b"".join(b.data for b in blocks)
