@@ -203,7 +203,8 @@ def recode_f64_to_counts(buf, offset, scale, quantise, out, values, spans) -> in
     bytes written, with the counts' bytes at out[spans[0]:spans[1]]; or -1 when this fast path
     does not apply (a malformed message, a sample field other than one float64 field, a
     non-finite sample, a count past 2**62, a sample off the grid without ``quantise``).
-    ``out`` holds at least ``buf.size + 10 x samples + 32`` bytes."""
+    ``out`` holds at least ``buf.size + 10 x samples + 32`` bytes. It scans the fields itself:
+    it copies every occurrence (settings repeat), where ``parse_fields`` keeps the last."""
     n = buf.size
     pos = 0
     o = 0
