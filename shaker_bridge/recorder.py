@@ -48,6 +48,7 @@ LINGER_S = 10.0  # a finished recorder process answers end-of-stream questions t
 POLL_S = 0.2  # how often the writing loop looks at its stop flag and deadlines
 FINAL_STATUS_S = 5.0  # after the last end of stream, wait this long at most for the nodes' final statuses
 FINAL_STATES = ("finished", "failed")
+BATCH = 64  # messages written at most between two looks at the stop flag, credit and pending questions
 
 
 @dataclass(frozen=True)
@@ -256,9 +257,12 @@ class Recorder:
                 except queue.Empty:
                     item = None
                 if item is not None:
-                    self._take(*item)
-                    if self.options.message_delay:
-                        self._stop.wait(self.options.message_delay)
+                    items = [item]  # and what is queued already (only this thread takes): the bookkeeping once
+                    items += [self._inbox.get_nowait() for _ in range(min(self._inbox.qsize(), BATCH - 1))]
+                    for item in items:
+                        self._take(*item)
+                        if self.options.message_delay:
+                            self._stop.wait(self.options.message_delay)
                     self._send_progress()
                 self._answer_pending()
                 if time.monotonic() - last_flush >= self.options.flush_interval:
@@ -309,7 +313,7 @@ class Recorder:
         coding = self.writer.codings[channel]
         values = None
         if raw.count and raw.kind is not coding.kind:  # a producer that does not code as the log does
-            payload, raw, values = recode(raw, coding)
+            payload, raw, values = recode(raw, coding, payload)
         self.writer.add_block(payload, raw, values)
         self.accounts.record(channel, raw)
         if raw.origin_time:
@@ -383,6 +387,13 @@ class Recorder:
     def _finish(self) -> None:
         try:
             self._answer_pending()
+            try:
+                self.writer.write_previews()  # before the summary counts them
+            except DiskFullError as error:
+                if self.error is None:
+                    self._disk_full(error)
+            except OSError as error:
+                self.error = self.error or f"finishing the file: {error}"
             summary = self._summary()
             try:
                 self.writer.finish({k: v for k, v in summary.items() if k not in ("out",)})

@@ -10,6 +10,8 @@ it against the protobuf library itself).
 
 from __future__ import annotations
 
+import functools
+import math
 import struct
 from dataclasses import dataclass
 from enum import Enum
@@ -19,7 +21,15 @@ import numpy as np
 
 from fmu_model.errors import ParameterError
 
-from .kernels import N_FIELDS, counts_from_deltas, deltas_to_varints, parse_fields, parse_many, samples_to_counts
+from .kernels import (
+    N_FIELDS,
+    counts_from_deltas,
+    deltas_to_varints,
+    parse_fields,
+    parse_many,
+    recode_f64_to_counts,
+    samples_to_counts,
+)
 
 # field numbers of SampleBlock (schemas/granbeam_rig.proto)
 F_CHANNEL, F_SEQ, F_INDEX, F_DT, F_UNIT, F_COUNT, F_EOS, F_WALL, F_ORIGIN = range(1, 10)
@@ -73,7 +83,12 @@ class DecodeError(ValueError):
 # ----------------------------------------------------------------------------- varints
 
 
+_ONE_BYTE = tuple(bytes((v,)) for v in range(0x80))  # the varints of 0 .. 127
+
+
 def _varint(value: int) -> bytes:
+    if value < 0x80:
+        return _ONE_BYTE[value]
     out = bytearray()
     while value > 0x7F:
         out.append((value & 0x7F) | 0x80)
@@ -82,6 +97,7 @@ def _varint(value: int) -> bytes:
     return bytes(out)
 
 
+@functools.lru_cache(maxsize=None)
 def _tag(field: int, wire: int) -> bytes:
     return _varint((field << 3) | wire)
 
@@ -136,13 +152,17 @@ def unzigzag(values: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- encode
 
 
+@functools.lru_cache(maxsize=1024)  # channel names and units: a few, in every block
 def _string(field: int, text: str) -> bytes:
     data = text.encode()
     return _tag(field, 2) + _varint(len(data)) + data if data else b""
 
 
+_TAG_DOUBLE = struct.Struct("<Bd")  # a one-byte tag (fields 1 .. 15) and a fixed64
+
+
 def _double(field: int, value: float) -> bytes:
-    return _tag(field, 1) + struct.pack("<d", value) if value != 0.0 else b""
+    return _TAG_DOUBLE.pack(field << 3 | 1, value) if value != 0.0 else b""
 
 
 def _uint(field: int, value: int) -> bytes:
@@ -179,10 +199,24 @@ def encode_block(header: dict, samples: np.ndarray, coding: Coding = F64) -> byt
     return _encode(header, np.asarray(samples, dtype=np.float64), coding)[0]
 
 
-def recode(raw: RawBlock, coding: Coding) -> tuple[bytes, RawBlock, np.ndarray]:
+def recode(raw: RawBlock, coding: Coding, payload: bytes | None = None) -> tuple[bytes, RawBlock, np.ndarray]:
     """``raw``'s block with its samples in ``coding`` (as ``encode_block``): the payload, its
     ``RawBlock`` (what ``decode_raw`` of the payload gives, without parsing it) and its
-    samples as a reader decodes them (float64)."""
+    samples as a reader decodes them (float64). Given ``payload`` (the bytes ``raw`` was
+    decoded from), float64 samples go to ADC counts in one kernel call that keeps the other
+    fields' bytes as they are (the same bytes as ``encode_block`` for blocks it wrote)."""
+    if payload is not None and raw.count and raw.kind is SampleCoding.F64 and coding.kind is SampleCoding.COUNTS:
+        buf = np.frombuffer(payload, dtype=np.uint8)
+        out = np.empty(buf.size + 10 * raw.count + 32, dtype=np.uint8)
+        values = np.empty(raw.count)
+        spans = np.zeros(2, dtype=np.int64)
+        scale, offset = float(coding.scale), float(coding.offset)
+        size = recode_f64_to_counts(buf, offset, scale, bool(coding.quantise), out, values, spans)
+        if size >= 0:
+            recoded = out[:size].tobytes()
+            start, stop = spans.tolist()
+            return recoded, raw._replace(kind=SampleCoding.COUNTS, data=memoryview(recoded)[start:stop], scale=scale,
+                                         offset=offset, missing=b""), values
     header = {"channel": raw.channel, "seq": raw.seq, "index": raw.index, "dt": raw.dt, "unit": raw.unit,
               "eos": raw.eos, "wall_time": raw.wall_time, "origin_time": raw.origin_time,
               "settings": raw.settings}
@@ -221,7 +255,7 @@ def _encode(header: dict, samples: np.ndarray, coding: Coding) -> tuple:
         parts.append(_packed(F_F32, data))
         decoded = np.frombuffer(data, dtype="<f4").astype(np.float64)
     else:
-        kind, data = SampleCoding.F64, samples.astype("<f8").tobytes()
+        kind, data = SampleCoding.F64, samples.astype("<f8", copy=False).tobytes()
         parts.append(_packed(F_F64, data))
         decoded = samples
     return b"".join(parts), kind if data else None, data, scale, offset, missing, decoded
@@ -447,7 +481,7 @@ _KIND_BY_FIELD = dict(_KINDS) | {0: None}
 def _check(block: RawBlock) -> None:
     if not block.channel:
         raise DecodeError("no channel name")
-    if not (np.isfinite(block.dt) and block.dt > 0.0):
+    if not (math.isfinite(block.dt) and block.dt > 0.0):
         raise DecodeError(f"sample interval dt = {block.dt!r} s (must be > 0)")
     if not (0 <= block.count <= MAX_COUNT and 0 <= block.index <= MAX_INDEX and 0 <= block.seq <= MAX_INDEX):
         raise DecodeError(f"count {block.count}, index {block.index} or seq {block.seq} out of range")
@@ -455,7 +489,7 @@ def _check(block: RawBlock) -> None:
         raise DecodeError(f"{len(block.data)} sample bytes for {block.count} {block.kind.value} samples")
     if block.kind is None and block.count:
         raise DecodeError(f"count {block.count} without samples")
-    if block.kind is SampleCoding.COUNTS and not (np.isfinite(block.scale) and block.scale > 0.0):
+    if block.kind is SampleCoding.COUNTS and not (math.isfinite(block.scale) and block.scale > 0.0):
         raise DecodeError(f"ADC scale {block.scale!r} (must be > 0)")
 
 
@@ -469,10 +503,9 @@ def decode_samples(blocks: list[RawBlock]) -> np.ndarray:
     kind = kinds.pop() if kinds else None
     if kind is None:
         return np.zeros(0)
-    if kind is SampleCoding.F64:
-        return np.frombuffer(b"".join(b.data for b in blocks), dtype="<f8").astype(np.float64)
-    if kind is SampleCoding.F32:
-        return np.frombuffer(b"".join(b.data for b in blocks), dtype="<f4").astype(np.float64)
+    if kind in _SIZES:  # one block (what a node decodes): its bytes as they are, copied once by astype
+        data = blocks[0].data if len(blocks) == 1 else b"".join(b.data for b in blocks)
+        return np.frombuffer(data, dtype="<f8" if kind is SampleCoding.F64 else "<f4").astype(np.float64)
     counts = np.array([b.count for b in blocks], dtype=np.int64)
     decoded = np.empty(int(counts.sum()), dtype=np.int64)
     data = blocks[0].data if len(blocks) == 1 else b"".join(b.data for b in blocks)
@@ -502,6 +535,8 @@ def decode_samples(blocks: list[RawBlock]) -> np.ndarray:
 
 def warm_up() -> None:
     """Load (or compile) the numba kernels now, before a run, not at its first block."""
-    block = encode_block({"channel": "warm/up", "seq": 0, "index": 0, "dt": 1.0}, np.arange(3.0),
-                         Coding(SampleCoding.COUNTS, scale=1.0))
+    counts = Coding(SampleCoding.COUNTS, scale=1.0)
+    block = encode_block({"channel": "warm/up", "seq": 0, "index": 0, "dt": 1.0}, np.arange(3.0), counts)
     decode_samples([decode_raw(block)])
+    wire = encode_block({"channel": "warm/up", "seq": 0, "index": 0, "dt": 1.0}, np.arange(3.0))
+    recode(decode_raw(wire), counts, wire)
