@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import gc
 import json
 import os
 import signal
@@ -85,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     die_with_parent(recorder.request_stop)
+    gc.freeze()  # as Rig.start and a node's process: no full collection over the modules during the run
     with recorder:
         print(json.dumps({"ready": True, "pid": os.getpid()}), flush=True)
         while recorder.wait(POLL_S) is None:
