@@ -283,8 +283,7 @@ class Node:
         """End of stream on every output, then the recorder's confirmation (bounded)."""
         for channel in self.spec.outputs:
             self.publish(channel, end_of_stream(channel, self._seq[channel], index, self.dt, ""))
-        for channel in self.spec.outputs:
-            self._handshake(channel, self._seq[channel] - 1)
+        self._confirm_streams()
         self._wait_for_consumers()
 
     def _wait_for_consumers(self) -> None:
@@ -299,33 +298,41 @@ class Node:
                     return
                 self._alive_changed.wait(min(left, POLL_S))
 
-    def _handshake(self, channel: str, eos_seq: int) -> None:
-        """Ask the recorder whether it holds ``channel`` to its end; polled, so an abort
-        is honoured within ``POLL_S``."""
+    def _confirm_streams(self) -> None:
+        """Ask the recorder whether it holds each output to its end, every question at once (one
+        after another they took 1.5-6 ms each); polled, so an abort is honoured within ``POLL_S``."""
         if layout.RECORDER not in self.ctx.peers:
             return
         if not self.alive(layout.RECORDER):
-            self.warnings.append(f"recorder gone: {channel} not confirmed")
+            self.warnings.extend(f"recorder gone: {channel} not confirmed" for channel in self.spec.outputs)
             return
-        request = json.dumps({"channel": channel, "eos_seq": eos_seq})
-        replies = self.session.get(layout.eos_key(self.prefix), payload=request,
-                                   timeout=self.ctx.handshake_timeout)
+        pending = {channel: self.session.get(
+            layout.eos_key(self.prefix), payload=json.dumps({"channel": channel, "eos_seq": self._seq[channel] - 1}),
+            timeout=self.ctx.handshake_timeout) for channel in self.spec.outputs}
+        unanswered = []  # queries that ended without a complete answer
         deadline = time.monotonic() + self.ctx.handshake_timeout
-        while time.monotonic() < deadline and not self.ctx.abort.is_set():
-            try:
-                reply = replies.try_recv()
-            except zenoh.ZError:  # the query ended without (more) replies
-                break
-            if reply is None:
-                self.ctx.abort.wait(0.001)
-                continue
-            if reply.ok is not None:
+        while pending and time.monotonic() < deadline and not self.ctx.abort.is_set():
+            answered = False
+            for channel, replies in list(pending.items()):
                 try:
-                    if json.loads(reply.ok.payload.to_bytes()).get("complete"):
-                        return
-                except (ValueError, AttributeError):
-                    self.drop("bad recorder reply", "end-of-stream answer is not a JSON object")
-        self.warnings.append(f"recorder did not confirm {channel}")
+                    reply = replies.try_recv()
+                except zenoh.ZError:  # the query ended without (more) replies
+                    del pending[channel]
+                    unanswered.append(channel)
+                    continue
+                if reply is None:
+                    continue
+                answered = True
+                if reply.ok is not None:
+                    try:
+                        if json.loads(reply.ok.payload.to_bytes()).get("complete"):
+                            del pending[channel]
+                    except (ValueError, AttributeError):
+                        self.drop("bad recorder reply", "end-of-stream answer is not a JSON object")
+            if not answered:
+                self.ctx.abort.wait(0.001)
+        self.warnings.extend(f"recorder did not confirm {channel}" for channel in self.spec.outputs
+                             if channel in pending or channel in unanswered)
 
     # -- life cycle -----------------------------------------------------------
     def _main(self) -> None:

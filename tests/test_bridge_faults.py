@@ -12,6 +12,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -307,3 +308,56 @@ def test_exit_reasons_name_every_fault():
         reasons = RunResult(**(clean | change)).exit_reasons
         assert len(reasons) == 1 and expected in reasons[0], (name, reasons)
         assert RunResult(**(clean | change)).as_dict()["exit_reasons"] == reasons
+
+
+@pytest.mark.integration
+def test_end_of_stream_questions_go_out_together_and_a_bad_answer_is_dropped(tmp_path):
+    """The beam node asks the recorder to confirm each of its outputs. A session that stands in
+    for the recorder answers only once it holds every question, so one question after another
+    would never get its answers: the node must ask them together. Its answer to the first
+    channel is not a JSON object: dropped, counted, and that channel reported unconfirmed; the
+    others are confirmed, all within one handshake timeout."""
+    scene = _scene(FULL_SCENE, **{"test/full": "test/eos"})
+    spec = next(s for s in layout.nodes(scene) if s.name == "beam")
+    assert len(spec.outputs) >= 2
+    from shaker_bridge.plant import NativePlant
+
+    ctx = NodeContext(scene=scene, network=NetworkOptions(auth=False), pacing=Pacing.FAST, duration=0.1,
+                      peers=("beam", layout.RECORDER), handshake_timeout=20.0)
+    listen = loopback_endpoint(free_port())
+    questions: dict[str, object] = {}
+    all_asked = threading.Event()
+
+    def on_query(query):
+        questions[json.loads(query.payload.to_bytes())["channel"]] = query  # kept: answered below
+        if set(questions) == set(spec.outputs):
+            all_asked.set()
+
+    beam = build_node(spec, ctx, listen, [], plant=NativePlant(scene.plant, scene.daq.sample_rate, scene.gauges))
+    with open_session(NetworkOptions(auth=False), None, [listen]) as recorder:
+        queryable = recorder.declare_queryable(layout.eos_key(scene.rig.prefix), on_query)
+        token = recorder.liveliness().declare_token(layout.alive_key(scene.rig.prefix, layout.RECORDER))
+        beam.open()
+        try:
+            deadline = time.monotonic() + 20
+            while not beam.alive(layout.RECORDER) and time.monotonic() < deadline:
+                time.sleep(0.01)
+            asking = threading.Thread(target=beam._confirm_streams)
+            started = time.monotonic()
+            asking.start()
+            assert all_asked.wait(10.0), f"questions seen: {sorted(questions)} of {spec.outputs}"
+            first, *rest = spec.outputs
+            questions[first].reply(questions[first].key_expr, b"[1, 2]")
+            for channel in rest:
+                questions[channel].reply(questions[channel].key_expr, json.dumps({"channel": channel, "complete": True}))
+            for query in questions.values():
+                query.drop()
+            asking.join(30)
+            assert not asking.is_alive() and time.monotonic() - started < ctx.handshake_timeout
+        finally:
+            beam._close_session()
+            queryable.undeclare()
+            token.undeclare()
+    assert beam.dropped == {"bad recorder reply": 1}
+    unconfirmed = [w for w in beam.warnings if "did not confirm" in w]
+    assert unconfirmed == [f"recorder did not confirm {first}"], beam.warnings
