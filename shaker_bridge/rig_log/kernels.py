@@ -33,6 +33,17 @@ def read_varint(buf, pos, n, max_shift):
             return ERROR_VARINT, value, pos
 
 
+@njit(cache=True, inline="always")
+def write_varint(out, pos, v):
+    """Write the uint64 ``v`` as a varint at out[pos]; returns the position after it."""
+    while v > 0x7F:
+        out[pos] = np.uint8((v & np.uint64(0x7F)) | np.uint64(0x80))
+        v >>= np.uint64(7)
+        pos += 1
+    out[pos] = np.uint8(v)
+    return pos + 1
+
+
 @njit(cache=True)
 def parse_many(buf, offsets, lengths, ints, floats, starts, stops, errors):
     """``parse_fields`` of every message buf[offsets[m]:offsets[m] + lengths[m]] into row m."""
@@ -132,13 +143,7 @@ def deltas_to_varints(counts, out) -> int:
     for k in range(counts.size):
         delta = counts[k] - previous
         previous = counts[k]
-        v = np.uint64((delta << 1) ^ (delta >> 63))
-        while v > 0x7F:
-            out[pos] = np.uint8((v & np.uint64(0x7F)) | np.uint64(0x80))
-            v >>= np.uint64(7)
-            pos += 1
-        out[pos] = np.uint8(v)
-        pos += 1
+        pos = write_varint(out, pos, np.uint64((delta << 1) ^ (delta >> 63)))
     return pos
 
 
@@ -258,13 +263,7 @@ def recode_f64_to_counts(buf, offset, scale, quantise, out, values, spans) -> in
     length = deltas_to_varints(counts, varints)
     out[o] = np.uint8(13 << 3 | 2)
     o += 1
-    v = np.uint64(length)
-    while v > 0x7F:
-        out[o] = np.uint8((v & np.uint64(0x7F)) | np.uint64(0x80))
-        v >>= np.uint64(7)
-        o += 1
-    out[o] = np.uint8(v)
-    o += 1
+    o = write_varint(out, o, np.uint64(length))
     spans[0] = o
     for k in range(length):
         out[o + k] = varints[k]
