@@ -77,7 +77,6 @@ class RigLogWriter:
         self._status_seq: dict[str, int] = {}
         self._previews: dict[str, tuple[int, Decimator]] = {}
         self._pending: dict[str, list[tuple[int, float, np.ndarray]]] = {}  # channel -> blocks (index, dt, samples)
-        self._pending_samples: dict[str, int] = {}
         self._preview_rate = preview_rate
         self._levels: set[int] = set()
         self._level_id = 0
@@ -177,9 +176,9 @@ class RigLogWriter:
             index, _, last = pending[-1]
             if index + last.size != raw.index:  # not contiguous: the filter restarts at this block
                 self._write_previews(channel)
-        self._pending.setdefault(channel, []).append((raw.index, raw.dt, samples))
-        self._pending_samples[channel] = self._pending_samples.get(channel, 0) + samples.size
-        if self._pending_samples[channel] >= PREVIEW_BATCH:
+        pending = self._pending.setdefault(channel, [])
+        pending.append((raw.index, raw.dt, samples))
+        if sum(block.size for _, _, block in pending) >= PREVIEW_BATCH:
             self._write_previews(channel)
 
     def write_previews(self) -> None:
@@ -189,7 +188,6 @@ class RigLogWriter:
 
     def _write_previews(self, channel: str) -> None:
         blocks = self._pending.pop(channel, [])
-        self._pending_samples[channel] = 0
         if not blocks:
             return
         index, dt, _ = blocks[0]
