@@ -153,25 +153,40 @@ def _exp_first_moment(z: np.ndarray) -> np.ndarray:
     return out
 
 
-def _trapezoid_nodes(beta: float, spacing: float, tolerance: float, ratio: float):
-    """Nodes of k(t) for 1/ratio <= t <= 1 from the substitution s = exp(x - exp(-x))
-    in k(t) = sin(pi a)/pi integral_0^inf s^(a-1) exp(-s t) ds, a = 1 - beta
-    (McLean, 'Exponential sum approximations for t^-beta', 2018): the integrand
-    decays double-exponentially as x -> -inf, so the trapezoidal rule needs few
-    nodes for the slowly decaying small-s end."""
+def _trapezoid_range(beta: float, tolerance: float, ratio: float) -> tuple[float, float]:
+    """The x range of the trapezoidal rule of ``_trapezoid_nodes``: below x_low the integrand, at
+    most its t = 0 value, is negligible against k(1); above x_high exp(-s t) is, for t >= 1/ratio."""
     a = 1.0 - beta
     prefactor = math.sin(math.pi * a) / math.pi
     x_high = math.log(ratio * (math.log(1.0 / tolerance) + 40.0))
-    # walk down until the integrand, at most its t = 0 value, is negligible against k(1)
     floor = tolerance * 1e-3 / math.gamma(beta)
     x_low = 0.0
     while prefactor * math.exp(a * (x_low - math.exp(-x_low))) * (1.0 + math.exp(-x_low)) > floor:
         x_low -= 0.05
+    return x_low, x_high
+
+
+def _trapezoid_nodes(beta: float, spacing: float, x_low: float, x_high: float):
+    """Nodes of k(t) for 1/ratio <= t <= 1 from the substitution s = exp(x - exp(-x))
+    in k(t) = sin(pi a)/pi integral_0^inf s^(a-1) exp(-s t) ds, a = 1 - beta
+    (McLean, 'Exponential sum approximations for t^-beta', 2018): the integrand
+    decays double-exponentially as x -> -inf, so the trapezoidal rule needs few
+    nodes for the slowly decaying small-s end. [x_low, x_high]: ``_trapezoid_range``."""
+    a = 1.0 - beta
+    prefactor = math.sin(math.pi * a) / math.pi
     nodes = np.arange(math.floor(x_low / spacing), math.ceil(x_high / spacing) + 1) * spacing
     log_s = nodes - np.exp(-nodes)
     w = prefactor * spacing * np.exp(a * log_s) * (1.0 + np.exp(-nodes))
     s = np.exp(log_s)  # may underflow to 0: such a node is a pure integrator
     return s, w
+
+
+PREFILTER = 16  # grid points a spacing's first test skips (``sum_of_exponentials``)
+
+
+def _relative_error(s: np.ndarray, w: np.ndarray, t: np.ndarray, exact: np.ndarray) -> float:
+    """max |sum_i w_i exp(-s_i t) - k(t)| / k(t) over the points t (k(t) = ``exact``)."""
+    return float(np.max(np.abs(np.exp(-np.multiply.outer(t, s)) @ w - exact) / exact))
 
 
 @lru_cache(maxsize=64)
@@ -188,24 +203,29 @@ def sum_of_exponentials(beta: float, min_lag: float, horizon: float, tolerance: 
     ratio = horizon / min_lag
     grid = np.geomspace(1.0 / ratio, 1.0, max(2000, int(400 * math.log10(ratio))))
     exact = kernel(beta, grid)
+    # a spacing is first tried on every PREFILTER-th point of the grid: a subset, so its error is
+    # at most the whole grid's (to rounding: the slack) and a spacing it refuses the whole grid
+    # refuses too; the same kernel as testing every spacing on the whole grid, at a tenth of the cost
+    coarse, coarse_exact = grid[::PREFILTER], exact[::PREFILTER]
+    x_low, x_high = _trapezoid_range(beta, tolerance * 0.25, ratio)
     # the trapezoidal error decays like exp(-c / spacing); start near the estimate
     spacing = 1.0
     for _ in range(40):
-        s, w = _trapezoid_nodes(beta, spacing, tolerance * 0.25, ratio)
+        s, w = _trapezoid_nodes(beta, spacing, x_low, x_high)
         keep = w * np.exp(-s / ratio) > tolerance * 1e-3 / math.gamma(beta)
         s, w = s[keep], w[keep]
-        approx = np.exp(-np.multiply.outer(grid, s)) @ w
-        error = float(np.max(np.abs(approx - exact) / exact))
-        if error <= tolerance:
-            scale = horizon ** (beta - 1.0)
-            return SumOfExponentials(
-                beta=beta,
-                min_lag=min_lag,
-                horizon=horizon,
-                tolerance=tolerance,
-                exponents=s / horizon,
-                weights=w * scale,
-                max_relative_error=error,
-            )
+        if _relative_error(s, w, coarse, coarse_exact) <= tolerance * (1.0 + 1e-9):
+            error = _relative_error(s, w, grid, exact)
+            if error <= tolerance:
+                scale = horizon ** (beta - 1.0)
+                return SumOfExponentials(
+                    beta=beta,
+                    min_lag=min_lag,
+                    horizon=horizon,
+                    tolerance=tolerance,
+                    exponents=s / horizon,
+                    weights=w * scale,
+                    max_relative_error=error,
+                )
         spacing *= 0.92
     raise ParameterError("tolerance", tolerance, "a tolerance the kernel quadrature reaches (>= 1e-14)")

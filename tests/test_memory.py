@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy import integrate
 
+from fmu_model import memory
 from fmu_model.errors import ParameterError
 from fmu_model.memory import kernel, local_weights, sum_of_exponentials, toeplitz_weights
 
@@ -54,6 +55,21 @@ def test_sum_of_exponentials_meets_tolerance_off_grid(beta, tolerance):
     relative = np.abs(soe.evaluate(t) - kernel(beta, t)) / kernel(beta, t)
     assert relative.max() <= tolerance
     assert soe.max_relative_error <= tolerance
+
+
+@pytest.mark.parametrize("beta", [0.05, 0.5, 0.95])
+@pytest.mark.parametrize("tolerance", [1e-4, 1e-10, 1e-14])
+@pytest.mark.parametrize("ratio", [1e4, 8e6, 1e10])
+def test_sum_of_exponentials_prefilter_keeps_the_whole_grid_search(beta, tolerance, ratio, monkeypatch):
+    # the first test of a spacing on a subset of the grid only skips spacings the whole grid
+    # refuses: the kernel is the one of testing every spacing on the whole grid (PREFILTER = 1)
+    args = (beta, 1e-3, 1e-3 * ratio, tolerance)
+    fast = sum_of_exponentials.__wrapped__(*args)
+    monkeypatch.setattr(memory, "PREFILTER", 1)
+    whole = sum_of_exponentials.__wrapped__(*args)
+    assert np.array_equal(fast.exponents, whole.exponents)
+    assert np.array_equal(fast.weights, whole.weights)
+    assert fast.max_relative_error == whole.max_relative_error <= tolerance
 
 
 def test_sum_of_exponentials_size_grows_with_log_of_horizon_only():
