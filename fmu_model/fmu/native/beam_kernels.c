@@ -62,11 +62,12 @@ static int implicit_step(double x, double v, double p, double dv, double force_n
 }
 
 /* kernels.predicted_change: the change over the coming step of a quantity whose last known
- * (0 .. 3) changes were d, d1, d2 (newest first), extrapolated as a constant, linearly,
- * quadratically or cubically */
-static double predicted_change(double d, double d1, double d2, int known)
+ * (0 .. 4) changes were d, d1, d2, d3 (newest first), extrapolated as a polynomial of degree
+ * known (constant .. quartic) */
+static double predicted_change(double d, double d1, double d2, double d3, int known)
 {
-    if (known >= 3) return 3.0 * (d - d1) + d2;
+    if (known >= 4) return 4.0 * (d + d2) - 6.0 * d1 - d3;
+    if (known == 3) return 3.0 * (d - d1) + d2;
     if (known == 2) return 2.0 * d - d1;
     if (known == 1) return d;
     return 0.0;
@@ -160,7 +161,7 @@ int gb_run_fast(double *x, double *v, double *p, double *dv, double *dp, double 
     long done = 0;
     for (long n = 0; n < nodes - 1; ++n) {
         double y = vs - v0, x1, v1, p1;
-        status = implicit_step(xs, vs, ps, predicted_change(dvs, dv1, dv2, known), force[n], force[n + 1],
+        status = implicit_step(xs, vs, ps, predicted_change(dvs, dv1, dv2, 0.0, known), force[n], force[n + 1],
                                history + w_prev * y, h, zeta, kappa, b, e, stiff, v0, &x1, &v1, &p1);
         if (status != GB_KERNEL_OK) break;
         history = advance_memory(source, memory, y, v1 - v0, c, size);
@@ -245,8 +246,9 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
     double f_now[GB_MAX_MODES], q[GB_MAX_MODES], e[GB_MAX_MODES], x_base[GB_MAX_MODES], stiff[GB_MAX_MODES];
     double residual[GB_MAX_MODES], delta[GB_MAX_MODES], y[GB_MAX_GRID], linear[GB_MAX_MODES];
     double inv_e[GB_MAX_MODES], inv_linear[GB_MAX_MODES]; /* products instead of divisions in the step */
-    /* the cubic load of the Newton's last pass, at the current node and its last three changes */
-    double cubic[GB_MAX_MODES], cubic_old[GB_MAX_MODES], dc[GB_MAX_MODES], dc1[GB_MAX_MODES], dc2[GB_MAX_MODES];
+    /* the cubic load of the Newton's last pass, at the current node and its last four changes */
+    double cubic[GB_MAX_MODES], cubic_old[GB_MAX_MODES], dc[GB_MAX_MODES], dc1[GB_MAX_MODES], dc2[GB_MAX_MODES],
+        dc3[GB_MAX_MODES];
     int known = 0; /* changes of the cubic load known in this call */
     double jacobian[GB_MAX_MODES][GB_MAX_MODES];
     int pivots[GB_MAX_MODES];
@@ -284,7 +286,7 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
             q[i] = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i]) - v0[i] -
                    b[i] * (history[i] + c->w_prev * (v[i] - v0[i])) - h * zeta[i] * v0[i];
             x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] * inv_e[i];
-            double c_next = cubic_old[i] + predicted_change(dc[i], dc1[i], dc2[i], known);
+            double c_next = cubic_old[i] + predicted_change(dc[i], dc1[i], dc2[i], dc3[i], known);
             x1[i] = (x_base[i] - stiff[i] * c_next) * inv_linear[i];
         }
         /* simplified Newton; its last pass evaluates r at the new node, or r is carried to it by
@@ -399,6 +401,7 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
         for (int i = 0; i < n; ++i) {
             history[i] = advance_memory(source + (long)i * size, memory + (long)i * size, v[i] - v0[i],
                                         v1[i] - v0[i], c, size);
+            dc3[i] = dc2[i];
             dc2[i] = dc1[i];
             dc1[i] = dc[i];
             dc[i] = cubic[i] - cubic_old[i];
@@ -412,7 +415,7 @@ int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, c
             largest = fmax(largest, fabs(x[i]));
         }
         source = memory;
-        known = known < 3 ? known + 1 : 3;
+        known = known < 4 ? known + 1 : 4;
         ++done;
         if (largest > escape_level) {
             status = GB_KERNEL_ESCAPED;
