@@ -140,11 +140,12 @@ def test_two_ctrl_c_leave_at_once_with_a_finished_file(tmp_path):
 @pytest.mark.integration
 @pytest.mark.slow
 def test_sigterm_interrupts_a_long_block_within_a_second(tmp_path):
-    """plant.step = 2e-8 (2500 solver steps a sample, one 1000-sample block takes seconds):
-    SIGTERM while the beam is inside its first block ends the run within 1.5 s of the signal
-    (STOP_GRACE_S = 0.5 s, then the plant checks between chunks planned at 0.25 s, 50
-    samples), not after the block."""
-    text = (FULL_SCENE.replace("step = 2.5e-6", "step = 2e-8")
+    """plant.step = 1e-9 (50000 solver steps a sample: one 1000-sample block takes about 3 s at
+    55 ns a step, the fastest machine seen; at 2e-8 it took 0.14 s there and the run ended before
+    the signal): SIGTERM while the beam is inside its first block ends the run within 1.5 s of
+    the signal (STOP_GRACE_S = 0.5 s, then the plant checks between chunks planned at 0.25 s,
+    2 samples), not after the block."""
+    text = (FULL_SCENE.replace("step = 2.5e-6", "step = 1e-9")
             .replace("block_size = 500", "block_size = 1000")
             .replace("holds = [0.15, 0.15]", "holds = [0.1, 0.1]"))
     process, out = _start_run(tmp_path, text)

@@ -356,20 +356,38 @@ ADDED_SINCE_V1 = {"chain_status"}  # the replay reads the chain's final statuses
 ADDED_PER_LEVEL = {"amplifier_clipped_samples", "exciter_limited_samples"}  # clipping shows per level
 
 
+def _as_recorded(value, recorded) -> bool:
+    """``value`` equals ``recorded``: numbers to 1e-12 (absolute below 1), the rest exactly. Values
+    read off the log agree to the last digit on one machine, but FFT rounding differs with the
+    CPU's vector unit: a gauge phase difference of 0.047 degrees (two phases of ~1e2 degrees
+    subtracted) moved by 1.3e-14 degrees on another machine."""
+    if isinstance(recorded, float):
+        return value == pytest.approx(recorded, rel=1e-12, abs=1e-12)
+    if isinstance(recorded, list):
+        return (isinstance(value, list) and len(value) == len(recorded)
+                and all(_as_recorded(v, r) for v, r in zip(value, recorded)))
+    if isinstance(recorded, dict):
+        return (isinstance(value, dict) and set(value) == set(recorded)
+                and all(_as_recorded(value[k], r) for k, r in recorded.items()))
+    return value == recorded
+
+
 def _same_as_before(report: dict, expected: dict) -> None:
-    """Everything the v1 code reported on the fixture is reported the same, to the last digit;
-    the only differences are the keys the replay has added since. The Melnikov numbers (closed
-    forms of the scene's parameters, not of the log) hold to 1e-14: zeta(q + 1) and Gamma(2 - q)
-    are now evaluated by analysis.melnikov itself, within 8 ulp of the scipy values recorded."""
+    """Everything the v1 code reported on the fixture is reported the same (``_as_recorded``); the
+    only differences are the keys the replay has added since. The Melnikov numbers (closed forms
+    of the scene's parameters, not of the log) hold to 1e-14: zeta(q + 1) and Gamma(2 - q) are now
+    evaluated by analysis.melnikov itself, within 8 ulp of the scipy values recorded."""
     assert set(report) - set(expected) <= ADDED_SINCE_V1 and set(expected) <= set(report)
-    exact = [k for k in expected if k not in ("levels", "melnikov")]
-    assert {k: report[k] for k in exact} == {k: expected[k] for k in exact}
+    for key in expected:
+        if key not in ("levels", "melnikov"):
+            assert _as_recorded(report[key], expected[key]), (key, report[key], expected[key])
     theory, recorded = report["melnikov"], expected["melnikov"]
     assert set(theory) == set(recorded)
     for key, value in recorded.items():
         assert theory[key] == (pytest.approx(value, rel=1e-14) if isinstance(value, float) else value), key
     for level, old in zip(report["levels"], expected["levels"], strict=True):
-        assert {k: level[k] for k in old} == old
+        for key, value in old.items():
+            assert _as_recorded(level[key], value), (key, level[key], value)
         assert set(level) - set(old) <= ADDED_PER_LEVEL
 
 

@@ -159,6 +159,10 @@ def _ode_benettin(damping, amplitude, omega, duration, transient, interval):
 
     y = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 1.0])
     y = solve_ivp(rhs, (0.0, transient), y, method="DOP853", rtol=1e-9, atol=1e-11).y[:, -1]
+    # the tangent vectors start orthonormal after the transient: carried through it unnormalised
+    # they come out nearly parallel (condition ~e^26), and the first interval's QR then put an
+    # error of 3 into log |det| (2e-3 in the exponents' sum, seen on one machine)
+    y[2:] = [1.0, 0.0, 0.0, 1.0]
     t, logs = transient, np.zeros(2)
     for _ in range(int(duration / interval)):
         y = solve_ivp(rhs, (t, t + interval), y, method="DOP853", rtol=1e-9, atol=1e-11).y[:, -1]
@@ -182,7 +186,8 @@ def test_q_to_one_limit_matches_integer_order_benettin():
     state = solver.run(solver.initial_state(), 200.0, drive=drive, record_every=40000).state
     fractional = lyapunov_exponents(solver, state, 3000.0, drive=drive, count=2)
     reference = _ode_benettin(0.1, 30.0, 1.4, 1500.0, 100.0, 10.0)
-    assert reference[0] + reference[1] == pytest.approx(-0.1, abs=1e-3)  # the reference's own trace check
+    # the reference's own trace check: -d exactly (measured within 2e-10)
+    assert reference[0] + reference[1] == pytest.approx(-0.1, abs=1e-6)
     assert fractional.largest == pytest.approx(reference[0], rel=0.2)
     assert abs(fractional.exponents[1]) < 0.01
 
