@@ -11,8 +11,9 @@ I^beta: second order, A-stable in the linear part, one scalar Newton solve a
 step. Kernels take arrays and floats only and report a status code; the
 orchestration in ``solver`` turns codes into results and errors.
 
-One loop per state layout: ``run_fast`` (one mode) and ``run_fast_modes`` (N modes), each
-optionally carrying tangent vectors (``fmu_model.tangent``) for Lyapunov exponents;
+One loop per state layout: ``run_fast`` (one mode) and ``run_fast_modes`` (N modes, compiled
+for each N by ``modes_kernel``), each optionally carrying tangent vectors (``fmu_model.tangent``)
+for Lyapunov exponents;
 ``run_full_block`` for the full memory. The restoring force and its derivative are in
 ``fmu_model.restoring``.
 """
@@ -290,376 +291,399 @@ def accumulate_exponential_memory(ys, decay, phi_prev, phi_next, memory):
             memory[i] = decay[i] * memory[i] + phi_prev[i] * ys[m - 1] + phi_next[i] * ys[m]
 
 
-@njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True)
-def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness, grid_shapes,
-                   load_weights, b, w_prev, w_self, history_weight, decay, phi_prev, phi_next,
-                   escape_level, stride, out_x, out_v, vectors, metric, renorm_every, log_growth):
-    """``run_fast`` for N modes (docs/model.md section 3, several modes): x, v, p, dv, dp (N,) and
-    memory (N, K) are advanced in place over force.size - 1 steps; ``force`` is the scaled point
-    force at the nodes, mode i receiving force * drive_i; the cubic load is in grid form
-    (``fmu_model.restoring``: grid_shapes (G, N), load_weights (N, G)); out_x, out_v are
-    (records, N). Tangent vectors as in ``run_fast``, laid out as in
-    ``fmu_model.tangent`` (k x (3N + N K or 3N)) and advanced in this loop by that module's
-    N-mode formulas (R(x) carried over as R(x1) of the step before, J = I + diag(s) R(x1)
-    LU-factored once a step); a singular J stops them as a collapse does. Returns (status, steps
-    done, steps covered by log_growth).
+_MODES_KERNELS: dict = {}
 
-    Each step is ``implicit_step`` per mode with an N-dimensional Newton solve of
-    x1_i - x_base_i + s_i r_i(x1) = 0, r_i = Omega_i^2 x1_i + c_i(x1) (``restoring.modal_restoring``,
-    c the cubic load), s_i = h^2 / (4 e_i). The predictor is the root of the linear part with c
-    extrapolated: x1_i = (x_base_i - s_i c_i) / (1 + s_i Omega_i^2), c quartically in the step
-    from its last four changes in the call (``predicted_change``; constant .. cubic at the call's
-    first four steps). The predictor's error is s_i times c's extrapolation error, below rounding
-    here, so one pass of the cubic load usually ends the step. Counted (2026-12-22, the JIT off):
-    the rig's off-centre scene (scenes/off-centre-modes.toml, 3 modes) takes 1.10 passes a step,
-    against 1.85 with c extrapolated cubically (the second passes are now only the four steps
-    after each of the force's sample-to-sample kinks); quintically, 1.08. The Newton iteration is simplified: it starts with the
-    linear part of the Jacobian, J0 = I + diag(s_i Omega_i^2) (diagonal; the cubic part s_i R_c(x1)
-    is ~1e-6 of it here), so an update costs no factorisation. It stops when the cubic part's
-    change over the update d is below rounding: by |c(x - d) - c(x)| <= load_bound (max |y_g| +
-    shape_bound |d|)^2 |d| (the grid form's sums of |weights| and |shapes|), when 0.5 h times that
-    (what it moves v1 and p1 by) is <= 1e-17 (1 + |x1|); then x1 - d is the new node and r is
-    carried to it by its linear part, r - Omega^2 d. Otherwise, as before: converged after two
-    updates at least when the error left, about change^2 / (the change before) for a linear
-    contraction, is below 1e-16 (1 + |x1|) and the change below 1e-9 (1 + |x1|), with one more pass
-    for r at the new node. (A bound of 1e-16 left errors of 7e-14 of the peak after 0.1 s, since
-    they add up step after step; with 1e-17 x and v stay within 3e-15 and the memory within
-    1.5e-14 of their peaks of the three-pass Newton's, measured over all bench_modes runs.) If an update is above a tenth of the
-    one before, the whole Jacobian I + diag(s_i) R(x1) (R in grid form, ``fmu_model.restoring``) is
-    LU-factored with partial pivoting there and reused while the updates keep contracting,
-    refactored otherwise. r at the old node is carried over from the step before.
 
-    The step is written out in this one loop, not as calls of helpers: numba counts references
-    (atomic increments and decrements) to every array handed to a function, inlined ones too.
-    Measured side by side (2026-12-15, CPU time, a step with one tangent vector): the grid-form
-    slope R and the LU as ``inline="always"`` helpers (``restoring``-style, one source for the
-    Newton's whole Jacobian and the tangent map's J) cost +60, +106, +95 ns a step at N = 1, 3, 5
-    (+18, +11, +5 %; the plain step was unchanged, as the Newton's LU is rare), and handing the
-    tangent map's 22 arrays to a function cost 0.4 us a step. So R is written out here for the
-    Newton's whole Jacobian, the tangent map's J and R at a call's first node, and the LU for the
-    first two."""
-    n = x.size
-    n_terms = memory.shape[1]
-    n_grid = grid_shapes.shape[0]
-    tracked = vectors.shape[0]
-    history = np.empty(n)
-    x1 = np.empty(n)
-    y_old = np.empty(n)  # v - v0 at the step's two nodes
-    y_new = np.empty(n)
-    r_old = np.empty(n)
-    r_new = np.empty(n)
-    f_now = np.empty(n)
-    q = np.empty(n)
-    e = np.empty(n)
-    x_base = np.empty(n)
-    stiff = np.empty(n)
-    residual = np.empty(n)
-    delta = np.empty(n)
-    y = np.empty(n_grid)
-    jacobian = np.empty((n, n))
-    pivots = np.empty(n, dtype=np.int64)
-    slope_old = np.empty((n, n))
-    slope_new = np.empty((n, n))
-    matrix = np.empty((n, n))
-    tangent_pivots = np.empty(n, dtype=np.int64)
-    work = np.empty((5, n))
-    n_memory = (vectors.shape[1] - PHYSICAL * n) // n  # K, or 0 without the memory
-    linear = np.empty(n)
-    inv_e = np.empty(n)
-    inv_linear = np.empty(n)
-    cubic = np.empty(n)  # the cubic load c(x1) of the Newton's last pass
-    cubic_old = np.empty(n)  # c at the current node, and its last four changes (newest first)
-    dc = np.empty(n)
-    dc1 = np.empty(n)
-    dc2 = np.empty(n)
-    dc3 = np.empty(n)
-    known = 0  # changes of c known in this call
-    # |c(x - d) - c(x)|_i <= sum_g |load_weights[i, g]| 3 (|y_g| + |(S d)_g|)^2 |(S d)_g|
-    #                     <= load_bound (max |y_g| + shape_bound max |d|)^2 max |d|
-    shape_bound = 0.0
-    for g in range(n_grid):
-        acc = 0.0
-        for j in range(n):
-            acc += abs(grid_shapes[g, j])
-        shape_bound = max(shape_bound, acc)
-    load_bound = 0.0
-    for i in range(n):
-        acc = 0.0
+def modes_kernel(n_modes: int, grid_points: int):
+    """``run_fast_modes`` (below) compiled for ``n_modes`` modes and a cubic load on ``grid_points``
+    points, both constants to the compiler, which unrolls the step's small loops over them.
+    Measured side by side (2026-12-22, CPU time, 0.1 s from rest, the generic loop of one
+    compilation for every N against these): 3 modes 160 -> 141-148 ns a step, 2 modes 1.99 -> 1.63 x
+    and 5 modes 4.45 -> 4.23 x the scalar loop's cost, the 3-mode Lyapunov run (one tangent vector
+    with the memory) 20.2 -> 15.3-16.4 ms. Each (N, G) compiles once (about 8 s) and is cached on
+    disk like every kernel: numba keys a closure's cache entry by the values it closes over."""
+    key = (int(n_modes), int(grid_points))
+    kernel = _MODES_KERNELS.get(key)
+    if kernel is None:
+        kernel = _MODES_KERNELS[key] = _run_fast_modes_for(*key)
+    return kernel
+
+
+def _run_fast_modes_for(n_modes: int, grid_points: int):
+    @njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True)
+    def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness, grid_shapes,
+                       load_weights, b, w_prev, w_self, history_weight, decay, phi_prev, phi_next,
+                       escape_level, stride, out_x, out_v, vectors, metric, renorm_every, log_growth):
+        """``run_fast`` for N modes (docs/model.md section 3, several modes): x, v, p, dv, dp (N,) and
+        memory (N, K) are advanced in place over force.size - 1 steps; ``force`` is the scaled point
+        force at the nodes, mode i receiving force * drive_i; the cubic load is in grid form
+        (``fmu_model.restoring``: grid_shapes (G, N), load_weights (N, G)); out_x, out_v are
+        (records, N). Tangent vectors as in ``run_fast``, laid out as in
+        ``fmu_model.tangent`` (k x (3N + N K or 3N)) and advanced in this loop by that module's
+        N-mode formulas (R(x) carried over as R(x1) of the step before, J = I + diag(s) R(x1)
+        LU-factored once a step); a singular J stops them as a collapse does. Returns (status, steps
+        done, steps covered by log_growth).
+
+        Each step is ``implicit_step`` per mode with an N-dimensional Newton solve of
+        x1_i - x_base_i + s_i r_i(x1) = 0, r_i = Omega_i^2 x1_i + c_i(x1) (``restoring.modal_restoring``,
+        c the cubic load), s_i = h^2 / (4 e_i). The predictor is the root of the linear part with c
+        extrapolated: x1_i = (x_base_i - s_i c_i) / (1 + s_i Omega_i^2), c quartically in the step
+        from its last four changes in the call (``predicted_change``; constant .. cubic at the call's
+        first four steps). The predictor's error is s_i times c's extrapolation error, below rounding
+        here, so one pass of the cubic load usually ends the step. Counted (2026-12-22, the JIT off):
+        the rig's off-centre scene (scenes/off-centre-modes.toml, 3 modes) takes 1.10 passes a step,
+        against 1.85 with c extrapolated cubically (the second passes are now only the four steps
+        after each of the force's sample-to-sample kinks); quintically, 1.08. The Newton iteration is simplified: it starts with the
+        linear part of the Jacobian, J0 = I + diag(s_i Omega_i^2) (diagonal; the cubic part s_i R_c(x1)
+        is ~1e-6 of it here), so an update costs no factorisation. It stops when the cubic part's
+        change over the update d is below rounding: by |c(x - d) - c(x)| <= load_bound (max |y_g| +
+        shape_bound |d|)^2 |d| (the grid form's sums of |weights| and |shapes|), when 0.5 h times that
+        (what it moves v1 and p1 by) is <= 1e-17 (1 + |x1|); then x1 - d is the new node and r is
+        carried to it by its linear part, r - Omega^2 d. Otherwise, as before: converged after two
+        updates at least when the error left, about change^2 / (the change before) for a linear
+        contraction, is below 1e-16 (1 + |x1|) and the change below 1e-9 (1 + |x1|), with one more pass
+        for r at the new node. (A bound of 1e-16 left errors of 7e-14 of the peak after 0.1 s, since
+        they add up step after step; with 1e-17 x and v stay within 3e-15 and the memory within
+        1.5e-14 of their peaks of the three-pass Newton's, measured over all bench_modes runs.) If an update is above a tenth of the
+        one before, the whole Jacobian I + diag(s_i) R(x1) (R in grid form, ``fmu_model.restoring``) is
+        LU-factored with partial pivoting there and reused while the updates keep contracting,
+        refactored otherwise. r at the old node is carried over from the step before.
+
+        The step is written out in this one loop, not as calls of helpers: numba counts references
+        (atomic increments and decrements) to every array handed to a function, inlined ones too.
+        Measured side by side (2026-12-15, CPU time, a step with one tangent vector): the grid-form
+        slope R and the LU as ``inline="always"`` helpers (``restoring``-style, one source for the
+        Newton's whole Jacobian and the tangent map's J) cost +60, +106, +95 ns a step at N = 1, 3, 5
+        (+18, +11, +5 %; the plain step was unchanged, as the Newton's LU is rare), and handing the
+        tangent map's 22 arrays to a function cost 0.4 us a step. So R is written out here for the
+        Newton's whole Jacobian, the tangent map's J and R at a call's first node, and the LU for the
+        first two."""
+        n = n_modes  # constants of this compilation: its loops over modes and grid points unroll
+        n_terms = memory.shape[1]
+        n_grid = grid_points
+        if x.size != n or memory.shape[0] != n or grid_shapes.shape[0] != n_grid or grid_shapes.shape[1] != n:
+            raise ValueError("run_fast_modes: arrays of another mode or grid point count than compiled for")
+        tracked = vectors.shape[0]
+        history = np.empty(n)
+        x1 = np.empty(n)
+        y_old = np.empty(n)  # v - v0 at the step's two nodes
+        y_new = np.empty(n)
+        r_old = np.empty(n)
+        r_new = np.empty(n)
+        f_now = np.empty(n)
+        q = np.empty(n)
+        e = np.empty(n)
+        x_base = np.empty(n)
+        stiff = np.empty(n)
+        residual = np.empty(n)
+        delta = np.empty(n)
+        y = np.empty(n_grid)
+        jacobian = np.empty((n, n))
+        pivots = np.empty(n, dtype=np.int64)
+        slope_old = np.empty((n, n))
+        slope_new = np.empty((n, n))
+        matrix = np.empty((n, n))
+        tangent_pivots = np.empty(n, dtype=np.int64)
+        work = np.empty((5, n))
+        n_memory = (vectors.shape[1] - PHYSICAL * n) // n  # K, or 0 without the memory
+        linear = np.empty(n)
+        inv_e = np.empty(n)
+        inv_linear = np.empty(n)
+        cubic = np.empty(n)  # the cubic load c(x1) of the Newton's last pass
+        cubic_old = np.empty(n)  # c at the current node, and its last four changes (newest first)
+        dc = np.empty(n)
+        dc1 = np.empty(n)
+        dc2 = np.empty(n)
+        dc3 = np.empty(n)
+        known = 0  # changes of c known in this call
+        # |c(x - d) - c(x)|_i <= sum_g |load_weights[i, g]| 3 (|y_g| + |(S d)_g|)^2 |(S d)_g|
+        #                     <= load_bound (max |y_g| + shape_bound max |d|)^2 max |d|
+        shape_bound = 0.0
         for g in range(n_grid):
-            acc += abs(load_weights[i, g])
-        load_bound = max(load_bound, 3.0 * acc * shape_bound)
-    for i in range(n):
-        e[i] = 1.0 + b[i] * w_self + h * zeta[i]
-        stiff[i] = 0.25 * h * h / e[i]
-        linear[i] = 1.0 + stiff[i] * stiffness[i]
-        inv_e[i] = 1.0 / e[i]  # products instead of divisions in the step
-        inv_linear[i] = 1.0 / linear[i]
-    for i in range(n):
-        history[i] = memory_history(memory[i], history_weight)
-    modal_restoring(x, stiffness, grid_shapes, load_weights, y, r_old)
-    for i in range(n):
-        cubic_old[i] = r_old[i] - stiffness[i] * x[i]
-    if tracked:  # R(x) in grid form, for the tangent map of the first step
-        for i in range(n):
+            acc = 0.0
             for j in range(n):
-                slope_old[i, j] = 0.0
-        for g in range(n_grid):
-            yg = 3.0 * y[g] * y[g]
+                acc += abs(grid_shapes[g, j])
+            shape_bound = max(shape_bound, acc)
+        load_bound = 0.0
+        for i in range(n):
+            acc = 0.0
+            for g in range(n_grid):
+                acc += abs(load_weights[i, g])
+            load_bound = max(load_bound, 3.0 * acc * shape_bound)
+        for i in range(n):
+            e[i] = 1.0 + b[i] * w_self + h * zeta[i]
+            stiff[i] = 0.25 * h * h / e[i]
+            linear[i] = 1.0 + stiff[i] * stiffness[i]
+            inv_e[i] = 1.0 / e[i]  # products instead of divisions in the step
+            inv_linear[i] = 1.0 / linear[i]
+        for i in range(n):
+            history[i] = memory_history(memory[i], history_weight)
+        modal_restoring(x, stiffness, grid_shapes, load_weights, y, r_old)
+        for i in range(n):
+            cubic_old[i] = r_old[i] - stiffness[i] * x[i]
+        if tracked:  # R(x) in grid form, for the tangent map of the first step
             for i in range(n):
-                factor = load_weights[i, g] * yg
                 for j in range(n):
-                    slope_old[i, j] += factor * grid_shapes[g, j]
-        for i in range(n):
-            slope_old[i, i] += stiffness[i]
-    status = STATUS_OK
-    steps = 0
-    covered = 0
-    until_record = stride
-    record = 0
-    for step in range(force.size - 1):
-        force_now = force[step]
-        force_next = force[step + 1]
-        # -- the implicit step: the trapezoidal rule's right-hand side and the predictor
-        for i in range(n):
-            f_now[i] = force_now * drive[i] - 2.0 * zeta[i] * v[i] - r_old[i]
-            q[i] = (p[i] + 0.5 * h * (f_now[i] + force_next * drive[i]) - v0[i]
-                    - b[i] * (history[i] + w_prev * (v[i] - v0[i])) - h * zeta[i] * v0[i])
-            x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] * inv_e[i]
-            # the predictor: the root of the linear part with c extrapolated (``predicted_change``)
-            c_next = cubic_old[i] + predicted_change(dc[i], dc1[i], dc2[i], dc3[i], known)
-            x1[i] = (x_base[i] - stiff[i] * c_next) * inv_linear[i]
-        # -- simplified Newton; its last pass evaluates r at the new node, or r is carried to it
-        # by its linear part when the cubic part's change is below rounding
-        converged = False
-        full = False
-        factored = False
-        last = math.inf
-        for iteration in range(_NEWTON_ITERATIONS + 1):
-            peak = 0.0
-            size = 0.0
-            for g in range(n_grid):  # r_new = r(x1) in grid form
-                acc = 0.0
-                for j in range(n):
-                    acc += grid_shapes[g, j] * x1[j]
-                y[g] = acc
-                peak = max(peak, abs(acc))
-            update = not (full or converged or iteration == _NEWTON_ITERATIONS)
-            change = 0.0
-            for i in range(n):
-                acc = 0.0
-                for g in range(n_grid):
-                    yg = y[g]
-                    acc += load_weights[i, g] * (yg * yg * yg)
-                cubic[i] = acc
-                r_new[i] = stiffness[i] * x1[i] + acc
-                residual[i] = x1[i] - x_base[i] + stiff[i] * r_new[i]
-                size = max(size, abs(x1[i]))
-                if update:  # J0 = I + diag(s_i Omega_i^2): the linear part, diagonal
-                    delta[i] = residual[i] * inv_linear[i]
-                    x1[i] -= delta[i]
-                    change = max(change, abs(delta[i]))
-            if converged or iteration == _NEWTON_ITERATIONS:
-                break
-            if full:
-                if not factored:  # J = I + diag(s) R(x1), LU with partial pivoting
-                    for i in range(n):
-                        for j in range(n):
-                            jacobian[i, j] = 0.0
-                    for g in range(n_grid):
-                        yg = 3.0 * y[g] * y[g]
-                        for i in range(n):
-                            factor = stiff[i] * load_weights[i, g] * yg
-                            for j in range(n):
-                                jacobian[i, j] += factor * grid_shapes[g, j]
-                    for i in range(n):
-                        jacobian[i, i] += 1.0 + stiff[i] * stiffness[i]
-                    singular = False
-                    for col in range(n):
-                        pivot = col
-                        for row in range(col + 1, n):
-                            if abs(jacobian[row, col]) > abs(jacobian[pivot, col]):
-                                pivot = row
-                        pivots[col] = pivot
-                        if abs(jacobian[pivot, col]) < 1e-300:
-                            singular = True
-                            break
-                        if pivot != col:
-                            for k in range(n):
-                                jacobian[col, k], jacobian[pivot, k] = jacobian[pivot, k], jacobian[col, k]
-                        for row in range(col + 1, n):
-                            factor = jacobian[row, col] / jacobian[col, col]
-                            jacobian[row, col] = factor
-                            for k in range(col + 1, n):
-                                jacobian[row, k] -= factor * jacobian[col, k]
-                    if singular:
-                        break
-                    factored = True
-                for col in range(n):  # delta = J^-1 residual: the row swaps, then L and U
-                    pivot = pivots[col]
-                    if pivot != col:
-                        residual[col], residual[pivot] = residual[pivot], residual[col]
-                for col in range(n):
-                    for row in range(col + 1, n):
-                        residual[row] -= jacobian[row, col] * residual[col]
-                for row in range(n - 1, -1, -1):
-                    acc = residual[row]
-                    for k in range(row + 1, n):
-                        acc -= jacobian[row, k] * delta[k]
-                    delta[row] = acc / jacobian[row, row]
-                for i in range(n):
-                    x1[i] -= delta[i]
-                    change = max(change, abs(delta[i]))
-            if not math.isfinite(change):
-                break
-            reach = peak + shape_bound * change
-            if 0.5 * h * load_bound * reach * reach * change <= 1e-17 * (1.0 + size):
-                # r(x1 - delta) = r(x1) - Omega^2 delta + (the cubic part's change, which moves
-                # v1 and p1 by less than 0.5 h times this bound: rounding)
-                for i in range(n):
-                    r_new[i] -= stiffness[i] * delta[i]
-                converged = True
-                break
-            tolerance = 1e-9 * (1.0 + size)
-            # with J0 the error left is about change^2 / last (a linear contraction): <= 1e-16 (1 + size)
-            converged = change <= tolerance and (full or change == 0.0 or (
-                iteration > 0 and change * change <= 1e-7 * tolerance * last))
-            if change > 0.1 * last:
-                full = True
-                factored = False
-            last = change
-        if not converged:
-            status = STATUS_NO_CONVERGENCE
-            break
-        # -- the new node: v1, p1, and the state moves there (y = v - v0 at both nodes kept for the
-        # memory); every stride-th node is recorded (a count down: no integer division a step)
-        until_record -= 1
-        largest = 0.0
-        for i in range(n):
-            y_next = (q[i] - 0.5 * h * r_new[i]) * inv_e[i]
-            v1_i = v0[i] + y_next
-            p1_i = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i] - 2.0 * zeta[i] * v1_i - r_new[i])
-            y_old[i] = v[i] - v0[i]
-            y_new[i] = v1_i - v0[i]
-            dc3[i] = dc2[i]
-            dc2[i] = dc1[i]
-            dc1[i] = dc[i]
-            dc[i] = cubic[i] - cubic_old[i]
-            cubic_old[i] = cubic[i]
-            dv[i] = v1_i - v[i]
-            dp[i] = p1_i - p[i]
-            x[i] = x1[i]
-            v[i] = v1_i
-            p[i] = p1_i
-            r_old[i] = r_new[i]
-            largest = max(largest, abs(x1[i]))
-            if until_record == 0:
-                out_x[record, i] = x1[i]
-                out_v[record, i] = v1_i
-        if until_record == 0:
-            until_record = stride
-            record += 1
-        known = min(known + 1, 4)
-        steps += 1
-        if tracked:  # -- the tangent vectors: the derivative of the step (``fmu_model.tangent``)
-            for i in range(n):  # R(x1) in grid form, y_g from the Newton's last pass (at x1 to rounding)
-                for j in range(n):
-                    slope_new[i, j] = 0.0
+                    slope_old[i, j] = 0.0
             for g in range(n_grid):
                 yg = 3.0 * y[g] * y[g]
                 for i in range(n):
                     factor = load_weights[i, g] * yg
                     for j in range(n):
-                        slope_new[i, j] += factor * grid_shapes[g, j]
+                        slope_old[i, j] += factor * grid_shapes[g, j]
             for i in range(n):
-                slope_new[i, i] += stiffness[i]
-                for j in range(n):  # J = I + diag(s) R(x1)
-                    matrix[i, j] = stiff[i] * slope_new[i, j]
-                matrix[i, i] += 1.0
-            for col in range(n):  # LU with partial pivoting
-                pivot = col
-                for row in range(col + 1, n):
-                    if abs(matrix[row, col]) > abs(matrix[pivot, col]):
-                        pivot = row
-                tangent_pivots[col] = pivot
-                if abs(matrix[pivot, col]) < 1e-300:
-                    tracked = 0
+                slope_old[i, i] += stiffness[i]
+        status = STATUS_OK
+        steps = 0
+        covered = 0
+        until_record = stride
+        record = 0
+        for step in range(force.size - 1):
+            force_now = force[step]
+            force_next = force[step + 1]
+            # -- the implicit step: the trapezoidal rule's right-hand side and the predictor
+            for i in range(n):
+                f_now[i] = force_now * drive[i] - 2.0 * zeta[i] * v[i] - r_old[i]
+                q[i] = (p[i] + 0.5 * h * (f_now[i] + force_next * drive[i]) - v0[i]
+                        - b[i] * (history[i] + w_prev * (v[i] - v0[i])) - h * zeta[i] * v0[i])
+                x_base[i] = x[i] + 0.5 * h * (v[i] + v0[i]) + 0.5 * h * q[i] * inv_e[i]
+                # the predictor: the root of the linear part with c extrapolated (``predicted_change``)
+                c_next = cubic_old[i] + predicted_change(dc[i], dc1[i], dc2[i], dc3[i], known)
+                x1[i] = (x_base[i] - stiff[i] * c_next) * inv_linear[i]
+            # -- simplified Newton; its last pass evaluates r at the new node, or r is carried to it
+            # by its linear part when the cubic part's change is below rounding
+            converged = False
+            full = False
+            factored = False
+            last = math.inf
+            for iteration in range(_NEWTON_ITERATIONS + 1):
+                peak = 0.0
+                size = 0.0
+                for g in range(n_grid):  # r_new = r(x1) in grid form
+                    acc = 0.0
+                    for j in range(n):
+                        acc += grid_shapes[g, j] * x1[j]
+                    y[g] = acc
+                    peak = max(peak, abs(acc))
+                update = not (full or converged or iteration == _NEWTON_ITERATIONS)
+                change = 0.0
+                for i in range(n):
+                    acc = 0.0
+                    for g in range(n_grid):
+                        yg = y[g]
+                        acc += load_weights[i, g] * (yg * yg * yg)
+                    cubic[i] = acc
+                    r_new[i] = stiffness[i] * x1[i] + acc
+                    residual[i] = x1[i] - x_base[i] + stiff[i] * r_new[i]
+                    size = max(size, abs(x1[i]))
+                    if update:  # J0 = I + diag(s_i Omega_i^2): the linear part, diagonal
+                        delta[i] = residual[i] * inv_linear[i]
+                        x1[i] -= delta[i]
+                        change = max(change, abs(delta[i]))
+                if converged or iteration == _NEWTON_ITERATIONS:
                     break
-                if pivot != col:
-                    for k in range(n):
-                        matrix[col, k], matrix[pivot, k] = matrix[pivot, k], matrix[col, k]
-                for row in range(col + 1, n):
-                    factor = matrix[row, col] / matrix[col, col]
-                    matrix[row, col] = factor
-                    for k in range(col + 1, n):
-                        matrix[row, k] -= factor * matrix[col, k]
-            for t in range(tracked):  # work rows: d_force_now, d_q, rhs, dx1, dy1
-                for i in range(n):
-                    d_history = 0.0
-                    base = PHYSICAL * n + i * n_memory
-                    for k in range(n_memory):
-                        d_history += history_weight[k] * vectors[t, base + k]
-                    acc = 0.0
+                if full:
+                    if not factored:  # J = I + diag(s) R(x1), LU with partial pivoting
+                        for i in range(n):
+                            for j in range(n):
+                                jacobian[i, j] = 0.0
+                        for g in range(n_grid):
+                            yg = 3.0 * y[g] * y[g]
+                            for i in range(n):
+                                factor = stiff[i] * load_weights[i, g] * yg
+                                for j in range(n):
+                                    jacobian[i, j] += factor * grid_shapes[g, j]
+                        for i in range(n):
+                            jacobian[i, i] += 1.0 + stiff[i] * stiffness[i]
+                        singular = False
+                        for col in range(n):
+                            pivot = col
+                            for row in range(col + 1, n):
+                                if abs(jacobian[row, col]) > abs(jacobian[pivot, col]):
+                                    pivot = row
+                            pivots[col] = pivot
+                            if abs(jacobian[pivot, col]) < 1e-300:
+                                singular = True
+                                break
+                            if pivot != col:
+                                for k in range(n):
+                                    jacobian[col, k], jacobian[pivot, k] = jacobian[pivot, k], jacobian[col, k]
+                            for row in range(col + 1, n):
+                                factor = jacobian[row, col] / jacobian[col, col]
+                                jacobian[row, col] = factor
+                                for k in range(col + 1, n):
+                                    jacobian[row, k] -= factor * jacobian[col, k]
+                        if singular:
+                            break
+                        factored = True
+                    for col in range(n):  # delta = J^-1 residual: the row swaps, then L and U
+                        pivot = pivots[col]
+                        if pivot != col:
+                            residual[col], residual[pivot] = residual[pivot], residual[col]
+                    for col in range(n):
+                        for row in range(col + 1, n):
+                            residual[row] -= jacobian[row, col] * residual[col]
+                    for row in range(n - 1, -1, -1):
+                        acc = residual[row]
+                        for k in range(row + 1, n):
+                            acc -= jacobian[row, k] * delta[k]
+                        delta[row] = acc / jacobian[row, row]
+                    for i in range(n):
+                        x1[i] -= delta[i]
+                        change = max(change, abs(delta[i]))
+                if not math.isfinite(change):
+                    break
+                reach = peak + shape_bound * change
+                if 0.5 * h * load_bound * reach * reach * change <= 1e-17 * (1.0 + size):
+                    # r(x1 - delta) = r(x1) - Omega^2 delta + (the cubic part's change, which moves
+                    # v1 and p1 by less than 0.5 h times this bound: rounding)
+                    for i in range(n):
+                        r_new[i] -= stiffness[i] * delta[i]
+                    converged = True
+                    break
+                tolerance = 1e-9 * (1.0 + size)
+                # with J0 the error left is about change^2 / last (a linear contraction): <= 1e-16 (1 + size)
+                converged = change <= tolerance and (full or change == 0.0 or (
+                    iteration > 0 and change * change <= 1e-7 * tolerance * last))
+                if change > 0.1 * last:
+                    full = True
+                    factored = False
+                last = change
+            if not converged:
+                status = STATUS_NO_CONVERGENCE
+                break
+            # -- the new node: v1, p1, and the state moves there (y = v - v0 at both nodes kept for the
+            # memory); every stride-th node is recorded (a count down: no integer division a step)
+            until_record -= 1
+            largest = 0.0
+            for i in range(n):
+                y_next = (q[i] - 0.5 * h * r_new[i]) * inv_e[i]
+                v1_i = v0[i] + y_next
+                p1_i = p[i] + 0.5 * h * (f_now[i] + force_next * drive[i] - 2.0 * zeta[i] * v1_i - r_new[i])
+                y_old[i] = v[i] - v0[i]
+                y_new[i] = v1_i - v0[i]
+                dc3[i] = dc2[i]
+                dc2[i] = dc1[i]
+                dc1[i] = dc[i]
+                dc[i] = cubic[i] - cubic_old[i]
+                cubic_old[i] = cubic[i]
+                dv[i] = v1_i - v[i]
+                dp[i] = p1_i - p[i]
+                x[i] = x1[i]
+                v[i] = v1_i
+                p[i] = p1_i
+                r_old[i] = r_new[i]
+                largest = max(largest, abs(x1[i]))
+                if until_record == 0:
+                    out_x[record, i] = x1[i]
+                    out_v[record, i] = v1_i
+            if until_record == 0:
+                until_record = stride
+                record += 1
+            known = min(known + 1, 4)
+            steps += 1
+            if tracked:  # -- the tangent vectors: the derivative of the step (``fmu_model.tangent``)
+                for i in range(n):  # R(x1) in grid form, y_g from the Newton's last pass (at x1 to rounding)
                     for j in range(n):
-                        acc += slope_old[i, j] * vectors[t, j]
-                    d_v = vectors[t, n + i]
-                    work[0, i] = -2.0 * zeta[i] * d_v - acc
-                    work[1, i] = (vectors[t, 2 * n + i] + 0.5 * h * work[0, i]
-                                  - b[i] * (d_history + w_prev * d_v))
-                    work[2, i] = vectors[t, i] + 0.5 * h * d_v + 0.5 * h * work[1, i] / e[i]
-                for col in range(n):  # dx1 = J^-1 rhs: the row swaps, then L and U
-                    pivot = tangent_pivots[col]
-                    if pivot != col:
-                        work[2, col], work[2, pivot] = work[2, pivot], work[2, col]
-                for col in range(n):
+                        slope_new[i, j] = 0.0
+                for g in range(n_grid):
+                    yg = 3.0 * y[g] * y[g]
+                    for i in range(n):
+                        factor = load_weights[i, g] * yg
+                        for j in range(n):
+                            slope_new[i, j] += factor * grid_shapes[g, j]
+                for i in range(n):
+                    slope_new[i, i] += stiffness[i]
+                    for j in range(n):  # J = I + diag(s) R(x1)
+                        matrix[i, j] = stiff[i] * slope_new[i, j]
+                    matrix[i, i] += 1.0
+                for col in range(n):  # LU with partial pivoting
+                    pivot = col
                     for row in range(col + 1, n):
-                        work[2, row] -= matrix[row, col] * work[2, col]
-                for row in range(n - 1, -1, -1):
-                    acc = work[2, row]
-                    for k in range(row + 1, n):
-                        acc -= matrix[row, k] * work[3, k]
-                    work[3, row] = acc / matrix[row, row]
-                for i in range(n):
-                    acc = 0.0
+                        if abs(matrix[row, col]) > abs(matrix[pivot, col]):
+                            pivot = row
+                    tangent_pivots[col] = pivot
+                    if abs(matrix[pivot, col]) < 1e-300:
+                        tracked = 0
+                        break
+                    if pivot != col:
+                        for k in range(n):
+                            matrix[col, k], matrix[pivot, k] = matrix[pivot, k], matrix[col, k]
+                    for row in range(col + 1, n):
+                        factor = matrix[row, col] / matrix[col, col]
+                        matrix[row, col] = factor
+                        for k in range(col + 1, n):
+                            matrix[row, k] -= factor * matrix[col, k]
+                for t in range(tracked):  # work rows: d_force_now, d_q, rhs, dx1, dy1
+                    for i in range(n):
+                        d_history = 0.0
+                        base = PHYSICAL * n + i * n_memory
+                        for k in range(n_memory):
+                            d_history += history_weight[k] * vectors[t, base + k]
+                        acc = 0.0
+                        for j in range(n):
+                            acc += slope_old[i, j] * vectors[t, j]
+                        d_v = vectors[t, n + i]
+                        work[0, i] = -2.0 * zeta[i] * d_v - acc
+                        work[1, i] = (vectors[t, 2 * n + i] + 0.5 * h * work[0, i]
+                                      - b[i] * (d_history + w_prev * d_v))
+                        work[2, i] = vectors[t, i] + 0.5 * h * d_v + 0.5 * h * work[1, i] / e[i]
+                    for col in range(n):  # dx1 = J^-1 rhs: the row swaps, then L and U
+                        pivot = tangent_pivots[col]
+                        if pivot != col:
+                            work[2, col], work[2, pivot] = work[2, pivot], work[2, col]
+                    for col in range(n):
+                        for row in range(col + 1, n):
+                            work[2, row] -= matrix[row, col] * work[2, col]
+                    for row in range(n - 1, -1, -1):
+                        acc = work[2, row]
+                        for k in range(row + 1, n):
+                            acc -= matrix[row, k] * work[3, k]
+                        work[3, row] = acc / matrix[row, row]
+                    for i in range(n):
+                        acc = 0.0
+                        for j in range(n):
+                            acc += slope_new[i, j] * work[3, j]
+                        work[4, i] = (work[1, i] - 0.5 * h * acc) / e[i]
+                        d_v = vectors[t, n + i]
+                        vectors[t, 2 * n + i] += 0.5 * h * (work[0, i] - 2.0 * zeta[i] * work[4, i] - acc)
+                        base = PHYSICAL * n + i * n_memory
+                        for k in range(n_memory):
+                            vectors[t, base + k] = (decay[k] * vectors[t, base + k] + phi_prev[k] * d_v
+                                                    + phi_next[k] * work[4, i])
+                        vectors[t, i] = work[3, i]
+                        vectors[t, n + i] = work[4, i]
+                for i in range(n):  # R at the old node of the next step
                     for j in range(n):
-                        acc += slope_new[i, j] * work[3, j]
-                    work[4, i] = (work[1, i] - 0.5 * h * acc) / e[i]
-                    d_v = vectors[t, n + i]
-                    vectors[t, 2 * n + i] += 0.5 * h * (work[0, i] - 2.0 * zeta[i] * work[4, i] - acc)
-                    base = PHYSICAL * n + i * n_memory
-                    for k in range(n_memory):
-                        vectors[t, base + k] = (decay[k] * vectors[t, base + k] + phi_prev[k] * d_v
-                                                + phi_next[k] * work[4, i])
-                    vectors[t, i] = work[3, i]
-                    vectors[t, n + i] = work[4, i]
-            for i in range(n):  # R at the old node of the next step
-                for j in range(n):
-                    slope_old[i, j] = slope_new[i, j]
-        # -- the memory of each mode
-        for i in range(n % 2, n, 2):  # modes i, i + 1 in one pass: the weights loaded once for both
-            y_i, y1_i = y_old[i], y_new[i]
-            y_j, y1_j = y_old[i + 1], y_new[i + 1]
-            acc_i = 0.0
-            acc_j = 0.0
-            for k in range(n_terms):
-                w_ik = decay[k] * memory[i, k] + phi_prev[k] * y_i + phi_next[k] * y1_i
-                w_jk = decay[k] * memory[i + 1, k] + phi_prev[k] * y_j + phi_next[k] * y1_j
-                memory[i, k] = w_ik
-                memory[i + 1, k] = w_jk
-                acc_i += history_weight[k] * w_ik
-                acc_j += history_weight[k] * w_jk
-            history[i] = acc_i
-            history[i + 1] = acc_j
-        if n % 2:  # the first mode of an odd count on its own
-            history[0] = advance_memory(memory[0], y_old[0], y_new[0], decay, phi_prev, phi_next,
-                                        history_weight)
-        if tracked and steps % renorm_every == 0:
-            if orthonormalize(vectors, metric, log_growth):
-                covered = steps
-            else:
-                tracked = 0
-        if largest > escape_level:
-            status = STATUS_ESCAPED
-            break
-    if status == STATUS_OK and tracked < vectors.shape[0]:
-        status = STATUS_COLLAPSED
-    return status, steps, covered
+                        slope_old[i, j] = slope_new[i, j]
+            # -- the memory of each mode
+            for i in range(n % 2, n, 2):  # modes i, i + 1 in one pass: the weights loaded once for both
+                y_i, y1_i = y_old[i], y_new[i]
+                y_j, y1_j = y_old[i + 1], y_new[i + 1]
+                acc_i = 0.0
+                acc_j = 0.0
+                for k in range(n_terms):
+                    w_ik = decay[k] * memory[i, k] + phi_prev[k] * y_i + phi_next[k] * y1_i
+                    w_jk = decay[k] * memory[i + 1, k] + phi_prev[k] * y_j + phi_next[k] * y1_j
+                    memory[i, k] = w_ik
+                    memory[i + 1, k] = w_jk
+                    acc_i += history_weight[k] * w_ik
+                    acc_j += history_weight[k] * w_jk
+                history[i] = acc_i
+                history[i + 1] = acc_j
+            if n % 2:  # the first mode of an odd count on its own
+                history[0] = advance_memory(memory[0], y_old[0], y_new[0], decay, phi_prev, phi_next,
+                                            history_weight)
+            if tracked and steps % renorm_every == 0:
+                if orthonormalize(vectors, metric, log_growth):
+                    covered = steps
+                else:
+                    tracked = 0
+            if largest > escape_level:
+                status = STATUS_ESCAPED
+                break
+        if status == STATUS_OK and tracked < vectors.shape[0]:
+            status = STATUS_COLLAPSED
+        return status, steps, covered
+
+    return run_fast_modes

@@ -239,6 +239,7 @@ class ModalSystemSolver(BaseSolver):
         self.system = system
         super().__init__(system, options)
         self.grid_shapes, self.load_weights = cubic_grid(self.scaled.coupling)
+        self._kernel = kernels.modes_kernel(system.n_modes, self.grid_shapes.shape[0])
 
     @property
     def n_modes(self) -> int:
@@ -286,8 +287,8 @@ class ModalSystemSolver(BaseSolver):
                 step.phi_next, self.escape_level)
 
     def _advance_impl(self, work, force, coefficients, stride, out_x, out_v, tangents):
-        return kernels.run_fast_modes(work.x, work.v, work.p, work.dv, work.dp, work.v0, work.memory,
-                                      force, *coefficients, stride, out_x, out_v, *tangents)
+        return self._kernel(work.x, work.v, work.p, work.dv, work.dp, work.v0, work.memory, force,
+                            *coefficients, stride, out_x, out_v, *tangents)
 
 
 def beam_modal_system(beam_system: BeamSystem, n_modes: int) -> ModalSystem:

@@ -38,7 +38,7 @@ def _step_map(solver, state, force):
         x, v, p, memory = split(z)
         dv, dp = np.zeros(n), np.zeros(n)
         metric, growth = np.ones(vectors.shape[1]), np.zeros(vectors.shape[0])
-        status, steps, _ = kernels.run_fast_modes(
+        status, steps, _ = kernels.modes_kernel(n, solver.grid_shapes.shape[0])(
             x, v, p, dv, dp, v0, memory, force, s.drive, solver.h, s.damping_ratio, s.stiffness,
             solver.grid_shapes, solver.load_weights, s.fractional, c.w_prev, c.w_self,
             c.history_weight, c.decay, c.phi_prev, c.phi_next, 1e6, 1, np.empty((1, n)),
@@ -242,7 +242,7 @@ def _linear_step_matrix(solver):
         z[j] = 1.0
         x, v, p = (np.array(z[i * n:(i + 1) * n]) for i in range(3))
         memory = z[3 * n:].reshape(n, terms).copy()
-        status, _, _ = kernels.run_fast_modes(
+        status, _, _ = kernels.modes_kernel(n, solver.grid_shapes.shape[0])(
             x, v, p, np.zeros(n), np.zeros(n), v0, memory, np.zeros(2), s.drive, solver.h,
             s.damping_ratio, s.stiffness, solver.grid_shapes, solver.load_weights, s.fractional,
             c.w_prev, c.w_self, c.history_weight, c.decay, c.phi_prev, c.phi_next, 1e6, 1,

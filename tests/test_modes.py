@@ -144,6 +144,30 @@ def test_states_have_one_memory_set_per_mode_and_round_trip(tmp_path):
     assert np.max(np.abs(joined - whole.displacement)) < 1e-12 * np.abs(whole.displacement).max()
 
 
+def test_mode_count_kernel_refuses_arrays_of_another_count():
+    """``kernels.modes_kernel(N, G)`` is compiled for N modes on G grid points (loops unrolled, no
+    bounds checks): arrays of another count are refused before the loop reads past them."""
+    from fmu_model import kernels
+
+    solver = ModalSystemSolver(beam_modal_system(BeamSystem(), 3), SolverOptions(step=2.5e-6))
+    s, c = solver.scaled, solver.step_coefficients(solver.h)
+    kernel = kernels.modes_kernel(3, solver.grid_shapes.shape[0])
+    v0 = np.zeros(3)
+    v0.setflags(write=False)  # as the solver passes it: the solver's compiled signature
+
+    def call(n, memory_rows):
+        return kernel(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), v0,
+                      np.zeros((memory_rows, solver.memory_terms)), np.zeros(3), s.drive, solver.h,
+                      s.damping_ratio, s.stiffness, solver.grid_shapes, solver.load_weights, s.fractional,
+                      c.w_prev, c.w_self, c.history_weight, c.decay, c.phi_prev, c.phi_next, 1e6, 1,
+                      np.empty((2, 3)), np.empty((2, 3)), np.zeros((0, 0)), np.zeros(0), 1, np.zeros(0))
+
+    assert call(3, 3)[:2] == (0, 2)  # the solver's own counts: two steps from rest
+    for n, rows in ((2, 3), (3, 2), (5, 5)):
+        with pytest.raises(ValueError, match="another mode or grid point count"):
+            call(n, rows)
+
+
 def test_bad_modal_input_is_refused():
     with pytest.raises(ParameterError, match="n_modes"):
         coupling_tensor(0, LENGTH)
