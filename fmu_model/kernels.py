@@ -188,8 +188,9 @@ def run_full_block(lo, hi, first, p, v0, xs, vs, ys, accumulated, weights, force
         dv = vs[n - 1] - vs[n - 2] if known >= 1 else 0.0
         dv1 = vs[n - 2] - vs[n - 3] if known >= 2 else 0.0
         dv2 = vs[n - 3] - vs[n - 4] if known >= 3 else 0.0
-        status, x1, v1, p1 = implicit_step(xs[n - 1], vs[n - 1], p, predicted_change(dv, dv1, dv2, 0.0, known),
-                                           force[n - 1], force[n], memory_other, h, zeta, kappa, b, w_self, v0)
+        guess_change = predicted_change(dv, dv1, dv2, 0.0, known)
+        status, x1, v1, p1 = implicit_step(xs[n - 1], vs[n - 1], p, guess_change, force[n - 1], force[n],
+                                           memory_other, h, zeta, kappa, b, w_self, v0)
         if status != STATUS_OK:
             return status, n - 1, p, dp
         xs[n] = x1
@@ -310,6 +311,8 @@ def modes_kernel(n_modes: int, grid_points: int):
 
 
 def _run_fast_modes_for(n_modes: int, grid_points: int):
+    """A new compilation of the N-mode loop for these counts (``modes_kernel`` keeps one each)."""
+
     @njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True)
     def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness, grid_shapes,
                        load_weights, b, w_prev, w_self, history_weight, decay, phi_prev, phi_next,
@@ -333,9 +336,10 @@ def _run_fast_modes_for(n_modes: int, grid_points: int):
         here, so one pass of the cubic load usually ends the step. Counted (2026-12-22, the JIT off):
         the rig's off-centre scene (scenes/off-centre-modes.toml, 3 modes) takes 1.10 passes a step,
         against 1.85 with c extrapolated cubically (the second passes are now only the four steps
-        after each of the force's sample-to-sample kinks); quintically, 1.08. The Newton iteration is simplified: it starts with the
-        linear part of the Jacobian, J0 = I + diag(s_i Omega_i^2) (diagonal; the cubic part s_i R_c(x1)
-        is ~1e-6 of it here), so an update costs no factorisation. It stops when the cubic part's
+        after each of the force's sample-to-sample kinks); quintically, 1.08. The Newton iteration is
+        simplified: it starts with the linear part of the Jacobian, J0 = I + diag(s_i Omega_i^2)
+        (diagonal; the cubic part s_i R_c(x1) is ~1e-6 of it here), so an update costs no
+        factorisation. It stops when the cubic part's
         change over the update d is below rounding: by |c(x - d) - c(x)| <= load_bound (max |y_g| +
         shape_bound |d|)^2 |d| (the grid form's sums of |weights| and |shapes|), when 0.5 h times that
         (what it moves v1 and p1 by) is <= 1e-17 (1 + |x1|); then x1 - d is the new node and r is
@@ -344,10 +348,11 @@ def _run_fast_modes_for(n_modes: int, grid_points: int):
         contraction, is below 1e-16 (1 + |x1|) and the change below 1e-9 (1 + |x1|), with one more pass
         for r at the new node. (A bound of 1e-16 left errors of 7e-14 of the peak after 0.1 s, since
         they add up step after step; with 1e-17 x and v stay within 3e-15 and the memory within
-        1.5e-14 of their peaks of the three-pass Newton's, measured over all bench_modes runs.) If an update is above a tenth of the
-        one before, the whole Jacobian I + diag(s_i) R(x1) (R in grid form, ``fmu_model.restoring``) is
-        LU-factored with partial pivoting there and reused while the updates keep contracting,
-        refactored otherwise. r at the old node is carried over from the step before.
+        1.5e-14 of their peaks of the three-pass Newton's, measured over all bench_modes runs.) If an
+        update is above a tenth of the one before, the whole Jacobian I + diag(s_i) R(x1) (R in grid
+        form, ``fmu_model.restoring``) is LU-factored with partial pivoting there and reused while the
+        updates keep contracting, refactored otherwise. r at the old node is carried over from the
+        step before.
 
         The step is written out in this one loop, not as calls of helpers: numba counts references
         (atomic increments and decrements) to every array handed to a function, inlined ones too.

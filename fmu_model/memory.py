@@ -181,7 +181,7 @@ def _trapezoid_nodes(beta: float, spacing: float, x_low: float, x_high: float):
     return s, w
 
 
-PREFILTER = 16  # grid points a spacing's first test skips (``sum_of_exponentials``)
+PREFILTER = 16  # a spacing's first test uses every PREFILTER-th grid point (``sum_of_exponentials``)
 
 
 def _relative_error(s: np.ndarray, w: np.ndarray, t: np.ndarray, exact: np.ndarray) -> float:
@@ -205,7 +205,7 @@ def sum_of_exponentials(beta: float, min_lag: float, horizon: float, tolerance: 
     exact = kernel(beta, grid)
     # a spacing is first tried on every PREFILTER-th point of the grid: a subset, so its error is
     # at most the whole grid's (to rounding: the slack) and a spacing it refuses the whole grid
-    # refuses too; the same kernel as testing every spacing on the whole grid, at a tenth of the cost
+    # refuses too: the kernel of testing every spacing on the whole grid, at about a quarter of the cost
     coarse, coarse_exact = grid[::PREFILTER], exact[::PREFILTER]
     x_low, x_high = _trapezoid_range(beta, tolerance * 0.25, ratio)
     # the trapezoidal error decays like exp(-c / spacing); start near the estimate
