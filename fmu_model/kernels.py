@@ -20,6 +20,7 @@ for Lyapunov exponents;
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -292,26 +293,17 @@ def accumulate_exponential_memory(ys, decay, phi_prev, phi_next, memory):
             memory[i] = decay[i] * memory[i] + phi_prev[i] * ys[m - 1] + phi_next[i] * ys[m]
 
 
-_MODES_KERNELS: dict = {}
-
-
+@functools.cache
 def modes_kernel(n_modes: int, grid_points: int):
-    """``run_fast_modes`` (below) compiled for ``n_modes`` modes and a cubic load on ``grid_points``
+    """``run_fast_modes`` (inside) compiled for ``n_modes`` modes and a cubic load on ``grid_points``
     points, both constants to the compiler, which unrolls the step's small loops over them.
     Measured side by side (2026-12-22, CPU time, 0.1 s from rest, the generic loop of one
     compilation for every N against these): 3 modes 160 -> 141-148 ns a step, 2 modes 1.99 -> 1.63 x
     and 5 modes 4.45 -> 4.23 x the scalar loop's cost, the 3-mode Lyapunov run (one tangent vector
     with the memory) 20.2 -> 15.3-16.4 ms. Each (N, G) compiles once (about 8 s) and is cached on
-    disk like every kernel: numba keys a closure's cache entry by the values it closes over."""
-    key = (int(n_modes), int(grid_points))
-    kernel = _MODES_KERNELS.get(key)
-    if kernel is None:
-        kernel = _MODES_KERNELS[key] = _run_fast_modes_for(*key)
-    return kernel
-
-
-def _run_fast_modes_for(n_modes: int, grid_points: int):
-    """A new compilation of the N-mode loop for these counts (``modes_kernel`` keeps one each)."""
+    disk like every kernel: numba keys a closure's cache entry by the values it closes over (held
+    as ints, so that a numpy integer count makes the same entry)."""
+    n_modes, grid_points = int(n_modes), int(grid_points)
 
     @njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True)
     def run_fast_modes(x, v, p, dv, dp, v0, memory, force, drive, h, zeta, stiffness, grid_shapes,
