@@ -111,6 +111,24 @@ def test_random_bit_flips_over_the_whole_file(log, tmp_path):
         assert result.messages >= total - max(per_chunk), (n, position)
 
 
+def test_a_long_message_index_length_costs_no_chunk(log, tmp_path):
+    """A message index record whose length is damaged so that it reaches into the middle of a
+    later chunk (a flipped high bit does that: the walk took 64 KiB for 22 bytes and lost the
+    chunks in between, about half the file). Only chunks check their own length, so the walk
+    resynchronises from the end of the last chunk that held: every message is recovered."""
+    path, chunks, per_chunk = log
+    index_start = min(chunks[3].message_index_offsets.values())
+    target = chunks[7].chunk_start_offset + 1  # inside chunk 8's header: never a record start
+
+    def edit(data):
+        data[index_start + 1:index_start + 9] = (target - index_start - 9).to_bytes(8, "little")
+
+    damaged = _damaged(path, tmp_path, "index", edit)
+    result = _salvaged(damaged, tmp_path, "index")
+    assert result.messages == sum(per_chunk)
+    assert result.bad_chunks == 0 and result.bad_records >= 1 and result.resyncs >= 1
+
+
 @pytest.mark.parametrize("fraction", np.linspace(0.02, 0.999, 25))
 def test_a_cut_file_keeps_every_chunk_before_the_cut(log, tmp_path, fraction):
     path, chunks, per_chunk = log

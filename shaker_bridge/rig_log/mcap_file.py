@@ -412,18 +412,27 @@ def _str(buf, pos: int, end: int) -> tuple[str, int]:
     return bytes(buf[pos + 4:pos + 4 + n]).decode(), pos + 4 + n
 
 
+class ChunkFramingError(ValueError):
+    """A chunk whose own fields do not add up to its record length: that length, and so where the
+    next record starts, cannot be trusted."""
+
+
 def _chunk_body(buf, start: int, end: int) -> bytes:
-    """The records of the chunk whose content is buf[start:end]; ValueError if damaged."""
+    """The records of the chunk whose content is buf[start:end]; ValueError if damaged,
+    ``ChunkFramingError`` if its fields do not fill buf[start:end] exactly."""
     if end - start < 28 + 4 + 8:
-        raise ValueError("chunk too short")
+        raise ChunkFramingError("chunk too short")
     _, _, size, crc = struct.unpack_from("<QQQI", buf, start)
-    compression, pos = _str(buf, start + 28, end)
+    try:
+        compression, pos = _str(buf, start + 28, end)
+    except ValueError as error:
+        raise ChunkFramingError(f"compression name: {error}") from None
     if pos + 8 > end:
-        raise ValueError("chunk records length missing")
+        raise ChunkFramingError("chunk records length missing")
     (length,) = struct.unpack_from("<Q", buf, pos)
     pos += 8
     if pos + length != end:
-        raise ValueError(f"chunk records length {length} does not fit the record")
+        raise ChunkFramingError(f"chunk records length {length} does not fit the record")
     if size > MAX_CHUNK_BYTES:
         raise ValueError(f"chunk claims {size} bytes uncompressed")
     data = buf[pos:end]
@@ -531,7 +540,14 @@ class Scanner:
         schemas, channels = _read_summary(buf, size, report)
         self.schemas.update(schemas)
         self.channels.update(channels)
-        pos = 8
+        # A record's length is checked only for chunks (their own fields must fill it); any other
+        # record's length is taken as it reads. So a resync starts at ``anchor``, the end of the
+        # last chunk whose framing held (or of a message read outside chunks), not at the damage
+        # found: a flipped length bit in a message index can throw the walk 64 KiB ahead, over
+        # chunks that are intact. ``handled``: the metadata and attachments read, which a resync
+        # passes over.
+        pos = anchor = 8
+        handled: set[int] = set()
         while pos < size:
             if size - pos < 9:
                 report.stopped_by = f"truncated record at byte {pos}"
@@ -539,12 +555,13 @@ class Scanner:
             opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
             end = pos + 9 + length
             if opcode not in KNOWN_OPCODES or end > size:
-                if opcode in KNOWN_OPCODES and not self._resync_target(buf, pos + 1, size):
+                found = self._find(buf, anchor, size, handled)
+                if opcode in KNOWN_OPCODES and found is None:
                     report.stopped_by = f"truncated record at byte {pos} (opcode 0x{opcode:02x})"
                     return
                 report.bad_records += 1
                 report.note(f"damaged record at byte {pos}")
-                pos = self._resync(buf, pos + 1, size)
+                pos = self._resync(found, anchor, size)
                 if pos is None:
                     return
                 continue
@@ -555,17 +572,20 @@ class Scanner:
                 if opcode == OP_CHUNK:
                     try:
                         body = _chunk_body(buf, pos + 9, end)
-                    except ValueError as error:
+                    except ChunkFramingError as error:
                         report.bad_chunks += 1
                         report.note(f"bad chunk at byte {pos}: {error}")
-                        if not self._next_is_record(buf, end, size):
-                            pos = self._resync(buf, pos + 1, size)
-                            if pos is None:
-                                return
-                            continue
+                        pos = self._resync(self._find(buf, pos + 1, size, handled), pos, size)
+                        if pos is None:
+                            return
+                        continue
+                    except ValueError as error:  # framed, its content damaged: the next record is at end
+                        report.bad_chunks += 1
+                        report.note(f"bad chunk at byte {pos}: {error}")
                     else:
                         report.chunks += 1
                         yield from self._chunk(memoryview(body), skip_chunk, pos)
+                    anchor = end
                 elif opcode == OP_HEADER:
                     profile, _ = _str(buf, pos + 9, end)
                     report.profile = profile
@@ -575,12 +595,15 @@ class Scanner:
                 elif opcode == OP_CHANNEL:
                     channel = _parse(Channel, buf[pos + 9:end])
                     self.channels[channel.id] = channel
-                elif opcode == OP_MESSAGE:
+                elif opcode == OP_MESSAGE:  # outside chunks (not granbeam's): kept, never read twice
                     yield self._message(buf, pos, end)
+                    anchor = end
                 elif opcode == OP_METADATA:
                     self.metadata.append(_parse(Metadata, buf[pos + 9:end]))
+                    handled.add(pos)
                 elif opcode == OP_ATTACHMENT:
                     self.attachments.append(_parse(Attachment, buf[pos + 9:end]))
+                    handled.add(pos)
                 elif opcode == OP_DATA_END:
                     report.stopped_by = "end of file"
                     return
@@ -628,15 +651,8 @@ class Scanner:
                         self.channels[channel.id] = channel
             pos = end
 
-    @staticmethod
-    def _next_is_record(buf, pos: int, size: int) -> bool:
-        return pos == size or (pos + 9 <= size and buf[pos] in KNOWN_OPCODES)
-
-    def _resync_target(self, buf, start: int, size: int) -> bool:
-        """Is there any later record that parses (else the file was merely cut)?"""
-        return self._find(buf, start, size) is not None
-
-    def _find(self, buf, start: int, size: int) -> int | None:
+    def _find(self, buf, start: int, size: int, handled: set[int]) -> int | None:
+        """The first record at or after ``start`` that parses, other than those ``handled``."""
         raw = buf.obj if hasattr(buf, "obj") else buf
         pos = start
         while pos < size:
@@ -646,7 +662,7 @@ class Scanner:
             if not candidates:
                 return None
             p = min(candidates)
-            if _plausible(buf, p, size) and self._parses(buf, p, size):
+            if p not in handled and _plausible(buf, p, size) and self._parses(buf, p, size):
                 return p
             pos = p + 1
         return None
@@ -668,15 +684,17 @@ class Scanner:
         except Exception:  # noqa: BLE001 - a candidate that does not parse is not a record
             return False
 
-    def _resync(self, buf, start: int, size: int) -> int | None:
-        found = self._find(buf, start, size)
+    def _resync(self, found: int | None, start: int, size: int) -> int | None:
+        """Go on at ``found``, the next record ``_find`` found, counting the bytes from ``start``
+        (the damage, or the end of the last chunk that held) passed over; None (the walk ends)
+        when nothing was found."""
         report = self.report
         if found is None:
-            report.skipped_bytes += size - start + 1
-            report.stopped_by = f"no intact record after byte {start - 1}"
+            report.skipped_bytes += size - start
+            report.stopped_by = f"no intact record from byte {start}"
             return None
         report.resyncs += 1
-        report.skipped_bytes += found - start + 1
+        report.skipped_bytes += max(found - start, 0)
         return found
 
 
