@@ -13,11 +13,13 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 
 from shaker_bridge import layout
 from shaker_bridge.mcap_tools import info
@@ -173,23 +175,28 @@ def test_a_full_disk_is_reported_at_once_and_the_file_salvages(tiny_disk, tmp_pa
                         RecorderOptions(flush_interval=0.01, chunk_size=8 * 1024, timeout=60.0))
     with recorder:
         producer = Producer(scene.rig.prefix, endpoint)
-        rng = np.random.default_rng(1)
-        seq = 0
-        started = time.monotonic()
-        while not recorder.done.is_set() and time.monotonic() - started < 30:
-            for name, unit in CHANNELS:
-                producer.put(name, _block(name, unit, seq, rng.normal(size=100)).encode())
-            seq += 1
-            if seq - max(producer.progress, default=0) > 16:  # the credit window, as the generator keeps it
-                time.sleep(0.01)
-        assert recorder.done.wait(1.0)
-        result = recorder.result
-        token = list(producer.session.liveliness().get(layout.alive_key(scene.rig.prefix, layout.RECORDER),
-                                                       timeout=1.0))
-        producer.close()
+        try:
+            token_dropped = threading.Event()
+            producer.session.liveliness().declare_subscriber(
+                layout.alive_key(scene.rig.prefix, layout.RECORDER),
+                lambda sample: token_dropped.set() if sample.kind == zenoh.SampleKind.DELETE else None)
+            rng = np.random.default_rng(1)
+            seq = 0
+            started = time.monotonic()
+            while not recorder.done.is_set() and time.monotonic() - started < 30:
+                for name, unit in CHANNELS:
+                    producer.put(name, _block(name, unit, seq, rng.normal(size=100)).encode())
+                seq += 1
+                if seq - max(producer.progress, default=0) > 16:  # the credit window, as the generator keeps it
+                    time.sleep(0.01)
+            assert recorder.done.wait(1.0)
+            result = recorder.result
+            # the undeclaration reaches the producer's session asynchronously: a second bounds it
+            assert token_dropped.wait(1.0), "the recorder's liveliness token was not dropped"
+        finally:
+            producer.close()
     assert result.finished_by == "disk full" and "No space left" in result.error
     assert not result.complete and not result.ok
-    assert not [r for r in token if r.ok is not None]
     fixed = tmp_path / "fixed.mcap"
     saved = salvage(out, fixed)
     assert saved.messages > 0 and read_run(fixed).channels["beam/displacement"].samples.size >= 100
