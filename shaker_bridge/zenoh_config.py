@@ -200,8 +200,33 @@ def session_config(network: NetworkOptions, listen: str | None, connect: list[st
 
 def open_session(network: NetworkOptions, listen: str | None = None,
                  connect: list[str] | None = None) -> zenoh.Session:
-    """Open a session configured by ``session_config``."""
-    return zenoh.open(session_config(network, listen, list(connect or [])))
+    """Open a session configured by ``session_config``; it is closed at exit if nothing closed it."""
+    session = zenoh.open(session_config(network, listen, list(connect or [])))
+    with _SESSIONS_LOCK:
+        _SESSIONS[:] = [s for s in _SESSIONS if not s.is_closed()]
+        _SESSIONS.append(session)
+    return session
+
+
+# zenoh runs each callback subscriber and queryable on a non-daemon thread that ends only when its
+# session closes, and the interpreter joins those threads before atexit hooks run: a session an
+# error path left open would hang the process at exit. So the sessions opened here are closed
+# just before that join (the hook concurrent.futures uses; sessions are not weak-referenceable).
+_SESSIONS: list[zenoh.Session] = []
+_SESSIONS_LOCK = threading.Lock()
+
+
+def _close_open_sessions() -> None:
+    with _SESSIONS_LOCK:
+        sessions, _SESSIONS[:] = list(_SESSIONS), []
+    for session in sessions:
+        try:
+            session.close()
+        except zenoh.ZError:
+            pass
+
+
+threading._register_atexit(_close_open_sessions)
 
 
 # -- the router of a rig spread over hosts ------------------------------------------------

@@ -12,6 +12,7 @@ import json
 import signal
 import subprocess
 import sys
+import textwrap
 import threading
 import time
 from pathlib import Path
@@ -287,6 +288,31 @@ def test_watchdog_brings_the_force_to_zero_after_the_generator_is_killed(tmp_pat
     assert result.exit_reasons  # a killed generator is not a clean run
     s = read_signals(out, scene.rig.prefix)  # the log is finished and readable
     assert s["exciter/force"].samples[-1] == 0.0
+
+
+@pytest.mark.integration
+def test_a_process_that_leaves_its_sessions_open_still_exits():
+    """zenoh serves callbacks on threads the interpreter joins at exit, which end only with
+    their session: a process whose error path left sessions with a callback subscriber, a
+    liveliness subscriber and a queryable open exits with its own status (it hung before)."""
+    script = textwrap.dedent("""
+        import time
+        from shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session
+        endpoint = loopback_endpoint(free_port())
+        listening = open_session(NetworkOptions(auth=False), endpoint, [])
+        dialling = open_session(NetworkOptions(auth=False), None, [endpoint])
+        token = listening.liveliness().declare_token("leak/alive/a")
+        seen = dialling.liveliness().declare_subscriber("leak/alive/*", lambda sample: None, history=True)
+        data = dialling.declare_subscriber("leak/**", lambda sample: None)
+        answers = listening.declare_queryable("leak/q", lambda query: None)
+        dialling.put("leak/x", b"1")
+        time.sleep(0.3)
+        raise SystemExit(3)
+    """)
+    started = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=60)
+    assert done.returncode == 3, done.stderr.decode()
+    assert time.monotonic() - started < 20
 
 
 def test_exit_reasons_name_every_fault():
