@@ -29,9 +29,11 @@ from .errors import GranbeamError, ParameterError
 # The simulate step budget: every step is recorded (t, u, v: 24 bytes), 2e7 steps
 # are about 0.5 GB and half a minute; longer runs need a coarser --step.
 MAX_SIMULATE_STEPS = 20_000_000
-# Integration steps of one sweep, ramp included (bifurcation, threshold, lyapunov):
-# about 1.5 us a step with the exponent, so 2e8 steps are several minutes.
-MAX_SWEEP_STEPS = 200_000_000
+# Integration steps of one sweep, ramp included (bifurcation, threshold, lyapunov), counted
+# for its worst case (a threshold search that finds no chaos sweeps every level): a sweep runs
+# 8.6-12.5 M steps/s, 1.5-2.2x slower with the exponent (benchmarks/RESULTS.md, route to chaos),
+# so 2e9 steps are 3-8 minutes; the figure-6 table's worst case is 1.9e9 (it takes 82 s).
+MAX_SWEEP_STEPS = 2_000_000_000
 MAX_PERIODS = 1_000_000  # forcing periods of a level, a ramp step or a measurement
 MAX_SAMPLES_PER_PERIOD = 4096
 MEMORY_METHODS = ("fast", "full")  # fmu_model.memory.MemoryMethod values (numpy-free here)

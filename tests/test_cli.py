@@ -6,6 +6,7 @@ import argparse
 import importlib
 import json
 import os
+import shlex
 import socket
 import subprocess
 import sys
@@ -281,3 +282,46 @@ def test_options_module_is_the_only_home_of_the_model_options():
         for option in ('"--q"', '"--frequency"', "def preset_from_args", "def omega_from_args"):
             assert option not in text, (source.name, option)
     assert os.path.exists(ROOT / "fmu_model" / "options.py")
+
+
+class _Accepted(BaseException):
+    """Raised where a sweep command's last check passed (BaseException: main's guard lets it by)."""
+
+
+def _documented(*commands: str) -> list[str]:
+    """The concrete ``granbeam COMMAND ...`` lines of README.md and docs/ (synopses, which hold
+    [ ] or { }, left out), comments stripped."""
+    lines = set()
+    for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        for line in page.read_text().splitlines():
+            line = line.strip().removeprefix("$ ").split("  #")[0].strip()
+            words = line.split()
+            if len(words) > 1 and words[0] == "granbeam" and words[1] in commands and not set("[]{}") & set(line):
+                lines.add(line)
+    return sorted(lines)
+
+
+SWEEPS = _documented("bifurcation", "threshold", "lyapunov")
+
+
+def test_the_docs_show_sweep_commands():
+    assert {line.split()[1] for line in SWEEPS} == {"bifurcation", "threshold", "lyapunov"} and len(SWEEPS) >= 8
+
+
+@pytest.mark.parametrize("line", SWEEPS)
+def test_every_documented_sweep_passes_its_checks(line, tmp_path, monkeypatch):
+    """A documented command is never refused: its step budget (a sweep's last check, counted for
+    its worst case) admits it. The three default threshold searches were refused at 2e8 steps."""
+    from fmu_model import options
+
+    checked = options.check_steps
+
+    def accept(*args, **kwargs):
+        checked(*args, **kwargs)
+        raise _Accepted
+
+    monkeypatch.setattr(options, "check_steps", accept)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "out").mkdir()  # the docs' output folder (--plot writes into a folder that exists)
+    with pytest.raises(_Accepted):
+        main(shlex.split(line)[1:])
