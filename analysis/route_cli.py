@@ -342,7 +342,8 @@ def _step_failed(result: ThresholdResult) -> LevelResult | None:
     return next((lv for lv in result.all_levels() if lv.status is RunStatus.STEP_TOO_LARGE), None)
 
 
-def _retry_finer(result: ThresholdResult, args, options: ThresholdOptions) -> tuple[ThresholdResult, dict]:
+def _retry_finer(result: ThresholdResult, args, options: ThresholdOptions,
+                 progress: bool) -> tuple[ThresholdResult, dict]:
     """The order again at half the step (a step failure is numerical: a finer step may carry the
     continuation past it). Returns the result to report and what was tried."""
     from dataclasses import replace
@@ -353,7 +354,7 @@ def _retry_finer(result: ThresholdResult, args, options: ThresholdOptions) -> tu
     step = result.coarse.step / 2.0
     retried = find_threshold(args.preset, result.order,
                              replace(options, template=replace(options.template, step=step)),
-                             args.omega, progress=not args.json)
+                             args.omega, progress=progress)
     again = _step_failed(retried)
     record = {"step": result.coarse.step, "failed_at_F1": failed.amplitude, "retry_step": retried.coarse.step,
               "retry_failed_at_F1": again.amplitude if again is not None else None}
@@ -441,7 +442,7 @@ def run_threshold(args: argparse.Namespace) -> int:
                 if not args.json:
                     print(f"q = {r.order:g}: the step failed at F1 = {_step_failed(r).amplitude:.5g}; "
                           f"retrying this order at step {r.coarse.step / 2:.4g}", file=sys.stderr)
-                results[i], retry = _retry_finer(r, args, options)
+                results[i], retry = _retry_finer(r, args, options, progress)
             retries.append(retry)
     wall = time.perf_counter() - began
     preset = opt.preset_from_args(args)

@@ -238,6 +238,16 @@ def test_no_progress_bar_off_a_terminal(tmp_path):
     assert result.returncode == 0 and result.stderr == ""
 
 
+def test_no_progress_bar_off_a_terminal_when_a_threshold_retries(tmp_path):
+    """At q = 1.6 the step fails at F1 = 0.4488 and the order is retried at half the step: the
+    retry says so in one line, and draws no bar into a redirected stderr (it did)."""
+    result = granbeam("threshold", "--q", "1.6", "--start", "0.444", "--stop", "0.452", "--no-lyapunov",
+                      cwd=tmp_path)
+    assert result.returncode == 0
+    assert result.stderr.startswith("q = 1.6: the step failed at F1 = ") and result.stderr.count("\n") == 1
+    assert "retrying this order at step" in result.stderr and "level/s" not in result.stderr
+
+
 # ----------------------------------------------------------------------------- the rig's options
 
 
