@@ -211,7 +211,8 @@ def open_session(network: NetworkOptions, listen: str | None = None,
 # zenoh runs each callback subscriber and queryable on a non-daemon thread that ends only when its
 # session closes, and the interpreter joins those threads before atexit hooks run: a session an
 # error path left open would hang the process at exit. So the sessions opened here are closed
-# just before that join (the hook concurrent.futures uses; sessions are not weak-referenceable).
+# just before that join (the hook concurrent.futures uses). Sessions are not weak-referenceable,
+# so one that nothing closed stays open until exit rather than until it is collected.
 _SESSIONS: list[zenoh.Session] = []
 _SESSIONS_LOCK = threading.Lock()
 
