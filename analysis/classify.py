@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fmu_model.errors import ParameterError, check_positive
+from granbeam.fmu_model.errors import ParameterError, check_positive
 
 from .spectra import harmonic_content
 

@@ -1,7 +1,7 @@
 """The ``granbeam`` command line: one entry point, a subcommand per job.
 
 Each subcommand's parser lives with the package that owns the job (a module with
-``register(subparsers)``, built on fmu_model.options) and names its handler as
+``register(subparsers)``, built on granbeam.fmu_model.cli_options) and names its handler as
 'module:function', imported only when that subcommand runs: building the parser
 loads no numpy, numba or scipy, and a run builds only its own command's parser. The
 entry point sits in the top package, so no package imports one above it.
@@ -18,19 +18,19 @@ import importlib
 import os
 import sys
 
-from fmu_model.errors import GranbeamError
-from fmu_model.options import Parser
+from granbeam.fmu_model.errors import GranbeamError
+from granbeam.fmu_model.cli_options import Parser
 
 # modules that register subcommands, in the order of `granbeam --help`, with the top-level
 # commands each registers: a run builds only its own command's parser
 COMMAND_MODULES = {
-    "fmu_model.simulate_cli": ("simulate",),
-    "analysis.melnikov_cli": ("melnikov", "melnikov-map"),
-    "analysis.route_cli": ("bifurcation", "threshold", "lyapunov"),
-    "shaker_bridge.cli": ("run", "mcap"),
-    "shaker_bridge.rig_cli": ("rig",),
-    "analysis.replay_cli": ("analyze",),
-    "fmu_model.fmu_cli": ("fmu",),
+    "granbeam.fmu_model.simulate_cli": ("simulate",),
+    "granbeam.analysis.melnikov_cli": ("melnikov", "melnikov-map"),
+    "granbeam.analysis.route_cli": ("bifurcation", "threshold", "lyapunov"),
+    "granbeam.shaker_bridge.run_cli": ("run", "mcap"),
+    "granbeam.shaker_bridge.rig_cli": ("rig",),
+    "granbeam.analysis.replay_cli": ("analyze",),
+    "granbeam.fmu_model.fmu_cli": ("fmu",),
 }
 
 
@@ -41,7 +41,7 @@ class _Version(argparse.Action):
         super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
 
     def __call__(self, parser, namespace, values, option_string=None):
-        from fmu_model import __version__
+        from granbeam.fmu_model import __version__
 
         print(f"granbeam {__version__}")
         parser.exit(0)
@@ -70,10 +70,10 @@ def build_parser(command: str | None = None) -> Parser:
 
 def simulate(args: argparse.Namespace) -> int:
     """``granbeam simulate`` with its figure drawn here, in the top package's plotting home."""
-    from fmu_model.simulate_cli import run
+    from granbeam.fmu_model.simulate_cli import run
 
     def plot(trajectory, preset, drive, path):
-        from analysis.figures.response import plot_response
+        from granbeam.analysis.figures.response import plot_response
 
         return plot_response(trajectory, preset, drive, path)
 

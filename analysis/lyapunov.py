@@ -1,15 +1,15 @@
 """Lyapunov exponents of the fractional oscillator from the solver's finite state (docs/model.md section 6).
 
 The fast-memory solver is a finite map z_{n+1} = Phi_n(z_n) on z = (x, v, p, W_1..W_M)
-(``fmu_model.kernels.run_fast``). Its exponents are computed by Benettin's method:
+(``granbeam.fmu_model.oscillator_kernels.run_fast``). Its exponents are computed by Benettin's method:
 k tangent vectors are advanced by the exact derivative of that map
-(``fmu_model.tangent``) and re-orthonormalised (modified Gram-Schmidt) every few
+(``granbeam.fmu_model.tangent``) and re-orthonormalised (modified Gram-Schmidt) every few
 steps; lambda_j = (sum of log |R_jj|) / (elapsed time). The forcing phase is the
 fifth, trivial direction (exponent 0) and is not part of the map. The vectors ride
 along the solver's own run (``Solver.run(..., tangents=Tangents(...))``); this module
 chooses the norm, the initial vectors and the warm-up, and reads the result.
 
-Several modes (``fmu_model.modes.ModalSystemSolver``, docs/model.md section 3): the state is
+Several modes (``granbeam.fmu_model.modes.ModalSystemSolver``, docs/model.md section 3): the state is
 (x_i, v_i, p_i, W_ik) for modes i = 1..N, advanced by ``kernels.run_fast_modes`` (the
 N-dimensional implicit step differentiated by the implicit function theorem for the
 tangents). Same result type; the dimension is 3N + N M.
@@ -32,10 +32,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fmu_model import tangent
-from fmu_model.errors import ParameterError, check_positive
-from fmu_model.parameters import HarmonicDrive
-from fmu_model.solver import BaseSolver, RunStatus, SolverState, Tangents
+from granbeam.fmu_model import tangent
+from granbeam.fmu_model.errors import ParameterError, check_positive
+from granbeam.fmu_model.parameters import HarmonicDrive
+from granbeam.fmu_model.solver import BaseSolver, RunStatus, SolverState, Tangents
 
 
 @dataclass(frozen=True)
@@ -91,7 +91,7 @@ def lyapunov_exponents(solver: BaseSolver, state: SolverState, duration: float,
     """
     if not isinstance(solver, BaseSolver):
         raise ParameterError("solver", type(solver).__name__,
-                             "an fmu_model.Solver or fmu_model.modes.ModalSystemSolver")
+                             "an fmu_model.Solver or granbeam.fmu_model.modes.ModalSystemSolver")
     solver.check_state(state)
     if solver.memory_terms == 0:
         raise ParameterError("memory", solver.options.memory.value,

@@ -39,9 +39,9 @@ from typing import Sequence
 
 import numpy as np
 
-from fmu_model.errors import ParameterError
-from fmu_model.parameters import ORDER_MAX, ORDER_MIN, BeamSystem, ModalOscillator
-from fmu_model.presets import Preset
+from granbeam.fmu_model.errors import ParameterError
+from granbeam.fmu_model.parameters import ORDER_MAX, ORDER_MIN, BeamSystem, ModalOscillator
+from granbeam.fmu_model.presets import Preset
 
 SQRT2 = math.sqrt(2.0)
 FREQUENCY_BAND = (200.0, 600.0)  # Hz: the default map axis, around the 350 Hz experiment

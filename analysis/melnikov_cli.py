@@ -1,6 +1,6 @@
 """``granbeam melnikov`` and ``granbeam melnikov-map``: the Melnikov chaos threshold (docs/model.md section 5).
 
-The numbers come from ``analysis.melnikov``; this module parses arguments and
+The numbers come from ``granbeam.analysis.melnikov``; this module parses arguments and
 writes JSON, CSV and PNG files.
 """
 
@@ -11,21 +11,21 @@ import json
 import math
 from pathlib import Path
 
-from fmu_model import options as opt
-from fmu_model.errors import ParameterError
+from granbeam.fmu_model import cli_options as opt
+from granbeam.fmu_model.errors import ParameterError
 
 TABLE_ORDERS = tuple(round(1.1 + 0.1 * i, 1) for i in range(9))  # q = 1.1 .. 1.9 (figure 6)
 TABLE_CSV = "melnikov_q_table.csv"
 TABLE_JSON = "melnikov_q_table.json"
-MAP_PLANES = ("q-f", "beta0-f", "kL-f", "kN-f")  # analysis.melnikov.MapPlane values (numpy-free here)
-MAP_BAND = (200.0, 600.0)  # Hz, analysis.melnikov.FREQUENCY_BAND
+MAP_PLANES = ("q-f", "beta0-f", "kL-f", "kN-f")  # granbeam.analysis.melnikov.MapPlane values (numpy-free here)
+MAP_BAND = (200.0, 600.0)  # Hz, granbeam.analysis.melnikov.FREQUENCY_BAND
 MAX_AXIS = 2001  # values on a map axis
 MAX_MAP_FREQUENCY = 10_000.0  # Hz; far above the first modes the threshold grows as exp(pi omega / 2 omega_0)
 
 
 def register(subparsers) -> None:
     parser = opt.add_command(
-        subparsers, "melnikov", handler="analysis.melnikov_cli:run_threshold",
+        subparsers, "melnikov", handler="granbeam.analysis.melnikov_cli:run_threshold",
         help="Melnikov chaos threshold of a preset",
         description="Melnikov threshold amplitude of a preset (docs/model.md section 5): Fc per unit mass, "
         "F1 (modal force) and, for physical presets, F0 (N) at the drive point. "
@@ -35,6 +35,7 @@ def register(subparsers) -> None:
                   "granbeam melnikov --q 1.5 --gamma1 -0.5 --json",
                   "granbeam melnikov --preset experiment-h45 --q-table tables/"])
     opt.add_preset(parser)
+    opt.add_parameters(parser)
     order = parser.add_mutually_exclusive_group()
     opt.add_order(parser, order)
     order.add_argument("--q-table", type=Path, metavar="DIR",
@@ -51,7 +52,7 @@ def register(subparsers) -> None:
     opt.add_json(parser)
 
     mapper = opt.add_command(
-        subparsers, "melnikov-map", handler="analysis.melnikov_cli:run_map",
+        subparsers, "melnikov-map", handler="granbeam.analysis.melnikov_cli:run_map",
         help="Melnikov threshold maps over q-f, beta0-f, kL-f, kN-f",
         description="Heat maps (PNG) and tables (CSV) of the Melnikov threshold F0 (N) over a "
         "granular-load parameter and the drive frequency, around a physical preset (figure 9 of the study).",
@@ -163,7 +164,7 @@ def run_threshold(args: argparse.Namespace) -> int:
     threshold = preset_threshold(preset, omega)
     report = {"preset": preset.name, **threshold.as_dict()}
     if args.plot is not None:
-        from .figures.melnikov import plot_phase_portrait  # matplotlib only when drawing
+        from .figures.melnikov_figures import plot_phase_portrait  # matplotlib only when drawing
 
         report["plot"] = str(plot_phase_portrait(preset, args.plot))
     if args.json:
@@ -230,7 +231,7 @@ def run_map(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from .figures.melnikov import plot_threshold_map, plot_threshold_maps
+    from .figures.melnikov_figures import plot_threshold_map, plot_threshold_maps
     from .melnikov import MapPlane, threshold_map
 
     planes = list(MapPlane) if args.plane == "all" else [MapPlane(args.plane)]

@@ -7,14 +7,14 @@ import json
 import sys
 from pathlib import Path
 
-from fmu_model import options as opt
+from granbeam.fmu_model import cli_options as opt
 
 MAX_WORKERS = 64
 
 
 def register(subparsers) -> None:
     parser = opt.add_command(
-        subparsers, "analyze", handler="analysis.replay_cli:run",
+        subparsers, "analyze", handler="granbeam.analysis.replay_cli:run",
         help="replay a recorded rig run (MCAP): classify each level, compare the chaos threshold",
         description="Read a granbeam MCAP log, analyse every amplitude level (spectrum, phase portrait, "
         "Poincare section, class, symmetry, gauges in phase) and compare the first chaotic F0 with "

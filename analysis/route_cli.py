@@ -13,13 +13,13 @@ import sys
 import time
 from pathlib import Path
 
-from fmu_model import options as opt
-from fmu_model.errors import ParameterError
+from granbeam.fmu_model import cli_options as opt
+from granbeam.fmu_model.errors import ParameterError
 
 # The numerics (sweep, thresholds, lyapunov, classify, modes) load inside the handlers:
 # building the parser must not import numba. Keep this module's top imports light.
 
-STUDY_ORDER_COUNT = 9  # analysis.thresholds.STUDY_ORDERS: q = 1.1 .. 1.9
+STUDY_ORDER_COUNT = 9  # granbeam.analysis.thresholds.STUDY_ORDERS: q = 1.1 .. 1.9
 MAX_LEVELS = 10_000  # levels of one sweep (a range's START:STOP:STEP)
 
 
@@ -64,7 +64,7 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
 
 def register(subparsers) -> None:
     bif = opt.add_command(
-        subparsers, "bifurcation", handler="analysis.route_cli:run_bifurcation",
+        subparsers, "bifurcation", handler="granbeam.analysis.route_cli:run_bifurcation",
         help="continuation (or from-rest) sweep of F1 or omega, classified",
         description="Sweep the drive amplitude F1 (or omega) level by level, carrying the full "
         "state and memory across levels, and classify each level (period-n, chaotic, escaped). "
@@ -90,7 +90,7 @@ def register(subparsers) -> None:
                      help="a reference threshold (e.g. a published one) to mark on bifurcation.png (default: none)")
 
     thr = opt.add_command(
-        subparsers, "threshold", handler="analysis.route_cli:run_threshold",
+        subparsers, "threshold", handler="granbeam.analysis.route_cli:run_threshold",
         help="chaos threshold by continuation and refinement, against Melnikov",
         description="Find the first chaotic F1 by a coarse continuation sweep refined around the "
         "first chaotic level; compare with the Melnikov threshold (docs/model.md section 5).",
@@ -117,7 +117,7 @@ def register(subparsers) -> None:
     thr.add_argument("--out", type=Path, metavar="DIR", help="folder for figures 3-6 and their CSV/JSON data (default: no files)")
 
     lya = opt.add_command(
-        subparsers, "lyapunov", handler="analysis.route_cli:run_lyapunov",
+        subparsers, "lyapunov", handler="granbeam.analysis.route_cli:run_lyapunov",
         help="Lyapunov exponents and the 0-1 test at one drive",
         description="Ramp the drive up to F1 (or start from rest), settle, then estimate the largest "
         "Lyapunov exponents (Benettin on the solver's tangent map) and the 0-1 test on the section.",
@@ -309,7 +309,7 @@ def _orders(args) -> list[float]:
                               f"got {args.orders!r}") from None
     if not orders:
         raise opt.OptionError("--orders", ": expected at least one order, got ''")
-    from fmu_model.parameters import check_order
+    from granbeam.fmu_model.parameters import check_order
 
     return [check_order("--orders", q) for q in orders]
 
@@ -321,7 +321,7 @@ PHYSICAL_RANGE = (0.4, 4.0, 1.0 / 25.0, 1.0 / 250.0)  # x the Melnikov F1 (N) of
 def _threshold_range(args, order: float) -> tuple[float, float, float, float]:
     """(start, stop, coarse step, fine step): the options given, else the preset's defaults; for
     a physical preset those follow its Melnikov F1 (N) at ``order``, 2 significant digits."""
-    from fmu_model.presets import get_preset
+    from granbeam.fmu_model.presets import get_preset
 
     preset = get_preset(args.preset, order)
     if preset.physical:
@@ -337,7 +337,7 @@ def _threshold_range(args, order: float) -> tuple[float, float, float, float]:
 
 def _step_failed(result: ThresholdResult) -> LevelResult | None:
     """The first level whose step failed (the sweep stopped there), if any."""
-    from fmu_model.solver import RunStatus
+    from granbeam.fmu_model.solver import RunStatus
 
     return next((lv for lv in result.all_levels() if lv.status is RunStatus.STEP_TOO_LARGE), None)
 
@@ -511,8 +511,8 @@ def _modal_lyapunov_setup(args, config):
     """``--modes N``: the first N coupled sine modes of the preset's beam (docs/model.md section 3,
     several modes) on the sweep's step; the drive is the point force F0 = F1 / sin(pi xi / L)
     at the rig's drive position. Returns (solver, config whose levels are F0)."""
-    from fmu_model.modes import ModalSystemSolver, beam_modal_system
-    from fmu_model.solver import SolverOptions
+    from granbeam.fmu_model.modes import ModalSystemSolver, beam_modal_system
+    from granbeam.fmu_model.solver import SolverOptions
 
     from .sweep import sweep_step
 
@@ -532,7 +532,7 @@ def _modal_lyapunov_setup(args, config):
 
 def _plot_convergence(args, solver, state, drive, period: float, natural_frequency: float) -> Path:
     """``--plot``: the exponents re-estimated over the same window in 32 consecutive chunks (or one
-    a 2 periods), drawn as the running estimate (``analysis.figures.response``)."""
+    a 2 periods), drawn as the running estimate (``granbeam.analysis.figures.response``)."""
     from .figures.response import lyapunov_convergence, plot_lyapunov_convergence
 
     physical = opt.preset_from_args(args).physical

@@ -1,7 +1,7 @@
 """Signal helpers of the offline analysis (docs/model.md section 6): a least-squares sine, the
 zero-phase low-pass and its noise bandwidths, the white-noise floor, the broadband band of a
 spectrum, and the stroboscopic (Poincare) section of a response on a grid of whole drive
-periods. Spectra themselves are ``analysis.spectra``.
+periods. Spectra themselves are ``granbeam.analysis.spectra``.
 """
 
 from __future__ import annotations

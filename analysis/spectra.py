@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
-from fmu_model.errors import ParameterError
+from granbeam.fmu_model.errors import ParameterError
 
 
 @dataclass(frozen=True)

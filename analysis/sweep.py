@@ -13,7 +13,7 @@ Each level is held ``hold_periods`` forcing periods; the last
 ``analysis_periods`` of them are the analysis window: the stroboscopic Poincare
 section (forcing phase 0), the displacement at ``samples_per_period`` points a
 period, and, if asked, the largest Lyapunov exponent along the same window
-(``analysis.lyapunov``, from the same state). For amplitude sweeps the step is
+(``granbeam.analysis.lyapunov``, from the same state). For amplitude sweeps the step is
 chosen so that a forcing period is a whole number of steps and the samples fall
 exactly on the section; for frequency sweeps the window is run period by period
 (the solver shrinks the step to fit each period) and sampled by interpolation.
@@ -34,10 +34,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from fmu_model.errors import ParameterError, check_finite, check_positive
-from fmu_model.parameters import HarmonicDrive, check_order
-from fmu_model.presets import PRESETS, Preset, get_preset
-from fmu_model.solver import BaseSolver, RunStatus, Solver, SolverOptions, SolverState
+from granbeam.fmu_model.errors import ParameterError, check_finite, check_positive
+from granbeam.fmu_model.parameters import HarmonicDrive, check_order
+from granbeam.fmu_model.presets import PRESETS, Preset, get_preset
+from granbeam.fmu_model.solver import BaseSolver, RunStatus, Solver, SolverOptions, SolverState
 
 from .classify import ClassifierOptions, Response, ResponseClass, classify
 from .lyapunov import LyapunovResult, lyapunov_exponents

@@ -6,9 +6,9 @@ bracket (last non-chaotic level, first chaotic one) with fine steps continued
 from the last non-chaotic state. The threshold is the first chaotic fine level:
 an upper bound, within ``fine_step``, of where chaos sets in along this path.
 ``threshold_table`` does this for several q in parallel and joins the Melnikov
-threshold of ``analysis.melnikov`` (the study's figure 6). The second half of
+threshold of ``granbeam.analysis.melnikov`` (the study's figure 6). The second half of
 the module writes the data of the figures (CSV, JSON) and continues the typical
-levels of figure 5; ``analysis.figures.route`` draws the figures.
+levels of figure 5; ``granbeam.analysis.figures.route`` draws the figures.
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fmu_model.errors import ParameterError, check_positive
-from fmu_model.solver import RunStatus
+from granbeam.fmu_model.errors import ParameterError, check_positive
+from granbeam.fmu_model.solver import RunStatus
 
 from .classify import ResponseClass
 from .spectra import welch_spectrum
@@ -62,7 +62,7 @@ class ThresholdOptions:
 class ThresholdResult:
     """Numerical threshold of one order (None if the beam escaped without chaos),
     the bracket refined, the first escape amplitude, the Melnikov threshold (None if
-    analysis.melnikov is unavailable), and the sweeps."""
+    granbeam.analysis.melnikov is unavailable), and the sweeps."""
 
     preset: str
     order: float
@@ -92,7 +92,7 @@ class ThresholdResult:
 
 
 def melnikov_threshold(config: SweepConfig) -> float | None:
-    """F1 of the Melnikov criterion (analysis.melnikov) for the sweep's preset, order and
+    """F1 of the Melnikov criterion (granbeam.analysis.melnikov) for the sweep's preset, order and
     drive frequency; None if the module or its applicability is missing."""
     try:
         from .melnikov import preset_threshold

@@ -36,13 +36,13 @@ import numpy as np
 ROOT = Path(os.environ.get("BENCH_BRIDGE_ROOT", Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(ROOT))
 
-from analysis.classify import section_period  # noqa: E402
-from shaker_bridge.chain import Amplifier, Exciter, Generator  # noqa: E402
-from shaker_bridge.mcap_tools import read_metadata, read_signals  # noqa: E402
-from shaker_bridge.pacing import Pacing  # noqa: E402
-from shaker_bridge.plant import NativePlant  # noqa: E402
-from shaker_bridge.rig import Rig, RunOptions, run_scene  # noqa: E402
-from shaker_bridge.scene import default_scene, load_scene, parse_scene  # noqa: E402
+from granbeam.analysis.classify import section_period  # noqa: E402
+from granbeam.shaker_bridge.chain import Amplifier, Exciter, Generator  # noqa: E402
+from granbeam.shaker_bridge.mcap_tools import read_metadata, read_signals  # noqa: E402
+from granbeam.shaker_bridge.pacing import Pacing  # noqa: E402
+from granbeam.shaker_bridge.plant import NativePlant  # noqa: E402
+from granbeam.shaker_bridge.rig import Rig, RunOptions, run_scene  # noqa: E402
+from granbeam.shaker_bridge.scene import default_scene, load_scene, parse_scene  # noqa: E402
 
 
 def route_from_log(path: Path, prefix: str, settle_fraction: float = 0.5) -> list[dict]:

@@ -2,7 +2,7 @@
 
     PYTHONPATH=$PWD python benchmarks/bench_cli.py [--repeat 7] [--against OTHER_CHECKOUT]
 
-Each command runs ``--repeat`` times in a fresh ``python -m analysis.cli`` process
+Each command runs ``--repeat`` times in a fresh ``python -m granbeam.analysis.cli`` process
 (hyperfine's method, by hand: ``time.perf_counter`` around ``subprocess.run``) after
 one warm-up run (numba's cache and the OS file cache warm); the rounds go through
 all commands in turn, so a change of the machine's load touches every row alike. The
@@ -26,7 +26,7 @@ import sys
 import time
 
 PY = sys.executable
-CLI = [PY, "-m", "analysis.cli"]
+CLI = [PY, "-m", "granbeam.analysis.cli"]
 TARGETS = {"granbeam --help": 0.3, "any --help": 0.3, "granbeam melnikov": 0.4, "granbeam simulate": 0.6}
 AGAINST = ("granbeam melnikov", "granbeam simulate")  # the rows --against repeats with the other checkout
 
@@ -36,8 +36,8 @@ COMMANDS = [
     ("python -c 'import numba' (floor)", [PY, "-c", "import numba"], None),
     ("python -c 'import scipy.special' (floor of melnikov)", [PY, "-c", "import scipy.special"], None),
     ("python -c 'import scipy.fft'", [PY, "-c", "import scipy.fft"], None),
-    ("python -c 'import fmu_model.solver'", [PY, "-c", "import fmu_model.solver"], None),
-    ("python -c 'import analysis.melnikov'", [PY, "-c", "import analysis.melnikov"], None),
+    ("python -c 'import granbeam.fmu_model.solver'", [PY, "-c", "import granbeam.fmu_model.solver"], None),
+    ("python -c 'import granbeam.analysis.melnikov'", [PY, "-c", "import granbeam.analysis.melnikov"], None),
     ("granbeam --help", CLI + ["--help"], "granbeam --help"),
     ("granbeam --version", CLI + ["--version"], "any --help"),
 ] + [(f"granbeam {name} --help", CLI + name.split() + ["--help"], "any --help")
@@ -55,19 +55,19 @@ import json, sys, time
 marks = [("start", time.perf_counter(), time.process_time())]
 def mark(name):
     marks.append((name, time.perf_counter(), time.process_time()))
-from analysis.cli import build_parser
+from granbeam.analysis.cli import build_parser
 args = build_parser("simulate").parse_args(["simulate", "--json"])
-mark("CLI: parse the options (argparse, fmu_model.options)")
+mark("CLI: parse the options (argparse, granbeam.fmu_model.cli_options)")
 import numpy
 mark("import numpy")
 import numba
 mark("import numba")
-from fmu_model.lazy import load_numba_target_without_extras
+from granbeam.fmu_model.lazy import load_numba_target_without_extras
 load_numba_target_without_extras()
 mark("numba's array-math lowering, without scipy.linalg and cffi")
-from fmu_model import options as opt
-from fmu_model.memory import MemoryMethod
-from fmu_model.solver import Solver, SolverOptions
+from granbeam.fmu_model import cli_options as opt
+from granbeam.fmu_model.memory import MemoryMethod
+from granbeam.fmu_model.solver import Solver, SolverOptions
 preset = opt.preset_from_args(args)
 drive = opt.drive_from_args(preset, args)
 mark("import the solver and kernels (creates the dispatchers)")
@@ -80,11 +80,11 @@ solver.run(solver.initial_state(), 10 * preset.step, drive)
 mark("load the 2 cached kernels (10-step run)")
 trajectory = solver.run(solver.initial_state(), preset.t_final, drive)
 mark(f"the run, {trajectory.steps} steps")
-from fmu_model.simulate_cli import summary
+from granbeam.fmu_model.simulate_cli import summary
 print(json.dumps(opt.json_ready(summary(trajectory, 0.0, solver))), file=sys.stderr)
 mark("summary and JSON output")
 import gc
-gc.freeze()  # as analysis.cli.main does before the process exits
+gc.freeze()  # as granbeam.analysis.cli.main does before the process exits
 print(json.dumps(marks))
 """
 
@@ -106,7 +106,7 @@ def breakdown(repeat: int) -> None:
         phases = [("Python start-up to the first line (site, editable-install finder)",
                    marks[0][1] - start, marks[0][2])]
         phases += [(name, w - w0, c - c0) for (name, w, c), (_, w0, c0) in zip(marks[1:], marks)]
-        phases.append(("interpreter exit (objects frozen by analysis.cli.main)", end - marks[-1][1],
+        phases.append(("interpreter exit (objects frozen by granbeam.analysis.cli.main)", end - marks[-1][1],
                        cpu - marks[-1][2]))
         for name, w, c in phases:
             rows.setdefault(name, []).append((w, c))

@@ -35,9 +35,9 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree
 
-from fmu_model.fmu import build_fmu
-from fmu_model.fmu.checks import REAL_OUTPUTS, default_values, native_outputs
-from fmu_model.fmu.model import NO_RECORDING, BeamModel
+from granbeam.fmu_model.fmu import build_fmu
+from granbeam.fmu_model.fmu.reference_check import REAL_OUTPUTS, default_values, native_outputs
+from granbeam.fmu_model.fmu.fmu_computation import NO_RECORDING, FmuComputation
 
 MODES = (1, 3)
 RATES = (1_000.0, 20_000.0)  # Hz
@@ -64,8 +64,8 @@ def force_at(t: float) -> float:
 
 
 def solver_single(duration: float, n_modes: int) -> tuple[float, float]:
-    """The solver the FMU runs (``BeamModel``), alone, over the whole span with the sine drive."""
-    model = BeamModel.from_values(default_values({"modes": n_modes}))
+    """The solver the FMU runs (``FmuComputation``), alone, over the whole span with the sine drive."""
+    model = FmuComputation.from_values(default_values({"modes": n_modes}))
     solver, drive = model.solver, model.drive(F0, FREQUENCY)
     solver.run(solver.initial_state(), solver.options.step * 10, drive=drive)  # kernels loaded
     start = clocks()
@@ -76,7 +76,7 @@ def solver_single(duration: float, n_modes: int) -> tuple[float, float]:
 def solver_run_calls(duration: float, dt: float, n_modes: int) -> tuple[float, float]:
     """``Solver.run`` alone, one call per communication step with the held force F_d of that
     step, as the pythonfmu FMU's doStep calls it (without the outputs it then projects)."""
-    model = BeamModel.from_values(default_values({"modes": n_modes}))
+    model = FmuComputation.from_values(default_values({"modes": n_modes}))
     solver, drive = model.solver, model.drive(0.0, FREQUENCY)
     n = round(duration / dt)
     held = [model.held_force(force_at(k * dt)) for k in range(n)]
@@ -91,7 +91,7 @@ def solver_run_call_best(dt: float, n_modes: int, batches: int = 40, calls: int 
     """CPU seconds of one ``Solver.run`` call as in ``solver_run_calls``, the best of ``batches``
     batches of ``calls`` calls in a row (a batch is a few ms: most run without a neighbour's burst
     on the shared machine, which a whole run rarely does)."""
-    model = BeamModel.from_values(default_values({"modes": n_modes}))
+    model = FmuComputation.from_values(default_values({"modes": n_modes}))
     solver, drive = model.solver, model.drive(0.0, FREQUENCY)
     held = [model.held_force(force_at(k * dt)) for k in range(batches * calls)]
     state = solver.run(solver.initial_state(), dt, drive=drive, record_every=NO_RECORDING).state  # loaded
@@ -113,7 +113,7 @@ def solver_per_step(duration: float, dt: float, n_modes: int) -> float:
 
 
 def fmpy_run(path: Path, duration: float, dt: float, n_modes: int) -> float:
-    from fmu_model.fmu.host import FmuHost
+    from granbeam.fmu_model.fmu.host import FmuHost
 
     with FmuHost(path, "bench") as host:
         host.start({"modes": n_modes})
@@ -132,7 +132,7 @@ def fmpy_run(path: Path, duration: float, dt: float, n_modes: int) -> float:
 def fmpy_lean_run(path: Path, duration: float, dt: float, n_modes: int) -> tuple[float, float]:
     """The same loop through ``FmuHost.stepper`` (fmpy's ctypes functions with arrays made
     once, as the rig's FMU plant steps): what is left is the ctypes calls and the FMU."""
-    from fmu_model.fmu.host import FmuHost
+    from granbeam.fmu_model.fmu.host import FmuHost
 
     with FmuHost(path, "bench") as host:
         host.start({"modes": n_modes})
@@ -341,7 +341,7 @@ def main() -> int:
             ("three modes, real-time factor in fmpy >= 3", f"{rtf_modes:.1f}", rtf_modes >= 3)):
         lines.append(f"| {text} | {value} | {'yes' if ok else 'no'} |")
     n_fast = round(duration * fast)
-    internal = BeamModel.from_values(default_values({"modes": 1})).solver.segment_steps(1.0 / fast)[0]
+    internal = FmuComputation.from_values(default_values({"modes": 1})).solver.segment_steps(1.0 / fast)[0]
     run_us = {n: cpu(n, fast, RUN_CALLS) / n_fast * 1e6 for n in MODES}
     best_us = {n: best_calls[n] * 1e6 for n in MODES}
     per_step = {host: cpu(1, fast, host) / n_fast * 1e6 for host in

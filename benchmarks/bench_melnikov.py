@@ -18,8 +18,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from analysis.melnikov import MapPlane, chaos_threshold, threshold_map
-from fmu_model import get_preset
+from granbeam.analysis.melnikov import MapPlane, chaos_threshold, threshold_map
+from granbeam.fmu_model import get_preset
 
 
 def best_of(repeat: int, function) -> tuple[float, object]:

@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.lyapunov import lyapunov_exponents
-from fmu_model import HarmonicDrive, Solver, SolverOptions, get_preset
-from fmu_model.modes import ModalSystemSolver, beam_modal_system
+from granbeam.analysis.lyapunov import lyapunov_exponents
+from granbeam.fmu_model import HarmonicDrive, Solver, SolverOptions, get_preset
+from granbeam.fmu_model.modes import ModalSystemSolver, beam_modal_system
 
 FREQUENCY = 350.0
 DURATION = 0.1

@@ -26,8 +26,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from fmu_model.fmu.interface import start_values  # noqa: E402
-from fmu_model.fmu.model import NO_RECORDING, BeamModel  # noqa: E402
+from granbeam.fmu_model.fmu.interface import start_values  # noqa: E402
+from granbeam.fmu_model.fmu.fmu_computation import NO_RECORDING, FmuComputation  # noqa: E402
 
 NATIVE = ROOT / "fmu_model" / "fmu" / "native"
 FORCE = 5.0  # N, source.F0
@@ -93,9 +93,9 @@ def c_model(binary: Path, modes: int, dt: float, duration: float) -> tuple[float
     return float(out[0]), float(out[1])
 
 
-def python_model(modes: int) -> tuple[BeamModel, object]:
+def python_model(modes: int) -> tuple[FmuComputation, object]:
     values = {**start_values(), "modes": modes, "source.F0": FORCE}
-    model = BeamModel.from_values(values)
+    model = FmuComputation.from_values(values)
     return model, model.drive(FORCE, values["source.frequency"])
 
 

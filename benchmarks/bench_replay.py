@@ -1,6 +1,6 @@
 """Replay speed and log size: a 60 s log at 20 kHz in format v2 (protobuf) and v1 (JSON), read and analysed.
 
-The log is made once by ``shaker_bridge.direct_log`` (the bridge's signal models
+The log is made once by ``granbeam.shaker_bridge.direct_log`` (the bridge's signal models
 and plant played in process, written by the log's one writer): 12 amplitude
 levels of 5 s at 260.4 Hz on the scaled beam of the default scene, ideal chain,
 force sensor and three gauges: six channels (command, force sensor, beam
@@ -27,13 +27,13 @@ import numpy as np
 import orjson
 import zstandard
 
-from analysis.replay import analyse_run, read_log
-from analysis.replay.report import write_report
-from shaker_bridge.direct_log import write_direct_log
-from shaker_bridge.rig_log.codec import decode_many, decode_raw, decode_samples
-from shaker_bridge.rig_log.mcap_file import ZSTD_LEVEL, McapWriter, Scanner
-from shaker_bridge.rig_log.schemas import BLOCK_SCHEMA_NAME, PROFILE_NAME, V1_BLOCK_SCHEMA_NAME
-from shaker_bridge.scene import default_scene, parse_scene
+from granbeam.analysis.replay import analyse_run, read_log
+from granbeam.analysis.replay.report import write_report
+from granbeam.shaker_bridge.direct_log import write_direct_log
+from granbeam.shaker_bridge.rig_log.codec import decode_many, decode_raw, decode_samples
+from granbeam.shaker_bridge.rig_log.mcap_file import ZSTD_LEVEL, McapWriter, Scanner
+from granbeam.shaker_bridge.rig_log.schemas import BLOCK_SCHEMA_NAME, PROFILE_NAME, V1_BLOCK_SCHEMA_NAME
+from granbeam.shaker_bridge.scene import default_scene, parse_scene
 
 AMPLITUDES = [6.0, 6.5, 7.0, 7.2, 7.3, 7.4, 7.45, 7.5, 7.53, 7.56, 7.58, 7.6]
 SCENE = f"""
@@ -100,7 +100,7 @@ def write_v1_copy(source: Path, target: Path) -> None:
 def read_v1_as_before(path: Path) -> dict[str, np.ndarray]:
     """The reading pass of the reader before format 2, on a v1 log: the mcap library's
     StreamReader (chunk CRCs checked), orjson per block, arrays concatenated in seq order
-    (what ``analysis.replay.log.read_log`` spent its time on; gaps and checks left out)."""
+    (what ``granbeam.analysis.replay.log.read_log`` spent its time on; gaps and checks left out)."""
     from mcap.records import Channel, Message
     from mcap.stream_reader import StreamReader
 

@@ -18,9 +18,9 @@ import platform
 import time
 from pathlib import Path
 
-from analysis.sweep import SweepConfig, build_solver, levels, run_sweep
-from analysis.figures.route import write_route_outputs
-from analysis.thresholds import STUDY_ORDERS, find_threshold, threshold_table
+from granbeam.analysis.sweep import SweepConfig, build_solver, levels, run_sweep
+from granbeam.analysis.figures.route import write_route_outputs
+from granbeam.analysis.thresholds import STUDY_ORDERS, find_threshold, threshold_table
 
 
 def timed(function, *args, **kwargs):

@@ -41,12 +41,12 @@ import orjson
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from shaker_bridge.pacing import Pacing  # noqa: E402
-from shaker_bridge.rig import Rig, RunOptions  # noqa: E402
-from shaker_bridge.scene import load_scene  # noqa: E402
-from shaker_bridge.nodes import publisher  # noqa: E402
-from shaker_bridge.security import Keyring, make_lab, private_directory  # noqa: E402
-from shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session  # noqa: E402
+from granbeam.shaker_bridge.pacing import Pacing  # noqa: E402
+from granbeam.shaker_bridge.rig import Rig, RunOptions  # noqa: E402
+from granbeam.shaker_bridge.scene import load_scene  # noqa: E402
+from granbeam.shaker_bridge.nodes import publisher  # noqa: E402
+from granbeam.shaker_bridge.security import Keyring, make_lab, private_directory  # noqa: E402
+from granbeam.shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session  # noqa: E402
 
 SCENE = ROOT / "scenes" / "bench-20k.toml"
 SETUPS = ("peers, no auth", "peers, secret", "tcp router, no auth", "tcp router, auth + ACL",
@@ -54,12 +54,12 @@ SETUPS = ("peers, no auth", "peers, secret", "tcp router, no auth", "tcp router,
 
 
 class RouterProcess:
-    """``python -m shaker_bridge.router`` on a free loopback port, until ``close``."""
+    """``python -m granbeam.shaker_bridge.router`` on a free loopback port, until ``close``."""
 
     def __init__(self, proto: str, lab: Path | None, secure: bool, attempts: int = 3) -> None:
         for _ in range(attempts):  # another job may take the free port before the router binds it
             self.endpoint = f"{proto}/127.0.0.1:{free_port()}"
-            command = [sys.executable, "-m", "shaker_bridge.router", "--scene", str(SCENE), "--listen",
+            command = [sys.executable, "-m", "granbeam.shaker_bridge.router", "--scene", str(SCENE), "--listen",
                        self.endpoint, "--timeout", "7200"]
             command += ["--tls", str(lab)] if secure else ["--insecure"]
             self.process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -15,7 +15,7 @@ checkout (``PYTHONPATH=<checkout>``) compares two versions side by side on one m
 Segment overhead (issue 17): the cost of one ``Solver.run`` call for a segment of 20 internal
 steps at 20 kHz communication (experiment preset, step 1/(20 kHz * 20), no recording, the
 state carried from call to call as the rig's plant and the Python FMU do), against the kernel
-it calls (``kernels.run_fast_segment`` through its compiled entry point, ``kernels.SEGMENT``, and
+it calls (``oscillator_kernels.run_fast_segment`` through its compiled entry point, ``oscillator_kernels.SEGMENT``, and
 through numba's dispatcher) alone on the same 20 steps in the same run; CPU time
 (time.process_time) per call, best of 25 batches of 800 calls, so that other work on a shared machine
 counts less (a batch is 7-10 ms: most batches run without a neighbour's burst).
@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fmu_model import HarmonicDrive, MemoryMethod, Solver, SolverOptions, get_preset
+from granbeam.fmu_model import HarmonicDrive, MemoryMethod, Solver, SolverOptions, get_preset
 
 T_FINAL = 500.0
 DRIVE = HarmonicDrive(0.35, 0.8)
@@ -92,7 +92,7 @@ def pycaputo_peer(q, step, horizons, budget_s):
 def segment_overhead(calls=800, batches=25):
     """(us a Solver.run call, us a kernel call as Solver.run makes it, us the same kernel call through
     numba's dispatcher) for 20-step segments at 20 kHz (module docstring)."""
-    from fmu_model import kernels
+    from granbeam.fmu_model import oscillator_kernels
 
     preset = get_preset("experiment-h45")
     step = 1.0 / 20000 / 20
@@ -113,7 +113,7 @@ def segment_overhead(calls=800, batches=25):
     coefficients = solver._kernel_arguments(h, solver.step_coefficients(h))[1]
     memory, empty = state.memory.copy(), np.zeros(0)
     kernel = []
-    for call in (kernels.SEGMENT.call, kernels.run_fast_segment):
+    for call in (oscillator_kernels.SEGMENT.call, oscillator_kernels.run_fast_segment):
         best = math.inf
         for _ in range(batches):
             start = time.process_time()
@@ -129,8 +129,8 @@ def comparison_rows() -> list[str]:
     """The ``--rows`` table (CPU seconds, best of 3-5), public API only."""
     from dataclasses import replace
 
-    from analysis.lyapunov import lyapunov_exponents
-    from fmu_model.modes import ModalSystemSolver, beam_modal_system
+    from granbeam.analysis.lyapunov import lyapunov_exponents
+    from granbeam.fmu_model.modes import ModalSystemSolver, beam_modal_system
 
     def cpu(function, repeats=5):
         function()

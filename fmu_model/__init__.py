@@ -1,7 +1,7 @@
 """granbeam model core: parameters, presets and the fractional solver (docs/model.md sections 2-4).
 
-The public names load on first use (PEP 562), so ``import fmu_model.options`` or
-``fmu_model.errors`` does not import numba and scipy: the command line starts at once.
+The public names load on first use (PEP 562), so ``import granbeam.fmu_model.cli_options`` or
+``granbeam.fmu_model.errors`` does not import numba and scipy: the command line starts at once.
 """
 
 from __future__ import annotations

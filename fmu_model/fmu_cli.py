@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from . import options as opt
+from . import cli_options as opt
 
 
 def register(subparsers) -> None:
@@ -19,7 +19,7 @@ def register(subparsers) -> None:
         epilog="examples:\n  granbeam fmu build --out GranularBeam.fmu\n  granbeam fmu check GranularBeam.fmu")
     commands = parser.add_subparsers(dest="fmu_command", metavar="ACTION", parser_class=opt.Parser)
     commands.required = True
-    build = opt.add_command(commands, "build", handler="fmu_model.fmu_cli:run_build", help="build the FMU",
+    build = opt.add_command(commands, "build", handler="granbeam.fmu_model.fmu_cli:run_build", help="build the FMU",
                             description="Build GranularBeam.fmu (defaults: the experiment-h45 beam).",
                             examples=["granbeam fmu build",
                                       "granbeam fmu build --runtime python --out beam-python.fmu",
@@ -32,7 +32,7 @@ def register(subparsers) -> None:
     build.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                        help="replace a start value, e.g. --set source.F0=2 or --set modes=3 (repeatable; SI units; "
                        "default: the start values of the interface)")
-    check = opt.add_command(commands, "check", handler="fmu_model.fmu_cli:run_check",
+    check = opt.add_command(commands, "check", handler="granbeam.fmu_model.fmu_cli:run_check",
                             help="validate an FMU (native or python) against the Python solver",
                             description="fmpy validation, a short fmpy run against the fast solver "
                             "called directly, and a state roll-back; for either runtime.",
@@ -88,7 +88,7 @@ def run_check(args: argparse.Namespace) -> int:
     with zipfile.ZipFile(args.path) as archive:
         if "modelDescription.xml" not in archive.namelist():
             raise opt.OptionError("FILE.fmu", f"{args.path}: not an FMU (no modelDescription.xml in the archive)")
-    from .fmu.checks import CHECK_TOLERANCE, check_fmu
+    from .fmu.reference_check import CHECK_TOLERANCE, check_fmu
 
     report = check_fmu(args.path)
     if args.json:

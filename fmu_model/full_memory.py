@@ -12,9 +12,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from . import kernels
+from . import oscillator_kernels
 from .memory import toeplitz_weights
-from .segments import FAST_CHUNK, Checkpoint, MemoryStrategy, SegmentEnd
+from .run_protocol import FAST_CHUNK, Checkpoint, MemoryStrategy, SegmentEnd
 
 FULL_BASE_BLOCK = 256  # nodes summed directly in the recursion
 
@@ -28,7 +28,7 @@ def _weights(beta: float, h: float, count: int) -> np.ndarray:
 
 class FullMemory(MemoryStrategy):
     """The exact history at the solver's fixed step; a failure is confirmed on the fast memory
-    rebuilt exactly from the history at a checkpoint (``kernels.accumulate_exponential_memory``)."""
+    rebuilt exactly from the history at a checkpoint (``oscillator_kernels.accumulate_exponential_memory``)."""
 
     def advance(self, solver, state, segment, progress, tangents) -> SegmentEnd:
         steps, h, forcing, record_every = segment
@@ -53,12 +53,12 @@ class FullMemory(MemoryStrategy):
         out_v = vs[n0 + 1:][record_every - 1::record_every]
         dv = vs[last] - vs[last - 1] if done > 0 else 0.0
         origin = None
-        if status != kernels.STATUS_OK:
+        if status != oscillator_kernels.STATUS_OK:
             # confirm on the fast memory, rebuilt exactly from the full history at a checkpoint
             start = max(0, done - FAST_CHUNK)
             c = solver.step_coefficients(h)
             memory = np.zeros(c.soe.size)
-            kernels.accumulate_exponential_memory(ys[: n0 + start + 1], c.decay, c.phi_prev,
+            oscillator_kernels.accumulate_exponential_memory(ys[: n0 + start + 1], c.decay, c.phi_prev,
                                                   c.phi_next, memory)
             p_start = _momentum(ys[: n0 + start + 1], weights, s.fractional, state.v0)
             origin = Checkpoint(start, xs[n0 + start], vs[n0 + start], p_start, memory)
@@ -89,7 +89,7 @@ def _solve_full(lo, hi, first, p, v0, xs, vs, ys, accumulated, weights, force, h
     """Nodes lo..hi-1 by recursive halving (module docstring). Returns (status, last node
     done, p, dp)."""
     if hi - lo <= FULL_BASE_BLOCK:
-        outcome = kernels.run_full_block(lo, hi, first, p, v0, xs, vs, ys, accumulated, weights, force, h,
+        outcome = oscillator_kernels.run_full_block(lo, hi, first, p, v0, xs, vs, ys, accumulated, weights, force, h,
                                          s.damping_ratio, s.cubic, s.fractional, escape_level)
         if progress is not None:
             progress(outcome[1] - lo + 1)
@@ -98,7 +98,7 @@ def _solve_full(lo, hi, first, p, v0, xs, vs, ys, accumulated, weights, force, h
     outcome = _solve_full(lo, mid, first, p, v0, xs, vs, ys, accumulated, weights, force, h, s,
                           escape_level, progress)
     status, last, p, _ = outcome
-    if status != kernels.STATUS_OK:
+    if status != oscillator_kernels.STATUS_OK:
         return outcome
     _add_lagged(accumulated, ys, weights, lo, mid, hi)
     return _solve_full(mid, hi, first, p, v0, xs, vs, ys, accumulated, weights, force, h, s,

@@ -17,11 +17,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from . import kernels
+from . import oscillator_kernels
 from .errors import ParameterError, check_finite, check_non_negative, check_positive
 from .memory import MemoryMethod
 from .parameters import BeamSystem, ModalOscillator, check_order
-from .segments import FastStep, Working
+from .run_protocol import FastStep, Working
 from .solver import BaseSolver, Solver, SolverOptions, SolverState, Trajectory
 
 
@@ -153,7 +153,7 @@ class ScaledModalSystem:
 
 def cubic_grid(coupling: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The cubic load sum_jkl K_ijkl x_j x_k x_l of a tensor K (N, N, N, N), symmetric in its last
-    three indices, in grid form (``fmu_model.restoring``): (grid_shapes (G, N), load_weights (N, G))
+    three indices, in grid form (``granbeam.fmu_model.restoring``): (grid_shapes (G, N), load_weights (N, G))
     with sum_g load_weights[i, g] (grid_shapes[g] . x)^3 equal to it.
 
     A sine-mode beam's tensor (row i a multiple c_i of P_i...) is the trapezoidal rule on the
@@ -239,7 +239,7 @@ class ModalSystemSolver(BaseSolver):
         self.system = system
         super().__init__(system, options)
         self.grid_shapes, self.load_weights = cubic_grid(self.scaled.coupling)
-        self._kernel = kernels.modes_kernel(system.n_modes, self.grid_shapes.shape[0])
+        self._kernel = oscillator_kernels.modes_kernel(system.n_modes, self.grid_shapes.shape[0])
 
     @property
     def n_modes(self) -> int:

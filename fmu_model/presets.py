@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, replace
 
 from .errors import ParameterError, check_positive
+from .parameter_file import LoadParameters
 from .parameters import BeamSystem, HarmonicDrive, ModalOscillator
 
 
@@ -42,6 +43,13 @@ class Preset:
 
     def with_drive(self, drive: HarmonicDrive) -> Preset:
         return replace(self, drive=drive)
+
+    def with_load(self, parameters: LoadParameters) -> Preset:
+        """This physical preset with another bead load and modal damping (a parameters file)."""
+        if self.beam_system is None:
+            raise ParameterError("parameters", self.name, "a physical preset (the bead load is in SI)")
+        system = parameters.apply(self.beam_system)
+        return replace(self, beam_system=system, oscillator=system.modal())
 
 
 def validation(order: float = 1.1) -> Preset:

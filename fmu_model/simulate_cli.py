@@ -1,4 +1,4 @@
-"""``granbeam simulate``: one run of a preset from rest, with the speed-accuracy options.
+"""``granbeam simulate``: one run of a preset from rest, with the speed-accuracy cli_options.
 
 Everything the user typed is checked before the solver (and numba) is imported.
 The figure of ``--plot`` is drawn by a function the caller passes in (the top
@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from . import options as opt
+from . import cli_options as opt
 
 # steps from which a run takes about a second (fast memory ~0.2 us a step, full ~10 us at 1e5
 # steps): shorter runs finish before a bar (and the import of tqdm) is worth it
@@ -24,7 +24,7 @@ FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 
 def register(subparsers) -> None:
     parser = opt.add_command(
-        subparsers, "simulate", handler="fmu_model.simulate_cli:run",
+        subparsers, "simulate", handler="granbeam.fmu_model.simulate_cli:run",
         help="integrate a preset from rest",
         description="Integrate a preset from rest and report the response (units of the preset: "
         "per unit mass and dimensionless time for 'validation', SI for 'experiment-h45').",
@@ -33,6 +33,7 @@ def register(subparsers) -> None:
                   "granbeam simulate --preset experiment-h45 --F0 1.5 --frequency 300 --plot run.png",
                   "granbeam simulate --memory full --step 0.01 --json"])
     opt.add_preset(parser)
+    opt.add_parameters(parser)
     opt.add_order(parser)
     opt.add_drive(parser)
     parser.add_argument("--t-final", type=opt.number,
@@ -66,7 +67,7 @@ def run(args: argparse.Namespace, plot: Callable | None = None) -> int:
         opt.output_file(args.out, "--out", suffixes=DATA_SUFFIXES)
     if args.plot is not None:
         if plot is None:
-            raise opt.OptionError("--plot", "needs granbeam's command line (analysis.cli) to draw the figure")
+            raise opt.OptionError("--plot", "needs granbeam's command line (granbeam.analysis.cli) to draw the figure")
         opt.output_file(args.plot, "--plot", suffixes=FIGURE_SUFFIXES)
 
     from .lazy import load_numba_target_without_extras

@@ -10,9 +10,9 @@ The orchestration is written once, on ``BaseSolver``: one run loop, the
 checkpoints, the escape confirmation at a finer step, the phase bookkeeping and
 the optional tangent vectors (``Tangents``, for Lyapunov exponents). The history
 is held by one of two strategies behind one interface (``FastMemory``, the
-sum-of-exponentials state, and ``fmu_model.full_memory.FullMemory``, the whole
+sum-of-exponentials state, and ``granbeam.fmu_model.full_memory.FullMemory``, the whole
 node history); a state layout (one mode here, N modes in
-``fmu_model.modes.ModalSystemSolver``) implements the contract documented on
+``granbeam.fmu_model.modes.ModalSystemSolver``) implements the contract documented on
 ``BaseSolver``.
 """
 
@@ -28,12 +28,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import kernels
+from . import oscillator_kernels
 from .errors import ParameterError, check_finite, check_positive
 from .full_memory import FullMemory
 from .memory import MemoryMethod, local_weights, sum_of_exponentials
 from .parameters import HarmonicDrive, ModalOscillator
-from .segments import (_NO_TANGENTS, _NO_VALUES, FAST_CHUNK, Checkpoint, FastStep, Forcing,
+from .run_protocol import (_NO_TANGENTS, _NO_VALUES, FAST_CHUNK, Checkpoint, FastStep, Forcing,
                        MemoryStrategy, Segment, SegmentEnd, Tangents, Working)
 from .tangent import PHYSICAL, orthonormalize
 
@@ -200,7 +200,7 @@ class BaseSolver(abc.ABC):
       (status, steps, covered)``: advance the ``Working`` state in place over force.size - 1
       steps of the fast memory (``force``: the scaled point force at the nodes), recording
       every ``stride``-th node into out_x, out_v, the tangent vectors with it (``tangents`` =
-      (vectors, metric, renorm_every, log_growth), no rows for none; ``kernels.run_fast``);
+      (vectors, metric, renorm_every, log_growth), no rows for none; ``oscillator_kernels.run_fast``);
       a layout may instead override ``_advance_forced``, which takes the ``Forcing`` and makes
       the force itself (the base builds it with ``_forces`` and calls ``_advance_impl``);
     - optionally ``_run_once(state, steps, h, forcing, record_every) -> Trajectory | None``: a
@@ -374,7 +374,7 @@ class BaseSolver(abc.ABC):
         else:
             self._check_tangents(tangents, record_every, steps)
             end = self._fast.advance(self, state, segment, progress, tangents)
-        if end.status == kernels.STATUS_OK:
+        if end.status == oscillator_kernels.STATUS_OK:
             return self._trajectory(state, segment, end, _COMPLETED, "", None)
         return self._trajectory(state, segment, end, *self._confirm(state, segment, end, True))
 
@@ -463,7 +463,7 @@ class BaseSolver(abc.ABC):
     def _forces(self, forcing: Forcing, phase: float, start: int, count: int, h: float) -> np.ndarray:
         """Scaled force at nodes start .. start+count-1 of a segment (step h)."""
         amplitude, omega, constant, sampled = forcing
-        force = kernels.harmonic_samples(amplitude, phase + omega * h * start, omega * h, constant,
+        force = oscillator_kernels.harmonic_samples(amplitude, phase + omega * h * start, omega * h, constant,
                                          np.empty(count))
         if sampled is not None:
             force += self._sampled_at(sampled, start, count, h)
@@ -487,7 +487,7 @@ class BaseSolver(abc.ABC):
 
     def step_coefficients(self, h: float) -> FastStep:
         """The fast-memory coefficients of one step of h (scaled time): what
-        ``kernels.run_fast`` and the tangent map of ``fmu_model.tangent`` take.
+        ``oscillator_kernels.run_fast`` and the tangent map of ``granbeam.fmu_model.tangent`` take.
         Cached per h: a co-simulation master asks for the same step every time."""
         cached = self._step_cache.get(h)
         if cached is None:
@@ -524,9 +524,9 @@ class BaseSolver(abc.ABC):
         the fine trajectory may leave the well later."""
         h = segment.h
         r = self.options.escape_refinement
-        stop = end.done + (1 if end.status == kernels.STATUS_NO_CONVERGENCE else 0)
+        stop = end.done + (1 if end.status == oscillator_kernels.STATUS_NO_CONVERGENCE else 0)
         t_coarse = (state.time + stop * h) * self.scaled.time_scale
-        escaped = end.status == kernels.STATUS_ESCAPED
+        escaped = end.status == oscillator_kernels.STATUS_ESCAPED
         if confirm and r > 1:
             r = min(r, int(h / self._exponentials().min_lag * (1.0 + 1e-9)))
         if not confirm or r < 2:  # (r < 2: the run's step was already shrunk to the minimum lag)
@@ -541,7 +541,7 @@ class BaseSolver(abc.ABC):
         span_steps = (min(segment.steps, stop + 64 * FAST_CHUNK) - origin.steps) * r
         fine_segment = Segment(span_steps, h / r, segment.forcing, span_steps)
         fine = self._fast.advance(self, probe, fine_segment, None, None)
-        if fine.status == kernels.STATUS_ESCAPED:
+        if fine.status == oscillator_kernels.STATUS_ESCAPED:
             _, _, t_escape = self._confirm(probe, fine_segment, fine, False)
             return RunStatus.ESCAPED, f"escape confirmed with step / {r}", t_escape
         step = self.options.step
@@ -612,9 +612,9 @@ class FastMemory(MemoryStrategy):
             unit = math.lcm(unit, tangents.renorm_every)
         chunk = max(unit, FAST_CHUNK // unit * unit)
         done = 0
-        status = kernels.STATUS_OK
+        status = oscillator_kernels.STATUS_OK
         origin = latest = None  # checkpoints two chunks and one chunk back (None: the start)
-        while done < steps and status == kernels.STATUS_OK:
+        while done < steps and status == oscillator_kernels.STATUS_OK:
             count = min(chunk, steps - done)
             arguments = _NO_TANGENTS
             warming = False
@@ -633,12 +633,12 @@ class FastMemory(MemoryStrategy):
             if arguments is not _NO_TANGENTS:
                 status = _account(tangents, status, advanced, covered, warming, h, solver)
             done += advanced
-            if status == kernels.STATUS_OK and done < steps:
+            if status == oscillator_kernels.STATUS_OK and done < steps:
                 origin, latest = latest, Checkpoint(done, _copy(work.x), _copy(work.v), _copy(work.p),
                                                     work.memory.copy())
             if progress is not None:
                 progress(advanced)
-        if status != kernels.STATUS_OK and origin is None:
+        if status != oscillator_kernels.STATUS_OK and origin is None:
             origin = Checkpoint(0, state.x, state.v, state.p, state.memory)
         return SegmentEnd(status, done, work.x, work.v, work.p, work.memory, work.dv, work.dp, out_x,
                           out_v, origin)
@@ -647,11 +647,11 @@ class FastMemory(MemoryStrategy):
 def _account(tangents: Tangents, status: int, advanced: int, covered: int, warming: bool, h: float,
              solver: BaseSolver) -> int:
     """Book one kernel call's tangent growth into ``tangents``; returns the state's status."""
-    collapsed = status == kernels.STATUS_COLLAPSED
+    collapsed = status == oscillator_kernels.STATUS_COLLAPSED
     if collapsed:
         tangents.collapsed = True
-        status = kernels.STATUS_OK
-    elif status == kernels.STATUS_OK and covered != advanced:  # close the call's last interval
+        status = oscillator_kernels.STATUS_OK
+    elif status == oscillator_kernels.STATUS_OK and covered != advanced:  # close the call's last interval
         scratch = np.zeros(tangents.log_growth.size) if warming else tangents.log_growth
         if orthonormalize(tangents.vectors, tangents.metric, scratch):
             covered = advanced
@@ -713,7 +713,7 @@ class Solver(BaseSolver):
         return np.empty(count)
 
     def _kernel_arguments(self, h: float, step: FastStep) -> tuple:
-        """(run_fast's fixed arguments, the same packed for ``kernels.run_fast_segment``)."""
+        """(run_fast's fixed arguments, the same packed for ``oscillator_kernels.run_fast_segment``)."""
         s = self.scaled
         packed = np.concatenate(([h, s.damping_ratio, s.cubic, s.fractional, step.w_prev, step.w_self,
                                   self.escape_level], step.history_weight, step.decay, step.phi_prev,
@@ -722,22 +722,22 @@ class Solver(BaseSolver):
                 step.history_weight, step.decay, step.phi_prev, step.phi_next, self.escape_level), packed
 
     def _advance_impl(self, work, force, coefficients, stride, out_x, out_v, tangents):
-        status, steps, work.x, work.v, work.p, work.dv, work.dp, covered = kernels.run_fast(
+        status, steps, work.x, work.v, work.p, work.dv, work.dp, covered = oscillator_kernels.run_fast(
             work.x, work.v, work.p, work.dv, work.v0, work.memory, force, *coefficients[0], stride,
             out_x, out_v, *tangents)
         return status, steps, covered
 
     def _run_once(self, state, steps, h, forcing, record_every):
-        # kernels.SEGMENT's types: the memory is a copy of a state's (check_state holds its shape),
+        # oscillator_kernels.SEGMENT's types: the memory is a copy of a state's (check_state holds its shape),
         # the rest is the solver's own (floats, ints, float64 1-D arrays)
         out_x, out_v = self._records(steps // record_every)
         amplitude, omega, constant, sampled = forcing
         memory = state.memory.copy()
-        status, done, x, v, p, dv, dp = kernels.SEGMENT.call(
+        status, done, x, v, p, dv, dp = oscillator_kernels.SEGMENT.call(
             state.x, state.v, state.p, 0.0, state.v0, memory, steps, amplitude, state.phase, omega * h, constant,
             _NO_VALUES if sampled is None else self._sampled_at(sampled, 0, steps + 1, h),
             (self._argument_cache.get(h) or self._kernel_coefficients(h))[1], record_every, out_x, out_v)
-        if status != kernels.STATUS_OK:
+        if status != oscillator_kernels.STATUS_OK:
             return None
         return self._finish(state, done, h, omega, record_every, x, v, p, memory, dv, dp, out_x, out_v,
                             _COMPLETED, "", None)
@@ -748,7 +748,7 @@ class Solver(BaseSolver):
             return super()._advance_forced(work, forcing, phase, start, count, h, coefficients, stride,
                                            out_x, out_v, tangents)
         amplitude, omega, constant, sampled = forcing
-        status, steps, work.x, work.v, work.p, work.dv, work.dp = kernels.run_fast_segment(
+        status, steps, work.x, work.v, work.p, work.dv, work.dp = oscillator_kernels.run_fast_segment(
             work.x, work.v, work.p, work.dv, work.v0, work.memory, count, amplitude, phase + omega * h * start,
             omega * h, constant, _NO_VALUES if sampled is None else self._sampled_at(sampled, start, count + 1, h),
             coefficients[1], stride, out_x, out_v)

@@ -6,7 +6,7 @@ import zenoh, mcap and the solver.
 
 from __future__ import annotations
 
-from fmu_model.lazy import lazy_exports
+from granbeam.fmu_model.lazy import lazy_exports
 
 _EXPORTS = {
     "info": "mcap_tools", "read_signals": "mcap_tools", "salvage": "mcap_tools",

@@ -15,7 +15,7 @@ from typing import Protocol
 import numpy as np
 from scipy.signal import lfilter
 
-from fmu_model.errors import ParameterError
+from granbeam.fmu_model.errors import ParameterError
 
 from .layout import NodeRole
 from .plant_protocol import Plant

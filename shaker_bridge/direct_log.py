@@ -1,6 +1,6 @@
 """A rig log of a scene played in this process, without Zenoh (tests and benchmarks).
 
-The rig proper is ``granbeam run`` (``shaker_bridge.rig``): nodes over Zenoh and a
+The rig proper is ``granbeam run`` (``granbeam.shaker_bridge.rig``): nodes over Zenoh and a
 recorder. This writes the same file without the network: the nodes of
 ``layout.nodes(scene)`` in data-flow order, each with the signal model the rig
 gives it (``chain.build_element``; the beam from ``plant.make_plant``), map each block as the
@@ -41,8 +41,8 @@ def write_direct_log(scene: Scene, out: str | Path, drop: dict[str, set[int]] | 
     seqs = dict.fromkeys(units, 0)
     generator = Generator(scene.program, fs, scene.program.duration)
     with RigLogWriter(out, scene, Pacing.FAST, scene.program.duration,
-                      {"writer": "shaker_bridge.direct_log (no Zenoh)"}, chunk_size=chunk_size, replace=replace,
-                      library="granbeam shaker_bridge.direct_log") as log:
+                      {"writer": "granbeam.shaker_bridge.direct_log (no Zenoh)"}, chunk_size=chunk_size, replace=replace,
+                      library="granbeam granbeam.shaker_bridge.direct_log") as log:
 
         def put(name: str, index: int, samples: np.ndarray, settings=()) -> np.ndarray:
             seq = seqs[name]

@@ -1,4 +1,4 @@
-"""The beam played by the granbeam FMU (fmu_model.fmu) through fmpy: the native FMU unless
+"""The beam played by the granbeam FMU (granbeam.fmu_model.fmu) through fmpy: the native FMU unless
 the scene names another (``plant.fmu``, e.g. one built with ``--runtime python``).
 
 One co-simulation step per DAQ interval: the FMU holds its input ``F_d`` over the
@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from fmu_model.errors import GranbeamError, ParameterError
-from fmu_model.fmu.host import FmuCallError, FmuHost
-from fmu_model.fmu.interface import GAUGE_COUNT
+from granbeam.fmu_model.errors import GranbeamError, ParameterError
+from granbeam.fmu_model.fmu.host import FmuCallError, FmuHost
+from granbeam.fmu_model.fmu.interface import GAUGE_COUNT
 
-from .beam_model import plant_model, substeps_per_sample
+from .scene_beam import plant_model, substeps_per_sample
 from .plant_protocol import PlantOutputs
 from .scene import GaugeSpec, PlantKind, PlantSpec
 
@@ -74,7 +74,7 @@ class FmuPlant:
             if not path.is_file():
                 raise ParameterError("plant.fmu", spec.fmu, "an existing .fmu file")
         else:
-            from fmu_model.fmu.builder import build_fmu
+            from granbeam.fmu_model.fmu.builder import build_fmu
 
             path = build_fmu(workdir / "GranularBeam.fmu")
         self.path = path

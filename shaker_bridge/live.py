@@ -18,7 +18,7 @@ import numpy as np
 import orjson
 import zenoh
 
-from fmu_model.errors import GranbeamError, ParameterError
+from granbeam.fmu_model.errors import GranbeamError, ParameterError
 
 from .messages import Block
 from .rig_log import channels as log_channels

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fmu_model.errors import GranbeamError, ParameterError
+from granbeam.fmu_model.errors import GranbeamError, ParameterError
 
 from .rig_log import read_attachments, read_metadata, read_run, salvage
 from .rig_log.mcap_file import MAGIC

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fmu_model.errors import ParameterError
+from granbeam.fmu_model.errors import ParameterError
 
 from .rig_log.codec import F64, Coding, DecodeError, decode_raw, decode_samples, encode_block
 from .rig_log.schemas import BLOCK_SCHEMA_NAME, STATUS_SCHEMA, STATUS_SCHEMA_NAME, schema_bytes

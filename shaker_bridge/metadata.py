@@ -9,7 +9,7 @@ from importlib import metadata as importlib_metadata
 
 from . import layout
 from .pacing import Pacing
-from .beam_model import plant_modal_system, plant_model, substeps_per_sample
+from .scene_beam import plant_modal_system, plant_model, substeps_per_sample
 from .scene import Scene
 
 PACKAGES = ("granbeam", "numpy", "scipy", "numba", "eclipse-zenoh", "mcap", "fmpy", "zstandard")

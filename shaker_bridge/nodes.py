@@ -36,7 +36,7 @@ import numpy as np
 import orjson
 import zenoh
 
-from fmu_model.errors import GranbeamError, ParameterError
+from granbeam.fmu_model.errors import GranbeamError, ParameterError
 
 from . import layout
 from .chain import ChainElement, Generator, build_element
@@ -669,7 +669,7 @@ def build_node(spec: NodeSpec, ctx: NodeContext, listen: str | None, connect: li
 def main(argv: list[str] | None = None) -> int:
     """Run one node of a scene in this process (the rest of the rig elsewhere): the node
     joins the peers at ``--connect`` and plays until its stream ends."""
-    parser = argparse.ArgumentParser(prog="python -m shaker_bridge.nodes",
+    parser = argparse.ArgumentParser(prog="python -m granbeam.shaker_bridge.nodes",
                                      description="Run one node of a rig scene in this process.")
     parser.add_argument("--scene", required=True, help="scene TOML file")
     parser.add_argument("--node", required=True, choices=[r.value for r in NodeRole if r is not NodeRole.BEAM])

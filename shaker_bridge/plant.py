@@ -3,9 +3,9 @@
 A plant (``plant_protocol.Plant``) receives the point force F0 at the drive position (N)
 on the DAQ clock and returns, at the same sample times, ``PlantOutputs``: the midspan
 deflection w(L/2) (m), the bending strain at each gauge (m/m) and the bead force, all
-summed over the ``plant.modes`` = N modes by ``fmu_model.modes.ModalProjection`` (N = 1
+summed over the ``plant.modes`` = N modes by ``granbeam.fmu_model.modes.ModalProjection`` (N = 1
 is the ordinary case). The force is taken as linear between samples (first-order hold).
-The native plant feeds that history to ``fmu_model.modes.ModalSystemSolver`` node by
+The native plant feeds that history to ``granbeam.fmu_model.modes.ModalSystemSolver`` node by
 node, a block in chunks planned to take at most ``CHUNK_S`` so that a stop is honoured
 within a fraction of a second; the FMU plant holds the mean force of each
 sample interval over one co-simulation step (fmpy).
@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from fmu_model.errors import GranbeamError, ParameterError, SolverError
-from fmu_model.solver import RunStatus
+from granbeam.fmu_model.errors import GranbeamError, ParameterError, SolverError
+from granbeam.fmu_model.solver import RunStatus
 
-from .beam_model import plant_modal_system, plant_model, plant_solver, substeps_per_sample  # noqa: F401
+from .scene_beam import plant_modal_system, plant_model, plant_solver, substeps_per_sample  # noqa: F401
 from .plant_protocol import Plant, PlantOutputs
 from .scene import GaugeSpec, PlantKind, PlantSpec, Scene
 

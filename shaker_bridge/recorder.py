@@ -32,7 +32,7 @@ from pathlib import Path
 import orjson
 import zenoh
 
-from fmu_model.errors import ParameterError
+from granbeam.fmu_model.errors import ParameterError
 
 from . import layout
 from .pacing import Pacing

@@ -1,4 +1,4 @@
-"""The recorder as a process of its own: ``python -m shaker_bridge.recorder_process --scene S --out F ...``.
+"""The recorder as a process of its own: ``python -m granbeam.shaker_bridge.recorder_process --scene S --out F ...``.
 
 It prints ``{"ready": true, "pid": N}`` once it listens, and finishes its file
 with the summary on SIGINT or SIGTERM and when its parent dies (Linux: the
@@ -20,7 +20,7 @@ import sys
 import threading
 from pathlib import Path
 
-from fmu_model.errors import GranbeamError
+from granbeam.fmu_model.errors import GranbeamError
 
 from .pacing import Pacing
 from .recorder import LINGER_S, POLL_S, Recorder, RecorderOptions
@@ -52,7 +52,7 @@ def die_with_parent(on_orphaned) -> None:
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="python -m shaker_bridge.recorder_process", description="Record one rig run to MCAP.")
+    parser = argparse.ArgumentParser(prog="python -m granbeam.shaker_bridge.recorder_process", description="Record one rig run to MCAP.")
     parser.add_argument("--scene", required=True, help="scene TOML file")
     parser.add_argument("--out", required=True)
     parser.add_argument("--duration", type=float, required=True)

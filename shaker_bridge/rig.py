@@ -24,7 +24,7 @@ from pathlib import Path
 
 import zenoh
 
-from fmu_model.errors import GranbeamError, ParameterError
+from granbeam.fmu_model.errors import GranbeamError, ParameterError
 
 from . import layout
 from .nodes import POLL_S, WINDOW_BLOCKS, NodeContext, build_node
@@ -59,7 +59,7 @@ class RunOptions:
     window: int = WINDOW_BLOCKS
     nodes: tuple[str, ...] | None = None  # with a router: only these nodes run in this process
     record: bool = True  # with a router: False when the recorder runs in another process
-    external_nodes: tuple[str, ...] = ()  # nodes run elsewhere (``python -m shaker_bridge.nodes``)
+    external_nodes: tuple[str, ...] = ()  # nodes run elsewhere (``python -m granbeam.shaker_bridge.nodes``)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "external_nodes", tuple(self.external_nodes))
@@ -269,7 +269,7 @@ class Rig:
         workdir = Path(self._tmp.name)
         scene_file = workdir / f"{self.scene.name}.toml"
         scene_file.write_text(self.scene.source, encoding="utf-8")
-        command = [sys.executable, "-m", "shaker_bridge.recorder_process", "--scene", str(scene_file),
+        command = [sys.executable, "-m", "granbeam.shaker_bridge.recorder_process", "--scene", str(scene_file),
                    "--out", str(self.out), "--duration", repr(self.duration),
                    "--pacing", self.options.pacing.value, "--summary", str(workdir / "recorder.json"),
                    "--extra", json.dumps(extra),

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from fmu_model import options as opt
+from granbeam.fmu_model import cli_options as opt
 
 from .security import CERT_DAYS, IDENTITIES, make_lab
 
@@ -20,7 +20,7 @@ def register(subparsers) -> None:
     actions = rig.add_subparsers(dest="action", metavar="ACTION", parser_class=opt.Parser)
     actions.required = True
     certs = opt.add_command(
-        actions, "certs", handler="shaker_bridge.rig_cli:certs_command",
+        actions, "certs", handler="granbeam.shaker_bridge.rig_cli:certs_command",
         help="make a test CA, router and node certificates and passwords in DIR",
         examples=["granbeam rig certs lab/", "granbeam rig certs lab/ --host rig-host.local --days 30"],
         description="Make a test certificate authority, a router certificate for --host, a certificate "
@@ -34,7 +34,7 @@ def register(subparsers) -> None:
     certs.add_argument("--days", type=opt.count, default=CERT_DAYS, help="validity of the certificates (days)")
     opt.add_json(certs)
     router = opt.add_command(
-        actions, "router", handler="shaker_bridge.rig_cli:router_command",
+        actions, "router", handler="granbeam.shaker_bridge.rig_cli:router_command",
         examples=["granbeam rig router --tls lab/",
                   "granbeam rig router scenes/route-to-chaos.toml --listen tls/127.0.0.1:7447 --tls lab/"],
         help="serve a zenoh router for a scene's rig (mutual TLS, passwords, access control)",

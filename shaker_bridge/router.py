@@ -6,7 +6,7 @@ lab's password dictionary) and lets each publish and query only its own keys.
 It serves until SIGINT or SIGTERM (or ``timeout`` s), printing one JSON line
 ``{"ready": true, ...}`` once it listens.
 
-Run as a process: ``python -m shaker_bridge.router --scene S --listen EP --tls DIR``.
+Run as a process: ``python -m granbeam.shaker_bridge.router --scene S --listen EP --tls DIR``.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import zenoh
 
-from fmu_model.errors import GranbeamError, ParameterError
+from granbeam.fmu_model.errors import GranbeamError, ParameterError
 
 from .scene import Scene, default_scene, load_scene
 from .zenoh_config import router_config
@@ -48,7 +48,7 @@ def serve(scene: Scene, listen: str, tls_dir: Path | None, stop: threading.Event
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m shaker_bridge.router", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m granbeam.shaker_bridge.router", description=__doc__.split("\n")[0])
     parser.add_argument("--scene", type=Path, help="scene TOML file (default: the embedded one)")
     parser.add_argument("--listen", default=DEFAULT_LISTEN)
     parser.add_argument("--tls", type=Path, help="lab directory (granbeam rig certs)")

@@ -19,7 +19,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from fmu_model.errors import ParameterError, check_finite
+from granbeam.fmu_model.errors import ParameterError, check_finite
 
 MAX_MODES = 5  # Galerkin modes a plant may carry (as the FMU's ``modes``)
 BEAM_LENGTH = 0.220  # m, span of the experiment-h45 beam (the only preset a scene takes)
@@ -29,7 +29,7 @@ NYQUIST_MARGIN = 0.45  # drive frequencies must stay below this fraction of the 
 class PlantKind(enum.Enum):
     """Who plays the beam."""
 
-    NATIVE = "native"  # fmu_model.solver.Solver in this process
+    NATIVE = "native"  # granbeam.fmu_model.solver.Solver in this process
     FMU = "fmu"  # the granbeam FMU through fmpy
 
 
@@ -425,7 +425,7 @@ DEFAULT_SCENE_FILE = "default_scene.toml"
 
 def default_scene() -> Scene:
     """The embedded default: the route to chaos (see the comments in the file)."""
-    text = resources.files("shaker_bridge").joinpath(DEFAULT_SCENE_FILE).read_text(encoding="utf-8")
+    text = resources.files("granbeam.shaker_bridge").joinpath(DEFAULT_SCENE_FILE).read_text(encoding="utf-8")
     return parse_scene(text, DEFAULT_SCENE_FILE)
 
 

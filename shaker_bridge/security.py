@@ -28,7 +28,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from fmu_model.errors import GranbeamError, ParameterError
+from granbeam.fmu_model.errors import GranbeamError, ParameterError
 
 OPERATOR = "operator"  # the identity that may change the generator's settings
 RECORDER = "recorder"

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import zenoh
 
-from fmu_model.errors import GranbeamError, ParameterError
+from granbeam.fmu_model.errors import GranbeamError, ParameterError
 
 from . import layout
 from .scene import Scene

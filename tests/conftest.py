@@ -16,7 +16,7 @@ import pytest
 def default_fmu(tmp_path_factory):
     """runtime ('native' or 'python') -> the FMU ``granbeam fmu build`` makes with the default
     values, built once a session (every test that takes it only reads the file)."""
-    from fmu_model.fmu import build_fmu
+    from granbeam.fmu_model.fmu import build_fmu
 
     built = {}
 

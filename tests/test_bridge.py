@@ -22,21 +22,21 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from fmu_model import HarmonicDrive, Solver, SolverOptions
-from fmu_model.errors import GranbeamError, ParameterError
-from shaker_bridge import layout
-from shaker_bridge.chain import Amplifier, Generator, StrainGauges, bridge_strain, bridge_voltage
-from shaker_bridge.mcap_tools import info, read_attachments, read_metadata, read_signals, salvage
-from shaker_bridge.messages import Block
-from shaker_bridge.nodes import START_BLOCKS, Node, NodeContext, publisher
-from shaker_bridge.pacing import Pacing
-from shaker_bridge.plant import plant_model, substeps_per_sample
-from shaker_bridge.recorder import RecorderOptions
-from shaker_bridge.rig import Rig, RunOptions, run_scene
-from shaker_bridge.rig_log.reader import read_run
-from shaker_bridge.scene import (AmplifierSpec, GaugeSpec, ProgramSpec, default_scene, load_scene,
+from granbeam.fmu_model import HarmonicDrive, Solver, SolverOptions
+from granbeam.fmu_model.errors import GranbeamError, ParameterError
+from granbeam.shaker_bridge import layout
+from granbeam.shaker_bridge.chain import Amplifier, Generator, StrainGauges, bridge_strain, bridge_voltage
+from granbeam.shaker_bridge.mcap_tools import info, read_attachments, read_metadata, read_signals, salvage
+from granbeam.shaker_bridge.messages import Block
+from granbeam.shaker_bridge.nodes import START_BLOCKS, Node, NodeContext, publisher
+from granbeam.shaker_bridge.pacing import Pacing
+from granbeam.shaker_bridge.plant import plant_model, substeps_per_sample
+from granbeam.shaker_bridge.recorder import RecorderOptions
+from granbeam.shaker_bridge.rig import Rig, RunOptions, run_scene
+from granbeam.shaker_bridge.rig_log.reader import read_run
+from granbeam.shaker_bridge.scene import (AmplifierSpec, GaugeSpec, ProgramSpec, default_scene, load_scene,
                                  parse_scene)
-from shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, session_config
+from granbeam.shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, session_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -555,7 +555,7 @@ def test_recorder_process_signals(tmp_path, signum):
 def test_cli_run_sigterm_finishes_the_file(tmp_path):
     scene_file = _realtime_scene_file(tmp_path, "test/cli")
     out = tmp_path / "cli.mcap"
-    process = subprocess.Popen([sys.executable, "-m", "analysis.cli", "run", str(scene_file), "--realtime",
+    process = subprocess.Popen([sys.executable, "-m", "granbeam.analysis.cli", "run", str(scene_file), "--realtime",
                                 "--out", str(out), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True)
     ready = threading.Event()
@@ -582,10 +582,10 @@ def test_cli_run_sigterm_finishes_the_file(tmp_path):
 def test_default_run_shows_the_route_to_chaos(tmp_path):
     """``granbeam run`` without a scene: the logged beam goes period-1, period-2,
     period-4, then no period up to 8 (the section spreads over a band)."""
-    from analysis.classify import section_period
+    from granbeam.analysis.classify import section_period
 
     out = tmp_path / "default.mcap"
-    completed = subprocess.run([sys.executable, "-m", "analysis.cli", "run", "--out", str(out), "--json"],
+    completed = subprocess.run([sys.executable, "-m", "granbeam.analysis.cli", "run", "--out", str(out), "--json"],
                                capture_output=True, text=True, timeout=120)
     assert completed.returncode == 0, completed.stderr
     report = json.loads(completed.stdout.strip().splitlines()[-1])
@@ -609,8 +609,8 @@ def test_default_run_shows_the_route_to_chaos(tmp_path):
 @pytest.mark.integration
 def test_foxglove_view_serves_decimated_previews(tmp_path):
     foxglove = pytest.importorskip("foxglove")
-    from shaker_bridge.live import FoxgloveView
-    from shaker_bridge.zenoh_config import free_port
+    from granbeam.shaker_bridge.live import FoxgloveView
+    from granbeam.shaker_bridge.zenoh_config import free_port
 
     scene = _scene(FULL_SCENE, **{"holds = [0.15, 0.15]": "holds = [0.6, 0.4]",
                                   'prefix = "test/full"': 'prefix = "test/fox"'})
@@ -670,7 +670,7 @@ def test_salvage_skips_a_damaged_chunk_and_keeps_the_others(tmp_path):
     from mcap.records import Message as MessageRecord
     from mcap.stream_reader import StreamReader, breakup_chunk
 
-    from shaker_bridge.direct_log import write_direct_log
+    from granbeam.shaker_bridge.direct_log import write_direct_log
 
     log = write_direct_log(_scene(FULL_SCENE), tmp_path / "log.mcap", chunk_size=32 * 1024)
     with open(log, "rb") as stream:

@@ -20,18 +20,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shaker_bridge import layout
-from shaker_bridge.mcap_tools import info, read_signals
-from shaker_bridge.messages import Block, end_of_stream
-from shaker_bridge.nodes import NodeContext, build_node
-from shaker_bridge.pacing import Pacing
-from shaker_bridge.rig import Rig, RunOptions
-from shaker_bridge.scene import parse_scene
-from shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session
+from granbeam.shaker_bridge import layout
+from granbeam.shaker_bridge.mcap_tools import info, read_signals
+from granbeam.shaker_bridge.messages import Block, end_of_stream
+from granbeam.shaker_bridge.nodes import NodeContext, build_node
+from granbeam.shaker_bridge.pacing import Pacing
+from granbeam.shaker_bridge.rig import Rig, RunOptions
+from granbeam.shaker_bridge.scene import parse_scene
+from granbeam.shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session
 
 from test_bridge import FULL_SCENE, IDEAL_SCENE, _scene
 
-CLI = [sys.executable, "-m", "analysis.cli"]
+CLI = [sys.executable, "-m", "granbeam.analysis.cli"]
 
 
 def _run_cli(args: list[str], cwd: Path, timeout: float = 60.0) -> subprocess.CompletedProcess:
@@ -183,7 +183,7 @@ def test_forged_messages_are_dropped_and_counted_and_the_stream_completes(tmp_pa
     specs = {s.name: s for s in layout.nodes(scene)}
     ctx = NodeContext(scene=scene, network=NetworkOptions(auth=False), pacing=Pacing.REALTIME, duration=1.2,
                       peers=("generator", "beam", "observer"))  # the nodes start when it is up
-    from shaker_bridge.plant import NativePlant
+    from granbeam.shaker_bridge.plant import NativePlant
 
     plant = NativePlant(scene.plant, scene.daq.sample_rate, scene.gauges)
     listen = [loopback_endpoint(free_port()) for _ in range(2)]
@@ -227,7 +227,7 @@ def test_forged_messages_are_dropped_and_counted_and_the_stream_completes(tmp_pa
 @pytest.mark.integration
 @pytest.mark.slow
 def test_watchdog_brings_the_force_to_zero_after_the_generator_is_killed(tmp_path):
-    """The generator runs in a process of its own (``python -m shaker_bridge.nodes``) and is
+    """The generator runs in a process of its own (``python -m granbeam.shaker_bridge.nodes``) and is
     killed with SIGKILL after 0.5 s of real-time signal. The exciter's last force block must
     end at exactly 0 N, reach this test within watchdog_timeout (0.3 s) + one poll + one block
     (+ 0.3 s of scheduling) of the kill, and the exciter's status must say the watchdog tripped. The run then ends
@@ -247,7 +247,7 @@ def test_watchdog_brings_the_force_to_zero_after_the_generator_is_killed(tmp_pat
         listener = open_session(rig.options.network, None, list(rig.endpoints))
         listener.declare_subscriber(layout.data_key(scene.rig.prefix, "exciter/force"),
                                     lambda s: forces.append((time.monotonic(), Block.decode(s.payload.to_bytes()))))
-        command = [sys.executable, "-m", "shaker_bridge.nodes", "--scene", str(scene_file), "--node",
+        command = [sys.executable, "-m", "granbeam.shaker_bridge.nodes", "--scene", str(scene_file), "--node",
                    "generator", "--duration", "10", "--pacing", "realtime"]
         for endpoint in rig.endpoints:
             command += ["--connect", endpoint]
@@ -297,7 +297,7 @@ def test_a_process_that_leaves_its_sessions_open_still_exits():
     liveliness subscriber and a queryable open exits with its own status (it hung before)."""
     script = textwrap.dedent("""
         import time
-        from shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session
+        from granbeam.shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session
         endpoint = loopback_endpoint(free_port())
         listening = open_session(NetworkOptions(auth=False), endpoint, [])
         dialling = open_session(NetworkOptions(auth=False), None, [endpoint])
@@ -318,7 +318,7 @@ def test_a_process_that_leaves_its_sessions_open_still_exits():
 def test_exit_reasons_name_every_fault():
     """The rule of ``granbeam run``'s exit status (rig.RunResult.exit_reasons): clean only with
     a complete log, no gaps, nothing dropped or counted out of order, no signal, no error."""
-    from shaker_bridge.rig import RunResult
+    from granbeam.shaker_bridge.rig import RunResult
 
     clean = dict(out="x.mcap", messages=10, samples=100, gaps=0, duration_s=1.0, wall_s=1.0,
                  realtime_factor=1.0, overruns=0, max_lateness_s=0.0, complete=True, escaped=False,
@@ -347,7 +347,7 @@ def test_end_of_stream_questions_go_out_together_and_a_bad_answer_is_dropped(tmp
     scene = _scene(FULL_SCENE, **{"test/full": "test/eos"})
     spec = next(s for s in layout.nodes(scene) if s.name == "beam")
     assert len(spec.outputs) >= 2
-    from shaker_bridge.plant import NativePlant
+    from granbeam.shaker_bridge.plant import NativePlant
 
     ctx = NodeContext(scene=scene, network=NetworkOptions(auth=False), pacing=Pacing.FAST, duration=0.1,
                       peers=("beam", layout.RECORDER), handshake_timeout=20.0)

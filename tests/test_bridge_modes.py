@@ -13,16 +13,16 @@ import json
 import numpy as np
 import pytest
 
-from fmu_model import SolverOptions, get_preset
-from analysis.cli import main
-from fmu_model.errors import ParameterError
-from fmu_model.modes import ModalProjection, ModalSystemSolver, beam_modal_system
-from shaker_bridge.chain import bridge_strain
-from shaker_bridge.mcap_tools import read_metadata, read_signals
-from shaker_bridge.plant import substeps_per_sample
-from shaker_bridge.rig import RunOptions, run_scene
-from shaker_bridge.rig_log.reader import read_run
-from shaker_bridge.scene import load_scene, parse_scene
+from granbeam.fmu_model import SolverOptions, get_preset
+from granbeam.analysis.cli import main
+from granbeam.fmu_model.errors import ParameterError
+from granbeam.fmu_model.modes import ModalProjection, ModalSystemSolver, beam_modal_system
+from granbeam.shaker_bridge.chain import bridge_strain
+from granbeam.shaker_bridge.mcap_tools import read_metadata, read_signals
+from granbeam.shaker_bridge.plant import substeps_per_sample
+from granbeam.shaker_bridge.rig import RunOptions, run_scene
+from granbeam.shaker_bridge.rig_log.reader import read_run
+from granbeam.shaker_bridge.scene import load_scene, parse_scene
 
 from test_bridge import ROOT
 
@@ -160,7 +160,7 @@ def test_analyze_finds_the_gauges_out_of_phase_only_with_three_modes(three_mode_
     three = _analyze(out, capsys)
     assert [lv["gauges_in_phase"] for lv in three["levels"]] == [False, False]
     # the same scene, one mode, in the direct (no Zenoh) writer of the replay
-    from shaker_bridge.direct_log import write_direct_log
+    from granbeam.shaker_bridge.direct_log import write_direct_log
 
     one_path = write_direct_log(parse_scene(_scene_text(1, noise="2e-7")), tmp_path / "one.mcap")
     one = _analyze(one_path, capsys)
@@ -174,8 +174,8 @@ def test_analyze_finds_the_gauges_out_of_phase_only_with_three_modes(three_mode_
 
 def test_direct_log_of_three_modes_rebuilds_the_model(tmp_path):
     """The replay's reader rebuilds the 3-mode scene from the log's metadata."""
-    from shaker_bridge.direct_log import write_direct_log
-    from analysis.replay.log import read_log
+    from granbeam.shaker_bridge.direct_log import write_direct_log
+    from granbeam.analysis.replay.log import read_log
 
     scene = parse_scene(_scene_text(3, holds="[0.05, 0.05]"))
     log = read_log(write_direct_log(scene, tmp_path / "d.mcap"))
@@ -194,8 +194,8 @@ def test_fmu_plant_with_three_modes_matches_the_native_plant(tmp_path):
     (the FMU: the interval's mean, the native plant: linear), a second-order difference,
     measured 6.5e-3, 1.6e-3, 4.0e-4 of the peak at 20, 40, 80 kHz (one mode: 4.0e-3 at
     20 kHz); so 3e-3 at 40 kHz. A wrong mode count or drive position is an O(5e-2) error."""
-    from shaker_bridge.fmu_plant import FmuPlant
-    from shaker_bridge.plant import NativePlant
+    from granbeam.shaker_bridge.fmu_plant import FmuPlant
+    from granbeam.shaker_bridge.plant import NativePlant
 
     scene = parse_scene(OFF_CENTRE.read_text().replace("sample_rate = 20000.0", "sample_rate = 40000.0"))
     fs = scene.daq.sample_rate

@@ -16,14 +16,14 @@ from pathlib import Path
 
 import pytest
 
-from analysis import cli
-from analysis.cli import build_parser, main
+from granbeam.analysis import cli
+from granbeam.analysis.cli import build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def granbeam(*args, timeout=120, cwd=None):
-    return subprocess.run([sys.executable, "-m", "analysis.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "granbeam.analysis.cli", *args], capture_output=True, text=True,
                           timeout=timeout, cwd=cwd, stdin=subprocess.DEVNULL)
 
 
@@ -76,17 +76,17 @@ def test_help_shows_every_default_and_examples(path, parser):
 
 def test_help_and_version_import_no_numerics():
     """Building the whole parser loads no numpy, numba, scipy, zenoh, mcap or matplotlib."""
-    code = ("import sys; from analysis.cli import build_parser; build_parser().format_help(); "
+    code = ("import sys; from granbeam.analysis.cli import build_parser; build_parser().format_help(); "
             "heavy = sorted({m.split('.')[0] for m in sys.modules} & "
             "{'numpy', 'numba', 'scipy', 'zenoh', 'mcap', 'matplotlib', 'tqdm', 'fmpy'}); "
-            "print(heavy, 'fmu_model.presets' in sys.modules)")
+            "print(heavy, 'granbeam.fmu_model.presets' in sys.modules)")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.stdout.strip() == "[] False", result.stderr  # not even the presets' dataclasses
 
 
 RUN_IMPORTS = """
 import contextlib, io, sys
-from analysis.cli import main
+from granbeam.analysis.cli import main
 with contextlib.redirect_stdout(io.StringIO()):
     main(sys.argv[1:])
 heavy = ('numba', 'scipy.special', 'scipy.linalg', 'scipy.fft', 'cffi', 'shaker_bridge', 'matplotlib', 'tqdm')
@@ -111,7 +111,7 @@ def test_a_run_imports_only_what_its_command_needs(argv, loaded):
 
 def test_numba_without_the_extras_it_probes_still_compiles_a_blas_call():
     """np.dot finds BLAS when its kernel compiles, after the target loaded without scipy.linalg."""
-    code = ("from fmu_model.lazy import load_numba_target_without_extras as load; load(); "
+    code = ("from granbeam.fmu_model.lazy import load_numba_target_without_extras as load; load(); "
             "import sys, numba, numpy as np; assert 'scipy.linalg' not in sys.modules; "
             "print(numba.njit(lambda a, b: np.dot(a, b))(np.arange(4.0), np.full(4, 0.5)))")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
@@ -119,7 +119,7 @@ def test_numba_without_the_extras_it_probes_still_compiles_a_blas_call():
 
 
 def test_version_matches_the_package():
-    from fmu_model import __version__
+    from granbeam.fmu_model import __version__
 
     result = granbeam("--version")
     assert result.returncode == 0 and result.stdout.strip() == f"granbeam {__version__}"
@@ -128,8 +128,8 @@ def test_version_matches_the_package():
 def test_console_script_is_the_top_package_main():
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())
     module, _, name = project["project"]["scripts"]["granbeam"].partition(":")
-    assert module == "analysis.cli" and getattr(importlib.import_module(module), name) is main
-    assert project["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "fmu_model.__version__"}
+    assert module == "granbeam.analysis.cli" and getattr(importlib.import_module(module), name) is main
+    assert project["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "granbeam.fmu_model.__version__"}
 
 
 def test_no_package_imports_a_package_above_it():
@@ -140,24 +140,24 @@ def test_no_package_imports_a_package_above_it():
             text = source.read_text()
             for other, other_rank in order.items():
                 if other_rank > rank:
-                    assert f"from {other}" not in text and f"import {other}" not in text, (source, other)
+                    assert f"from granbeam.{other}" not in text and f"import granbeam.{other}" not in text, (source, other)
 
 
 def test_melnikov_map_offers_only_presets_it_accepts():
     parser = dict(LEAVES)[("melnikov-map",)]
     preset = next(a for a in parser._actions if a.dest == "preset")
-    from fmu_model.presets import get_preset
+    from granbeam.fmu_model.presets import get_preset
 
     assert preset.choices and all(get_preset(name).physical for name in preset.choices)
 
 
 def test_light_constants_agree_with_the_library():
-    from analysis.melnikov import FREQUENCY_BAND, MapPlane
-    from analysis.melnikov_cli import MAP_BAND, MAP_PLANES
-    from fmu_model import PRESETS, MemoryMethod, get_preset
-    from fmu_model.options import MEMORY_METHODS, PHYSICAL_PRESETS, PRESET_NAMES
-    from shaker_bridge.cli import LOOPBACK
-    from shaker_bridge.zenoh_config import LOOPBACK as ZENOH_LOOPBACK
+    from granbeam.analysis.melnikov import FREQUENCY_BAND, MapPlane
+    from granbeam.analysis.melnikov_cli import MAP_BAND, MAP_PLANES
+    from granbeam.fmu_model import PRESETS, MemoryMethod, get_preset
+    from granbeam.fmu_model.cli_options import MEMORY_METHODS, PHYSICAL_PRESETS, PRESET_NAMES
+    from granbeam.shaker_bridge.run_cli import LOOPBACK
+    from granbeam.shaker_bridge.zenoh_config import LOOPBACK as ZENOH_LOOPBACK
 
     assert MAP_PLANES == tuple(p.value for p in MapPlane) and MAP_BAND == FREQUENCY_BAND
     assert sorted(MEMORY_METHODS) == sorted(m.value for m in MemoryMethod)
@@ -275,7 +275,7 @@ def test_run_never_overwrites_a_log_without_force(tmp_path):
 
 
 def test_default_log_names_never_collide(tmp_path, monkeypatch):
-    from shaker_bridge.cli import _default_out
+    from granbeam.shaker_bridge.run_cli import _default_out
 
     monkeypatch.chdir(tmp_path)
     first = _default_out("scene")
@@ -285,13 +285,13 @@ def test_default_log_names_never_collide(tmp_path, monkeypatch):
 
 
 def test_options_module_is_the_only_home_of_the_model_options():
-    """--preset/--q/--omega/--frequency are defined once, in fmu_model/options.py."""
+    """--preset/--q/--omega/--frequency are defined once, in fmu_model/cli_options.py."""
     for source in [ROOT / "fmu_model" / "simulate_cli.py", ROOT / "analysis" / "melnikov_cli.py",
                    ROOT / "analysis" / "route_cli.py"]:
         text = source.read_text()
         for option in ('"--q"', '"--frequency"', "def preset_from_args", "def omega_from_args"):
             assert option not in text, (source.name, option)
-    assert os.path.exists(ROOT / "fmu_model" / "options.py")
+    assert os.path.exists(ROOT / "fmu_model" / "cli_options.py")
 
 
 class _Accepted(BaseException):
@@ -322,15 +322,15 @@ def test_the_docs_show_sweep_commands():
 def test_every_documented_sweep_passes_its_checks(line, tmp_path, monkeypatch):
     """A documented command is never refused: its step budget (a sweep's last check, counted for
     its worst case) admits it. The three default threshold searches were refused at 2e8 steps."""
-    from fmu_model import options
+    from granbeam.fmu_model import cli_options
 
-    checked = options.check_steps
+    checked = cli_options.check_steps
 
     def accept(*args, **kwargs):
         checked(*args, **kwargs)
         raise _Accepted
 
-    monkeypatch.setattr(options, "check_steps", accept)
+    monkeypatch.setattr(cli_options, "check_steps", accept)
     monkeypatch.chdir(tmp_path)
     (tmp_path / "out").mkdir()  # the docs' output folder (--plot writes into a folder that exists)
     with pytest.raises(_Accepted):

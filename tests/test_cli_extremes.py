@@ -1,6 +1,6 @@
 """Every subcommand over a table of extreme values: exit 0 or 2, one line, never a traceback.
 
-Every case runs in this process (``analysis.cli.main``, stderr read at the file
+Every case runs in this process (``granbeam.analysis.cli.main``, stderr read at the file
 descriptor, warnings shown as a fresh interpreter shows them), bounded by a
 timeout, and must leave no signal handler, thread, logging handler, working
 directory or environment variable behind. A subset runs as a user runs it, in its
@@ -31,7 +31,7 @@ from typing import NamedTuple
 import numpy as np
 import pytest
 
-from analysis import cli
+from granbeam.analysis import cli
 
 pytestmark = pytest.mark.slow  # 291 cases in this process, 14 in their own: about half a CPU-minute
 
@@ -125,7 +125,7 @@ IN_A_PROCESS = [TABLE[name][0] + [f"{next(iter(TABLE[name][1]))}=1e300"]
 IN_A_PROCESS += [["run", "--out", "{tmp}/a.mcap", "--router", "tcp/127.0.0.1:1"], ["mcap", "info", "{tmp}/random.bin"],
                  ["mcap", "salvage", "{tmp}/missing.mcap", "{tmp}/out.mcap"], ["fmu", "check", "{tmp}/text.zip"],
                  ["fmu", "build", "--set", "source.F0=abc"], ["nonsense"]]
-BY_SCRIPT: list[str] = []  # the script runs this one; python -m analysis.cli the others
+BY_SCRIPT: list[str] = []  # the script runs this one; python -m granbeam.analysis.cli the others
 IN_A_PROCESS.append(BY_SCRIPT)
 assert all(argv in CASES for argv in IN_A_PROCESS)
 
@@ -196,7 +196,7 @@ def _process_state() -> dict:
 
 @pytest.fixture
 def in_process(tmp, capfd, monkeypatch):
-    """argv -> Outcome of ``granbeam argv`` run by ``analysis.cli.main`` in this process."""
+    """argv -> Outcome of ``granbeam argv`` run by ``granbeam.analysis.cli.main`` in this process."""
     monkeypatch.chdir(tmp)
     for name, value in ENV.items():
         monkeypatch.setenv(name, value)
@@ -246,7 +246,7 @@ def _script() -> Path:
 
 
 def _run(argv: list[str], tmp: Path) -> Outcome:
-    command = [str(_script())] if argv == BY_SCRIPT else [sys.executable, "-m", "analysis.cli"]
+    command = [str(_script())] if argv == BY_SCRIPT else [sys.executable, "-m", "granbeam.analysis.cli"]
     try:
         done = subprocess.run(command + _argv(argv, tmp), capture_output=True, text=True, timeout=TIMEOUT_S,
                               cwd=tmp, env=dict(os.environ, **ENV), stdin=subprocess.DEVNULL)

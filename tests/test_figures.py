@@ -1,12 +1,12 @@
 """Every figure command makes its file with the axes it promises, and marks the numbers it
-computed (analysis.figures; docs/route-to-chaos.md, docs/melnikov.md, docs/replay.md).
+computed (granbeam.analysis.figures; docs/route-to-chaos.md, docs/melnikov.md, docs/replay.md).
 
 The figure functions return the open matplotlib Figure when given no path, so the tests read
 the axes, lines and labels themselves; the commands are run as a user runs them and their PNG
-files are read back. References: the Melnikov threshold of analysis.melnikov, the saddle and
+files are read back. References: the Melnikov threshold of granbeam.analysis.melnikov, the saddle and
 peak velocity of the unperturbed orbit from the modal coefficients (k U + gamma_1 U^3 = 0 and
 the energy at the saddle), the sweep's own first chaotic level, the exponents of
-analysis.lyapunov over the same window.
+granbeam.analysis.lyapunov over the same window.
 """
 
 from __future__ import annotations
@@ -20,20 +20,20 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from analysis.figures.base import engineering_scale, plt
-from analysis.figures.melnikov import plot_phase_portrait, plot_threshold_maps
-from analysis.figures.replay import level_figure, period_extremes, period_spectrum, run_figure
-from analysis.figures.response import lyapunov_convergence, plot_lyapunov_convergence
-from analysis.figures.route import (plot_bifurcation, plot_bifurcation_stack, plot_thresholds,
+from granbeam.analysis.figures.base import engineering_scale, plt
+from granbeam.analysis.figures.melnikov_figures import plot_phase_portrait, plot_threshold_maps
+from granbeam.analysis.figures.replay import level_figure, period_extremes, period_spectrum, run_figure
+from granbeam.analysis.figures.response import lyapunov_convergence, plot_lyapunov_convergence
+from granbeam.analysis.figures.route import (plot_bifurcation, plot_bifurcation_stack, plot_thresholds,
                                     select_levels, write_route_outputs)
-from analysis.lyapunov import lyapunov_exponents
-from analysis.melnikov import MapPlane, preset_threshold, threshold_map
-from analysis.route_cli import _threshold_range, _verdict
-from analysis.sweep import SweepConfig, _escaped, build_solver, levels, ramp, run_sweep
-from analysis.thresholds import ThresholdOptions, find_threshold, melnikov_threshold
-from fmu_model import HarmonicDrive, get_preset
-from analysis.cli import main
-from fmu_model.solver import RunStatus
+from granbeam.analysis.lyapunov import lyapunov_exponents
+from granbeam.analysis.melnikov import MapPlane, preset_threshold, threshold_map
+from granbeam.analysis.route_cli import _threshold_range, _verdict
+from granbeam.analysis.sweep import SweepConfig, _escaped, build_solver, levels, ramp, run_sweep
+from granbeam.analysis.thresholds import ThresholdOptions, find_threshold, melnikov_threshold
+from granbeam.fmu_model import HarmonicDrive, get_preset
+from granbeam.analysis.cli import main
+from granbeam.fmu_model.solver import RunStatus
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -268,9 +268,9 @@ def test_period_extremes_separate_the_branches_of_period_2():
 
 @pytest.fixture(scope="module")
 def replay_result(tmp_path_factory):
-    from analysis.replay import analyse_run, read_log
-    from shaker_bridge.direct_log import write_direct_log
-    from shaker_bridge.scene import parse_scene
+    from granbeam.analysis.replay import analyse_run, read_log
+    from granbeam.shaker_bridge.direct_log import write_direct_log
+    from granbeam.shaker_bridge.scene import parse_scene
 
     scene = parse_scene("""
 [scene]
@@ -320,7 +320,7 @@ def test_level_figure_shows_the_gauges_together_and_fine_spectra(replay_result, 
 
 
 def test_report_shows_both_readings(replay_result, tmp_path):
-    from analysis.replay.report import write_report
+    from granbeam.analysis.replay.report import write_report
 
     page = write_report(replay_result, tmp_path)
     text = page.read_text()

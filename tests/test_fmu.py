@@ -22,17 +22,17 @@ from xml.etree import ElementTree
 import numpy as np
 import pytest
 
-from fmu_model import MemoryMethod, Solver, SolverOptions, get_preset
-from fmu_model.fmu import build_fmu
-from fmu_model.fmu.checks import (
+from granbeam.fmu_model import MemoryMethod, Solver, SolverOptions, get_preset
+from granbeam.fmu_model.fmu import build_fmu
+from granbeam.fmu_model.fmu.reference_check import (
     REAL_OUTPUTS,
     default_values,
     max_deviation,
     native_outputs,
     run_fmpy,
 )
-from fmu_model.fmu.interface import BY_NAME, OUTPUTS, VARIABLES
-from fmu_model.fmu.model import BeamModel
+from granbeam.fmu_model.fmu.interface import BY_NAME, OUTPUTS, VARIABLES
+from granbeam.fmu_model.fmu.fmu_computation import FmuComputation
 
 pytestmark = pytest.mark.integration
 
@@ -234,7 +234,7 @@ def test_linear_beam_step_response_matches_closed_form(fmu_path, description):
     finally:
         host.close()
     rows = np.array(rows)
-    system = BeamModel.from_values(default_values(values)).system
+    system = FmuComputation.from_values(default_values(values)).system
     modal = system.modal()
     m, c, k = modal.modal_mass, modal.modal_damping, modal.modal_stiffness
     f1 = force * math.sin(math.pi * system.drive_position / system.beam.length)
@@ -257,7 +257,7 @@ def test_bead_force_closes_the_momentum_balance(fmu_path, description):
     m dU'/h = F - mean(c U' + k U + gamma_1 U^3) + F_beads (trapezoidal means),
     gives the beads' modal force independently of the output conversion."""
     values = {"source.F0": F0}
-    model = BeamModel.from_values(default_values(values))
+    model = FmuComputation.from_values(default_values(values))
     h = model.solver.options.step
     host = Host(fmu_path, description)
     try:
@@ -357,7 +357,7 @@ def test_rollback_and_serialized_state_redo_steps_exactly(fmu_path, description)
     assert np.array_equal(first, again)
     # a fresh instance continues bit for bit from the serialized state
     assert np.array_equal(first, thawed)
-    assert len(blob) > 8 * BeamModel.from_values(default_values()).solver.memory_terms
+    assert len(blob) > 8 * FmuComputation.from_values(default_values()).solver.memory_terms
 
 
 def test_reset_starts_again_from_rest(fmu_path, description):
@@ -530,7 +530,7 @@ def test_escape_discards_and_sets_escaped(fmu_path, description, runtime):
         assert discarded
         assert host.fmu.getBoolean([flag]) == [True]
         assert np.all(np.isfinite(host.outputs()))
-        saddle = BeamModel.from_values(default_values()).system.modal().saddle_amplitude
+        saddle = FmuComputation.from_values(default_values()).system.modal().saddle_amplitude
         assert abs(host.get("modal.displacement")) > saddle
         assert any("escaped" in m for _, _, m in host.messages)
         # stays stopped: the native FMU is in the FMI state stepFailed, where doStep is an error
@@ -634,8 +634,8 @@ for name in ("first", "second", "third"):
     host.start({{"source.F0": 2.0}})
     host.step()
     hosts.append(host)
-from fmu_model import kernels
-KERNELS = (kernels.run_fast, kernels.run_fast_segment, kernels.harmonic_samples)
+from granbeam.fmu_model import oscillator_kernels
+KERNELS = (oscillator_kernels.run_fast, oscillator_kernels.run_fast_segment, oscillator_kernels.harmonic_samples)
 stats = {{"misses": sum(sum(d.stats.cache_misses.values()) for d in KERNELS),
           "hits": sum(sum(d.stats.cache_hits.values()) for d in KERNELS),
           "values": [h.get("midspan.deflection") for h in hosts]}}
@@ -738,10 +738,10 @@ def test_non_python_host_runs_two_instances_and_exits_cleanly(fmu_path, descript
                    timeout=120)
     unzipped = tmp_path / "unzipped"
     zipfile.ZipFile(fmu_path).extractall(unzipped)
-    import fmu_model
+    import granbeam.fmu_model
 
     site = sysconfig.get_paths()["purelib"]
-    project = os.path.dirname(os.path.dirname(fmu_model.__file__))
+    project = os.path.dirname(os.path.dirname(granbeam.fmu_model.__file__))
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([site, project]))
     steps = 40
     done = subprocess.run([str(tmp_path / "host"), libpython,
@@ -786,7 +786,7 @@ def test_importing_python_without_granbeam_gets_a_clear_error(fmu_path, tmp_path
 
 # -- the command line -----------------------------------------------------------------------
 def test_cli_builds_and_checks(tmp_path, capsys, runtime):
-    from analysis.cli import main
+    from granbeam.analysis.cli import main
 
     out = tmp_path / "cli.fmu"
     assert main(["fmu", "build", "--runtime", runtime, "--out", str(out), "--set", "source.F0=1.5"]) == 0

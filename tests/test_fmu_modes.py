@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 from test_fmu import HOST_SOURCE, redo_after_rollback
 
-from fmu_model import HarmonicDrive, ParameterError, RunStatus, Solver, SolverOptions, get_preset
-from fmu_model.fmu import build_fmu
-from fmu_model.fmu.checks import REAL_OUTPUTS, check_fmu, default_values, max_deviation, run_fmpy
-from fmu_model.fmu.snapshot import Snapshot
-from fmu_model.modes import ModalSystemSolver, beam_modal_system
+from granbeam.fmu_model import HarmonicDrive, ParameterError, RunStatus, Solver, SolverOptions, get_preset
+from granbeam.fmu_model.fmu import build_fmu
+from granbeam.fmu_model.fmu.reference_check import REAL_OUTPUTS, check_fmu, default_values, max_deviation, run_fmpy
+from granbeam.fmu_model.fmu.snapshot import Snapshot
+from granbeam.fmu_model.modes import ModalSystemSolver, beam_modal_system
 
 pytestmark = pytest.mark.integration
 
@@ -322,7 +322,7 @@ def test_bad_mode_counts_are_refused_with_name_and_range(modes_fmu, runtime):
 
 
 def test_cli_builds_and_checks_a_three_mode_fmu(tmp_path, capsys, runtime):
-    from analysis.cli import main
+    from granbeam.analysis.cli import main
 
     out = tmp_path / "cli.fmu"
     assert main(["fmu", "build", "--runtime", runtime, "--out", str(out), "--set", "modes=3",

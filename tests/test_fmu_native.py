@@ -23,11 +23,11 @@ from xml.etree import ElementTree
 import numpy as np
 import pytest
 
-from fmu_model.fmu import build_fmu
-from fmu_model.fmu.checks import REAL_OUTPUTS, default_values, max_deviation, native_outputs, run_fmpy
-from fmu_model.fmu.host import FmuCallError, FmuHost
-from fmu_model.fmu.interface import VARIABLES
-from fmu_model.fmu.native_build import FMI2_HEADERS, NATIVE_DIR, BuildError
+from granbeam.fmu_model.fmu import build_fmu
+from granbeam.fmu_model.fmu.reference_check import REAL_OUTPUTS, default_values, max_deviation, native_outputs, run_fmpy
+from granbeam.fmu_model.fmu.host import FmuCallError, FmuHost
+from granbeam.fmu_model.fmu.interface import VARIABLES
+from granbeam.fmu_model.fmu.native_build import FMI2_HEADERS, NATIVE_DIR, BuildError
 
 pytestmark = pytest.mark.integration
 
@@ -175,7 +175,7 @@ def test_sources_cross_compile_for_win64(unzipped, tmp_path):
 
 
 def test_missing_compiler_is_one_clear_error(tmp_path, monkeypatch, capsys):
-    from analysis.cli import main
+    from granbeam.analysis.cli import main
 
     monkeypatch.setenv("CC", "no-such-cc")
     with pytest.raises(BuildError, match="C compiler CC=no-such-cc not found"):
@@ -222,8 +222,8 @@ def scene_values(order: float, n_modes: int, sample_rate: float):
     coefficient) at Caputo order ``order`` with ``n_modes`` modes, as FMU values."""
     import dataclasses
 
-    from shaker_bridge.fmu_plant import fmu_parameters
-    from shaker_bridge.scene import default_scene
+    from granbeam.shaker_bridge.fmu_plant import fmu_parameters
+    from granbeam.shaker_bridge.scene import default_scene
 
     scene = default_scene()
     spec = dataclasses.replace(scene.plant, order=order, modes=n_modes, drive_position=0.06 if n_modes > 1 else None)
@@ -353,7 +353,7 @@ def test_instances_and_builds_in_one_process_are_independent(native_fmu, tmp_pat
 
 
 def test_check_passes_for_both_runtimes(native_fmu, python_fmu, capsys):
-    from analysis.cli import main
+    from granbeam.analysis.cli import main
 
     for path, runtime in ((native_fmu, "native"), (python_fmu, "python")):
         assert main(["fmu", "check", str(path), "--json"]) == 0
@@ -363,7 +363,7 @@ def test_check_passes_for_both_runtimes(native_fmu, python_fmu, capsys):
 
 
 def test_cli_builds_native_by_default(tmp_path, capsys):
-    from analysis.cli import main
+    from granbeam.analysis.cli import main
 
     out = tmp_path / "cli.fmu"
     assert main(["fmu", "build", "--out", str(out), "--set", "modes=2"]) == 0
@@ -445,7 +445,7 @@ import json, sys
 import numpy as np
 from fmpy import simulate_fmu
 try:
-    import fmu_model  # noqa: F401
+    import granbeam.fmu_model  # noqa: F401
     raise SystemExit("granbeam is importable here")
 except ImportError:
     pass

@@ -12,10 +12,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from fmu_model.fmu.checks import default_values, native_outputs
-from shaker_bridge.fmu_plant import FmuPlant, fmu_parameters
-from shaker_bridge.plant_protocol import PlantOutputs
-from shaker_bridge.scene import PlantKind, default_scene
+from granbeam.fmu_model.fmu.reference_check import default_values, native_outputs
+from granbeam.shaker_bridge.fmu_plant import FmuPlant, fmu_parameters
+from granbeam.shaker_bridge.plant_protocol import PlantOutputs
+from granbeam.shaker_bridge.scene import PlantKind, default_scene
 
 pytestmark = pytest.mark.integration
 
@@ -75,7 +75,7 @@ def test_plant_escape_gives_nan_after_it(tmp_path, prebuilt):
 
 
 def test_more_gauges_than_the_fmu_outputs_are_refused(tmp_path, prebuilt):
-    from fmu_model.errors import ParameterError
+    from granbeam.fmu_model.errors import ParameterError
 
     scene, spec = scene_plant(1, prebuilt)
     gauges = dataclasses.replace(scene.gauges, positions=(0.05, 0.08, 0.11, 0.14))

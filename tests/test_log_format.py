@@ -1,4 +1,4 @@
-"""The rig log format (shaker_bridge.rig_log): bytes checked against the protobuf library and
+"""The rig log format (granbeam.shaker_bridge.rig_log): bytes checked against the protobuf library and
 the mcap library (independent readers), codings round-trip, old (v1) logs read as before."""
 
 from __future__ import annotations
@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from analysis.cli import main as granbeam
-from shaker_bridge.direct_log import write_direct_log
-from shaker_bridge.mcap_tools import info
-from shaker_bridge.messages import Block, end_of_stream
-from shaker_bridge.rig_log import PROFILE, read_run, salvage
-from shaker_bridge.rig_log.codec import (
+from granbeam.analysis.cli import main as granbeam
+from granbeam.shaker_bridge.direct_log import write_direct_log
+from granbeam.shaker_bridge.mcap_tools import info
+from granbeam.shaker_bridge.messages import Block, end_of_stream
+from granbeam.shaker_bridge.rig_log import PROFILE, read_run, salvage
+from granbeam.shaker_bridge.rig_log.codec import (
     F32,
     Coding,
     DecodeError,
@@ -33,9 +33,9 @@ from shaker_bridge.rig_log.codec import (
     unzigzag,
     zigzag,
 )
-from shaker_bridge.rig_log.preview import TAPS_PER_STEP, Decimator, low_pass_taps
-from shaker_bridge.rig_log.schemas import message_class
-from shaker_bridge.scene import parse_scene
+from granbeam.shaker_bridge.rig_log.preview import TAPS_PER_STEP, Decimator, low_pass_taps
+from granbeam.shaker_bridge.rig_log.schemas import message_class
+from granbeam.shaker_bridge.scene import parse_scene
 
 DATA = Path(__file__).parent / "data"
 V1_LOG = DATA / "v1-rig.mcap"
@@ -106,7 +106,7 @@ def test_varints_and_zigzag_against_python_integers():
 def test_count_deltas_kernel_equals_the_vectorised_varints():
     """The encoder's one-pass kernel writes the zigzag varints of the differences, as the
     numpy varints (checked above against the definition) do, up to counts of 2**62."""
-    from shaker_bridge.rig_log.kernels import deltas_to_varints
+    from granbeam.shaker_bridge.rig_log.block_kernels import deltas_to_varints
 
     rng = np.random.default_rng(4)
     counts = np.concatenate([rng.integers(-2**62, 2**62, 300), rng.integers(-300, 300, 300),
@@ -333,7 +333,7 @@ def test_a_v2_log_with_float_channels_still_reads(small_log):
 
 
 def test_existing_file_is_refused_unless_replaced(small_log, tmp_path):
-    from fmu_model.errors import ParameterError
+    from granbeam.fmu_model.errors import ParameterError
 
     scene, path = small_log
     target = tmp_path / "exists.mcap"
@@ -376,7 +376,7 @@ def _same_as_before(report: dict, expected: dict) -> None:
     """Everything the v1 code reported on the fixture is reported the same (``_as_recorded``); the
     only differences are the keys the replay has added since. The Melnikov numbers (closed forms
     of the scene's parameters, not of the log) hold to 1e-14: zeta(q + 1) and Gamma(2 - q) are now
-    evaluated by analysis.melnikov itself, within 8 ulp of the scipy values recorded."""
+    evaluated by granbeam.analysis.melnikov itself, within 8 ulp of the scipy values recorded."""
     assert set(report) - set(expected) <= ADDED_SINCE_V1 and set(expected) <= set(report)
     for key in expected:
         if key not in ("levels", "melnikov"):

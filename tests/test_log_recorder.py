@@ -21,14 +21,14 @@ import numpy as np
 import pytest
 import zenoh
 
-from shaker_bridge import layout
-from shaker_bridge.mcap_tools import info
-from shaker_bridge.messages import Block, end_of_stream
-from shaker_bridge.pacing import Pacing
-from shaker_bridge.recorder import Recorder, RecorderOptions
-from shaker_bridge.rig_log import read_run, salvage
-from shaker_bridge.scene import parse_scene
-from shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session
+from granbeam.shaker_bridge import layout
+from granbeam.shaker_bridge.mcap_tools import info
+from granbeam.shaker_bridge.messages import Block, end_of_stream
+from granbeam.shaker_bridge.pacing import Pacing
+from granbeam.shaker_bridge.recorder import Recorder, RecorderOptions
+from granbeam.shaker_bridge.rig_log import read_run, salvage
+from granbeam.shaker_bridge.scene import parse_scene
+from granbeam.shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session
 
 ROOT = Path(__file__).parents[1]
 SCENE = """
@@ -204,14 +204,14 @@ def test_a_full_disk_is_reported_at_once_and_the_file_salvages(tiny_disk, tmp_pa
 
 @pytest.mark.integration
 def test_recorder_process_finishes_its_file_when_its_parent_dies(tmp_path):
-    """A parent starts ``python -m shaker_bridge.recorder_process`` and is SIGKILLed (as the OOM
+    """A parent starts ``python -m granbeam.shaker_bridge.recorder_process`` and is SIGKILLed (as the OOM
     killer would): the orphaned recorder finishes a readable file and exits within 5 s."""
     scene_file = tmp_path / "scene.toml"
     scene_file.write_text(SCENE)
     out = tmp_path / "orphan.mcap"
     parent = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
         import subprocess, sys, time
-        child = subprocess.Popen([sys.executable, "-m", "shaker_bridge.recorder_process", "--scene", {str(scene_file)!r},
+        child = subprocess.Popen([sys.executable, "-m", "granbeam.shaker_bridge.recorder_process", "--scene", {str(scene_file)!r},
                                   "--out", {str(out)!r}, "--duration", "0.1",
                                   "--listen", "tcp/127.0.0.1:{free_port()}", "--no-auth"], stdout=subprocess.PIPE, text=True)
         print(child.stdout.readline().strip(), flush=True)
@@ -235,7 +235,7 @@ def test_recorder_process_finishes_its_file_when_its_parent_dies(tmp_path):
 
 
 def _run(cwd: Path, *argv: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "analysis.cli", "run", *argv, "--json"], cwd=cwd,
+    return subprocess.Popen([sys.executable, "-m", "granbeam.analysis.cli", "run", *argv, "--json"], cwd=cwd,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, PYTHONPATH=str(ROOT)))
 
@@ -275,8 +275,8 @@ def test_an_existing_log_is_not_overwritten_without_force(tmp_path):
 def test_final_statuses_are_in_the_log_so_clipping_shows(tmp_path):
     """0.7 V into a 0.5 A clip: the amplifier's final status (its clip count) arrives after
     the streams end, and the recorder waits for it before finishing the file."""
-    from analysis.replay import read_log
-    from shaker_bridge.rig import RunOptions, run_scene
+    from granbeam.analysis.replay import read_log
+    from granbeam.shaker_bridge.rig import RunOptions, run_scene
 
     scene = parse_scene(SCENE.replace("amplitudes = [0.5]", "amplitudes = [0.7]")
                         .replace('prefix = "test/recorder"', 'prefix = "test/clip"')

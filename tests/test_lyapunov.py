@@ -1,4 +1,4 @@
-"""Lyapunov exponents from the solver's tangent map (fmu_model.tangent, analysis.lyapunov).
+"""Lyapunov exponents from the solver's tangent map (granbeam.fmu_model.tangent, granbeam.analysis.lyapunov).
 
 References: finite differences of the solver's own step map, eigenvalues of a
 linear damped oscillator (closed form), the trace of the Jacobian (Liouville), the
@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from analysis.lyapunov import lyapunov_exponents
-from fmu_model import (HarmonicDrive, MemoryMethod, ModalOscillator, ParameterError, Solver,
-                       SolverOptions, get_preset, kernels, restoring, tangent)
+from granbeam.analysis.lyapunov import lyapunov_exponents
+from granbeam.fmu_model import (HarmonicDrive, MemoryMethod, ModalOscillator, ParameterError, Solver,
+                       SolverOptions, get_preset, oscillator_kernels, restoring, tangent)
 
 
 def _step_map(solver, state, force):
-    """z -> z' for one step of the solver's own kernel (kernels.run_fast with two force nodes)."""
+    """z -> z' for one step of the solver's own kernel (oscillator_kernels.run_fast with two force nodes)."""
     c = solver.step_coefficients(solver.h)
     decay, phi_prev, phi_next = c.decay, c.phi_prev, c.phi_next
     w_prev, w_self, history_weight = c.w_prev, c.w_self, c.history_weight
@@ -30,7 +30,7 @@ def _step_map(solver, state, force):
 
     def apply(z):
         memory = np.array(z[3:])
-        status, steps, x1, v1, p1, *_ = kernels.run_fast(
+        status, steps, x1, v1, p1, *_ = oscillator_kernels.run_fast(
             z[0], z[1], z[2], 0.0, state.v0, memory, force, solver.h, s.damping_ratio, s.cubic,
             s.fractional, w_prev, w_self, history_weight, decay, phi_prev, phi_next, 3.0, 1, out_x,
             out_v, none, empty, 1, empty)
@@ -211,7 +211,7 @@ def test_cli_labels_chaos_only_when_the_exponent_reproduces_and_the_zero_one_tes
     (q = 1.1, F1 = 0.4535 > the published onset 0.451) must be, with both checks passing."""
     import json
 
-    from analysis.cli import main
+    from granbeam.analysis.cli import main
 
     def run(*argv):
         assert main(["lyapunov", *argv, "--json"]) == 0

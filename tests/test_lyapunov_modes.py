@@ -1,6 +1,6 @@
-"""Lyapunov exponents over several Galerkin modes (fmu_model.tangent, analysis.lyapunov).
+"""Lyapunov exponents over several Galerkin modes (granbeam.fmu_model.tangent, granbeam.analysis.lyapunov).
 
-References: finite differences of the N-mode solver's own step (``kernels.run_fast_modes``),
+References: finite differences of the N-mode solver's own step (``oscillator_kernels.run_fast_modes``),
 the single-mode estimate for N = 1, the N-mode solver's trajectory, closed-form eigenvalues
 of decoupled linear modes (integer order, and the q -> 1 limit with the memory), the
 eigenvalues of the exactly assembled linear step map, and the trace of the Jacobian.
@@ -15,11 +15,11 @@ import math
 import numpy as np
 import pytest
 
-from analysis.lyapunov import lyapunov_exponents
-from fmu_model import (HarmonicDrive, ParameterError, Solver, SolverOptions, SolverState, get_preset,
-                       kernels, tangent)
-from fmu_model.modes import ModalSystem, ModalSystemSolver, beam_modal_system
-from fmu_model.parameters import BeamSystem
+from granbeam.analysis.lyapunov import lyapunov_exponents
+from granbeam.fmu_model import (HarmonicDrive, ParameterError, Solver, SolverOptions, SolverState, get_preset,
+                       oscillator_kernels, tangent)
+from granbeam.fmu_model.modes import ModalSystem, ModalSystemSolver, beam_modal_system
+from granbeam.fmu_model.parameters import BeamSystem
 
 
 def _step_map(solver, state, force):
@@ -38,7 +38,7 @@ def _step_map(solver, state, force):
         x, v, p, memory = split(z)
         dv, dp = np.zeros(n), np.zeros(n)
         metric, growth = np.ones(vectors.shape[1]), np.zeros(vectors.shape[0])
-        status, steps, _ = kernels.modes_kernel(n, solver.grid_shapes.shape[0])(
+        status, steps, _ = oscillator_kernels.modes_kernel(n, solver.grid_shapes.shape[0])(
             x, v, p, dv, dp, v0, memory, force, s.drive, solver.h, s.damping_ratio, s.stiffness,
             solver.grid_shapes, solver.load_weights, s.fractional, c.w_prev, c.w_self,
             c.history_weight, c.decay, c.phi_prev, c.phi_next, 1e6, 1, np.empty((1, n)),
@@ -91,7 +91,7 @@ def test_tangent_map_matches_finite_differences_of_the_step_map(make_state):
     dimension = z0.size
     assert dimension == 3 * n + n * solver.memory_terms
     image = np.abs(apply(z0))
-    # memory W_ik acts through b_i w_k W_ik (the norm of analysis.lyapunov): perturb each
+    # memory W_ik acts through b_i w_k W_ik (the norm of granbeam.analysis.lyapunov): perturb each
     # coordinate by 3e-3 of that unit, so that every column moves the motion measurably
     unit_size = np.ones(dimension)
     weights = solver.step_coefficients(solver.h).soe.weights
@@ -107,7 +107,7 @@ def test_tangent_map_matches_finite_differences_of_the_step_map(make_state):
         # relative at 1e-2 and falling as eps^4; rounding ~ 1e-16 |z'| / eps on an output
         # (times the Newton solve's cancellations, hence the factor 100; measured errors fall
         # as 1/eps below 1e-3); the Newton stopping error (<= 1e-16 (1 + |x1|) left, see
-        # ``kernels.run_fast_modes``) over eps is far smaller. Each entry must agree to 1e-7 of itself or be
+        # ``oscillator_kernels.run_fast_modes``) over eps is far smaller. Each entry must agree to 1e-7 of itself or be
         # below that rounding floor.
         noise = 100 * np.finfo(float).eps * (image + image[:3 * n].max()) / eps
         error = np.abs(exact - numeric)
@@ -214,7 +214,7 @@ def test_sum_of_exponents_is_the_trace_for_coupled_integer_order_modes():
     the divergence of the 2N-dimensional flow is -2 sum zeta_i whatever the coupling, so the
     2N exponents sum to it on any orbit. The step map's log det differs by O(h^2) (5e-5 at
     h = 0.005, as for one mode), the finite window adds O(1)/T ~ 1e-4."""
-    from fmu_model.modes import coupling_tensor
+    from granbeam.fmu_model.modes import coupling_tensor
 
     length = 8.0 / 3.0  # P_1111 = 3 L / 8 = 1
     system = ModalSystem([1.0, 1.0], [0.1, 0.16], [1.0, 3.0], coupling_tensor(2, length), 0.0, 1.5,
@@ -229,7 +229,7 @@ def test_sum_of_exponents_is_the_trace_for_coupled_integer_order_modes():
 
 def _linear_step_matrix(solver):
     """The one-step map of decoupled linear modes at zero force and v0 = 0 is linear: its
-    matrix, column by column, from the solver's own kernel (kernels.run_fast_modes)."""
+    matrix, column by column, from the solver's own kernel (oscillator_kernels.run_fast_modes)."""
     c = solver.step_coefficients(solver.h)
     s = solver.scaled
     n, terms = solver.system.n_modes, c.soe.size
@@ -242,7 +242,7 @@ def _linear_step_matrix(solver):
         z[j] = 1.0
         x, v, p = (np.array(z[i * n:(i + 1) * n]) for i in range(3))
         memory = z[3 * n:].reshape(n, terms).copy()
-        status, _, _ = kernels.modes_kernel(n, solver.grid_shapes.shape[0])(
+        status, _, _ = oscillator_kernels.modes_kernel(n, solver.grid_shapes.shape[0])(
             x, v, p, np.zeros(n), np.zeros(n), v0, memory, np.zeros(2), s.drive, solver.h,
             s.damping_ratio, s.stiffness, solver.grid_shapes, solver.load_weights, s.fractional,
             c.w_prev, c.w_self, c.history_weight, c.decay, c.phi_prev, c.phi_next, 1e6, 1,
@@ -312,7 +312,7 @@ def test_lyapunov_cli_with_one_mode_reproduces_the_single_mode_model(capsys):
     """granbeam lyapunov --modes 1 on the rig preset: the same run (ramp, settle, window) on the
     one-mode ModalSystemSolver; F0 = F1 at the midspan drive (sin(pi/2) = 1). Not chaotic at
     F1 = 14 N (P1), so the two differ by rounding only."""
-    from analysis.cli import main
+    from granbeam.analysis.cli import main
 
     argv = ["lyapunov", "--preset", "experiment-h45", "--F1", "14", "--count", "2", "--settle", "20",
             "--periods", "100", "--json"]
@@ -329,7 +329,7 @@ def test_lyapunov_cli_with_one_mode_reproduces_the_single_mode_model(capsys):
 @pytest.mark.parametrize("argv, allowed", [(["--modes", "2"], "physical preset"),
                                            (["--preset", "experiment-h45", "--modes", "0"], "1 .. 12")])
 def test_lyapunov_cli_refuses_bad_modes(argv, allowed, capsys):
-    from analysis.cli import main
+    from granbeam.analysis.cli import main
 
     with pytest.raises(SystemExit) as exit_info:
         main(["lyapunov", "--F1", "14", "--settle", "0", "--periods", "64"] + argv)

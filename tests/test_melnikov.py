@@ -1,6 +1,6 @@
 """The Melnikov criterion (docs/model.md section 5) against quadrature and limits computed here.
 
-References are independent of analysis.melnikov: scipy.integrate.quad of the
+References are independent of granbeam.analysis.melnikov: scipy.integrate.quad of the
 Melnikov integral along the heteroclinic orbit, with the Caputo derivative of
 the orbit (alpha = -infinity) evaluated by QAWS quadrature of its definition and
 u0'' taken from the unperturbed equation of motion; the ordinary-damping
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from scipy import integrate, special
 
-from analysis.melnikov import (
+from granbeam.analysis.melnikov import (
     MapPlane,
     chaos_threshold,
     fractional_integral,
@@ -32,8 +32,8 @@ from analysis.melnikov import (
     threshold_force,
     threshold_map,
 )
-from fmu_model import ModalOscillator, ParameterError, get_preset
-from analysis.cli import main
+from granbeam.fmu_model import ModalOscillator, ParameterError, get_preset
+from granbeam.analysis.cli import main
 
 pytestmark = pytest.mark.filterwarnings(
     # QAWS at epsrel 1e-13 is at the edge of double precision and says so; the values are

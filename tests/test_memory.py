@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from fmu_model import memory
-from fmu_model.errors import ParameterError
-from fmu_model.memory import kernel, local_weights, sum_of_exponentials, toeplitz_weights
+from granbeam.fmu_model import memory
+from granbeam.fmu_model.errors import ParameterError
+from granbeam.fmu_model.memory import kernel, local_weights, sum_of_exponentials, toeplitz_weights
 
 
 def hat_integral(beta: float, k: int) -> float:

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.integrate import quad, solve_ivp
 
-from fmu_model import HarmonicDrive, ParameterError, RunStatus, Solver, SolverOptions, SolverState
-from fmu_model.memory import MemoryMethod
-from fmu_model.modes import (
+from granbeam.fmu_model import HarmonicDrive, ParameterError, RunStatus, Solver, SolverOptions, SolverState
+from granbeam.fmu_model.memory import MemoryMethod
+from granbeam.fmu_model.modes import (
     ModalSystem,
     ModalSystemSolver,
     SingleModeSolver,
@@ -18,7 +18,7 @@ from fmu_model.modes import (
     modal_solver,
     projection_integral,
 )
-from fmu_model.parameters import BeamSystem
+from granbeam.fmu_model.parameters import BeamSystem
 
 LENGTH = 0.22
 
@@ -145,13 +145,13 @@ def test_states_have_one_memory_set_per_mode_and_round_trip(tmp_path):
 
 
 def test_mode_count_kernel_refuses_arrays_of_another_count():
-    """``kernels.modes_kernel(N, G)`` is compiled for N modes on G grid points (loops unrolled, no
+    """``oscillator_kernels.modes_kernel(N, G)`` is compiled for N modes on G grid points (loops unrolled, no
     bounds checks): arrays of another count are refused before the loop reads past them."""
-    from fmu_model import kernels
+    from granbeam.fmu_model import oscillator_kernels
 
     solver = ModalSystemSolver(beam_modal_system(BeamSystem(), 3), SolverOptions(step=2.5e-6))
     s, c = solver.scaled, solver.step_coefficients(solver.h)
-    kernel = kernels.modes_kernel(3, solver.grid_shapes.shape[0])
+    kernel = oscillator_kernels.modes_kernel(3, solver.grid_shapes.shape[0])
     v0 = np.zeros(3)
     v0.setflags(write=False)  # as the solver passes it: the solver's compiled signature
 
@@ -185,7 +185,7 @@ def test_cubic_grid_form_is_the_projection_tensor(n_modes):
     beam, polarization for any other tensor) against the tensor contraction it replaces, for the
     beam's scaled tensor and a random one symmetric in its last three indices: equal to rounding
     (1e-13 of the largest term)."""
-    from fmu_model.modes import cubic_grid
+    from granbeam.fmu_model.modes import cubic_grid
 
     rng = np.random.default_rng(n_modes)
     beam = beam_modal_system(BeamSystem(drive_position=0.07), n_modes).scaled().coupling

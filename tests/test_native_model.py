@@ -2,7 +2,7 @@
 
 The C sources are compiled with the system compiler into tmp_path and driven through
 ctypes, one ``gb_do_step`` per communication step, beside the Python reference: one
-``Solver.run`` per step with the drive held (``fmu_model.fmu.model.BeamModel``, what the
+``Solver.run`` per step with the drive held (``granbeam.fmu_model.fmu.fmu_computation.FmuComputation``, what the
 pythonfmu FMU does). The two are the same algorithm with different rounding (numba's
 fastmath sums, numpy's exp), so the outputs agree to rounding times the trajectory's
 sensitivity: 1e-10 of each output's peak holds along stable orbits, as on the route to
@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmu_model.errors import ParameterError
-from fmu_model.fmu.interface import OUTPUTS, VARIABLES, Kind, Role, start_values
-from fmu_model.fmu.model import NO_RECORDING, BeamModel
-from fmu_model.fmu.validation import check_value
-from fmu_model.memory import sum_of_exponentials
-from fmu_model.presets import experiment_h45
-from fmu_model.solver import RunStatus
+from granbeam.fmu_model.errors import ParameterError
+from granbeam.fmu_model.fmu.interface import OUTPUTS, VARIABLES, Kind, Role, start_values
+from granbeam.fmu_model.fmu.fmu_computation import NO_RECORDING, FmuComputation
+from granbeam.fmu_model.fmu.validation import check_value
+from granbeam.fmu_model.memory import sum_of_exponentials
+from granbeam.fmu_model.presets import experiment_h45
+from granbeam.fmu_model.solver import RunStatus
 
 ROOT = Path(__file__).resolve().parents[1]
 NATIVE = ROOT / "fmu_model" / "fmu" / "native"
@@ -155,7 +155,7 @@ class PythonBeam:
 
     def __init__(self, values: dict):
         self.values = dict(values)
-        self.model = BeamModel.from_values(self.values)
+        self.model = FmuComputation.from_values(self.values)
         self.state = self.model.solver.initial_state()
         self.status = RunStatus.COMPLETED
 
@@ -172,7 +172,7 @@ class PythonBeam:
 
 
 def scene_values(q: float, modes: int) -> dict:
-    """FMU values of the default scene's beam at order q (shaker_bridge.beam_model.plant_model,
+    """FMU values of the default scene's beam at order q (granbeam.shaker_bridge.scene_beam.plant_model,
     fmu_plant._parameters): the preset's mass, stiffness and saddle, the scene's scaled damping
     zeta and bead coefficient b, c = 2 zeta m omega_0, beta_0 = 2 b m omega_0^(2-q) / L."""
     scene = tomllib.loads(SCENE.read_text())
@@ -576,7 +576,7 @@ def test_initialization_errors_are_the_python_ones_and_can_be_corrected(lib, cha
     try:
         assert native.initialize() == GB_ERROR
         with pytest.raises(ParameterError) as python:
-            BeamModel.from_values({**start_values(), **changes})
+            FmuComputation.from_values({**start_values(), **changes})
         assert native.message == str(python.value)
         assert lib.gb_initialized(native.model) == 0
         for name in changes:

@@ -1,13 +1,13 @@
-"""Offline replay of rig logs (analysis.replay): reading, gaps, salvage, classes, thresholds.
+"""Offline replay of rig logs (granbeam.analysis.replay): reading, gaps, salvage, classes, thresholds.
 
-The logs are made by the virtual rig itself (``shaker_bridge.rig.run_scene``:
+The logs are made by the virtual rig itself (``granbeam.shaker_bridge.rig.run_scene``:
 nodes over Zenoh on loopback, the recorder writing MCAP into tmp_path) and read
 back by the real reader; logs with a gap or a shifted gauge are rewritten from
 them with the mcap Writer. The classes are checked against the solver's own
-classification of the same levels: ``fmu_model.solver.Solver`` under the same
+classification of the same levels: ``granbeam.fmu_model.solver.Solver`` under the same
 force history, sampled on the drive-period grid and classified by
-``analysis.classify``. ``test_direct_log_equals_the_rig`` checks that the
-in-process writer of the benchmark (``shaker_bridge.direct_log``) gives the
+``granbeam.analysis.classify``. ``test_direct_log_equals_the_rig`` checks that the
+in-process writer of the benchmark (``granbeam.shaker_bridge.direct_log``) gives the
 rig's samples exactly.
 """
 
@@ -22,21 +22,21 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from analysis.classify import classify
-from analysis.melnikov import chaos_threshold
-from analysis.replay import LogError, ReplayOptions, analyse_run, read_log
-from shaker_bridge.direct_log import write_direct_log
-from analysis.signals import broadband_band, delay_section, fit_sine, noise_density
-from analysis.spectra import welch_spectrum
-from fmu_model import HarmonicDrive, Solver, SolverOptions
-from analysis.cli import main
-from fmu_model.errors import ParameterError
-from fmu_model.solver import RunStatus
-from shaker_bridge.chain import Amplifier, bridge_strain
-from shaker_bridge.messages import BLOCK_SCHEMA_NAME, Block
-from shaker_bridge.plant import plant_model
-from shaker_bridge.rig import RunOptions, run_scene
-from shaker_bridge.scene import parse_scene
+from granbeam.analysis.classify import classify
+from granbeam.analysis.melnikov import chaos_threshold
+from granbeam.analysis.replay import LogError, ReplayOptions, analyse_run, read_log
+from granbeam.shaker_bridge.direct_log import write_direct_log
+from granbeam.analysis.signals import broadband_band, delay_section, fit_sine, noise_density
+from granbeam.analysis.spectra import welch_spectrum
+from granbeam.fmu_model import HarmonicDrive, Solver, SolverOptions
+from granbeam.analysis.cli import main
+from granbeam.fmu_model.errors import ParameterError
+from granbeam.fmu_model.solver import RunStatus
+from granbeam.shaker_bridge.chain import Amplifier, bridge_strain
+from granbeam.shaker_bridge.messages import BLOCK_SCHEMA_NAME, Block
+from granbeam.shaker_bridge.plant import plant_model
+from granbeam.shaker_bridge.rig import RunOptions, run_scene
+from granbeam.shaker_bridge.scene import parse_scene
 
 pytestmark = pytest.mark.integration
 
@@ -140,7 +140,7 @@ def copy_log(source, target, keep=lambda block: True, change=lambda block: block
 def solver_labels(scene, levels, options: ReplayOptions):
     """The solver's own classes of the levels of a run: the scene's oscillator under the
     same force history (each level's sine held for its duration, phase continuous, the
-    state carried on), classified by analysis.classify over the window the replay used."""
+    state carried on), classified by granbeam.analysis.classify over the window the replay used."""
     oscillator, system = plant_model(scene.plant, scene.gauges)
     sp = options.samples_per_period
     period = 1.0 / F
@@ -418,7 +418,7 @@ def test_welch_of_the_level_is_the_spectra_module(chaos_log):
     log = read_log(path)
     item = analyse_run(log).levels[0]
     gauge = log.channels["gauge/1"]
-    from shaker_bridge.chain import bridge_strain
+    from granbeam.shaker_bridge.chain import bridge_strain
 
     strain = bridge_strain(gauge.span(*item.window), 2.0, 2.0)
     expected = welch_spectrum(strain, gauge.sample_rate)
@@ -451,9 +451,9 @@ def test_a_v1_log_still_reads():
 
 def test_amplifier_clipping_shows_in_the_levels(tmp_path):
     """0.7 V into a 0.5 A clip (issue 16): the levels count the samples at the clip, and the
-    count equals the amplifier model's own on the same command (shaker_bridge.chain.Amplifier,
+    count equals the amplifier model's own on the same command (granbeam.shaker_bridge.chain.Amplifier,
     run here on the generator's samples: an independent count before the clipping)."""
-    from shaker_bridge.chain import Generator
+    from granbeam.shaker_bridge.chain import Generator
 
     scene = parse_scene(PERIODIC_SCENE.replace("amplitudes = [0.3, 0.5]", "amplitudes = [0.3, 0.7]")
                         .replace("[amplifier]", "[amplifier]\nclip = 0.5"), "clip.toml")

@@ -8,13 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from analysis.classify import (ClassifierOptions, ResponseClass, asymmetry, classify, section_period,
+from granbeam.analysis.classify import (ClassifierOptions, ResponseClass, asymmetry, classify, section_period,
                                zero_one_test)
-from analysis.spectra import harmonic_content, welch_spectrum
-from analysis.sweep import (SweepConfig, SweepMode, build_solver, levels, map_parallel, run_from_rest,
+from granbeam.analysis.spectra import harmonic_content, welch_spectrum
+from granbeam.analysis.sweep import (SweepConfig, SweepMode, build_solver, levels, map_parallel, run_from_rest,
                             run_sweep, sweep_step)
-from fmu_model import ParameterError
-from analysis.cli import main
+from granbeam.fmu_model import ParameterError
+from granbeam.analysis.cli import main
 
 SP = 32  # samples a forcing period in the synthetic signals
 
@@ -228,8 +228,8 @@ def test_threshold_cli_json(capsys):
     assert code == 0
     report = json.loads(capsys.readouterr().out)
     assert 0.4505 <= report["threshold_F1"] <= 0.4525
-    from analysis.melnikov import preset_threshold
-    from fmu_model import get_preset
+    from granbeam.analysis.melnikov import preset_threshold
+    from granbeam.fmu_model import get_preset
 
     assert report["melnikov_F1"] == pytest.approx(preset_threshold(get_preset("validation", 1.1)).modal_force)
     assert report["melnikov_F1"] < report["threshold_F1"]  # first-order theory lies below
@@ -265,8 +265,8 @@ def test_lyapunov_cli_json(capsys):
 
 
 def test_a_failed_step_is_reported_not_classified_as_escape():
-    from analysis.sweep import _escaped
-    from fmu_model import HarmonicDrive, RunStatus
+    from granbeam.analysis.sweep import _escaped
+    from granbeam.fmu_model import HarmonicDrive, RunStatus
 
     level = _escaped(HarmonicDrive(0.45, 0.8), RunStatus.STEP_TOO_LARGE, "step 0.001 failed at t = 7")
     assert level.response.kind is ResponseClass.NOT_SETTLED

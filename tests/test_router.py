@@ -1,7 +1,7 @@
 """A rig spread over processes through a real zenoh router (issue 15).
 
 The router is a zenoh session in router mode in its own process
-(``python -m shaker_bridge.router``: mutual TLS, the lab's passwords, access
+(``python -m granbeam.shaker_bridge.router``: mutual TLS, the lab's passwords, access
 control from the scene) on 127.0.0.1; the rig's nodes run in two
 ``granbeam run --router`` processes.
 """
@@ -21,12 +21,12 @@ import numpy as np
 import pytest
 import zenoh
 
-from shaker_bridge import layout
-from shaker_bridge.mcap_tools import read_signals
-from shaker_bridge.rig import RunOptions, run_scene
-from shaker_bridge.scene import load_scene
-from shaker_bridge.security import CA_FILE, Credentials, Keyring, cert_file, key_file, make_lab
-from shaker_bridge.zenoh_config import NetworkOptions, free_port, open_session
+from granbeam.shaker_bridge import layout
+from granbeam.shaker_bridge.mcap_tools import read_signals
+from granbeam.shaker_bridge.rig import RunOptions, run_scene
+from granbeam.shaker_bridge.scene import load_scene
+from granbeam.shaker_bridge.security import CA_FILE, Credentials, Keyring, cert_file, key_file, make_lab
+from granbeam.shaker_bridge.zenoh_config import NetworkOptions, free_port, open_session
 
 ROOT = Path(__file__).resolve().parents[1]
 PREFIX = "test/routed"
@@ -56,7 +56,7 @@ def router(lab, tmp_path_factory):
     scene_file = _scene_file(tmp_path_factory.mktemp("scene"))
     for attempt in range(3):  # another job may take the free port before the router binds it
         endpoint = f"tls/127.0.0.1:{free_port()}"
-        process = subprocess.Popen([sys.executable, "-m", "shaker_bridge.router", "--scene", str(scene_file),
+        process = subprocess.Popen([sys.executable, "-m", "granbeam.shaker_bridge.router", "--scene", str(scene_file),
                                     "--listen", endpoint, "--tls", str(lab), "--timeout", "1800"],
                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         lines: queue.Queue = queue.Queue()
@@ -81,7 +81,7 @@ def router(lab, tmp_path_factory):
 
 
 def _granbeam(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "analysis.cli", *args], stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-m", "granbeam.analysis.cli", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
 

@@ -16,12 +16,12 @@ from mcap.records import Chunk as ChunkRecord
 from mcap.records import Message as MessageRecord
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from analysis.cli import main as granbeam
-from fmu_model.errors import ParameterError
-from shaker_bridge.direct_log import write_direct_log
-from shaker_bridge.rig_log import read_run, salvage
-from shaker_bridge.rig_log.mcap_file import Scanner
-from shaker_bridge.scene import parse_scene
+from granbeam.analysis.cli import main as granbeam
+from granbeam.fmu_model.errors import ParameterError
+from granbeam.shaker_bridge.direct_log import write_direct_log
+from granbeam.shaker_bridge.rig_log import read_run, salvage
+from granbeam.shaker_bridge.rig_log.mcap_file import Scanner
+from granbeam.shaker_bridge.scene import parse_scene
 
 SCENE = """
 [scene]

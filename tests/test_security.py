@@ -17,15 +17,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analysis.cli import main as cli_main
-from fmu_model.errors import GranbeamError, ParameterError
-from shaker_bridge import layout
-from shaker_bridge.mcap_tools import read_signals
-from shaker_bridge.rig import Rig, RunOptions
-from shaker_bridge.scene import load_scene
-from shaker_bridge.security import (CA_FILE, IDENTITIES, PASSWORDS_FILE, ROUTER, Credentials, Keyring,
+from granbeam.analysis.cli import main as cli_main
+from granbeam.fmu_model.errors import GranbeamError, ParameterError
+from granbeam.shaker_bridge import layout
+from granbeam.shaker_bridge.mcap_tools import read_signals
+from granbeam.shaker_bridge.rig import Rig, RunOptions
+from granbeam.shaker_bridge.scene import load_scene
+from granbeam.shaker_bridge.security import (CA_FILE, IDENTITIES, PASSWORDS_FILE, ROUTER, Credentials, Keyring,
                                     cert_file, key_file, make_lab, private_directory)
-from shaker_bridge.zenoh_config import NetworkOptions, open_session, session_config
+from granbeam.shaker_bridge.zenoh_config import NetworkOptions, open_session, session_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -167,7 +167,7 @@ def test_local_process_without_the_secret_can_do_nothing(tmp_path):
     scene = _scene(tmp_path, "bench-20k.toml", "test/intruded")
     scene_file = tmp_path / "bench-20k.toml"
     out = tmp_path / "intruded.mcap"
-    run = subprocess.Popen([sys.executable, "-m", "analysis.cli", "run", str(scene_file), "--realtime",
+    run = subprocess.Popen([sys.executable, "-m", "granbeam.analysis.cli", "run", str(scene_file), "--realtime",
                             "--duration", repr(duration), "--out", str(out), "--json"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     listeners = len(layout.nodes(scene)) + 1  # every node and the recorder
@@ -212,7 +212,7 @@ def test_admitted_peer_with_the_secret_is_heard(tmp_path):
     directory = private_directory()
     try:
         keyring = Keyring.for_run(Path(directory.name))
-        port = __import__("shaker_bridge.zenoh_config", fromlist=["free_port"]).free_port()
+        port = __import__("granbeam.shaker_bridge.zenoh_config", fromlist=["free_port"]).free_port()
         listen = f"tcp/127.0.0.1:{port}"
         listener = open_session(NetworkOptions().as_identity(keyring.credentials("recorder")), listen)
         try:
@@ -296,7 +296,7 @@ def test_access_rights_give_each_key_to_its_owner_only():
     escape), a liveliness token declared only by its owner."""
     import zenoh
 
-    from shaker_bridge.zenoh_config import PUT, QUERY, QUERYABLE, TOKEN, access_rights
+    from granbeam.shaker_bridge.zenoh_config import PUT, QUERY, QUERYABLE, TOKEN, access_rights
 
     scene = load_scene(ROOT / "scenes" / "bench-20k.toml")
     rights = access_rights(scene)

@@ -7,12 +7,12 @@ import sys
 import numpy as np
 import pytest
 
-from fmu_model import HarmonicDrive, MemoryMethod, Solver, SolverOptions, get_preset
-from analysis.cli import main
+from granbeam.fmu_model import HarmonicDrive, MemoryMethod, Solver, SolverOptions, get_preset
+from granbeam.analysis.cli import main
 
 
 def granbeam(*args):
-    return subprocess.run([sys.executable, "-m", "analysis.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "granbeam.analysis.cli", *args], capture_output=True, text=True,
                           timeout=300)
 
 
@@ -96,7 +96,7 @@ def test_csv_by_suffix_matches_the_npz(tmp_path):
 ])
 def test_refused_before_the_run_in_one_line(args, words, tmp_path):
     """Paths, suffixes and step budgets are checked before the solver starts: one line, exit 2."""
-    result = subprocess.run([sys.executable, "-m", "analysis.cli", "simulate", *args], capture_output=True,
+    result = subprocess.run([sys.executable, "-m", "granbeam.analysis.cli", "simulate", *args], capture_output=True,
                             text=True, timeout=120, cwd=tmp_path)
     assert result.returncode == 2, result.stderr
     assert result.stderr.count("\n") == 1 and words in result.stderr
@@ -124,7 +124,7 @@ def _stderr_at_a_terminal(*args) -> str:
     leader, follower = pty.openpty()
     fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))  # a new pty has 0 columns
     try:
-        subprocess.run([sys.executable, "-m", "analysis.cli", "simulate", *args], stdout=subprocess.DEVNULL,
+        subprocess.run([sys.executable, "-m", "granbeam.analysis.cli", "simulate", *args], stdout=subprocess.DEVNULL,
                        stderr=follower, timeout=300, check=True)
         os.set_blocking(leader, False)
         chunks = []

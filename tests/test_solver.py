@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from fmu_model import (
+from granbeam.fmu_model import (
     HarmonicDrive,
     MemoryMethod,
     ModalOscillator,
@@ -18,9 +18,9 @@ from fmu_model import (
     SolverState,
     get_preset,
 )
-from fmu_model import kernels
-from fmu_model.memory import toeplitz_weights
-from fmu_model.full_memory import _solve_full
+from granbeam.fmu_model import oscillator_kernels
+from granbeam.fmu_model.memory import toeplitz_weights
+from granbeam.fmu_model.full_memory import _solve_full
 
 FULL, FAST = MemoryMethod.FULL, MemoryMethod.FAST
 ORDERS = [1.01, 1.1, 1.5, 1.9, 1.99]
@@ -80,9 +80,9 @@ def test_recursive_fft_history_equals_direct_sum(q):
         if recursive:
             outcome = _solve_full(1, n + 1, 0, *args, scaled, 3.0, None)
         else:
-            outcome = kernels.run_full_block(1, n + 1, 0, *args, scaled.damping_ratio, scaled.cubic,
+            outcome = oscillator_kernels.run_full_block(1, n + 1, 0, *args, scaled.damping_ratio, scaled.cubic,
                                              scaled.fractional, 3.0)
-        assert outcome[0] == kernels.STATUS_OK
+        assert outcome[0] == oscillator_kernels.STATUS_OK
         results.append(xs)
     assert np.max(np.abs(results[0] - results[1])) < 1e-13
 
@@ -262,10 +262,10 @@ def test_second_process_loads_compiled_kernels_from_cache():
     solver = Solver(validation(1.5), SolverOptions(step=0.01))
     solver.run(solver.initial_state(), 1.0, HarmonicDrive(0.3, OMEGA))  # compiles or loads: cache exists
     probe = (
-        "from fmu_model import *; from fmu_model import kernels\n"
+        "from granbeam.fmu_model import *; from granbeam.fmu_model import oscillator_kernels\n"
         "s = Solver(get_preset('validation', 1.5).oscillator, SolverOptions(step=0.01))\n"
         "s.run(s.initial_state(), 1.0, HarmonicDrive(0.3, 0.8))\n"
-        "st = [k.stats for k in (kernels.run_fast, kernels.run_fast_segment)]\n"
+        "st = [k.stats for k in (oscillator_kernels.run_fast, oscillator_kernels.run_fast_segment)]\n"
         "print(sum(sum(s.cache_hits.values()) for s in st), sum(sum(s.cache_misses.values()) for s in st))\n"
     )
     result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
@@ -317,7 +317,7 @@ def test_full_memory_escape_is_confirmed_on_the_rebuilt_fast_state():
 
 
 def test_short_segments_equal_the_run_loop_bit_for_bit():
-    """A segment of one kernel call takes the short path (``kernels.SEGMENT``'s compiled entry
+    """A segment of one kernel call takes the short path (``oscillator_kernels.SEGMENT``'s compiled entry
     point, the state and trajectory filled without validation); with a progress callback the
     same segments go through the run loop and numba's dispatch. Both give the same numbers, bit
     for bit, with a held force that changes every segment, recorded or not, and a sampled force."""
@@ -337,7 +337,7 @@ def test_short_segments_equal_the_run_loop_bit_for_bit():
             assert getattr(short.state, name) == getattr(loop.state, name), (k, name)
         assert np.array_equal(short.state.memory, loop.state.memory)
         states = [short.state, loop.state]
-    assert kernels.SEGMENT.call != kernels.SEGMENT._first  # resolved after the first call
+    assert oscillator_kernels.SEGMENT.call != oscillator_kernels.SEGMENT._first  # resolved after the first call
 
 
 def test_a_state_the_solver_made_is_immutable_and_stays_as_it_was():
@@ -366,16 +366,16 @@ def test_a_state_with_a_memory_of_another_shape_is_refused():
 
 
 def test_direct_kernel_call_falls_back_to_numba_dispatch():
-    """``kernels.Direct`` keeps the dispatcher when the arguments are not of its signature (it
+    """``oscillator_kernels.CompiledEntry`` keeps the dispatcher when the arguments are not of its signature (it
     tries again on the next call), and for good when the dispatcher has no compiled overloads or
     an entry point that disagrees with it (numba's internals changed); the results are the
     dispatcher's."""
-    float_sig = (kernels.types.float64, kernels.types.float64)
+    float_sig = (oscillator_kernels.types.float64, oscillator_kernels.types.float64)
 
     def plain(a, b):
         return a + b
 
-    direct = kernels.Direct(plain, float_sig)
+    direct = oscillator_kernels.CompiledEntry(plain, float_sig)
     assert direct.call(1.0, 2.0) == 3.0 and direct.call is plain  # no .overloads: plain for good
 
     class Disagreeing:
@@ -385,14 +385,14 @@ def test_direct_kernel_call_falls_back_to_numba_dispatch():
             return a + b
 
     dispatcher = Disagreeing()
-    direct = kernels.Direct(dispatcher, float_sig)
+    direct = oscillator_kernels.CompiledEntry(dispatcher, float_sig)
     assert direct.call(1.0, 2.0) == 3.0 and direct.call is dispatcher
 
-    @kernels.njit
+    @oscillator_kernels.njit
     def add(a, b):
         return a + b
 
-    direct = kernels.Direct(add, float_sig)
+    direct = oscillator_kernels.CompiledEntry(add, float_sig)
     assert direct.call(1, 2) == 3 and direct.call == direct._first  # compiled for ints only: retried
     assert direct.call(1.0, 2.5) == 3.5 and direct.call != direct._first
     assert direct.call(1, 2) == 3.0  # the float64 overload, converting other scalars to its types

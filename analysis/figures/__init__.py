@@ -11,8 +11,8 @@
   ``granbeam melnikov --plot``) and the threshold maps (figure 9, ``granbeam melnikov-map``).
 - ``replay``: the figures of a replayed rig log (``granbeam analyze --report``).
 
-The numbers come from the modules that compute them (``analysis.thresholds``,
-``analysis.melnikov``, ``analysis.replay.levels``, ...); this package only draws, except
+The numbers come from the modules that compute them (``granbeam.analysis.thresholds``,
+``granbeam.analysis.melnikov``, ``granbeam.analysis.replay.levels``, ...); this package only draws, except
 where a figure needs a continuation of a stored state (figure 5), which it asks of
-``analysis.thresholds``. A new figure goes into the module of its command.
+``granbeam.analysis.thresholds``. A new figure goes into the module of its command.
 """

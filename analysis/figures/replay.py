@@ -38,7 +38,7 @@ def gauge_strain(result: ReplayResult, name: str, start: int, stop: int) -> tupl
     y = channel.span(start, stop)
     t = (max(start, channel.first_index) + np.arange(y.size)) * channel.sample_interval
     if result.strain_unit == "strain" and log.scene is not None and log.scene.gauges is not None:
-        from shaker_bridge.chain import bridge_strain
+        from granbeam.shaker_bridge.chain import bridge_strain
 
         y = bridge_strain(y, log.scene.gauges.gauge_factor, log.scene.gauges.excitation)
     return t, y

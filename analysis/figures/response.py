@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from fmu_model.errors import ParameterError
-from fmu_model.parameters import HarmonicDrive
-from fmu_model.presets import Preset
-from fmu_model.solver import RunStatus, Solver, SolverState, Trajectory
+from granbeam.fmu_model.errors import ParameterError
+from granbeam.fmu_model.parameters import HarmonicDrive
+from granbeam.fmu_model.presets import Preset
+from granbeam.fmu_model.solver import RunStatus, Solver, SolverState, Trajectory
 
 from ..lyapunov import lyapunov_exponents
 from .base import finish, plain_ticks, plt
@@ -96,7 +96,7 @@ def lyapunov_convergence(solver: Solver, state: SolverState, duration: float, dr
 def plot_lyapunov_convergence(convergence: Convergence, path: Path | None, title: str, time_unit: str,
                               natural_frequency: float | None = None) -> Path:
     """The running exponent estimates against the measured time; 0 and, if given, the chaos
-    mark 0.01 omega_0 of ``analysis.classify`` drawn as references."""
+    mark 0.01 omega_0 of ``granbeam.analysis.classify`` drawn as references."""
     fig, ax = plt.subplots(figsize=(7.2, 4.4))
     if convergence.time.size:
         for j in range(convergence.exponents.shape[1]):

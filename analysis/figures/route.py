@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fmu_model.errors import ParameterError
-from fmu_model.presets import Preset
-from fmu_model.solver import RunStatus
+from granbeam.fmu_model.errors import ParameterError
+from granbeam.fmu_model.presets import Preset
+from granbeam.fmu_model.solver import RunStatus
 
 from ..classify import ResponseClass
 from ..sweep import ControlParameter, LevelResult, SweepConfig
@@ -188,7 +188,7 @@ def plot_thresholds(results: Sequence[ThresholdResult], path: Path | None) -> Pa
 def select_levels(levels_: Sequence[LevelResult], choices: Sequence[str | float] | None = None
                   ) -> dict[str, LevelResult]:
     """The levels of figure 5: by default a representative P1, P2, P4, P8 and chaotic level
-    (``analysis.thresholds.typical_levels``); else each choice is a label ('P2', 'chaos': the
+    (``granbeam.analysis.thresholds.typical_levels``); else each choice is a label ('P2', 'chaos': the
     representative level of that label) or an F1 (the bounded level nearest to it)."""
     if choices is None:
         return typical_levels(levels_)

@@ -2,8 +2,8 @@
 
 ``read_log`` (``log``) turns a log into per-channel arrays with gaps reported;
 ``analyse_run`` (``levels``) analyses each amplitude level; ``report`` writes the
-page with the figures of ``analysis.figures.replay``; ``granbeam analyze`` is the command
-(``analysis.replay_cli``). See docs/replay.md.
+page with the figures of ``granbeam.analysis.figures.replay``; ``granbeam analyze`` is the command
+(``granbeam.analysis.replay_cli``). See docs/replay.md.
 """
 
 from .levels import (

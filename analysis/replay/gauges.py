@@ -10,8 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
-from shaker_bridge.beam_model import plant_model
-from shaker_bridge.chain import bridge_strain
+from granbeam.shaker_bridge.scene_beam import plant_model
+from granbeam.shaker_bridge.chain import bridge_strain
 
 from ..signals import fit_sine
 from .log import ChannelData, RunLog

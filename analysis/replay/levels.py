@@ -9,12 +9,12 @@ first ``settle_fraction`` of the level is left to the transient):
   spline) onto ``samples_per_period`` points per drive period, aligned with the
   generator's phase fitted on the command channel: the last point of each
   period is the stroboscopic Poincare section (strain, strain rate);
-- ``analysis.classify.classify`` names the response (period n, chaos, ...), with
+- ``granbeam.analysis.classify.classify`` names the response (period n, chaos, ...), with
   its tolerances raised to what the measurement noise allows (``noise_margin``
   times the noise of a difference of two points; the noise density is read
   off the spectrum between 0.6 and 0.9 of the Nyquist frequency, where the
   beam has no content);
-- the Welch spectrum (``analysis.spectra.welch_spectrum``) and, when chaotic,
+- the Welch spectrum (``granbeam.analysis.spectra.welch_spectrum``) and, when chaotic,
   the broadband band: the frequencies where the spectrum between the harmonic
   lines stands ``broadband_db`` above the noise floor;
 - whether the gauges move in phase (single-mode assumption, docs/model.md section
@@ -30,7 +30,7 @@ or the exciter limited are counted per level (``drive``), and the chain's own
 counters from the last status of each node in the log are reported with the run.
 
 One concept a module: ``options`` (ReplayOptions), ``results`` (the result types and
-their JSON), ``segments`` (the levels), ``analysis.signals`` (signal helpers),
+their JSON), ``segments`` (the levels), ``granbeam.analysis.signals`` (signal helpers),
 ``gauges`` (centre gauge, filtering, coherence), ``drive`` (clipping), ``thresholds``
 (the Melnikov bridge); this module runs them.
 """
@@ -46,8 +46,8 @@ from dataclasses import replace
 import numpy as np
 from scipy import interpolate
 
-from fmu_model.errors import ParameterError
-from shaker_bridge import layout
+from granbeam.fmu_model.errors import ParameterError
+from granbeam.shaker_bridge import layout
 
 from ..classify import Response, ResponseClass, asymmetry, classify
 from ..signals import (delay_section, fit_sine, lowpass, noise_density, noise_gains, broadband_band,
@@ -58,8 +58,8 @@ from .gauges import Gauges, coherence, filtered_strain, gap_mask, gauges_of
 from .log import RunLog
 from .options import ReplayOptions
 from .results import GaugeCoherence, Level, LevelAnalysis, ReplayResult  # noqa: F401 (the API)
-from .segments import COMMAND, find_levels
-from .thresholds import melnikov_threshold, observed_thresholds
+from .level_program import COMMAND, find_levels
+from .melnikov_bridge import melnikov_threshold, observed_thresholds
 
 DISPLACEMENT = "beam/displacement"
 FORCE_SENSOR = "force_sensor/voltage"
@@ -80,7 +80,7 @@ def _force_amplitude(log: RunLog, level: Level, window: tuple[int, int]) -> tupl
         t = (max(window[0], channel.first_index) + np.arange(x.size)) * channel.sample_interval
         good = np.isfinite(x)
         if good.sum() > 16:
-            # V and A of the ideal stand-ins are N (1 A/V, 1 N/A: shaker_bridge.scene)
+            # V and A of the ideal stand-ins are N (1 A/V, 1 N/A: granbeam.shaker_bridge.scene)
             force = fit_sine(x[good], t[good], omega)[0]
     if scene is not None and scene.force_sensor is not None and FORCE_SENSOR in log.channels:
         channel = log.channels[FORCE_SENSOR]
@@ -241,7 +241,7 @@ def _averaged_symmetry(response: Response, x: np.ndarray, sp: int, sigma: float,
                        options: ReplayOptions) -> tuple[Response, float]:
     """Symmetry of a periodic level judged on its synchronous average: the window folded
     onto one orbit of n drive periods and averaged (noise / sqrt(cycles)), then
-    ``analysis.classify.asymmetry`` over two copies of that orbit, with the tolerance
+    ``granbeam.analysis.classify.asymmetry`` over two copies of that orbit, with the tolerance
     noise_margin x sqrt2 x (noise / sqrt cycles) / amplitude, floored at the classifier's."""
     n = response.period
     cycles = x.size // (n * sp)

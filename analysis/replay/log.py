@@ -1,5 +1,5 @@
 """A granbeam rig log read back for the replay (docs/replay.md): a client of the log's one
-reader, ``shaker_bridge.rig_log.reader``.
+reader, ``granbeam.shaker_bridge.rig_log.reader``.
 
 ``read_log`` gives each channel as one uniform array on its DAQ clock (t = index
 * dt; missing blocks as ``Gap`` records and NaN, so a sample's position is its
@@ -17,9 +17,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from shaker_bridge.chain import Setting
-from shaker_bridge.rig_log.reader import ChannelData, Gap, LogError, read_run, scene_from_dict
-from shaker_bridge.scene import Scene
+from granbeam.shaker_bridge.chain import Setting
+from granbeam.shaker_bridge.rig_log.reader import ChannelData, Gap, LogError, read_run, scene_from_dict
+from granbeam.shaker_bridge.scene import Scene
 
 __all__ = ["ChannelData", "Gap", "LogError", "RunLog", "read_log", "scene_from_dict"]
 
@@ -57,7 +57,7 @@ class RunLog:
         try:
             return self.channels[name]
         except KeyError:
-            from fmu_model.errors import ParameterError
+            from granbeam.fmu_model.errors import ParameterError
 
             raise ParameterError("channel", name, ", ".join(sorted(self.channels)) or "(none in the log)") from None
 

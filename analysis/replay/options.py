@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from fmu_model.errors import ParameterError, check_positive
+from granbeam.fmu_model.errors import ParameterError, check_positive
 
 from ..classify import ClassifierOptions
 
@@ -20,7 +20,7 @@ class ReplayOptions:
     classifier's own; ``in_phase_correlation`` and ``in_phase_degrees``: the gauge
     criterion; ``broadband_db``: height of the broadband floor above the noise floor;
     ``band_width_db``: the band is where the floor stays within this of its highest point;
-    ``classifier``: the base options of ``analysis.classify``.
+    ``classifier``: the base options of ``granbeam.analysis.classify``.
     """
 
     settle_fraction: float = 0.5

@@ -124,7 +124,7 @@ def write_report(result: ReplayResult, directory: str | Path, workers: int | Non
                      f"{_f(s['symmetric'], '')} | {_f(s['zero_one_K'], '.2f')} | {band} | "
                      f"{_f(s['gauges_in_phase'], '')} | {_percent(s['period_tolerance'])} | {s['note']} |")
     lines += ["", "Class: period n (Pn) or chaos from the stroboscopic section of the centre gauge "
-              f"({result.centre_gauge}) with `analysis.classify`; tolerances are raised to the measured "
+              f"({result.centre_gauge}) with `granbeam.analysis.classify`; tolerances are raised to the measured "
               "noise (column `period tolerance`, in % of the amplitude). Plant, noise-free: the same "
               "classifier on the plant's `beam/displacement` channel, which has no measurement noise. Symmetric: x(t + T/2) = -x(t) on the "
               "synchronous average. K: the 0-1 test for chaos (about 1 = chaotic). Gauges in phase: each "

@@ -31,7 +31,7 @@ from typing import Any
 
 from ..errors import ParameterError
 from .interface import MODEL_NAME, REFERENCE
-from .model import NO_RECORDING, BeamModel
+from .fmu_computation import NO_RECORDING, FmuComputation
 from .model_description import model_description
 from .native_build import BuildError, build_native
 from .validation import resolve
@@ -47,7 +47,7 @@ needs granbeam {version} installed. Keep numba code out of this file.
 import sys as _sys
 
 try:
-    from fmu_model.fmu.slave import GranularBeamSlave as _Slave
+    from granbeam.fmu_model.fmu.slave import GranularBeamSlave as _Slave
 except ImportError as _error:
     _MESSAGE = ("granbeam FMU: the granbeam package (fmu_model) cannot be imported in "
                 + _sys.executable + ": " + str(_error) + "; install granbeam {version} there")
@@ -113,7 +113,7 @@ def _build_python(out: Path, values: dict[str, Any], overrides: dict[str, Any]) 
         raise BuildError(f"pythonfmu {pythonfmu.__version__} is installed; the slave relies on the "
                          f"wrapper of pythonfmu {' or '.join(TESTED_PYTHONFMU)} (see docs/fmu.md)")
     # compile (or load) the numba kernels now, so the cache is warm for the importer
-    model = BeamModel.from_values(values)
+    model = FmuComputation.from_values(values)
     model.solver.run(model.solver.initial_state(), model.solver.options.step, record_every=NO_RECORDING)
     build_id = uuid.uuid4().hex[:12]
     module = f"granbeam_fmu_{build_id}"

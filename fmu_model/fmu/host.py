@@ -1,5 +1,5 @@
 """One fmpy host for a granbeam FMU (native or pythonfmu): ``granbeam fmu check`` and the
-rig's FMU plant (shaker_bridge.fmu_plant) both drive FMUs through it.
+rig's FMU plant (granbeam.shaker_bridge.fmu_plant) both drive FMUs through it.
 
 ``FmuHost`` unzips the FMU, instantiates one co-simulation slave with a logger that
 keeps every message (so a failed call can say why), sets variables by name with the

@@ -5,9 +5,9 @@ drive force held, docs/model.md sections 3-4); the solver's ``SolverState`` (the
 whole sum-of-exponentials memory) is the FMU state, so a master can roll back
 and redo a step exactly.
 
-The model is ``model.BeamModel``, values are checked by ``validation``, the
+The model is ``model.FmuComputation``, values are checked by ``validation``, the
 FMU state is ``snapshot.Snapshot``; what the pythonfmu 0.7 wrapper gets wrong
-is worked around in ``wrapper_fixes``, ``exit_guard`` and ``host_log`` (docs/fmu.md).
+is worked around in ``pythonfmu_refcounts``, ``exit_guard`` and ``host_log`` (docs/fmu.md).
 fmi2SetReal can only return fmi2OK or (by an exception) fmi2Fatal: a value out
 of range is rejected with fmi2Fatal and a message naming it; a bad
 communication step or an escape ends doStep with fmi2Discard.
@@ -26,7 +26,7 @@ from pythonfmu.variables import Boolean, Integer, Real
 
 from ..errors import GranbeamError, ParameterError, check_finite
 from ..solver import RunStatus, SolverState
-from . import exit_guard, wrapper_fixes
+from . import exit_guard, pythonfmu_refcounts
 from .host_log import HostLogger
 from .interface import (
     BY_NAME,
@@ -38,7 +38,7 @@ from .interface import (
     Role,
     start_values,
 )
-from .model import NO_RECORDING, BeamModel, fixed_key
+from .fmu_computation import NO_RECORDING, FmuComputation, fixed_key
 from .model_description import AUTHOR, DESCRIPTION
 from .snapshot import Snapshot, UnreadableState
 from .validation import check_value
@@ -68,7 +68,7 @@ class GranularBeamSlave(Fmi2Slave):
         self.values.update(self.build_defaults)
         self.outputs: dict[str, Any] = {name: 0.0 for name in OUTPUTS}
         self.outputs["escaped"] = False
-        self.model: BeamModel | None = None
+        self.model: FmuComputation | None = None
         self.state: SolverState | None = None
         self._drive = None  # ((F0, f), HarmonicDrive) of the sine source
         self.time = 0.0
@@ -77,7 +77,7 @@ class GranularBeamSlave(Fmi2Slave):
         for variable in VARIABLES:
             self._register(variable)
         if self._wrapped:
-            wrapper_fixes.after_find_class(type(self).__module__)
+            pythonfmu_refcounts.after_find_class(type(self).__module__)
             self._check_version()
             if not exit_guard.guard(self.resources, self.modelName):
                 self._log("the wrapper library was not found next to the resources: its state is not "
@@ -159,7 +159,7 @@ class GranularBeamSlave(Fmi2Slave):
 
     def exit_initialization_mode(self) -> None:
         try:
-            self.model = BeamModel.from_values(self.values)
+            self.model = FmuComputation.from_values(self.values)
             self.state = self.model.solver.initial_state()
             # loads the numba kernels (from the on-disk cache) now, not in the first doStep
             self.model.solver.run(self.state, self.model.solver.options.step, record_every=NO_RECORDING)
@@ -250,7 +250,7 @@ class GranularBeamSlave(Fmi2Slave):
             elif self.model is not None and self.model.key == fixed_key(values):
                 model = self.model
             else:
-                model = BeamModel.from_values(values)
+                model = FmuComputation.from_values(values)
             if model is not None and state.solver_state.signature != model.solver.signature:
                 raise ParameterError("FMU state", state.solver_state.signature,
                                      f"a state of solver {model.solver.signature}")
@@ -292,7 +292,7 @@ class GranularBeamSlave(Fmi2Slave):
         wrapper's extra releases free the instance."""
         self._log(str(error), Fmi2Status.error)
         if self._wrapped:
-            wrapper_fixes.before_raise(self)
+            pythonfmu_refcounts.before_raise(self)
         raise error
 
     def _check_version(self) -> None:

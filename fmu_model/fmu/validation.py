@@ -1,6 +1,6 @@
 """Checks of one FMU variable value where it enters (fmi2Set*, ``--set``): each value
 is checked by the constructor that owns it (Beam, GranularLoad, Damping, SolverOptions),
-positions against the beam at initialization (``model.BeamModel.from_values``)."""
+positions against the beam at initialization (``model.FmuComputation.from_values``)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from typing import Any
 
 from ..errors import ParameterError, check_finite, check_non_negative
 from .interface import BY_NAME, Kind
-from .model import GROUPS, check_modes, damping, group, solver_options
+from .fmu_computation import GROUPS, check_modes, damping, group, solver_options
 
 
 def check_value(name: str, value: Any, values: dict[str, Any]) -> Any:
@@ -45,12 +45,12 @@ def resolve(overrides: dict[str, Any] | None) -> dict[str, Any]:
     """Every settable variable's value: the interface's start values with ``overrides``
     applied and checked one by one, then together (ParameterError naming the variable)."""
     from .interface import SETTABLE, start_values
-    from .model import BeamModel
+    from .fmu_computation import FmuComputation
 
     values = start_values()
     for name, value in (overrides or {}).items():
         if name not in SETTABLE:
             raise ParameterError("default", name, f"one of {', '.join(SETTABLE)}")
         values[name] = check_value(name, value, values)
-    BeamModel.from_values(values)  # the checks across parameters
+    FmuComputation.from_values(values)  # the checks across parameters
     return values

@@ -26,7 +26,7 @@ from __future__ import annotations
 import re
 
 from .. import layout
-from ..beam_model import plant_model
+from ..scene_beam import plant_model
 from ..scene import Scene
 from .codec import F32, Coding, SampleCoding
 

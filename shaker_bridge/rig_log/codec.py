@@ -19,9 +19,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from fmu_model.errors import ParameterError
+from granbeam.fmu_model.errors import ParameterError
 
-from .kernels import (
+from .block_kernels import (
     N_FIELDS,
     counts_from_deltas,
     deltas_to_varints,

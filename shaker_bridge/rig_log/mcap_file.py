@@ -44,7 +44,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from fmu_model.errors import GranbeamError, ParameterError
+from granbeam.fmu_model.errors import GranbeamError, ParameterError
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06

@@ -15,9 +15,9 @@ import struct
 
 import numpy as np
 
-from fmu_model.errors import ParameterError
+from granbeam.fmu_model.errors import ParameterError
 
-from .kernels import fir_at
+from .block_kernels import fir_at
 
 TAPS_PER_STEP = 8
 

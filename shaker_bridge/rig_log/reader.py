@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import orjson
 
-from fmu_model.errors import GranbeamError, ParameterError
+from granbeam.fmu_model.errors import GranbeamError, ParameterError
 
 from ..scene import Scene, parse_scene
 from .codec import DecodeError, RawBlock, SampleCoding, decode_many, decode_samples

@@ -16,7 +16,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from fmu_model.errors import ParameterError
+from granbeam.fmu_model.errors import ParameterError
 
 from .mcap_file import McapWriter, NotMcapError, Scanner
 from .schemas import PROFILE_NAME

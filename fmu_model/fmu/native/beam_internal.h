@@ -24,7 +24,7 @@ typedef enum gb_run_status {
     GB_RUN_REFUSED = 3
 } gb_run_status;
 
-/* The physical inputs of the model (slave.BeamModel.from_values). */
+/* The physical inputs of the model (slave.FmuComputation.from_values). */
 typedef struct gb_parameters {
     double length, width, thickness, youngs_modulus, density;
     double linear_stiffness, cubic_stiffness, order, viscous_coefficient, depth;

@@ -1,6 +1,6 @@
 /* The public API of beam_model.h: variables, validation, initialization, the
  * communication step, FMU state and its bytes (fmu/slave.py GranularBeamSlave,
- * BeamModel, check_value, Snapshot). */
+ * FmuComputation, check_value, Snapshot). */
 #include <math.h>
 #include <stdint.h>
 #include <stdio.h>
@@ -404,7 +404,7 @@ static void parameters_of(const double *values, gb_parameters *par)
     par->memory_horizon_steps = values[GB_VR_SOLVER_MEMORY_HORIZON_STEPS];
 }
 
-/* Every fixed, tunable and input value in range, then the solver (BeamModel.from_values). */
+/* Every fixed, tunable and input value in range, then the solver (FmuComputation.from_values). */
 static int build_solver(const gb_model *model, const double *values, gb_solver *solver)
 {
     for (unsigned int vr = 0; vr < GB_VR_COUNT; ++vr) {
@@ -435,7 +435,7 @@ static int allocate_states(gb_model *model)
     return model->state[0].memory && model->state[1].memory ? 0 : -1;
 }
 
-/* BeamModel.outputs: the real outputs of the current state; non-finite ones are kept */
+/* FmuComputation.outputs: the real outputs of the current state; non-finite ones are kept */
 static void update_outputs(gb_model *model, const double *bead)
 {
     const gb_system *s = &model->solver.sys;
@@ -580,7 +580,7 @@ gb_status gb_do_step(gb_model *model, double current_time, double step_size)
                  "back with fmi2SetFMUstate)", number, other);
         return discard(model, current_time, text);
     }
-    /* BeamModel.drive, held_force, Solver.scaled_forcing */
+    /* FmuComputation.drive, held_force, Solver.scaled_forcing */
     const gb_system *s = &model->solver.sys;
     double f0 = model->values[GB_VR_SOURCE_F0], frequency = model->values[GB_VR_SOURCE_FREQUENCY];
     double amplitude = s->n == 1 ? f0 * s->drive_factors[0] : f0;

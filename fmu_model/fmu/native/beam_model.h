@@ -13,7 +13,7 @@
  *   gb_set_real/_integer/_boolean             fmu/slave.py GranularBeamSlave._set, validation.py check_value
  *   gb_get_real/_integer/_boolean             fmu/slave.py getters (values, outputs, _min_step)
  *   gb_setup_experiment                       fmu/slave.py GranularBeamSlave.setup_experiment
- *   gb_initialize                             fmu/slave.py exit_initialization_mode, BeamModel.from_values
+ *   gb_initialize                             fmu/slave.py exit_initialization_mode, FmuComputation.from_values
  *   gb_do_step                                fmu/slave.py GranularBeamSlave._step + solver.py Solver.run
  *   gb_get_state, gb_set_state                fmu/slave.py _get_fmu_state, _set_fmu_state (Snapshot)
  *   gb_serialize, gb_deserialize              fmu/snapshot.py Snapshot.to_bytes, Snapshot.from_bytes

@@ -36,8 +36,8 @@ MAX_SIMULATE_STEPS = 20_000_000
 MAX_SWEEP_STEPS = 2_000_000_000
 MAX_PERIODS = 1_000_000  # forcing periods of a level, a ramp step or a measurement
 MAX_SAMPLES_PER_PERIOD = 4096
-MEMORY_METHODS = ("fast", "full")  # fmu_model.memory.MemoryMethod values (numpy-free here)
-PRESET_NAMES = ("experiment-h45", "validation")  # fmu_model.presets.PRESETS (a test holds them equal)
+MEMORY_METHODS = ("fast", "full")  # granbeam.fmu_model.memory.MemoryMethod values (numpy-free here)
+PRESET_NAMES = ("experiment-h45", "validation")  # granbeam.fmu_model.presets.PRESETS (a test holds them equal)
 PHYSICAL_PRESETS = ("experiment-h45",)  # presets in SI units with a beam (Preset.physical)
 
 
@@ -195,6 +195,13 @@ def add_preset(parser: argparse.ArgumentParser, presets: Sequence[str] | None = 
                         "omega dimensionless), 'experiment-h45' the rig's beam in SI units")
 
 
+def add_parameters(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--parameters", metavar="PARAMS.toml",
+                        help="bead load and damping in SI ([load] linear_stiffness, cubic_stiffness, order, "
+                        "viscous_coefficient; [damping] modal), e.g. from 'granbeam identify'; physical presets "
+                        "only; --q overrides its order")
+
+
 def add_order(parser: argparse.ArgumentParser, group=None) -> None:
     (group or parser).add_argument("--q", type=number,
                                    help="order of the Caputo derivative, 1 < q < 2 (default: the preset's)")
@@ -229,13 +236,26 @@ def add_json(parser: argparse.ArgumentParser) -> None:
 
 
 def preset_from_args(args: argparse.Namespace):
-    """The named preset with ``--q`` applied (checked as ``--q``)."""
+    """The named preset with ``--parameters`` and then ``--q`` applied (checked as those options)."""
+    from .parameter_file import load_parameters
     from .parameters import check_order
     from .presets import get_preset
 
     order = getattr(args, "q", None)
+    parameters = getattr(args, "parameters", None)
     with named():
-        return get_preset(args.preset, None if order is None else check_order("--q", order))
+        preset = get_preset(args.preset)
+    if parameters is not None:
+        path = input_file(parameters, "--parameters")
+        if not preset.physical:
+            raise OptionError("--parameters", f"needs a physical preset ({', '.join(PHYSICAL_PRESETS)}); "
+                              f"'{preset.name}' is per unit mass")
+        try:
+            preset = preset.with_load(load_parameters(path))
+        except ParameterError as error:
+            raise OptionError("--parameters", str(error)) from None
+    with named():
+        return preset if order is None else preset.with_order(check_order("--q", order))
 
 
 def _only_physical(preset, option: str, value: float, instead: str) -> None:

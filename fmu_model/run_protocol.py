@@ -1,6 +1,6 @@
 """The objects the solver's run loop and its memory strategies exchange (scaled units).
 
-``fmu_model.solver`` owns the loop; ``FastMemory`` (there) and ``full_memory.FullMemory``
+``granbeam.fmu_model.solver`` owns the loop; ``FastMemory`` (there) and ``full_memory.FullMemory``
 implement ``MemoryStrategy``; ``Tangents`` are the tangent vectors a run may carry.
 """
 
@@ -56,7 +56,7 @@ _NO_TANGENTS = (_NO_VECTORS, _NO_VALUES, 1, _NO_VALUES)
 @dataclass(eq=False)
 class Tangents:
     """Tangent vectors carried through ``BaseSolver.run`` (Benettin's method for Lyapunov
-    exponents, ``fmu_model.tangent``); updated in place by each run.
+    exponents, ``granbeam.fmu_model.tangent``); updated in place by each run.
 
     ``vectors`` (k, d): rows orthonormal in the inner product sum metric_j a_j b_j,
     ``metric`` (d,) > 0, laid out as the solver's state (``BaseSolver.tangent_dimension``:

@@ -11,8 +11,8 @@ import math
 
 import numpy as np
 
-from fmu_model import BeamSystem, ModalOscillator, SolverOptions, get_preset
-from fmu_model.modes import ModalProjection, ModalSolver, ModalSystem, beam_modal_system, modal_solver
+from granbeam.fmu_model import BeamSystem, ModalOscillator, SolverOptions, get_preset
+from granbeam.fmu_model.modes import ModalProjection, ModalSolver, ModalSystem, beam_modal_system, modal_solver
 
 from .scene import GaugeSpec, PlantSpec
 
@@ -44,7 +44,7 @@ def plant_model(spec: PlantSpec, gauges: GaugeSpec | None = None) -> tuple[Modal
 
 def plant_modal_system(spec: PlantSpec, gauges: GaugeSpec | None = None
                        ) -> tuple[ModalSystem, BeamSystem, ModalProjection]:
-    """The ``plant.modes`` = N mode model of the scene (``fmu_model.modes.beam_modal_system``),
+    """The ``plant.modes`` = N mode model of the scene (``granbeam.fmu_model.modes.beam_modal_system``),
     with the scene's damping and bead coefficient on every mode as the FMU's ``modes`` does
     (``damping.modal`` c and beta_1 of ``plant_model``, shared by all modes), and its
     ``ModalProjection`` onto midspan and gauges."""
@@ -63,7 +63,7 @@ def substeps_per_sample(spec: PlantSpec, sample_rate: float) -> int:
 def plant_solver(spec: PlantSpec, sample_rate: float, gauges: GaugeSpec | None = None
                  ) -> tuple[ModalSolver, BeamSystem, ModalProjection]:
     """The native solver of the scene's N-mode model at the rig's step (``substeps_per_sample``),
-    its beam and its projection (``fmu_model.modes.modal_solver``: one mode runs on the scalar
+    its beam and its projection (``granbeam.fmu_model.modes.modal_solver``: one mode runs on the scalar
     kernels, the solver's own fast path)."""
     modal, system, projection = plant_modal_system(spec, gauges)
     substeps = substeps_per_sample(spec, sample_rate)

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.colors import LogNorm
 
-from fmu_model.errors import ParameterError
-from fmu_model.presets import Preset
+from granbeam.fmu_model.errors import ParameterError
+from granbeam.fmu_model.presets import Preset
 
 from ..melnikov import ThresholdMap, heteroclinic_orbit
 from .base import engineering_scale, finish, plain_ticks, plt
@@ -28,7 +28,7 @@ def portrait_units(preset: Preset) -> tuple[float, str, float, str]:
 def plot_phase_portrait(preset: Preset, path: Path | None, title: str = "") -> Path:
     """Figure 2: level curves of the energy u'^2/2 + omega_0^2 u^2/2 - gamma u^4/4 of the
     unperturbed oscillator, the centre, the two saddles at +-omega_0/sqrt(gamma) and the
-    heteroclinic orbits joining them (``analysis.melnikov.heteroclinic_orbit``)."""
+    heteroclinic orbits joining them (``granbeam.analysis.melnikov.heteroclinic_orbit``)."""
     oscillator = preset.oscillator
     w0, gamma = oscillator.natural_frequency, oscillator.gamma
     if not gamma > 0.0:

@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 
-from fmu_model.errors import ParameterError
-from shaker_bridge.chain import Setting
+from granbeam.fmu_model.errors import ParameterError
+from granbeam.shaker_bridge.chain import Setting
 
 from ..spectra import welch_spectrum
 from .log import ChannelData, RunLog

@@ -73,7 +73,7 @@ _OBSERVED = ("midspan.deflection", "midspan.velocity") + tuple(f"strain[{i + 1}]
 
 
 @dataclass(frozen=True)
-class BeamModel:
+class FmuComputation:
     """What exitInitializationMode builds from the parameters: system, solver, output
     projection, and ``force_gain``: the solver's forcing per newton of point force at the drive."""
 
@@ -84,7 +84,7 @@ class BeamModel:
     key: tuple = field(repr=False)
 
     @classmethod
-    def from_values(cls, values: dict[str, Any]) -> BeamModel:
+    def from_values(cls, values: dict[str, Any]) -> FmuComputation:
         try:
             system = BeamSystem(beam=group("beam", values), load=group("load", values), damping=damping(values),
                                 mode=int(values["mode"]), drive_position=values["drive_position"],

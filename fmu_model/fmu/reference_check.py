@@ -2,7 +2,7 @@
 
 ``native_outputs`` is the reference: the fast solver called directly, one
 ``Solver.run`` per communication step with the drive force held, which is
-what the FMU promises to do (one or several modes, ``BeamModel``); ``check_fmu``
+what the FMU promises to do (one or several modes, ``FmuComputation``); ``check_fmu``
 runs it with the start values the FMU was built with. ``run_fmpy`` drives the FMU through fmpy's
 low-level FMU2Slave API the same way (``host.FmuHost``).
 """
@@ -19,7 +19,7 @@ import numpy as np
 from ..solver import RunStatus
 from .host import FmuHost
 from .interface import BY_NAME, OUTPUTS, Kind, start_values
-from .model import NO_RECORDING, BeamModel
+from .fmu_computation import NO_RECORDING, FmuComputation
 
 REAL_OUTPUTS = tuple(name for name in OUTPUTS if BY_NAME[name].kind is Kind.REAL)
 CHECK_TOLERANCE = 1e-9  # relative to each output's peak: the FMU runs the same solver calls
@@ -59,7 +59,7 @@ def native_outputs(values: dict[str, Any], steps: Sequence[float],
                    forces: Sequence[float] | None = None) -> dict[str, np.ndarray]:
     """Outputs after each communication step of length ``steps[k]`` with the drive
     force ``forces[k]`` (N, default 0) held, from the fast solver called directly."""
-    model = BeamModel.from_values(values)
+    model = FmuComputation.from_values(values)
     solver = model.solver
     drive = model.drive(values["source.F0"], values["source.frequency"])
     state = solver.initial_state()

@@ -12,10 +12,10 @@ step. Kernels take arrays and floats only and report a status code; the
 orchestration in ``solver`` turns codes into results and errors.
 
 One loop per state layout: ``run_fast`` (one mode) and ``run_fast_modes`` (N modes, compiled
-for each N by ``modes_kernel``), each optionally carrying tangent vectors (``fmu_model.tangent``)
+for each N by ``modes_kernel``), each optionally carrying tangent vectors (``granbeam.fmu_model.tangent``)
 for Lyapunov exponents;
 ``run_full_block`` for the full memory. The restoring force and its derivative are in
-``fmu_model.restoring``.
+``granbeam.fmu_model.restoring``.
 """
 
 from __future__ import annotations
@@ -119,7 +119,7 @@ def run_fast(x, v, p, dv_prev, v0, memory, force, h, zeta, kappa, b, w_prev, w_s
     scaled force at the current node and each new one. Every ``stride``-th new
     node is written to out_x, out_v.
 
-    Tangent vectors (``fmu_model.tangent``): the rows of ``vectors`` (k x (3 + m), k = 0 for
+    Tangent vectors (``granbeam.fmu_model.tangent``): the rows of ``vectors`` (k x (3 + m), k = 0 for
     none, orthonormal in ``metric``) advance by the derivative of each step and are
     re-orthonormalised every ``renorm_every`` steps (Benettin et al. 1980), log |R_jj| summed
     into ``log_growth``. If a vector collapses the vectors stop there (``log_growth`` covers the
@@ -246,7 +246,7 @@ def run_fast_segment(x, v, p, dv, v0, memory, steps, amplitude, phase, phase_ste
     return status, done, x, v, p, dv, dp
 
 
-class Direct:
+class CompiledEntry:
     """A kernel called without numba's dispatch once it is compiled for ``signature`` (a tuple of
     numba types): ``call(*args)``. numba's dispatcher resolves the type of every argument on every
     call (about 0.6 us of ``run_fast_segment``'s 16 arguments); the overload's ``entry_point``, a
@@ -278,7 +278,7 @@ class Direct:
 
 
 _ARRAY = types.Array(types.float64, 1, "C")
-SEGMENT = Direct(run_fast_segment, (types.float64,) * 5 + (_ARRAY, types.int64) + (types.float64,) * 4
+SEGMENT = CompiledEntry(run_fast_segment, (types.float64,) * 5 + (_ARRAY, types.int64) + (types.float64,) * 4
                  + (_ARRAY, _ARRAY, types.int64, _ARRAY, _ARRAY))
 """``run_fast_segment`` for float x, v, p, dv, v0, amplitude, phase, phase_step, constant, int steps
 and stride and float64 1-D C arrays memory, sampled, coefficients, out_x, out_v (writable)."""
@@ -312,9 +312,9 @@ def modes_kernel(n_modes: int, grid_points: int):
         """``run_fast`` for N modes (docs/model.md section 3, several modes): x, v, p, dv, dp (N,) and
         memory (N, K) are advanced in place over force.size - 1 steps; ``force`` is the scaled point
         force at the nodes, mode i receiving force * drive_i; the cubic load is in grid form
-        (``fmu_model.restoring``: grid_shapes (G, N), load_weights (N, G)); out_x, out_v are
+        (``granbeam.fmu_model.restoring``: grid_shapes (G, N), load_weights (N, G)); out_x, out_v are
         (records, N). Tangent vectors as in ``run_fast``, laid out as in
-        ``fmu_model.tangent`` (k x (3N + N K or 3N)) and advanced in this loop by that module's
+        ``granbeam.fmu_model.tangent`` (k x (3N + N K or 3N)) and advanced in this loop by that module's
         N-mode formulas (R(x) carried over as R(x1) of the step before, J = I + diag(s) R(x1)
         LU-factored once a step); a singular J stops them as a collapse does. Returns (status, steps
         done, steps covered by log_growth).
@@ -342,7 +342,7 @@ def modes_kernel(n_modes: int, grid_points: int):
         they add up step after step; with 1e-17 x and v stay within 3e-15 and the memory within
         1.5e-14 of their peaks of the three-pass Newton's, measured over all bench_modes runs.) If an
         update is above a tenth of the one before, the whole Jacobian I + diag(s_i) R(x1) (R in grid
-        form, ``fmu_model.restoring``) is LU-factored with partial pivoting there and reused while the
+        form, ``granbeam.fmu_model.restoring``) is LU-factored with partial pivoting there and reused while the
         updates keep contracting, refactored otherwise. r at the old node is carried over from the
         step before.
 
@@ -579,7 +579,7 @@ def modes_kernel(n_modes: int, grid_points: int):
                 record += 1
             known = min(known + 1, 4)
             steps += 1
-            if tracked:  # -- the tangent vectors: the derivative of the step (``fmu_model.tangent``)
+            if tracked:  # -- the tangent vectors: the derivative of the step (``granbeam.fmu_model.tangent``)
                 for i in range(n):  # R(x1) in grid form, y_g from the Newton's last pass (at x1 to rounding)
                     for j in range(n):
                         slope_new[i, j] = 0.0

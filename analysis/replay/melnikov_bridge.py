@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from shaker_bridge.beam_model import plant_model
+from granbeam.shaker_bridge.scene_beam import plant_model
 
 from ..classify import ResponseClass
 from ..melnikov import ChaosThreshold, chaos_threshold
@@ -15,7 +15,7 @@ from .results import LevelAnalysis
 
 def melnikov_threshold(log: RunLog, frequency: float) -> ChaosThreshold | None:
     """The Melnikov threshold at ``frequency`` (Hz) of the oscillator the recorded scene
-    integrates (``shaker_bridge.beam_model.plant_model``), with F0 at its drive position."""
+    integrates (``granbeam.shaker_bridge.scene_beam.plant_model``), with F0 at its drive position."""
     if log.scene is None:
         return None
     oscillator, system = plant_model(log.scene.plant, log.scene.gauges)

@@ -10,17 +10,17 @@ import sys
 import time
 from pathlib import Path
 
-from fmu_model import options as opt
-from fmu_model.errors import GranbeamError
+from granbeam.fmu_model import cli_options as opt
+from granbeam.fmu_model.errors import GranbeamError
 
-LOOPBACK = "127.0.0.1"  # shaker_bridge.zenoh_config.LOOPBACK (zenoh-free here)
+LOOPBACK = "127.0.0.1"  # granbeam.shaker_bridge.zenoh_config.LOOPBACK (zenoh-free here)
 FOXGLOVE_PORT = 8765
 MAX_DURATION_S = 86400.0  # RunOptions' limit
 
 
 def register(subparsers) -> None:
     run = opt.add_command(
-        subparsers, "run", handler="shaker_bridge.cli:run_command",
+        subparsers, "run", handler="granbeam.shaker_bridge.run_cli:run_command",
         help="run a scene on the virtual shaker rig (Zenoh nodes, MCAP log)",
         description="Run a scene on the virtual shaker rig: every instrument a Zenoh node on "
         "127.0.0.1, every signal recorded to MCAP. Without SCENE the embedded default "
@@ -63,13 +63,13 @@ def register(subparsers) -> None:
                                  "  granbeam mcap salvage broken.mcap recovered.mcap")
     actions = mcap.add_subparsers(dest="action", metavar="ACTION", parser_class=opt.Parser)
     actions.required = True
-    info = opt.add_command(actions, "info", handler="shaker_bridge.cli:info_command",
+    info = opt.add_command(actions, "info", handler="granbeam.shaker_bridge.run_cli:info_command",
                            help="channels, counts, metadata, recorder summary",
                            description="Channels, message counts, metadata and the recorder's summary of a log.",
                            examples=["granbeam mcap info rig.mcap", "granbeam mcap info rig.mcap --json"])
     info.add_argument("file", type=Path, metavar="FILE.mcap", help="the log")
     opt.add_json(info)
-    salvage = opt.add_command(actions, "salvage", handler="shaker_bridge.cli:salvage_command",
+    salvage = opt.add_command(actions, "salvage", handler="granbeam.shaker_bridge.run_cli:salvage_command",
                               help="recover every complete chunk of an unfinished file",
                               description="Copy every intact chunk of a damaged or unfinished log into a "
                               "new, finished file.",
