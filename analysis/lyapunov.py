@@ -10,7 +10,7 @@ along the solver's own run (``Solver.run(..., tangents=Tangents(...))``); this m
 chooses the norm, the initial vectors and the warm-up, and reads the result.
 
 Several modes (``granbeam.fmu_model.modes.ModalSystemSolver``, docs/model.md section 3): the state is
-(x_i, v_i, p_i, W_ik) for modes i = 1..N, advanced by ``kernels.run_fast_modes`` (the
+(x_i, v_i, p_i, W_ik) for modes i = 1..N, advanced by ``oscillator_kernels.run_fast_modes`` (the
 N-dimensional implicit step differentiated by the implicit function theorem for the
 tangents). Same result type; the dimension is 3N + N M.
 

@@ -296,12 +296,9 @@ def accumulate_exponential_memory(ys, decay, phi_prev, phi_next, memory):
 @functools.cache
 def modes_kernel(n_modes: int, grid_points: int):
     """``run_fast_modes`` (inside) compiled for ``n_modes`` modes and a cubic load on ``grid_points``
-    points, both constants to the compiler, which unrolls the step's small loops over them.
-    Measured side by side (2026-12-22, CPU time, 0.1 s from rest, the generic loop of one
-    compilation for every N against these): 3 modes 160 -> 141-148 ns a step, 2 modes 1.99 -> 1.63 x
-    and 5 modes 4.45 -> 4.23 x the scalar loop's cost, the 3-mode Lyapunov run (one tangent vector
-    with the memory) 20.2 -> 15.3-16.4 ms. Each (N, G) compiles once (about 8 s) and is cached on
-    disk like every kernel: numba keys a closure's cache entry by the values it closes over (held
+    points, both constants to the compiler, which unrolls the step's small loops over them (the
+    gain against one generic compilation for every N is in benchmarks/RESULTS-modes.md). Each
+    (N, G) compiles once and is cached on disk like every kernel: numba keys a closure's cache entry by the values it closes over (held
     as ints, so that a numpy integer count makes the same entry)."""
     n_modes, grid_points = int(n_modes), int(grid_points)
 
@@ -325,34 +322,30 @@ def modes_kernel(n_modes: int, grid_points: int):
         extrapolated: x1_i = (x_base_i - s_i c_i) / (1 + s_i Omega_i^2), c quartically in the step
         from its last four changes in the call (``predicted_change``; constant .. cubic at the call's
         first four steps). The predictor's error is s_i times c's extrapolation error, below rounding
-        here, so one pass of the cubic load usually ends the step. Counted (2026-12-22, the JIT off):
-        the rig's off-centre scene (scenes/off-centre-modes.toml, 3 modes) takes 1.10 passes a step,
-        against 1.85 with c extrapolated cubically (the second passes are now only the four steps
-        after each of the force's sample-to-sample kinks); quintically, 1.08. The Newton iteration is
+        here, so one pass of the cubic load usually ends the step (second passes come only in the
+        four steps after each of the force's sample-to-sample kinks; the counts against cubic and
+        quintic extrapolation are in benchmarks/RESULTS-modes.md). The Newton iteration is
         simplified: it starts with the linear part of the Jacobian, J0 = I + diag(s_i Omega_i^2)
         (diagonal; the cubic part s_i R_c(x1) is ~1e-6 of it here), so an update costs no
         factorisation. It stops when the cubic part's
         change over the update d is below rounding: by |c(x - d) - c(x)| <= load_bound (max |y_g| +
         shape_bound |d|)^2 |d| (the grid form's sums of |weights| and |shapes|), when 0.5 h times that
         (what it moves v1 and p1 by) is <= 1e-17 (1 + |x1|); then x1 - d is the new node and r is
-        carried to it by its linear part, r - Omega^2 d. Otherwise, as before: converged after two
+        carried to it by its linear part, r - Omega^2 d. Otherwise: converged after two
         updates at least when the error left, about change^2 / (the change before) for a linear
         contraction, is below 1e-16 (1 + |x1|) and the change below 1e-9 (1 + |x1|), with one more pass
-        for r at the new node. (A bound of 1e-16 left errors of 7e-14 of the peak after 0.1 s, since
-        they add up step after step; with 1e-17 x and v stay within 3e-15 and the memory within
-        1.5e-14 of their peaks of the three-pass Newton's, measured over all bench_modes runs.) If an
+        for r at the new node. (The bound is 1e-17, not 1e-16, because the errors it leaves add up
+        step after step; benchmarks/RESULTS-modes.md compares both with a three-pass Newton.) If an
         update is above a tenth of the one before, the whole Jacobian I + diag(s_i) R(x1) (R in grid
         form, ``granbeam.fmu_model.restoring``) is LU-factored with partial pivoting there and reused while the
         updates keep contracting, refactored otherwise. r at the old node is carried over from the
         step before.
 
         The step is written out in this one loop, not as calls of helpers: numba counts references
-        (atomic increments and decrements) to every array handed to a function, inlined ones too.
-        Measured side by side (2026-12-15, CPU time, a step with one tangent vector): the grid-form
-        slope R and the LU as ``inline="always"`` helpers (``restoring``-style, one source for the
-        Newton's whole Jacobian and the tangent map's J) cost +60, +106, +95 ns a step at N = 1, 3, 5
-        (+18, +11, +5 %; the plain step was unchanged, as the Newton's LU is rare), and handing the
-        tangent map's 22 arrays to a function cost 0.4 us a step. So R is written out here for the
+        (atomic increments and decrements) to every array handed to a function, inlined ones too:
+        the grid-form slope R and the LU as ``inline="always"`` helpers, and the tangent map's 22
+        arrays handed to a function, cost a measurable share of a step (benchmarks/RESULTS-modes.md).
+        So R is written out here for the
         Newton's whole Jacobian, the tangent map's J and R at a call's first node, and the LU for the
         first two."""
         n = n_modes  # constants of this compilation: its loops over modes and grid points unroll

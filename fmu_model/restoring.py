@@ -10,7 +10,7 @@ points of a uniform grid of 2N + 1 intervals, y_g = w(x_g), and the weights the 
 w^3 Phi_i is a sine-product series of degree <= 4N < 2 (2N + 1), which that rule integrates
 exactly, so c_i is the projection integral itself in O(N G) and its Jacobian
 R_ij - Omega_i^2 delta_ij = 3 sum_g load_weights[i, g] y_g^2 grid_shapes[g, j] in O(N^2 G)
-(``granbeam.fmu_model.modes.cubic_grid``). The N-mode step loop (``kernels.run_fast_modes``, with its
+(``granbeam.fmu_model.modes.cubic_grid``). The N-mode step loop (``oscillator_kernels.run_fast_modes``, with its
 tangent map) writes these sums out in place, with a small dense LU factorisation with partial
 pivoting for the Newton and tangent systems. Arrays and floats in,
 no dataclasses (docs/architecture.md).

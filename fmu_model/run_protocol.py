@@ -115,7 +115,7 @@ class Checkpoint(NamedTuple):
 
 class SegmentEnd(NamedTuple):
     """What a memory strategy hands back to the run loop (scaled units): the kernel ``status``
-    (``kernels.STATUS_*``), ``done`` steps, the state there (x, v, p, memory), the changes
+    (``oscillator_kernels.STATUS_*``), ``done`` steps, the state there (x, v, p, memory), the changes
     dv, dp of the last step, the recorded samples ``out_x``, ``out_v`` and, when the segment
     failed, the fast-memory ``origin`` an escape is confirmed from."""
 

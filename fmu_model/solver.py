@@ -49,7 +49,7 @@ class RunStatus(enum.Enum):
     STEP_TOO_LARGE = "step too large"  # the coarse step failed where a finer one did not
 
 
-# the members on the short path, read once: RunStatus.X is an Enum class attribute, 0.16 us a read here
+# the members on the short path, read once: RunStatus.X is an Enum class attribute lookup on every read
 _COMPLETED, _ESCAPED = RunStatus.COMPLETED, RunStatus.ESCAPED
 
 

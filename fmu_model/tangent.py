@@ -1,11 +1,11 @@
 """Tangent map of the solver's discrete step (for Lyapunov exponents, docs/model.md section 6).
 
 The fast-memory solver advances the finite state z = (x, v, p, W_1 .. W_M) (see
-``kernels.run_fast``) by the map z_{n+1} = Phi_n(z_n), where one step is
+``oscillator_kernels.run_fast``) by the map z_{n+1} = Phi_n(z_n), where one step is
 
     H     = sum_i hw_i W_i                      (history, hw_i = w_i exp(-s_i h))
     Q     = p + h/2 (a_n - 2 zeta v - r(x) + a_{n+1}) - v0 - b (H + w_prev y) - h zeta v0
-    x1    : x1 - x_base(Q) + s r(x1) = 0        (``kernels.implicit_step``, Newton)
+    x1    : x1 - x_base(Q) + s r(x1) = 0        (``oscillator_kernels.implicit_step``, Newton)
     y1    = (Q - h/2 r(x1)) / e,   v1 = v0 + y1
     p1    = p + h/2 (a_n - 2 zeta v - r(x) + a_{n+1} - 2 zeta v1 - r(x1))
     W1_i  = exp(-s_i h) W_i + phi_prev_i y + phi_next_i y1,   y = v - v0
@@ -18,8 +18,8 @@ implicit function theorem:
     dx1 = (dx + h/2 dv + h/2 dQ / e) / (1 + s r'(x1)).
 
 The loops that advance the state and its tangent vectors together are the solver's own
-(``kernels.run_fast``, ``kernels.run_fast_modes`` with tangent vectors); this module holds
-the derivative of one step (for N modes its formulas, applied in ``kernels.run_fast_modes``)
+(``oscillator_kernels.run_fast``, ``oscillator_kernels.run_fast_modes`` with tangent vectors); this module holds
+the derivative of one step (for N modes its formulas, applied in ``oscillator_kernels.run_fast_modes``)
 and the re-orthonormalisation. Arrays and floats only
 (docs/architecture.md).
 """
@@ -70,7 +70,7 @@ def tangent_step(z, x, x1, h, zeta, kappa, b, w_prev, w_self, history_weight, de
 def tangent_steps(vectors, x, x1, h, zeta, kappa, b, w_prev, w_self, history_weight, decay, phi_prev,
                   phi_next, count):
     """``tangent_step`` on the first ``count`` rows of ``vectors`` (called out of line from the
-    step loop of ``kernels.run_fast``, so that a run without tangent vectors keeps its tight loop)."""
+    step loop of ``oscillator_kernels.run_fast``, so that a run without tangent vectors keeps its tight loop)."""
     for j in range(count):
         tangent_step(vectors[j], x, x1, h, zeta, kappa, b, w_prev, w_self, history_weight, decay,
                      phi_prev, phi_next)
@@ -103,7 +103,7 @@ def orthonormalize(vectors, metric, log_growth):
 
 # -- several modes (docs/model.md section 3, "Several modes") ------------------------------------
 #
-# One step of ``kernels.run_fast_modes`` maps z = (x_i, v_i, p_i, W_ik) to z' with, per mode i,
+# One step of ``oscillator_kernels.run_fast_modes`` maps z = (x_i, v_i, p_i, W_ik) to z' with, per mode i,
 # the scalar formulas above (zeta_i, b_i, e_i, s_i per mode; w_prev, w_self, the memory weights
 # shared) except that r(x) becomes the vector r_i(x) = Omega_i^2 x_i + c_i(x)
 # (``restoring.modal_restoring``) and the implicit equation an N-dimensional one,
@@ -116,7 +116,7 @@ def orthonormalize(vectors, metric, log_growth):
 #     dW1_ik = decay_k dW_ik + phi_prev_k dv_i + phi_next_k dy1_i
 #
 # A tangent vector is laid out (dx_1..dx_N, dv_1..dv_N, dp_1..dp_N, dW_11..dW_1K, .., dW_NK);
-# for N = 1 that is the single-mode layout. ``kernels.run_fast_modes`` applies these formulas in
+# for N = 1 that is the single-mode layout. ``oscillator_kernels.run_fast_modes`` applies these formulas in
 # its own step loop (R(x) is R(x1) of the step before; J LU-factored once a step): a call of a
-# function handed some 20 arrays cost about 0.4 us a step in numba's reference counting
-# (atomic increments and decrements), more than the N = 3 tangent map itself.
+# function handed some 20 arrays costs more in numba's reference counting (atomic increments and
+# decrements) than the N = 3 tangent map itself (benchmarks/RESULTS-modes.md).

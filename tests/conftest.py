@@ -80,7 +80,14 @@ _VENV = pytest.StashKey[_FreshVenv]()
 _NEEDS_VENV = pytest.StashKey[set]()
 
 
+TIERS = ("slow", "integration")  # marked by hand; every other test is ``unit``
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m selects on the markers
 def pytest_collection_modifyitems(session, config, items):
+    for item in items:
+        if not any(item.get_closest_marker(tier) for tier in TIERS):
+            item.add_marker(pytest.mark.unit)
     config.stash[_NEEDS_VENV] = {item.path for item in items if "fresh_fmpy_venv" in item.fixturenames}
 
 

@@ -143,7 +143,7 @@ def test_scene_files_and_default_parse():
     (("positions = [0.095, 0.110, 0.125]", "positions = [0.095, 0.3]"), "gauges.positions[1]", "0.22"),
     (('kind = "native"', 'kind = "hardware"'), "plant.kind", "native or fmu"),
     (("amplitudes = [0.30, 0.40]", 'amplitudes = [0.30, "loud"]'), "program.amplitudes[1]", "not a str"),
-    # numeric strings are refused with the key and the type expected (issue 16)
+    # numeric strings are refused with the key and the type expected
     (("sample_rate = 20000.0", 'sample_rate = "20000"'), "daq.sample_rate", "a TOML float or integer"),
     (('prefix = "test/full"', 'prefix = "test/full"\nstatus_rate = "2"'), "rig.status_rate", "not a str"),
     (("force_limit = 45.0", 'force_limit = "45"'), "exciter.force_limit", "not a str"),

@@ -1,4 +1,4 @@
-"""Faults of the virtual rig (issues 15 and 16): bad scene values, signals, an unreachable
+"""Faults of the virtual rig: bad scene values, signals, an unreachable
 router, forged and broken messages, a killed generator.
 
 Everything is real: ``granbeam run`` as a process sent real signals, Zenoh sessions on
@@ -294,7 +294,7 @@ def test_watchdog_brings_the_force_to_zero_after_the_generator_is_killed(tmp_pat
 def test_a_process_that_leaves_its_sessions_open_still_exits():
     """zenoh serves callbacks on threads the interpreter joins at exit, which end only with
     their session: a process whose error path left sessions with a callback subscriber, a
-    liveliness subscriber and a queryable open exits with its own status (it hung before)."""
+    liveliness subscriber and a queryable open exits with its own status instead of hanging."""
     script = textwrap.dedent("""
         import time
         from granbeam.shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session

@@ -1,7 +1,7 @@
 """Both FMUs (``--runtime python`` and ``native``), built into tmp_path and run by real importers
 (fmpy, libcosim); tests of the pythonfmu wrapper's own traps run on that runtime only.
 
-References: the native fast solver called directly (``checks.native_outputs``,
+References: the native fast solver called directly (``reference_check.native_outputs``,
 the same ``Solver.run`` calls the FMU promises to make, so agreement is to
 round-off), one native run over the whole span, a full-memory solve, the closed
 form of the linear oscillator, and the momentum balance of the scheme.
@@ -651,7 +651,7 @@ def test_instances_load_cached_kernels_and_the_host_exits_cleanly(fmu_path, runt
     instances agree, and the process exits with status 0 (no abort at exit)."""
     pythonfmu_only(runtime)
     script = CACHE_SCRIPT.format(host=HOST_SOURCE, path=str(fmu_path))
-    for _ in range(3):  # the exit trap showed in about one run in two before the fix
+    for _ in range(3):  # the exit trap is a race: one run may miss it, three rarely do
         done = subprocess.run([sys.executable, "-c", textwrap.dedent(script)], capture_output=True,
                               text=True, timeout=180)
         assert done.returncode == 0, done.stderr[-2000:]

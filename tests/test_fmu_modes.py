@@ -122,7 +122,7 @@ def test_three_mode_state_round_trip(modes_fmu, modes_description, runtime):
 
 
 def test_state_saved_before_modes_existed_resumes_as_one_mode(modes_fmu, modes_description, runtime):
-    """A serialized state whose variables lack ``modes`` (an FMU built before issue 8)
+    """A serialized state whose variables lack ``modes`` (an FMU built before the FMU had several modes)
     continues, in this 3-mode build, as the single mode it was (pythonfmu states only)."""
     if runtime != "python":
         pytest.skip("the pythonfmu FMU's state format; the native FMU had no earlier format")
@@ -334,4 +334,4 @@ def test_cli_builds_and_checks_a_three_mode_fmu(tmp_path, capsys, runtime):
         main(["fmu", "build", "--out", str(tmp_path / "bad.fmu"), "--set", "modes=0"])
     assert exit_info.value.code == 2
     assert "modes = 0 is out of range: allowed an integer 1 .. 5" in capsys.readouterr().err
-    assert default_values()["modes"] == 1  # the interface's default: one mode, as before
+    assert default_values()["modes"] == 1  # the interface's default: one mode

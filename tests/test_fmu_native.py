@@ -3,7 +3,7 @@ by real importers: fmpy (simulate_fmu and FMU2Slave), libcosim, the C master of
 tests/c_master (no Python in its process, empty environment, and under valgrind), and fmpy
 in a fresh virtual environment without granbeam.
 
-References: the Python fast solver called directly (``checks.native_outputs``: the same
+References: the Python fast solver called directly (``reference_check.native_outputs``: the same
 solver calls the FMU promises, so agreement is to round-off) and the pythonfmu FMU of
 the same build values through the same importer (FMU against FMU, 1e-10 of each
 output's peak). tests/test_native_model.py holds the C model itself against the solver.

@@ -1,6 +1,6 @@
 """The rig's FMU plant (``plant.kind = "fmu"``): the native FMU by default, ``PlantOutputs`` for every N.
 
-Reference: the Python fast solver called directly (``checks.native_outputs``) with the
+Reference: the Python fast solver called directly (``reference_check.native_outputs``) with the
 plant's own FMU values (``fmu_parameters``) and its force hold (the mean of the two
 samples of each DAQ interval), so agreement is to round-off (1e-10 of each peak).
 """

@@ -1,5 +1,5 @@
 """The rig log format (granbeam.shaker_bridge.rig_log): bytes checked against the protobuf library and
-the mcap library (independent readers), codings round-trip, old (v1) logs read as before."""
+the mcap library (independent readers), codings round-trip, version 1 logs still read."""
 
 from __future__ import annotations
 
@@ -175,7 +175,8 @@ def test_fixed_point_model_channels_round_to_the_step_and_read_as_counts():
 
 
 @pytest.mark.parametrize("payload", [b"", b"\xff" * 20, b"\x0a\x50abc", json.dumps({"seq": 1}).encode(),
-                                     Block("x", 0, 0, 1.0, "V", np.ones(3)).encode()[:-5]])
+                                     Block("x", 0, 0, 1.0, "V", np.ones(3)).encode()[:-5]],
+                         ids=["empty", "all-ones-bytes", "truncated-field", "json", "cut-block"])
 def test_malformed_payloads_raise_decode_errors(payload):
     with pytest.raises((DecodeError, ValueError)):
         decode_raw(payload)

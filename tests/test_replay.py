@@ -429,7 +429,7 @@ V1_LOG = Path(__file__).parent / "data" / "v1-one-mode.mcap"
 
 
 def test_a_v1_log_still_reads():
-    """tests/data/v1-one-mode.mcap was written by the rig's layout before issue 13 (one mode:
+    """tests/data/v1-one-mode.mcap was written by the rig's earlier layout (one mode:
     no beam/strain channels, the gauges digitize strain_per_modal_m x beam/displacement).
     It reads, its gauges invert to that strain within the bridge noise (4 sigma / (GF V_ex)
     rms, within 15 %: an rms over 5000 samples), and its level is analysed (period-1 at 5 N,
@@ -450,7 +450,7 @@ def test_a_v1_log_still_reads():
 
 
 def test_amplifier_clipping_shows_in_the_levels(tmp_path):
-    """0.7 V into a 0.5 A clip (issue 16): the levels count the samples at the clip, and the
+    """0.7 V into a 0.5 A clip: the levels count the samples at the clip, and the
     count equals the amplifier model's own on the same command (granbeam.shaker_bridge.chain.Amplifier,
     run here on the generator's samples: an independent count before the clipping)."""
     from granbeam.shaker_bridge.chain import Generator

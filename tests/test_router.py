@@ -1,4 +1,4 @@
-"""A rig spread over processes through a real zenoh router (issue 15).
+"""A rig spread over processes through a real zenoh router.
 
 The router is a zenoh session in router mode in its own process
 (``python -m granbeam.shaker_bridge.router``: mutual TLS, the lab's passwords, access

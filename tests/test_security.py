@@ -1,4 +1,4 @@
-"""Only the rig's own peers join it (issue 15): run secrets, refused intruders, lab certificates.
+"""Only the rig's own peers join it: run secrets, refused intruders, lab certificates.
 
 Real runs, real sessions on 127.0.0.1, and the intruder a separate process that
 imports zenoh only (no granbeam code), as a hostile local user's would be.
@@ -160,7 +160,7 @@ def _listening_ports(pid: int) -> list[int]:
 @pytest.mark.integration
 def test_local_process_without_the_secret_can_do_nothing(tmp_path):
     """``granbeam run --realtime`` while two hostile local processes, one without credentials
-    and one with a guessed password, find its ports as issue 15's attacker did and try what
+    and one with a guessed password, find its ports as an attacker on the machine would and try what
     it did: the transport refuses them (no peer, nothing read, no query answered), and the run
     records its whole duration, exit code 0, complete, without gaps, errors or a live change."""
     duration = 4.0

@@ -337,7 +337,6 @@ def test_short_segments_equal_the_run_loop_bit_for_bit():
             assert getattr(short.state, name) == getattr(loop.state, name), (k, name)
         assert np.array_equal(short.state.memory, loop.state.memory)
         states = [short.state, loop.state]
-    assert oscillator_kernels.SEGMENT.call != oscillator_kernels.SEGMENT._first  # resolved after the first call
 
 
 def test_a_state_the_solver_made_is_immutable_and_stays_as_it_was():

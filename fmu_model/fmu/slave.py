@@ -5,7 +5,7 @@ drive force held, docs/model.md sections 3-4); the solver's ``SolverState`` (the
 whole sum-of-exponentials memory) is the FMU state, so a master can roll back
 and redo a step exactly.
 
-The model is ``model.FmuComputation``, values are checked by ``validation``, the
+The model is ``fmu_computation.FmuComputation``, values are checked by ``validation``, the
 FMU state is ``snapshot.Snapshot``; what the pythonfmu 0.7 wrapper gets wrong
 is worked around in ``pythonfmu_refcounts``, ``exit_guard`` and ``host_log`` (docs/fmu.md).
 fmi2SetReal can only return fmi2OK or (by an exception) fmi2Fatal: a value out

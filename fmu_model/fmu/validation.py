@@ -1,6 +1,6 @@
 """Checks of one FMU variable value where it enters (fmi2Set*, ``--set``): each value
 is checked by the constructor that owns it (Beam, GranularLoad, Damping, SolverOptions),
-positions against the beam at initialization (``model.FmuComputation.from_values``)."""
+positions against the beam at initialization (``fmu_computation.FmuComputation.from_values``)."""
 
 from __future__ import annotations
 
