@@ -29,6 +29,7 @@ COMMAND_MODULES = {
     "granbeam.analysis.route_cli": ("bifurcation", "threshold", "lyapunov"),
     "granbeam.shaker_bridge.run_cli": ("run", "mcap"),
     "granbeam.shaker_bridge.rig_cli": ("rig",),
+    "granbeam.shaker_bridge.import_cli": ("import",),
     "granbeam.analysis.replay_cli": ("analyze",),
     "granbeam.fmu_model.fmu_cli": ("fmu",),
 }
