@@ -283,7 +283,10 @@ def read_layout(path: Path, scene: Scene) -> CsvLayout:
     """The header row (the first line that is neither blank nor a comment)."""
     with open(path, "rb") as stream:
         for number, text in _lines(stream, path):
-            return parse_header(text, scene, number)
+            try:
+                return parse_header(text, scene, number)
+            except RecordingError as error:
+                raise RecordingError(f"{path} {error}") from None
     raise RecordingError(f"{path}: no header row (only blank or '#' comment lines)")
 
 
@@ -361,6 +364,11 @@ class _TimeBase:
         if off.any():
             j = int(np.argmax(off))
             interval = (t[j] - self.first) / k[j] if k[j] else float("nan")
+            if k[j] == 1:
+                raise RecordingError(
+                    f"{self.path} row {numbers[j]}, {self.column.label}: the file samples every {interval:.6g} s "
+                    f"({1.0 / interval:.6g} Hz), the scene's daq.sample_rate is {self.fs:g} Hz; granbeam import "
+                    "does not resample: set [daq] sample_rate in the scene to the recording's rate")
             raise RecordingError(
                 f"{self.path} row {numbers[j]}, {self.column.label}: time {t[j] / self.column.scale:.12g} is "
                 f"{(t[j] - expected[j]) * self.fs:+.3g} sample intervals off the uniform grid of the scene's "
