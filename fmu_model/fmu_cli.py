@@ -23,15 +23,20 @@ def register(subparsers) -> None:
                             description="Build GranularBeam.fmu (defaults: the experiment-h45 beam).",
                             examples=["granbeam fmu build",
                                       "granbeam fmu build --runtime python --out beam-python.fmu",
-                                      "granbeam fmu build --out beam3.fmu --set modes=3 --set source.F0=2"])
+                                      "granbeam fmu build --out beam3.fmu --set modes=3 --set source.F0=2",
+                                      "granbeam fmu build --parameters identified.toml --out lab.fmu"])
     build.add_argument("--runtime", choices=("native", "python"), default="native",
                        help="native: the model in C, compiled now, for any FMI 2.0 master; "
                        "python: pythonfmu, needs granbeam where it is imported")
     build.add_argument("--out", type=Path, default=Path("GranularBeam.fmu"), metavar="FILE.fmu",
                        help="FMU file to write (.fmu)")
+    build.add_argument("--parameters", metavar="PARAMS.toml",
+                       help="bead load and damping in SI ([load] linear_stiffness, cubic_stiffness, order, "
+                       "viscous_coefficient; [damping] modal; e.g. from 'granbeam identify') as the start values "
+                       "load.* and damping.modal of both runtimes; --set overrides them (default: the interface's)")
     build.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                        help="replace a start value, e.g. --set source.F0=2 or --set modes=3 (repeatable; SI units; "
-                       "default: the start values of the interface)")
+                       "applied after --parameters; default: the start values of the interface)")
     check = opt.add_command(commands, "check", handler="granbeam.fmu_model.fmu_cli:run_check",
                             help="validate an FMU (native or python) against the Python solver",
                             description="fmpy validation, a short fmpy run against the fast solver "
@@ -67,8 +72,26 @@ def parse_settings(items: list[str]) -> dict:
     return values
 
 
+def parameter_settings(path: str | None) -> dict:
+    """The start values a ``--parameters`` file gives, by FMU variable name (``load.order`` ...);
+    ``damping.modal`` comes with ``damping.measured = true``, which makes the FMU use it."""
+    if path is None:
+        return {}
+    from .errors import ParameterError
+    from .parameter_file import load_parameters
+
+    opt.input_file(path, "--parameters", "parameters file")
+    try:
+        values = load_parameters(path).values()
+    except ParameterError as error:
+        raise opt.OptionError("--parameters", str(error).removeprefix("--parameters = ")) from None
+    if "damping.modal" in values:
+        values["damping.measured"] = True
+    return values
+
+
 def run_build(args: argparse.Namespace) -> int:
-    settings = parse_settings(args.set)
+    settings = {**parameter_settings(args.parameters), **parse_settings(args.set)}
     opt.output_file(args.out, "--out", suffixes=(".fmu",))
     from .fmu.builder import build_fmu
 
