@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import io
 import math
 import os
 import re
@@ -44,7 +45,8 @@ from .rig_log import RigLogWriter
 from .rig_log.channels import codings
 from .scene import ProgramKind, Scene
 
-BLOCK_ROWS = 65536  # rows parsed at once (about 5 MB of text for a few columns)
+BLOCK_ROWS = 65536  # rows handed on at once (0.5 MB of float64 a column)
+CHUNK_BYTES = 4 << 20  # bytes of the file read and parsed at once
 TIME_JITTER = 0.05  # of a sample interval: the most a time stamp may sit off the uniform grid
 LEVEL_TOLERANCE = 1e-3  # relative amplitude change that starts a new level (as the replay's own finder)
 FREQUENCY_TOLERANCE = 1e-5  # relative frequency change that starts a new level
@@ -140,8 +142,10 @@ def parse_header(text: str, scene: Scene, line: int = 1) -> CsvLayout:
     n_gauges = len(scene.gauges.positions) if scene.gauges is not None else 0
     for position, raw in enumerate(names):
         header = raw.strip()
+        if len(header) > 1 and header[0] == header[-1] == '"':  # a spreadsheet's quoted field
+            header = header[1:-1].strip()
         where = f"row {line}, column {position + 1} '{header}'"
-        match = _HEADER.match(raw)
+        match = _HEADER.match(header)
         if match is None:
             raise RecordingError(f"{where}: expected 'name [unit]' (time [s], force [N], generator [V], "
                                  f"gauge0 [strain] ...)")
@@ -248,28 +252,73 @@ def _diagnose(lines: list[str], numbers: list[int], columns: CsvLayout, path: Pa
     return RecordingError(f"{path}: rows {numbers[0]} .. {numbers[-1]} do not parse as numbers")
 
 
-def read_blocks(path: Path, columns: CsvLayout, rows: int = BLOCK_ROWS) -> Iterator[tuple[np.ndarray, list[int]]]:
-    """(values rows x columns in the file's units, line numbers) of each block of data rows."""
+def _chunks(path: Path, columns: CsvLayout) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """(values, line numbers) of the data rows, about ``CHUNK_BYTES`` of the file at a time. A
+    chunk without comment or blank lines is decoded and parsed whole (numpy's C parser); one
+    with them, or the chunk of the header, line by line."""
     with open(path, "rb") as stream:
-        lines, numbers = [], []
-        for number, text in _lines(stream, path):
-            if number <= columns.header_line:
-                continue
-            lines.append(text)
-            numbers.append(number)
-            if len(lines) >= rows:
-                yield _parse(lines, numbers, columns, path), numbers
-                lines, numbers = [], []
-        if lines:
-            yield _parse(lines, numbers, columns, path), numbers
+        line = 0
+        while lines := stream.readlines(CHUNK_BYTES):
+            first, line = line + 1, line + len(lines)
+            if first > columns.header_line:
+                fast = _parse_whole(b"".join(lines), len(columns.columns))
+                if fast is not None:
+                    yield fast, np.arange(first, line + 1)
+                    continue
+            kept, numbers = [], []
+            for number, raw in enumerate(lines, first):
+                if number <= columns.header_line:
+                    continue
+                text = _decode(raw, number, path)
+                stripped = text.strip()
+                if stripped and not stripped.startswith("#"):
+                    kept.append(text)
+                    numbers.append(number)
+            if kept:
+                yield _parse(kept, np.array(numbers), columns, path), np.array(numbers)
 
 
-def _parse(lines: list[str], numbers: list[int], columns: CsvLayout, path: Path) -> np.ndarray:
+def read_blocks(path: Path, columns: CsvLayout, rows: int | None = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """(values ``rows`` x columns in the file's units, their line numbers) for each block of
+    ``rows`` data rows (default ``BLOCK_ROWS``; the last block may be shorter)."""
+    rows = BLOCK_ROWS if rows is None else rows
+    values, numbers, have = [], [], 0
+    for v, n in _chunks(path, columns):
+        values.append(v)
+        numbers.append(n)
+        have += v.shape[0]
+        while have >= rows:
+            v, n = (np.concatenate(values), np.concatenate(numbers)) if len(values) > 1 else (values[0], numbers[0])
+            yield v[:rows], n[:rows]
+            values, numbers, have = [v[rows:]], [n[rows:]], have - rows
+    if have:
+        yield np.concatenate(values), np.concatenate(numbers)
+
+
+def _parse_whole(data: bytes, width: int) -> np.ndarray | None:
+    """The rows of a chunk parsed whole, or None where the chunk needs the line-by-line path
+    (a comment or blank line, text that is not UTF-8, anything that does not parse into
+    ``width`` finite columns, one a line)."""
+    if b"#" in data or b"\n\n" in data or b"\n\r\n" in data:
+        return None
     try:
-        values = np.loadtxt(lines, delimiter=",", dtype=np.float64, ndmin=2)
+        text = data.decode("utf-8")
+        values = np.loadtxt(io.StringIO(text), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
+    except (UnicodeDecodeError, ValueError):
+        return None
+    if values.shape[1] != width or values.shape[0] != data.count(b"\n") + (not data.endswith(b"\n")) \
+            or not np.isfinite(values).all():
+        return None
+    return values
+
+
+def _parse(lines: list[str], numbers: np.ndarray, columns: CsvLayout, path: Path) -> np.ndarray:
+    """The rows of ``lines`` (one string a row) as numbers, or the error of the first bad field."""
+    try:
+        values = np.loadtxt(lines, delimiter=",", dtype=np.float64, ndmin=2, comments=None)
     except ValueError:
-        raise _diagnose(lines, numbers, columns, path) from None
-    if values.shape[1] != len(columns.columns):
+        values = None
+    if values is None or values.shape[1] != len(columns.columns) or values.shape[0] != len(numbers):
         raise _diagnose(lines, numbers, columns, path)
     bad = ~np.isfinite(values)
     if bad.any():
@@ -419,23 +468,26 @@ def fit_window(x: np.ndarray, start: int, fs: float) -> WindowFit:
         k = k + 0.5 * (a - c) / (a - 2.0 * b + c) if a - 2.0 * b + c < 0.0 else k
     omega = 2.0 * math.pi * k * fs / (4 * n)
     tau = (np.arange(n) - 0.5 * (n - 1)) / fs
-    for _ in range(6):
+
+    def linear(omega: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(sin, cos, [p, q, c]): the sine, cosine and offset fitted at ``omega``."""
         s, co = np.sin(omega * tau), np.cos(omega * tau)
-        basis = np.column_stack((s, co, np.ones(n)))
-        (p, q, c0), *_ = np.linalg.lstsq(basis, x, rcond=None)
-        residual = x - basis @ (p, q, c0)
+        basis = np.stack((s, co, np.ones(n)))
+        return s, co, np.linalg.solve(basis @ basis.T, basis @ x)
+
+    for _ in range(8):
+        s, co, (p, q, c0) = linear(omega)
+        residual = x - (p * s + q * co + c0)
         jac = tau * (p * co - q * s)
         norm = float(jac @ jac)
         if norm <= 0.0:
             break
         step = float(jac @ residual) / norm
         omega += step
-        if abs(step) < 1e-12 * omega:
+        if abs(step) * tau[-1] < 1e-9:  # the phase across the window moves by < 1e-9 rad
             break
-    s, co = np.sin(omega * tau), np.cos(omega * tau)
-    basis = np.column_stack((s, co, np.ones(n)))
-    (p, q, c0), *_ = np.linalg.lstsq(basis, x, rcond=None)
-    residual = float(np.sqrt(np.mean((x - basis @ (p, q, c0)) ** 2)))
+    s, co, (p, q, c0) = linear(omega)
+    residual = float(np.sqrt(np.mean((x - (p * s + q * co + c0)) ** 2)))
     amplitude = math.hypot(p, q)
     off = amplitude <= 6.0 * residual * math.sqrt(2.0 / n)
     return WindowFit(start, stop, amplitude, omega / (2.0 * math.pi), math.atan2(q, p), float(c0), residual, off)
@@ -663,7 +715,7 @@ def import_recording(path: str | Path, scene: Scene, out: str | Path, *, force: 
                                        if c.channel and c.channel != "generator/command"]
     seqs = dict.fromkeys(written, 0)
     block = scene.daq.block_size
-    rows_per_read = max(block, BLOCK_ROWS // block * block)
+    rows_per_read = max(block, BLOCK_ROWS // block * block)  # whole log blocks
     temporary = out.parent / f".{out.name}.import-{os.getpid()}.part"
     try:
         with RigLogWriter(temporary, scene, Pacing.FAST, found.rows * dt, provenance, replace=True,
@@ -683,6 +735,7 @@ def import_recording(path: str | Path, scene: Scene, out: str | Path, *, force: 
                                             settings=settings, coding=coding[name]).encode())
                         seqs[name] += 1
                 position += values.shape[0]
+                log.flush()  # the open chunks (and their message indexes) out, as the recorder does each second
             for name in written:
                 log.add_block(end_of_stream(name, seqs[name], position, dt, units[name]).encode())
             log.finish({"messages": sum(seqs.values()) + len(seqs), "gaps": 0, "complete": True,

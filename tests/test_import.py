@@ -158,8 +158,9 @@ def test_closed_form_sines_read_back(tmp_path, monkeypatch):
     known amplitude and phase: the level starts to the sample, amplitudes and frequencies to
     1e-9 (double precision, no noise), the silent level at its neighbour's frequency; the
     gauge reads back as the bridge voltage of the strain (1e-12) with the strain's
-    amplitude and phase (1e-9). The file is read in blocks of 997 rows (BLOCK_ROWS), so
-    every check crosses block edges; the log is the same as with one block."""
+    amplitude and phase (1e-9). Read again in blocks of 997 rows (BLOCK_ROWS) from chunks of
+    20000 bytes (CHUNK_BYTES), so every check crosses block and chunk edges, the log is the
+    same."""
     scene_file = tmp_path / "scene.toml"
     scene_file.write_text(SINE_SCENE)
     scene = parse_scene(SINE_SCENE)
@@ -187,6 +188,7 @@ def test_closed_form_sines_read_back(tmp_path, monkeypatch):
     assert math.remainder(phase - strain_phase, 2.0 * math.pi) == pytest.approx(0.0, abs=1e-9)
     assert json.loads(run.metadata["run"]["import_first_time_s"]) == 0.5
     monkeypatch.setattr(recording_import, "BLOCK_ROWS", 997)
+    monkeypatch.setattr(recording_import, "CHUNK_BYTES", 20000)
     small = tmp_path / "small.mcap"
     assert run_import(csv, "--scene", scene_file, "--out", small) == 0
     again = read_run(small)
@@ -235,8 +237,13 @@ BAD = {
 }
 
 
+@pytest.mark.parametrize("chunk", [None, 1500], ids=["one chunk", "1500-byte chunks"])
 @pytest.mark.parametrize("case", list(BAD))
-def test_bad_file_exits_2_with_one_line(case, tmp_path, capsys):
+def test_bad_file_exits_2_with_one_line(case, chunk, tmp_path, capsys, monkeypatch):
+    """Read whole (the header's chunk goes line by line) and in chunks of 1500 bytes (each
+    parsed whole by numpy unless it needs the line-by-line path): the same one line."""
+    if chunk is not None:
+        monkeypatch.setattr(recording_import, "CHUNK_BYTES", chunk)
     lines, scene_file = _good(tmp_path)
     change, expected = BAD[case]
     csv = tmp_path / "bad.csv"
@@ -282,3 +289,31 @@ def test_outputs_that_are_inputs_or_exist_are_refused(tmp_path, capsys):
     assert exit_info.value.code == 2 and "--force" in err and out.read_bytes() == first
     assert run_import(csv, "--scene", scene_file, "--out", out, "--force") == 0
     assert read_run(out).channels["gauge/0"].samples.size == len(lines) - 1
+
+
+def test_memory_does_not_grow_with_the_file(tmp_path, monkeypatch):
+    """Blocks of 2000 rows from 64 KiB chunks: importing a file 3 times longer takes no more
+    memory (peak traced by tracemalloc, numpy's arrays included; measured the same to 0.1 %),
+    while holding the longer file's values whole would take 1.4 MB more than the shorter's."""
+    import tracemalloc
+
+    monkeypatch.setattr(recording_import, "BLOCK_ROWS", 2000)
+    monkeypatch.setattr(recording_import, "CHUNK_BYTES", 1 << 16)
+    scene_file = tmp_path / "scene.toml"
+    scene_file.write_text(SINE_SCENE)
+    scene = parse_scene(SINE_SCENE)
+    peaks = {}
+    for rows in (2000, 30000, 90000):  # the first only loads what a first import loads
+        drive, _ = stepped_sine([(0.5, 300.0, rows / FS / 2), (0.8, 300.0, rows / FS / 2)], FS)
+        csv = tmp_path / f"lab{rows}.csv"
+        write_csv(csv, ["time [s]", "generator [V]", "gauge0 [V]"], [np.arange(drive.size) / FS, drive, 1e-4 * drive])
+        del drive
+        tracemalloc.start()
+        try:
+            result = recording_import.import_recording(csv, scene, tmp_path / f"lab{rows}.mcap")
+            peaks[rows] = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        assert result.rows == rows and len(result.levels) == 2
+    whole = (90000 - 30000) * 3 * 8  # bytes of float64 values the longer file adds
+    assert peaks[90000] <= peaks[30000] + 0.1 * whole, peaks
