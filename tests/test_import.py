@@ -274,9 +274,10 @@ def test_outputs_that_are_inputs_or_exist_are_refused(tmp_path, capsys):
              ([csv, "--out", scene_file, "--force"], "the same file"),
              ([tmp_path, "--out", tmp_path / "x.mcap"], "not a regular file"),
              ([fifo, "--out", tmp_path / "x.mcap"], "not a regular file")]
-    for args, expected in cases:
+    cases.append(([csv, "--out", tmp_path / "x.mcap"], "not a regular file"))  # the scene a FIFO, below
+    for k, (args, expected) in enumerate(cases):
         with pytest.raises(SystemExit) as exit_info:
-            run_import(args[0], "--scene", scene_file, *args[1:])
+            run_import(args[0], "--scene", fifo if k == len(cases) - 1 else scene_file, *args[1:])
         err = capsys.readouterr().err
         assert exit_info.value.code == 2 and err.count("\n") == 1 and expected in err, (args, err)
     assert csv.read_bytes() == original
