@@ -1,7 +1,7 @@
 """A lab's own recording (CSV) turned into a rig log of the same profile (docs/import.md).
 
-``import_recording(csv, scene, out)`` reads the file twice, block by block (memory is
-bounded by ``BLOCK_ROWS`` rows, never by the file):
+``import_recording(csv, scene, out)`` reads the file twice, ``CHUNK_BYTES`` at a time, in
+blocks of ``BLOCK_ROWS`` rows (memory is bounded by those, never by the file):
 
 1. ``survey``: every row checked (field count, finite numbers, the time base uniform at the
    scene's ``daq.sample_rate``), every unit parsed, and the drive (the generator column, else
@@ -10,7 +10,7 @@ bounded by ``BLOCK_ROWS`` rows, never by the file):
    than ``level_tolerance`` (or the frequency by more than 1e-5, each floored at 6 standard
    errors of the fit), the change located to the sample by the split that fits the two
    levels' sines best, and each level's frequency refined from the phases of its windows;
-2. ``write``: the samples through the one log writer (``rig_log.RigLogWriter``) on the
+2. then the samples through the one log writer (``rig_log.RigLogWriter``) on the
    channels of the scene's layout that the file has, the levels as generator settings on the
    command blocks (so the replay and the level events see the program), the scene and the
    import's provenance in the metadata; into a temporary file renamed at the end, so a
@@ -662,6 +662,12 @@ def survey(path: Path, columns: CsvLayout, scene: Scene, tolerance: float = LEVE
     return Survey(rows, times.first, levels, convert.drive.header, digest.hexdigest())
 
 
+def _identity(path: Path) -> tuple[int, int, int, int]:
+    """What changes when a file is written to: device, inode, size, modification time (ns)."""
+    info = os.stat(path)
+    return info.st_dev, info.st_ino, info.st_size, info.st_mtime_ns
+
+
 def _same_file(a: Path, b: Path) -> bool:
     try:
         return os.path.samefile(a, b)
@@ -695,6 +701,7 @@ def import_recording(path: str | Path, scene: Scene, out: str | Path, *, force: 
     check_input(path)
     inputs = (path,) + ((Path(scene_path),) if scene_path is not None else ())
     check_output(out, inputs, force)
+    before = _identity(path)
     columns = read_layout(path, scene)
     found = survey(path, columns, scene, tolerance)
     fs = scene.daq.sample_rate
@@ -736,6 +743,9 @@ def import_recording(path: str | Path, scene: Scene, out: str | Path, *, force: 
                         seqs[name] += 1
                 position += values.shape[0]
                 log.flush()  # the open chunks (and their message indexes) out, as the recorder does each second
+            if position != found.rows or _identity(path) != before:
+                raise RecordingError(f"{path}: the file changed while it was imported (a recording still being "
+                                     "written?); import it once it is complete")
             for name in written:
                 log.add_block(end_of_stream(name, seqs[name], position, dt, units[name]).encode())
             log.finish({"messages": sum(seqs.values()) + len(seqs), "gaps": 0, "complete": True,

@@ -318,3 +318,25 @@ def test_memory_does_not_grow_with_the_file(tmp_path, monkeypatch):
         assert result.rows == rows and len(result.levels) == 2
     whole = (90000 - 30000) * 3 * 8  # bytes of float64 values the longer file adds
     assert peaks[90000] <= peaks[30000] + 0.1 * whole, peaks
+
+
+def test_a_file_that_grows_while_imported_is_refused(tmp_path, capsys, monkeypatch):
+    """A recording still being written (a row appended after the first pass): exit 2, no log."""
+    lines, scene_file = _good(tmp_path)
+    csv = tmp_path / "lab.csv"
+    csv.write_text("\n".join(lines) + "\n")
+    survey = recording_import.survey
+
+    def survey_then_append(*args, **kwargs):
+        found = survey(*args, **kwargs)
+        with open(csv, "a") as stream:
+            stream.write(f"{(len(lines) - 1) / FS!r}, 0.0, 0.0\n")
+        return found
+
+    monkeypatch.setattr(recording_import, "survey", survey_then_append)
+    out = tmp_path / "lab.mcap"
+    with pytest.raises(SystemExit) as exit_info:
+        run_import(csv, "--scene", scene_file, "--out", out)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and err.count("\n") == 1 and "changed while" in err, err
+    assert not out.exists() and [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
