@@ -340,3 +340,9 @@ def test_a_file_that_grows_while_imported_is_refused(tmp_path, capsys, monkeypat
     err = capsys.readouterr().err
     assert exit_info.value.code == 2 and err.count("\n") == 1 and "changed while" in err, err
     assert not out.exists() and [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_the_command_lines_light_constant_is_the_librarys():
+    from granbeam.shaker_bridge import import_cli
+
+    assert import_cli.LEVEL_TOLERANCE == recording_import.LEVEL_TOLERANCE
