@@ -79,7 +79,8 @@ def main() -> None:
         "",
         "Command:",
         "",
-        f"    PYTHONPATH=. .venv/bin/python benchmarks/bench_import.py --seconds {args.seconds:g} --repeat {args.repeat}",
+        f"    PYTHONPATH=. .venv/bin/python benchmarks/bench_import.py --seconds {args.seconds:g} "
+        f"--repeat {args.repeat}",
         "",
         f"The file: {rows} rows ({args.seconds:g} s at 20 kHz) of six columns (time, generator, force, three gauges "
         f"in V) at 17 digits, {size / 1e6:.1f} MB, five levels of a 260.4 Hz sine; the default scene. The log: "

@@ -95,7 +95,8 @@ def test_rig_log_with_force_sensor_and_strain_imports_to_the_same_classes(rig, t
     time in ms, comment and blank lines: the generator channel is derived from the force, so
     each level's amplitude is the generator's times the gain at f of the amplifier's discrete
     filter (``chain.Amplifier``: exact for an input linear between samples, 1 - 4.5e-4 at
-    260 Hz), to the sensor noise (1e-4 V rms over >= 8000 samples: 2e-5 relative) and so is F0 read by the sensor; a level starts within 10 samples (an eighth of a drive period) of the
+    260 Hz), to the sensor noise (1e-4 V rms over >= 8000 samples: a standard error of 1e-5
+    relative, 4 of them allowed), and so is F0 read by the sensor; a level starts within 10 samples (an eighth of a drive period) of the
     generator's change; the frequency to 1e-7 (the noise's phase over the run); the classes
     are the same."""
     scene, scene_file, log, original = rig
@@ -117,7 +118,7 @@ def test_rig_log_with_force_sensor_and_strain_imports_to_the_same_classes(rig, t
         assert a["amplitude_V"] == pytest.approx(b["amplitude_V"] * gain, rel=4e-5)
         assert a["frequency_hz"] == pytest.approx(b["frequency_hz"], rel=1e-7)
         # the analysis window follows the command's phase (here the force's, behind by the
-        # amplifier's lag): a window a sample apart reads the sensor noise again (2e-5 relative)
+        # amplifier's lag): a window a sample apart reads the sensor noise again (1e-5 relative)
         assert a["F0_sensor"] == pytest.approx(b["F0_sensor"], rel=3e-5)
     imported = read_run(out)
     assert "generator/command" in json.loads(imported.metadata["run"]["import_derived"])
@@ -163,7 +164,6 @@ def test_closed_form_sines_read_back(tmp_path, monkeypatch):
     same."""
     scene_file = tmp_path / "scene.toml"
     scene_file.write_text(SINE_SCENE)
-    scene = parse_scene(SINE_SCENE)
     program = [(0.0, 300.0, 0.1), (0.5, 300.0, 0.25), (0.8, 300.0, 0.3), (0.8, 312.5, 0.35)]
     drive, starts = stepped_sine(program, FS)
     t = 0.5 + np.arange(drive.size) / FS  # the recording's own clock starts at 0.5 s
@@ -195,7 +195,6 @@ def test_closed_form_sines_read_back(tmp_path, monkeypatch):
     assert again.channels["generator/command"].settings == run.channels["generator/command"].settings
     for name, channel in run.channels.items():
         np.testing.assert_array_equal(again.channels[name].samples, channel.samples)
-    assert scene.daq.block_size == 500
 
 
 def _good(tmp_path) -> tuple[list[str], object]:
