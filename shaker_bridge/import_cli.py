@@ -20,7 +20,7 @@ def register(subparsers) -> None:
         "gauge0 [strain] or [V], ...', then one row a sample at the scene's daq.sample_rate) into a rig "
         "log of SCENE, so that 'granbeam analyze' and the replay read it as a virtual run's log. "
         "The levels of the program are found in the drive column. See docs/import.md.",
-        examples=["granbeam import lab.csv --scene scenes/sweep.toml --out lab.mcap",
+        examples=["granbeam import lab.csv --scene lab-rig.toml --out lab.mcap --json",
                   "granbeam import lab.csv --scene lab-rig.toml --out lab.mcap --force && granbeam analyze lab.mcap"])
     parser.add_argument("data", type=Path, metavar="DATA.csv", help="the recording (only read)")
     parser.add_argument("--scene", type=Path, required=True, metavar="SCENE.toml",
