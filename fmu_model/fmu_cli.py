@@ -23,10 +23,13 @@ def register(subparsers) -> None:
                             description="Build GranularBeam.fmu (defaults: the experiment-h45 beam).",
                             examples=["granbeam fmu build",
                                       "granbeam fmu build --runtime python --out beam-python.fmu",
+                                      "granbeam fmu build --fmi 3 --out GranularBeam3.fmu",
                                       "granbeam fmu build --out beam3.fmu --set modes=3 --set source.F0=2"])
     build.add_argument("--runtime", choices=("native", "python"), default="native",
                        help="native: the model in C, compiled now, for any FMI 2.0 master; "
                        "python: pythonfmu, needs granbeam where it is imported")
+    build.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                       help="FMI version: 2 (FMI 2.0, default) or 3 (FMI 3.0 co-simulation, native runtime only)")
     build.add_argument("--out", type=Path, default=Path("GranularBeam.fmu"), metavar="FILE.fmu",
                        help="FMU file to write (.fmu)")
     build.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
@@ -72,10 +75,10 @@ def run_build(args: argparse.Namespace) -> int:
     opt.output_file(args.out, "--out", suffixes=(".fmu",))
     from .fmu.builder import build_fmu
 
-    path = build_fmu(args.out, settings, runtime=args.runtime)
-    needs = ("any FMI 2.0 co-simulation master imports it (linux64 binary, C sources in sources/)"
+    path = build_fmu(args.out, settings, runtime=args.runtime, fmi=args.fmi)
+    needs = (f"any FMI {args.fmi}.0 co-simulation master imports it (binary for this platform, C sources in sources/)"
              if args.runtime == "native" else "it needs granbeam installed in the importing Python")
-    print(f"built {path} ({path.stat().st_size / 1024:.0f} KiB, runtime {args.runtime}); {needs}")
+    print(f"built {path} ({path.stat().st_size / 1024:.0f} KiB, runtime {args.runtime}, FMI {args.fmi}.0); {needs}")
     return 0
 
 

@@ -280,6 +280,10 @@ for value in (0, 9):
         report[str(value)] = "ok"
     except FMICallException as error:
         report[str(value)] = str(error)
+        if "error" in str(error):  # the native FMU is then in the error state: start again
+            host.fmu.reset()
+            host.fmu.setupExperiment(startTime=0.0)
+            host.fmu.enterInitializationMode()
 report["modes_after"] = host.fmu.getInteger([host.refs["modes"]])[0]
 host.fmu.setInteger([host.refs["mode"]], [2])
 try:

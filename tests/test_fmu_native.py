@@ -27,7 +27,7 @@ from granbeam.fmu_model.fmu import build_fmu
 from granbeam.fmu_model.fmu.reference_check import REAL_OUTPUTS, default_values, max_deviation, native_outputs, run_fmpy
 from granbeam.fmu_model.fmu.host import FmuCallError, FmuHost
 from granbeam.fmu_model.fmu.interface import VARIABLES
-from granbeam.fmu_model.fmu.native_build import FMI2_HEADERS, NATIVE_DIR, BuildError
+from granbeam.fmu_model.fmu.native_build import FMI2_HEADERS, HEADER_LICENCE, UNIT, BuildError, source_files
 
 pytestmark = pytest.mark.integration
 
@@ -77,18 +77,23 @@ def forces(count: int, amplitude: float = F0, dt: float = DT) -> list[float]:
 
 
 # -- what the FMU holds ----------------------------------------------------------------------
-def test_zip_holds_sources_headers_and_a_linux64_binary(native_fmu):
-    names = set(zipfile.ZipFile(native_fmu).namelist())
-    c_files = {p.name for p in NATIVE_DIR.glob("*.c")} | {p.name for p in NATIVE_DIR.glob("*.h")}
-    assert {f"sources/{n}" for n in c_files} <= names
+def test_zip_holds_sources_headers_documentation_and_a_linux64_binary(native_fmu):
+    archive = zipfile.ZipFile(native_fmu)
+    names = set(archive.namelist())
+    assert {f"sources/{p.name}" for p in source_files(2)} <= names
     assert {f"sources/{n}" for n in FMI2_HEADERS} <= names
-    assert "sources/fmi2_build.h" in names
-    assert "binaries/linux64/GranularBeam.so" in names
+    assert {"sources/fmi2_build.h", f"sources/{HEADER_LICENCE}", "documentation/index.html",
+            "binaries/linux64/GranularBeam.so"} <= names
     assert not any(n.startswith("resources/") or n.endswith(".py") for n in names)
-    root = ElementTree.fromstring(zipfile.ZipFile(native_fmu).read("modelDescription.xml"))
-    listed = {f.get("name") for f in root.find("CoSimulation/SourceFiles")}
-    assert listed == {n for n in c_files if n.endswith(".c")}
+    assert "2-Clause BSD License" in archive.read(f"sources/{HEADER_LICENCE}").decode()
+    root = ElementTree.fromstring(archive.read("modelDescription.xml"))
+    listed = [f.get("name") for f in root.find("CoSimulation/SourceFiles")]
+    assert listed == [UNIT[2]]  # the one translation unit; it includes the rest
     assert root.find("CoSimulation").get("needsExecutionTool") == "false"
+    page = archive.read("documentation/index.html").decode()
+    for name in (v.name for v in VARIABLES):
+        assert f"<code>{name}</code>" in page
+    assert "Driving it from rest" in page and "1.0000000000000002 .. 1.9999999999999998" in page
 
 
 def test_binary_needs_only_libc_and_libm_and_has_no_python_symbol(unzipped):
@@ -163,7 +168,7 @@ def test_sources_cross_compile_for_win64(unzipped, tmp_path):
     dll = tmp_path / "GranularBeam.dll"
     sources = unzipped / "sources"
     subprocess.run([compiler, "-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-shared",
-                    f"-I{sources}", "-o", str(dll), *sorted(str(p) for p in sources.glob("*.c"))], check=True)
+                    f"-I{sources}", "-o", str(dll), str(sources / UNIT[2])], check=True)
     dump = subprocess.run(["x86_64-w64-mingw32-objdump", "-p", str(dll)], capture_output=True, text=True,
                           check=True).stdout
     imports = {line.split(":")[1].strip().lower() for line in dump.splitlines() if "DLL Name:" in line}
@@ -306,7 +311,9 @@ def test_native_equals_the_pythonfmu_fmu_over_the_route_program(native_fmu, pyth
 
 def test_errors_the_fmi_way(native_fmu):
     """Out of range and NaN: fmi2Error and a message with the name, value and range; the
-    instance goes on. Out of the state machine: fmi2Error. Below the minimum step: fmi2Discard."""
+    instance is then in the error state until fmi2Reset (or fmi2SetFMUstate). Out of the
+    state machine: fmi2Error. Below the minimum step: fmi2Discard, then stepFailed until
+    the state is restored."""
     from fmpy.fmi1 import FMICallException
 
     with FmuHost(native_fmu, logging_on=False) as host:
@@ -314,19 +321,31 @@ def test_errors_the_fmi_way(native_fmu):
             host.set({"load.order": 2.5})
         assert error.value.status == 3  # fmi2Error
         assert "load.order = 2.5 is out of range: allowed 1.0 < load.order < 2.0" in str(error.value)
+        with pytest.raises(FmuCallError, match="not allowed when the FMU is in the error state"):
+            host.set({"load.order": 1.5})
+        host.fmu.reset()
         with pytest.raises(FmuCallError, match="solver.tolerance") as error:
             host.set({"solver.tolerance": float("nan")})
         assert error.value.status == 3
+        host.fmu.reset()
         with pytest.raises(FMICallException):
             host.fmu.doStep(0.0, DT)  # before initialization
+        host.fmu.reset()
         host.start({"source.F0": F0})
         with pytest.raises(FmuCallError, match="F_d") as error:
             host.set({"F_d": float("nan")})
+        host.fmu.reset()
+        host.start({"source.F0": F0})
+        saved = host.fmu.getFMUState()
         with pytest.raises(FmuCallError) as error:
             host.step(1e-9)
         assert error.value.status == 2 and "solver.min_step" in str(error.value)  # fmi2Discard
         host.time = 0.0
-        host.step(DT)  # the instance goes on
+        with pytest.raises(FMICallException):
+            host.fmu.doStep(0.0, DT)  # stepFailed: no step until the state is restored
+        host.fmu.setFMUState(saved)
+        host.fmu.freeFMUState(saved)
+        host.step(DT)  # the restored instance goes on
         assert host.real(["midspan.deflection"])[0] != 0.0
 
 

@@ -88,20 +88,25 @@ def resolve_defaults(defaults: dict[str, Any] | None) -> dict[str, Any]:
 
 
 def build_fmu(out: str | Path | None = None, defaults: dict[str, Any] | None = None,
-              runtime: Runtime | str = Runtime.NATIVE) -> Path:
+              runtime: Runtime | str = Runtime.NATIVE, fmi: int = 2) -> Path:
     """Build the FMU at ``out`` (default ./GranularBeam.fmu); ``defaults`` replaces
-    start values (FMU variable names). Returns the path of the FMU."""
+    start values (FMU variable names); ``fmi`` is the FMI version, 2 (2.0) or 3 (3.0,
+    native only). Returns the path of the FMU."""
     try:
         runtime = Runtime(runtime)
     except ValueError:
         raise ParameterError("--runtime", runtime, "native or python") from None
+    if fmi not in (2, 3):
+        raise ParameterError("--fmi", fmi, "2 or 3")
+    if fmi == 3 and runtime is not Runtime.NATIVE:
+        raise ParameterError("--fmi", fmi, "2 with --runtime python (the FMI 3.0 FMU is native only)")
     out = Path(out) if out is not None else Path(f"{MODEL_NAME}.fmu")
     if out.suffix != ".fmu":
         raise ParameterError("--out", str(out), "a file name ending in .fmu")
     values = resolve_defaults(defaults)
     out.parent.mkdir(parents=True, exist_ok=True)
     if runtime is Runtime.NATIVE:
-        return build_native(out, values, granbeam_version())
+        return build_native(out, values, granbeam_version(), fmi)
     return _build_python(out, values, {name: values[name] for name in (defaults or {})})
 
 

@@ -10,7 +10,9 @@ only its own force.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
+import math
 from dataclasses import dataclass
 
 from ..presets import EXPERIMENT_FREQUENCY, experiment_h45
@@ -168,7 +170,31 @@ def _variables() -> tuple[Variable, ...]:
         Variable("escaped", B, Role.OUTPUT_FLAG, None,
                  "true once the beam has left the potential well (the run stops with fmi2Discard)"),
     ]
-    return tuple(table)
+    return tuple(_bounded(v) for v in table)
+
+
+# Open bounds as FMI min/max, which are inclusive: the nearest double inside the bound
+_ABOVE_ZERO = math.nextafter(0.0, 1.0)  # x > 0: 5e-324, the smallest positive double
+# The range of each value the model refuses outside of (validation.check_value, value_range in
+# native/beam_model.c; tests/test_native_model.py holds the two to these numbers), as min/max in
+# modelDescription.xml. Positions also lie on the beam (<= beam.length), checked at initialization.
+_BOUNDS: dict[str, tuple[float | None, float | None]] = {
+    **{name: (_ABOVE_ZERO, None) for name in (
+        "beam.length", "beam.width", "beam.thickness", "beam.youngs_modulus", "beam.density",
+        "solver.internal_step")},
+    **{name: (0.0, None) for name in (
+        "load.linear_stiffness", "load.viscous_coefficient", "load.depth", "damping.modal",
+        "damping.kelvin_voigt", "drive_position", "gauge_positions[1]", "gauge_positions[2]",
+        "gauge_positions[3]", "source.F0", "source.frequency")},
+    "load.order": (math.nextafter(1.0, 2.0), math.nextafter(2.0, 1.0)),  # 1 < q < 2
+}
+
+
+def _bounded(variable: Variable) -> Variable:
+    if variable.name not in _BOUNDS:
+        return variable
+    minimum, maximum = _BOUNDS[variable.name]
+    return dataclasses.replace(variable, minimum=minimum, maximum=maximum)
 
 
 VARIABLES: tuple[Variable, ...] = _variables()

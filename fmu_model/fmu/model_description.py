@@ -1,4 +1,4 @@
-"""The modelDescription.xml of both FMUs (native and pythonfmu), written from ``interface``.
+"""The modelDescription.xml of the FMUs (native FMI 2.0 and 3.0, pythonfmu), written from ``interface``.
 
 One function writes the whole file from the variable table, so the two runtimes
 offer a master the same interface: variables in table order with value
@@ -15,6 +15,11 @@ differs: ``needsExecutionTool`` (the pythonfmu FMU needs a Python with granbeam)
   algebraic loop;
 - ``ModelStructure/InitialUnknowns``: the outputs (zero at rest, whatever the
   parameters) and ``solver.min_step`` (internal step / escape refinement).
+
+FMI 3.0 (``model_description_fmi3``, the native FMU only): the same table, with the
+variables ``name[1] .. name[n]`` as one array ``name`` (``<Dimension start="n"/>``) at the
+value reference of its first element (``gauge_positions``, ``strain``); the references of
+the other elements are not FMI 3.0 references. Types Float64, Int32, Boolean.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from .interface import (
     DEFAULT_COMMUNICATION_STEP,
     DEFAULT_STOP_TIME,
     MODEL_NAME,
+    REFERENCE as REFERENCE_OF,
     UNITS,
     VARIABLES,
     Kind,
@@ -140,3 +146,104 @@ def _model_structure() -> ElementTree.Element:
             depends = " ".join(str(index[n]) for n in _MIN_STEP_DEPENDS_ON)
             ElementTree.SubElement(initial, "Unknown", index=i, dependencies=depends)
     return structure
+
+
+# -- FMI 3.0 -------------------------------------------------------------------------------------
+FMI3_TYPES = {Kind.REAL: "Float64", Kind.INTEGER: "Int32", Kind.BOOLEAN: "Boolean"}
+CAPABILITIES_FMI3 = {
+    "canHandleVariableCommunicationStepSize": "true",
+    "canBeInstantiatedOnlyOncePerProcess": "false",
+    "canGetAndSetFMUState": "true",
+    "canSerializeFMUState": "true",
+    "providesDirectionalDerivatives": "false",
+    "providesAdjointDerivatives": "false",
+    "maxOutputDerivativeOrder": "0",
+    "providesIntermediateUpdate": "false",
+    "mightReturnEarlyFromDoStep": "true",  # at an escape, where the importer allows early return
+    "canReturnEarlyAfterIntermediateUpdate": "false",
+    "hasEventMode": "false",
+}
+
+
+def fmi3_variables() -> list[tuple[int, Any, tuple[str, ...]]]:
+    """(value reference, first Variable, element names) of each FMI 3.0 variable: the table's
+    ``name[1] .. name[n]`` as one array named ``name``, the other variables alone."""
+    result: list[tuple[int, Any, tuple[str, ...]]] = []
+    for reference, variable in enumerate(VARIABLES):
+        base, bracket, _ = variable.name.partition("[")
+        if bracket and result and result[-1][1].name.partition("[")[0] == base:
+            reference0, first, names = result[-1]
+            result[-1] = (reference0, first, names + (variable.name,))
+        else:
+            result.append((reference, variable, (variable.name,)))
+    return result
+
+
+def fmi3_name(variable) -> str:
+    """The FMI 3.0 name of the variable of ``variable`` (the array's name for an element)."""
+    return variable.name.partition("[")[0]
+
+
+def model_description_fmi3(*, token: str, version: str, generation_tool: str,
+                           start_values: Mapping[str, Any]) -> bytes:
+    """FMI 3.0 modelDescription.xml (UTF-8 bytes) of the native co-simulation FMU."""
+    now = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    root = ElementTree.Element("fmiModelDescription", {
+        "fmiVersion": "3.0", "modelName": MODEL_NAME, "instantiationToken": token, "description": DESCRIPTION,
+        "author": AUTHOR, "version": version, "generationTool": generation_tool,
+        "generationDateAndTime": now, "variableNamingConvention": "structured"})
+    ElementTree.SubElement(root, "CoSimulation", {"modelIdentifier": MODEL_NAME, "needsExecutionTool": "false",
+                                                  **CAPABILITIES_FMI3})
+    root.append(_unit_definitions())
+    categories = ElementTree.SubElement(root, "LogCategories")
+    for name, text in LOG_CATEGORIES:
+        ElementTree.SubElement(categories, "Category", name=name, description=text)
+    ElementTree.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=repr(DEFAULT_STOP_TIME),
+                           stepSize=repr(DEFAULT_COMMUNICATION_STEP))
+    variables = ElementTree.SubElement(root, "ModelVariables")
+    structure = ElementTree.Element("ModelStructure")
+    outputs, unknowns = [], []
+    for reference, variable, names in fmi3_variables():
+        causality, variability, initial = variable.role.value
+        attributes = {"name": fmi3_name(variable) if len(names) > 1 else variable.name,
+                      "valueReference": str(reference), "description": variable.description,
+                      "causality": causality, "variability": variability}
+        if len(names) > 1:
+            attributes["description"] = variable.description.replace(" 1 ", " i ").replace("1 on", "i on")
+        if initial is not None:
+            attributes["initial"] = initial
+        if variable.role in (Role.FIXED, Role.TUNABLE, Role.INPUT):
+            attributes["start"] = " ".join(format_value(variable.kind, start_values[n]) for n in names)
+        if variable.unit is not None:
+            attributes["unit"] = variable.unit
+        for attribute, value in (("min", variable.minimum), ("max", variable.maximum)):
+            if value is not None:
+                attributes[attribute] = format_value(variable.kind, value)
+        element = ElementTree.SubElement(variables, FMI3_TYPES[variable.kind], attributes)
+        if len(names) > 1:
+            ElementTree.SubElement(element, "Dimension", start=str(len(names)))
+        if variable.role in (Role.OUTPUT, Role.OUTPUT_FLAG):
+            outputs.append(reference)
+            unknowns.append((reference, ""))
+        elif variable.role is Role.CALCULATED:
+            depends = " ".join(str(REFERENCE_OF[n]) for n in _MIN_STEP_DEPENDS_ON)
+            unknowns.append((reference, depends))
+    for reference in outputs:
+        ElementTree.SubElement(structure, "Output", valueReference=str(reference), dependencies="")
+    for reference, depends in unknowns:
+        ElementTree.SubElement(structure, "InitialUnknown", valueReference=str(reference), dependencies=depends)
+    root.append(structure)
+    text = ElementTree.tostring(root, encoding="unicode")
+    return parseString(text).toprettyxml(indent="  ", encoding="UTF-8")
+
+
+def build_description_fmi3(source_files: Sequence[str]) -> bytes:
+    """sources/buildDescription.xml of the FMI 3.0 FMU: C99 files to compile, nothing else needed."""
+    root = ElementTree.Element("fmiBuildDescription", fmiVersion="3.0")
+    configuration = ElementTree.SubElement(root, "BuildConfiguration", modelIdentifier=MODEL_NAME)
+    file_set = ElementTree.SubElement(configuration, "SourceFileSet", language="C99")
+    for name in source_files:
+        ElementTree.SubElement(file_set, "SourceFile", name=name)
+    ElementTree.SubElement(configuration, "Library", name="m")
+    text = ElementTree.tostring(root, encoding="unicode")
+    return parseString(text).toprettyxml(indent="  ", encoding="UTF-8")

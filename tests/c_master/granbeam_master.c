@@ -207,16 +207,22 @@ static int check(const api *a, const char *guid) {
     a->free_instance(c);  /* freed from the instantiated state */
 
     c = start(a, "a", guid, 1);
-    b = start(a, "b", guid, 1);
     vr = GB_VR_LOAD_ORDER;
     value = 2.5;
     expect(a->set_real(c, &vr, 1, &value) == fmi2Error && strstr(last_message, "load.order") != NULL,
            "a fixed parameter after initialization is fmi2Error, named");
+    a->free_instance(c);  /* freed from the error state */
+    c = start(a, "a", guid, 1);
     vr = GB_VR_F_D;
     value = NAN;
     expect(a->set_real(c, &vr, 1, &value) == fmi2Error && strstr(last_message, "F_d") != NULL,
            "a NaN input is fmi2Error, named");
+    a->free_instance(c);
+    c = start(a, "a", guid, 1);
     expect(a->do_step(c, 0.0, 1e-9, fmi2True) == fmi2Discard, "a step below solver.min_step is fmi2Discard");
+    a->free_instance(c);
+    c = start(a, "a", guid, 1);
+    b = start(a, "b", guid, 1);
 
     for (k = 0; k < 5; k++) {
         step(a, c, k * dt, dt, drive(2.0, k * dt));
@@ -242,6 +248,11 @@ static int check(const api *a, const char *guid) {
     expect(same(first, thawed), "the other instance redoes the step bit for bit");
     bytes[size / 2] ^= 0x5a;
     expect(a->deserialize(b, bytes, size, &restored) == fmi2Error, "damaged state bytes are fmi2Error");
+    expect(a->do_step(b, 6 * dt, dt, fmi2True) == fmi2Error, "after fmi2Error the instance is in the error state");
+    expect(a->set_state(b, restored) == fmi2OK, "the state the failed deserialization left untouched restores");
+    step(a, b, 5 * dt, dt, 1.0);
+    a->get_real(b, OUTPUTS, N_OUTPUTS, thawed);
+    expect(same(first, thawed), "and redoes the step bit for bit");
     free(bytes);
     a->free_state(c, &saved);
     a->free_state(b, &restored);

@@ -113,37 +113,37 @@ typedef struct gb_solver {
 } gb_solver;
 
 /* beam_system.c */
-int gb_modal_system(const gb_parameters *par, gb_system *sys, char *message, size_t size);
+GB_API int gb_modal_system(const gb_parameters *par, gb_system *sys, char *message, size_t size);
 
 /* beam_memory.c */
-int gb_soe_build(gb_soe *soe, double beta, double min_lag, double horizon, double tolerance,
+GB_API int gb_soe_build(gb_soe *soe, double beta, double min_lag, double horizon, double tolerance,
                  char *message, size_t size);
-void gb_soe_free(gb_soe *soe);
-void gb_soe_step_weights(const gb_soe *soe, double h, double *decay, double *phi_prev, double *phi_next);
-void gb_local_weights(double beta, double h, double *w_prev, double *w_self);
+GB_API void gb_soe_free(gb_soe *soe);
+GB_API void gb_soe_step_weights(const gb_soe *soe, double h, double *decay, double *phi_prev, double *phi_next);
+GB_API void gb_local_weights(double beta, double h, double *w_prev, double *w_self);
 
 /* beam_kernels.c */
-void gb_harmonic_samples(double amplitude, double phase, double phase_step, double cos_step, double sin_step,
+GB_API void gb_harmonic_samples(double amplitude, double phase, double phase_step, double cos_step, double sin_step,
                          double constant, long first, double *out, long count);
-int gb_run_fast(double *x, double *v, double *p, double *dv, double *dp, double v0,
+GB_API int gb_run_fast(double *x, double *v, double *p, double *dv, double *dp, double v0,
                 const double *memory_in, double *memory, int size, const double *force, long nodes,
                 double h, double zeta, double kappa, double b, const gb_step *c, double escape_level,
                 double *history, int fresh, long *steps);
-int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, const double *v0,
+GB_API int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, const double *v0,
                       const double *memory_in, double *memory, int size, const double *force,
                       long nodes, double h, const gb_system *sys, const gb_step *c,
                       double escape_level, double *history, int fresh, long *steps);
 
 /* beam_solver.c */
-int gb_solver_init(gb_solver *solver, const gb_parameters *par, char *message, size_t size);
-void gb_solver_free(gb_solver *solver);
-void gb_solver_initial_state(const gb_solver *solver, gb_solver_state *state);
-void gb_run_segment(gb_solver *solver, const gb_solver_state *start, gb_solver_state *end,
+GB_API int gb_solver_init(gb_solver *solver, const gb_parameters *par, char *message, size_t size);
+GB_API void gb_solver_free(gb_solver *solver);
+GB_API void gb_solver_initial_state(const gb_solver *solver, gb_solver_state *state);
+GB_API void gb_run_segment(gb_solver *solver, const gb_solver_state *start, gb_solver_state *end,
                     double duration, const gb_forcing *forcing, gb_segment *result);
 
 /* beam_model.c: Python's repr of a float (shortest digits that read back the same). */
-void gb_format_double(char *out, size_t size, double value);
+GB_API void gb_format_double(char *out, size_t size, double value);
 /* fnv-1a 64 of bytes, continued from hash */
-unsigned long long gb_hash(unsigned long long hash, const void *data, size_t size);
+GB_API unsigned long long gb_hash(unsigned long long hash, const void *data, size_t size);
 
 #endif /* GB_BEAM_INTERNAL_H */

@@ -122,7 +122,7 @@ GB_VECTOR_CLONES static double advance_memory(const double *memory_in, double *m
  * rotation (cos_step, sin_step: of phase_step, kept by the caller while it does not change),
  * re-anchored exactly every 1024 samples; out holds samples first .. first + count - 1 of that
  * sequence (first a multiple of 1024) */
-void gb_harmonic_samples(double amplitude, double phase, double phase_step, double cos_step, double sin_step,
+GB_API void gb_harmonic_samples(double amplitude, double phase, double phase_step, double cos_step, double sin_step,
                          double constant, long first, double *out, long count)
 {
     double c = cos_step, s = sin_step;
@@ -145,7 +145,7 @@ void gb_harmonic_samples(double amplitude, double phase, double phase_step, doub
  * *dp: the changes of the last step. *history: the memory's history
  * sum, computed from memory_in first when fresh (each call of the Python kernel) and
  * carried out (a run the Python kernel does in one call). Returns the kernel status. */
-int gb_run_fast(double *x, double *v, double *p, double *dv, double *dp, double v0, const double *memory_in,
+GB_API int gb_run_fast(double *x, double *v, double *p, double *dv, double *dp, double v0, const double *memory_in,
                 double *memory, int size, const double *force, long nodes, double h, double zeta, double kappa,
                 double b, const gb_step *c, double escape_level, double *history_io, int fresh, long *steps)
 {
@@ -234,7 +234,7 @@ static void modal_restoring(const double *x, const gb_system *sys, double *y, do
  * for r at the new node.
  * r at the old node is carried over from the step before (computed from x at each call, as each
  * Python call does). */
-int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, const double *v0,
+GB_API int gb_run_fast_modes(double *x, double *v, double *p, double *dv, double *dp, const double *v0,
                       const double *memory_in, double *memory, int size, const double *force, long nodes,
                       double h, const gb_system *sys, const gb_step *c, double escape_level, double *history,
                       int fresh, long *steps)

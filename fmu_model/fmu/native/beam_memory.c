@@ -42,7 +42,7 @@ static long trapezoid_nodes(double beta, double spacing, double tolerance, doubl
     return count;
 }
 
-int gb_soe_build(gb_soe *soe, double beta, double min_lag, double horizon, double tolerance, char *message,
+GB_API int gb_soe_build(gb_soe *soe, double beta, double min_lag, double horizon, double tolerance, char *message,
                  size_t size)
 {
     char number[40];
@@ -140,7 +140,7 @@ out_of_memory:
     return -1;
 }
 
-void gb_soe_free(gb_soe *soe)
+GB_API void gb_soe_free(gb_soe *soe)
 {
     free(soe->exponents);
     free(soe->weights);
@@ -173,7 +173,7 @@ static double exp_first_moment(double z)
     return acc;
 }
 
-void gb_soe_step_weights(const gb_soe *soe, double h, double *decay, double *phi_prev, double *phi_next)
+GB_API void gb_soe_step_weights(const gb_soe *soe, double h, double *decay, double *phi_prev, double *phi_next)
 {
     for (int i = 0; i < soe->size; ++i) {
         double z = soe->exponents[i] * h;
@@ -184,7 +184,7 @@ void gb_soe_step_weights(const gb_soe *soe, double h, double *decay, double *phi
     }
 }
 
-void gb_local_weights(double beta, double h, double *w_prev, double *w_self)
+GB_API void gb_local_weights(double beta, double h, double *w_prev, double *w_self)
 {
     double scale = pow(h, beta) / tgamma(beta + 2.0);
     *w_prev = beta * scale;

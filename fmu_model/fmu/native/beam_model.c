@@ -69,6 +69,7 @@ struct gb_model {
     double time, start_time;
     int stopped;                       /* the run cannot go on (escape, solver failure) */
     char stop_message[GB_MESSAGE_SIZE];
+    double stop_time_reached;          /* FMU time of the escape of the last step (not state) */
     int initialized;
     gb_solver solver;
     gb_solver_state state[2];          /* the current one and the one a step writes */
@@ -90,7 +91,7 @@ struct gb_state {
 
 /* ---- helpers ------------------------------------------------------------------ */
 
-unsigned long long gb_hash(unsigned long long hash, const void *data, size_t size)
+GB_API unsigned long long gb_hash(unsigned long long hash, const void *data, size_t size)
 {
     const unsigned char *bytes = data;
     for (size_t i = 0; i < size; ++i) {
@@ -100,7 +101,7 @@ unsigned long long gb_hash(unsigned long long hash, const void *data, size_t siz
     return hash;
 }
 
-void gb_format_double(char *out, size_t size, double value)
+GB_API void gb_format_double(char *out, size_t size, double value)
 {
     if (isnan(value)) {
         snprintf(out, size, "nan");
@@ -245,7 +246,7 @@ static void clear_outputs(gb_model *model)
     for (int vr = GB_VR_MIDSPAN_DEFLECTION; vr < GB_VR_COUNT; ++vr) model->values[vr] = 0.0;
 }
 
-gb_model *gb_create(gb_log_fn log, void *user)
+GB_API gb_model *gb_create(gb_log_fn log, void *user)
 {
     gb_model *model = calloc(1, sizeof *model);
     if (!model) return NULL;
@@ -255,7 +256,7 @@ gb_model *gb_create(gb_log_fn log, void *user)
     return model;
 }
 
-void gb_reset(gb_model *model)
+GB_API void gb_reset(gb_model *model)
 {
     if (!model) return;
     release_solver(model);
@@ -268,24 +269,24 @@ void gb_reset(gb_model *model)
     model->current = 0;
 }
 
-void gb_free(gb_model *model)
+GB_API void gb_free(gb_model *model)
 {
     if (!model) return;
     release_solver(model);
     free(model);
 }
 
-const char *gb_last_message(const gb_model *model)
+GB_API const char *gb_last_message(const gb_model *model)
 {
     return model ? model->message : "";
 }
 
-const char *gb_variable_name(unsigned int vr)
+GB_API const char *gb_variable_name(unsigned int vr)
 {
     return vr < GB_VR_COUNT ? VARIABLES[vr].name : NULL;
 }
 
-gb_kind gb_variable_kind(unsigned int vr)
+GB_API gb_kind gb_variable_kind(unsigned int vr)
 {
     return vr < GB_VR_COUNT ? VARIABLES[vr].kind : GB_KIND_NONE;
 }
@@ -302,9 +303,12 @@ static gb_status check_reference(const gb_model *model, unsigned int vr, gb_kind
     return GB_OK;
 }
 
-static gb_status set_value(gb_model *model, unsigned int vr, double value, gb_kind kind)
+/* Whether variable vr of this kind may take value now (GB_ERROR with the message if not);
+ * *value becomes the value stored (a boolean as 0 or 1). */
+static gb_status admit(const gb_model *model, unsigned int vr, double *value_io, gb_kind kind)
 {
     if (!model) return GB_ERROR;
+    double value = *value_io;
     if (check_reference(model, vr, kind) != GB_OK) return GB_ERROR;
     const variable *v = &VARIABLES[vr];
     char allowed[GB_SHORT_MESSAGE];
@@ -329,21 +333,45 @@ static gb_status set_value(gb_model *model, unsigned int vr, double value, gb_ki
         return kind == GB_KIND_REAL ? refuse_real(model, v->name, value, range)
                                     : refuse_integer(model, v->name, (long)value, range);
     }
+    *value_io = value;
+    return GB_OK;
+}
+
+static gb_status set_value(gb_model *model, unsigned int vr, double value, gb_kind kind)
+{
+    if (admit(model, vr, &value, kind) != GB_OK) return GB_ERROR;
     model->values[vr] = value;
     return GB_OK;
 }
 
-gb_status gb_set_real(gb_model *model, unsigned int vr, double value)
+GB_API gb_status gb_check_real(const gb_model *model, unsigned int vr, double value)
+{
+    return admit(model, vr, &value, GB_KIND_REAL);
+}
+
+GB_API gb_status gb_check_integer(const gb_model *model, unsigned int vr, int value)
+{
+    double x = (double)value;
+    return admit(model, vr, &x, GB_KIND_INTEGER);
+}
+
+GB_API gb_status gb_check_boolean(const gb_model *model, unsigned int vr, int value)
+{
+    double x = value ? 1.0 : 0.0;
+    return admit(model, vr, &x, GB_KIND_BOOLEAN);
+}
+
+GB_API gb_status gb_set_real(gb_model *model, unsigned int vr, double value)
 {
     return set_value(model, vr, value, GB_KIND_REAL);
 }
 
-gb_status gb_set_integer(gb_model *model, unsigned int vr, int value)
+GB_API gb_status gb_set_integer(gb_model *model, unsigned int vr, int value)
 {
     return set_value(model, vr, (double)value, GB_KIND_INTEGER);
 }
 
-gb_status gb_set_boolean(gb_model *model, unsigned int vr, int value)
+GB_API gb_status gb_set_boolean(gb_model *model, unsigned int vr, int value)
 {
     return set_value(model, vr, value ? 1.0 : 0.0, GB_KIND_BOOLEAN);
 }
@@ -356,12 +384,12 @@ static gb_status get_value(const gb_model *model, unsigned int vr, gb_kind kind,
     return GB_OK;
 }
 
-gb_status gb_get_real(const gb_model *model, unsigned int vr, double *value)
+GB_API gb_status gb_get_real(const gb_model *model, unsigned int vr, double *value)
 {
     return get_value(model, vr, GB_KIND_REAL, value);
 }
 
-gb_status gb_get_integer(const gb_model *model, unsigned int vr, int *value)
+GB_API gb_status gb_get_integer(const gb_model *model, unsigned int vr, int *value)
 {
     double x = 0.0;
     gb_status status = get_value(model, vr, GB_KIND_INTEGER, &x);
@@ -369,7 +397,7 @@ gb_status gb_get_integer(const gb_model *model, unsigned int vr, int *value)
     return status;
 }
 
-gb_status gb_get_boolean(const gb_model *model, unsigned int vr, int *value)
+GB_API gb_status gb_get_boolean(const gb_model *model, unsigned int vr, int *value)
 {
     double x = 0.0;
     gb_status status = get_value(model, vr, GB_KIND_BOOLEAN, &x);
@@ -480,7 +508,7 @@ static void update_outputs(gb_model *model, const double *bead)
     for (int i = 0; i < 7; ++i) model->values[GB_VR_MIDSPAN_DEFLECTION + i] = out[i];
 }
 
-gb_status gb_setup_experiment(gb_model *model, double start_time)
+GB_API gb_status gb_setup_experiment(gb_model *model, double start_time)
 {
     if (!model) return GB_ERROR;
     if (!isfinite(start_time)) return refuse_real(model, "startTime", start_time, "a finite real number");
@@ -488,7 +516,7 @@ gb_status gb_setup_experiment(gb_model *model, double start_time)
     return GB_OK;
 }
 
-gb_status gb_initialize(gb_model *model)
+GB_API gb_status gb_initialize(gb_model *model)
 {
     if (!model) return GB_ERROR;
     release_solver(model);
@@ -509,19 +537,30 @@ gb_status gb_initialize(gb_model *model)
     return GB_OK;
 }
 
-int gb_initialized(const gb_model *model)
+GB_API int gb_initialized(const gb_model *model)
 {
     return model && model->initialized;
 }
 
-double gb_time(const gb_model *model)
+GB_API double gb_time(const gb_model *model)
 {
     return model ? model->time : 0.0;
 }
 
-int gb_stopped(const gb_model *model)
+GB_API int gb_stopped(const gb_model *model)
 {
     return model && model->stopped;
+}
+
+GB_API double gb_stop_time_reached(const gb_model *model)
+{
+    return model ? model->stop_time_reached : 0.0;
+}
+
+GB_API double gb_internal_steps(const gb_model *model, double step_size)
+{
+    if (!model || !(step_size > 0.0)) return 0.0;
+    return ceil(step_size / model->values[GB_VR_SOLVER_INTERNAL_STEP]);
 }
 
 /* ---- the communication step ------------------------------------------------------------------ */
@@ -535,7 +574,7 @@ static gb_status discard(gb_model *model, double current_time, const char *what)
     return GB_DISCARD;
 }
 
-gb_status gb_do_step(gb_model *model, double current_time, double step_size)
+GB_API gb_status gb_do_step(gb_model *model, double current_time, double step_size)
 {
     if (!model) return GB_ERROR;
     char text[GB_MESSAGE_SIZE], number[40], other[40];
@@ -608,6 +647,7 @@ gb_status gb_do_step(gb_model *model, double current_time, double step_size)
         update_outputs(model, segment.bead);
         model->values[GB_VR_ESCAPED] = 1.0;
         model->stopped = 1;
+        model->stop_time_reached = model->start_time + segment.t_escape;
         snprintf(model->stop_message, sizeof model->stop_message,
                  "the beam escaped from the potential well at t = %.9g s (%s)", model->start_time + segment.t_escape,
                  segment.message);
@@ -616,6 +656,7 @@ gb_status gb_do_step(gb_model *model, double current_time, double step_size)
     default:
         model->time = now + step_size;
         model->stopped = 1;
+        model->stop_time_reached = model->time;
         gb_format_double(number, sizeof number, now);
         snprintf(model->stop_message, sizeof model->stop_message, "the solver failed in the step from t = %s: %s",
                  number, segment.message);
@@ -643,7 +684,7 @@ static int reserve(gb_state *state, size_t count)
     return 0;
 }
 
-gb_status gb_get_state(gb_model *model, gb_state **state)
+GB_API gb_status gb_get_state(gb_model *model, gb_state **state)
 {
     if (!model || !state) return GB_ERROR;
     int fresh = *state == NULL;
@@ -703,7 +744,7 @@ static gb_status check_signature(const gb_model *model, const gb_solver *solver,
     return GB_OK;
 }
 
-gb_status gb_set_state(gb_model *model, const gb_state *state)
+GB_API gb_status gb_set_state(gb_model *model, const gb_state *state)
 {
     if (!model) return GB_ERROR;
     if (!state) return refuse_state(model, "NULL", "a state of this FMU");
@@ -748,7 +789,7 @@ gb_status gb_set_state(gb_model *model, const gb_state *state)
     return GB_OK;
 }
 
-void gb_state_free(gb_state *state)
+GB_API void gb_state_free(gb_state *state)
 {
     if (!state) return;
     free(state->solver.memory);
@@ -764,7 +805,7 @@ static size_t state_bytes(int n, int k, size_t message)
          + 8 * (2 + 4 * (size_t)n + (size_t)n * (size_t)k) + 8;  /* solver state; checksum */
 }
 
-size_t gb_serialized_size(const gb_state *state)
+GB_API size_t gb_serialized_size(const gb_state *state)
 {
     if (!state) return 0;
     return state_bytes(state->n, state->k, strlen(state->stop_message));
@@ -813,7 +854,7 @@ static double get_f64(const unsigned char **b)
     return x;
 }
 
-gb_status gb_serialize(gb_model *model, const gb_state *state, unsigned char *buffer, size_t size)
+GB_API gb_status gb_serialize(gb_model *model, const gb_state *state, unsigned char *buffer, size_t size)
 {
     if (!state || !buffer) {
         if (model) emit(model, GB_ERROR, "fmi2SerializeFMUstate: no state or no buffer");
@@ -854,7 +895,7 @@ gb_status gb_serialize(gb_model *model, const gb_state *state, unsigned char *bu
     return GB_OK;
 }
 
-gb_status gb_deserialize(gb_model *model, const unsigned char *buffer, size_t size, gb_state **state)
+GB_API gb_status gb_deserialize(gb_model *model, const unsigned char *buffer, size_t size, gb_state **state)
 {
     if (!model || !state) return GB_ERROR;
     char number[40];
@@ -876,17 +917,14 @@ gb_status gb_deserialize(gb_model *model, const unsigned char *buffer, size_t si
     const unsigned char *tail = buffer + size - 8;
     if (gb_hash(1469598103934665603ULL, buffer, size - 8) != get_u64(&tail))
         return refuse_state(model, "damaged bytes (checksum)", expected);
-    gb_state *st = *state;
-    int fresh = st == NULL;
-    if (fresh) {
-        st = calloc(1, sizeof *st);
-        if (!st) {
-            emit(model, GB_ERROR, "out of memory reading the FMU state");
-            return GB_ERROR;
-        }
+    /* into a new state, so bytes refused below leave the caller's *state as it was */
+    gb_state *st = calloc(1, sizeof *st);
+    if (!st) {
+        emit(model, GB_ERROR, "out of memory reading the FMU state");
+        return GB_ERROR;
     }
     if (reserve(st, (size_t)n * k) != 0) {
-        if (fresh) gb_state_free(st);
+        gb_state_free(st);
         emit(model, GB_ERROR, "out of memory reading the FMU state");
         return GB_ERROR;
     }
@@ -926,10 +964,11 @@ gb_status gb_deserialize(gb_model *model, const unsigned char *buffer, size_t si
             }
         }
         if (status != GB_OK) {
-            if (fresh) gb_state_free(st);
+            gb_state_free(st);
             return GB_ERROR;
         }
     }
+    gb_state_free(*state);
     *state = st;
     return GB_OK;
 }

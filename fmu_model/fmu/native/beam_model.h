@@ -76,7 +76,20 @@
 extern "C" {
 #endif
 
+/* Linkage of every gb_* function. Empty (external) when the model is compiled file by
+ * file (the tests drive it through ctypes); the FMUs compile it as one translation unit
+ * (granbeam_fmi2.c, granbeam_fmi3.c) with GB_API static, so only the fmi2* / fmi3*
+ * entry points are external and the sources link beside any other FMU's. */
+#ifndef GB_API
+#define GB_API
+#endif
+
 #define GB_MODEL_VERSION "1"          /* of this API; additive changes keep it */
+/* Internal steps one doStep may take when the master declared no stop time (about 2 s of
+ * computing for one mode; 24 s of model time at the default internal step): a longer step
+ * is refused at once rather than hold the master for hours. With a stop time the work
+ * of a call is bounded by it. */
+#define GB_MAX_STEPS_PER_CALL 10000000.0
 #define GB_MAX_MODES 5                /* interface.MAX_MODES */
 #define GB_GAUGE_COUNT 3              /* interface.GAUGE_COUNT */
 
@@ -148,66 +161,78 @@ typedef struct gb_state gb_state;   /* a copy of everything gb_model holds that 
 
 /* A model with every variable at its interface start value, not initialized.
  * log may be NULL (messages are then only kept for gb_last_message). NULL when out of memory. */
-gb_model *gb_create(gb_log_fn log, void *user);
-void gb_free(gb_model *model);                       /* NULL is allowed */
-void gb_reset(gb_model *model);                      /* as just after gb_create (fmi2Reset) */
+GB_API gb_model *gb_create(gb_log_fn log, void *user);
+GB_API void gb_free(gb_model *model);                       /* NULL is allowed */
+GB_API void gb_reset(gb_model *model);                      /* as just after gb_create (fmi2Reset) */
 
 /* The last message logged at GB_WARNING or worse ("" if none). Valid until the next call. */
-const char *gb_last_message(const gb_model *model);
+GB_API const char *gb_last_message(const gb_model *model);
 
 /* The variable table: name as in interface.py (NULL for an unknown reference), kind. */
-const char *gb_variable_name(unsigned int vr);
-gb_kind gb_variable_kind(unsigned int vr);
+GB_API const char *gb_variable_name(unsigned int vr);
+GB_API gb_kind gb_variable_kind(unsigned int vr);
 
 /* Set a variable. GB_ERROR, with a logged message and the value unchanged, when the
  * reference is unknown or of another kind, the variable is read only (outputs,
  * solver.min_step), a fixed parameter is set after gb_initialize, or the value is NaN,
  * infinite or out of its range (interface.py; slave.check_value). Booleans: 0 = false. */
-gb_status gb_set_real(gb_model *model, unsigned int vr, double value);
-gb_status gb_set_integer(gb_model *model, unsigned int vr, int value);
-gb_status gb_set_boolean(gb_model *model, unsigned int vr, int value);
+GB_API gb_status gb_set_real(gb_model *model, unsigned int vr, double value);
+GB_API gb_status gb_set_integer(gb_model *model, unsigned int vr, int value);
+GB_API gb_status gb_set_boolean(gb_model *model, unsigned int vr, int value);
+
+/* The checks of gb_set_* without the write: GB_OK if gb_set_* would take the value, else
+ * GB_ERROR with the message gb_set_* would log. The FMI layers check a whole array first
+ * and write it only if every value is taken (a set is all or nothing). */
+GB_API gb_status gb_check_real(const gb_model *model, unsigned int vr, double value);
+GB_API gb_status gb_check_integer(const gb_model *model, unsigned int vr, int value);
+GB_API gb_status gb_check_boolean(const gb_model *model, unsigned int vr, int value);
 
 /* Get any variable of that kind (parameters, inputs, outputs, solver.min_step). */
-gb_status gb_get_real(const gb_model *model, unsigned int vr, double *value);
-gb_status gb_get_integer(const gb_model *model, unsigned int vr, int *value);
-gb_status gb_get_boolean(const gb_model *model, unsigned int vr, int *value);
+GB_API gb_status gb_get_real(const gb_model *model, unsigned int vr, double *value);
+GB_API gb_status gb_get_integer(const gb_model *model, unsigned int vr, int *value);
+GB_API gb_status gb_get_boolean(const gb_model *model, unsigned int vr, int *value);
 
 /* fmi2SetupExperiment: the FMU time at which the solver's time 0 lies. GB_ERROR if not finite. */
-gb_status gb_setup_experiment(gb_model *model, double start_time);
+GB_API gb_status gb_setup_experiment(gb_model *model, double start_time);
 
 /* fmi2ExitInitializationMode: check the parameters together (positions on the beam,
  * modes with mode, the drive off the nodes), build the system and the sum-of-
  * exponentials memory, start from rest. GB_ERROR with a message naming the variable;
  * the model then stays uninitialized and may be corrected and initialized again. */
-gb_status gb_initialize(gb_model *model);
-int gb_initialized(const gb_model *model);
+GB_API gb_status gb_initialize(gb_model *model);
+GB_API int gb_initialized(const gb_model *model);
 
 /* fmi2DoStep: advance from current_time (must be the model's time) by step_size
  * (>= solver.min_step), with F_d and the sine source (source.F0, source.frequency)
  * held as set before the call. GB_OK, GB_DISCARD (refused, nothing changed),
  * GB_ESCAPED, GB_STEP_TOO_LARGE or GB_ERROR (not initialized). */
-gb_status gb_do_step(gb_model *model, double current_time, double step_size);
+GB_API gb_status gb_do_step(gb_model *model, double current_time, double step_size);
 
-double gb_time(const gb_model *model);      /* FMU time reached (fmi2LastSuccessfulTime) */
-int gb_stopped(const gb_model *model);      /* 1 once escaped or failed (fmi2Terminated) */
+GB_API double gb_time(const gb_model *model);      /* FMU time reached (fmi2LastSuccessfulTime) */
+GB_API int gb_stopped(const gb_model *model);      /* 1 once escaped or failed (fmi2Terminated) */
+/* FMU time at which the beam escaped in the last gb_do_step that returned GB_ESCAPED (the
+ * early-return time of FMI 3); the end of that step for GB_STEP_TOO_LARGE. */
+GB_API double gb_stop_time_reached(const gb_model *model);
+/* Internal steps a doStep of step_size takes (its cost; compare GB_MAX_STEPS_PER_CALL). */
+GB_API double gb_internal_steps(const gb_model *model, double step_size);
 
 /* FMU state. gb_get_state copies the model into *state, allocating it when *state is
  * NULL (then release it with gb_state_free); an existing state is overwritten in place.
  * gb_set_state restores a state of any instance of this model: if its fixed parameters
  * differ from the model's, the model is rebuilt from them. A rolled-back step redone
  * from a set state gives the same bits. */
-gb_status gb_get_state(gb_model *model, gb_state **state);
-gb_status gb_set_state(gb_model *model, const gb_state *state);
-void gb_state_free(gb_state *state);                  /* NULL is allowed */
+GB_API gb_status gb_get_state(gb_model *model, gb_state **state);
+GB_API gb_status gb_set_state(gb_model *model, const gb_state *state);
+GB_API void gb_state_free(gb_state *state);                  /* NULL is allowed */
 
 /* Byte form of a state: versioned and checksummed; it records the parameters and
  * the fingerprint of the memory built from them, and gb_deserialize refuses (GB_ERROR,
  * logged) bytes of another version, damaged bytes, or bytes whose memory this
  * build would not rebuild from the same parameters. gb_deserialize allocates *state
- * when it is NULL, as gb_get_state. */
-size_t gb_serialized_size(const gb_state *state);
-gb_status gb_serialize(gb_model *model, const gb_state *state, unsigned char *buffer, size_t size);
-gb_status gb_deserialize(gb_model *model, const unsigned char *buffer, size_t size, gb_state **state);
+ * when it is NULL, as gb_get_state; bytes it refuses leave *state as it was. */
+GB_API size_t gb_serialized_size(const gb_state *state);
+GB_API gb_status gb_serialize(gb_model *model, const gb_state *state, unsigned char *buffer, size_t size);
+GB_API gb_status gb_deserialize(gb_model *model, const unsigned char *buffer, size_t size, gb_state **state);
 
 #ifdef __cplusplus
 }

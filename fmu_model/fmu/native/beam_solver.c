@@ -17,7 +17,7 @@ static void free_step(gb_step *c)
     c->valid = 0;
 }
 
-void gb_solver_free(gb_solver *solver)
+GB_API void gb_solver_free(gb_solver *solver)
 {
     gb_soe_free(&solver->soe);
     for (int i = 0; i < GB_STEP_CACHE; ++i) free_step(&solver->cache[i]);
@@ -28,7 +28,7 @@ void gb_solver_free(gb_solver *solver)
     solver->force = solver->checkpoint[0] = solver->checkpoint[1] = solver->fine = NULL;
 }
 
-int gb_solver_init(gb_solver *solver, const gb_parameters *par, char *message, size_t size)
+GB_API int gb_solver_init(gb_solver *solver, const gb_parameters *par, char *message, size_t size)
 {
     memset(solver, 0, sizeof *solver);
     if (gb_modal_system(par, &solver->sys, message, size) != 0) return -1;
@@ -73,7 +73,7 @@ int gb_solver_init(gb_solver *solver, const gb_parameters *par, char *message, s
     return 0;
 }
 
-void gb_solver_initial_state(const gb_solver *solver, gb_solver_state *state)
+GB_API void gb_solver_initial_state(const gb_solver *solver, gb_solver_state *state)
 {
     state->time = state->phase = 0.0;
     for (int i = 0; i < GB_MAX_MODES; ++i) state->x[i] = state->v[i] = state->p[i] = state->v0[i] = 0.0;
@@ -307,7 +307,7 @@ static void run_fast(gb_solver *solver, const gb_solver_state *start, gb_solver_
 }
 
 /* Solver.run with record_every = None: the number of steps and their length for a duration */
-void gb_run_segment(gb_solver *solver, const gb_solver_state *start, gb_solver_state *end, double duration,
+GB_API void gb_run_segment(gb_solver *solver, const gb_solver_state *start, gb_solver_state *end, double duration,
                     const gb_forcing *forcing, gb_segment *out)
 {
     out->message[0] = '\0';

@@ -75,7 +75,7 @@ static void cubic_grid(gb_system *sys)
     }
 }
 
-int gb_modal_system(const gb_parameters *par, gb_system *sys, char *message, size_t size)
+GB_API int gb_modal_system(const gb_parameters *par, gb_system *sys, char *message, size_t size)
 {
     double length = par->length;
     char allowed[160], number[40];
