@@ -149,6 +149,7 @@ def _model_structure() -> ElementTree.Element:
 
 
 # -- FMI 3.0 -------------------------------------------------------------------------------------
+FMI3_TIME_REFERENCE = len(VARIABLES)  # the independent variable `time` (VR_TIME of fmi3_cosimulation.c)
 FMI3_TYPES = {Kind.REAL: "Float64", Kind.INTEGER: "Int32", Kind.BOOLEAN: "Boolean"}
 CAPABILITIES_FMI3 = {
     "canHandleVariableCommunicationStepSize": "true",
@@ -201,6 +202,9 @@ def model_description_fmi3(*, token: str, version: str, generation_tool: str,
     ElementTree.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=repr(DEFAULT_STOP_TIME),
                            stepSize=repr(DEFAULT_COMMUNICATION_STEP))
     variables = ElementTree.SubElement(root, "ModelVariables")
+    ElementTree.SubElement(variables, "Float64", name="time", valueReference=str(FMI3_TIME_REFERENCE),
+                           causality="independent", variability="continuous", unit="s",
+                           description="simulation time (read only)")
     structure = ElementTree.Element("ModelStructure")
     outputs, unknowns = [], []
     for reference, variable, names in fmi3_variables():

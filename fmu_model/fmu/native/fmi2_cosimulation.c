@@ -106,10 +106,25 @@ static const char *category_of(fmi2Status status) {
     }
 }
 
+/* message with every % doubled, into text: a host that formats the logger's message
+ * (printf-like, as FMI 2.0 says) and one that does not (fmpy's ctypes callback, FMI 3.0)
+ * both show the text. */
+static void escape_percent(char *text, size_t size, const char *message)
+{
+    size_t i = 0;
+    for (; *message != '\0' && i + 2 < size; message++) {
+        if (*message == '%') {
+            text[i++] = '%';
+        }
+        text[i++] = *message;
+    }
+    text[i] = '\0';
+}
+
 static void emit_host(fmi2CallbackLogger logger, fmi2ComponentEnvironment environment, const char *name,
                       fmi2Status status, const char *category, const char *message) {
     char text[1024];
-    gb_escape_percent(text, sizeof text, message);
+    escape_percent(text, sizeof text, message);
     logger(environment, name, status, category, text);
 }
 

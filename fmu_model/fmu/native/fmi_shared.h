@@ -1,5 +1,4 @@
-/* What the FMI 2.0 and FMI 3.0 layers share: the build's start values and the text a
- * host's logger gets. Included once by each layer (fmi2_cosimulation.c,
+/* What the FMI 2.0 and FMI 3.0 layers share: the build's start values. Included once by each layer (fmi2_cosimulation.c,
  * fmi3_cosimulation.c) after its build header, so everything here is static.
  *
  * The build header (fmi2_build.h or fmi3_build.h, written by `granbeam fmu build`) gives
@@ -31,21 +30,6 @@ static gb_status gb_apply_build_starts(gb_model *model)
         }
     }
     return GB_OK;
-}
-
-/* message with every % doubled, into text: a host that formats the logger's message
- * (printf-like, as FMI 2.0 says) and one that does not (fmpy's ctypes callback, FMI 3.0)
- * both show the text. FMI 3.0 messages are not formats, so its layer passes them as they are. */
-static void gb_escape_percent(char *text, size_t size, const char *message)
-{
-    size_t i = 0;
-    for (; *message != '\0' && i + 2 < size; message++) {
-        if (*message == '%') {
-            text[i++] = '%';
-        }
-        text[i++] = *message;
-    }
-    text[i] = '\0';
 }
 
 #endif /* GB_FMI_SHARED_H */
