@@ -313,3 +313,13 @@ def test_cli_builds_fmi3_and_refuses_it_for_pythonfmu(tmp_path, capsys):
         main(["fmu", "build", "--fmi", "4", "--out", str(tmp_path / "q.fmu")])
     assert exit_info.value.code == 2
     assert not (tmp_path / "p.fmu").exists() and not (tmp_path / "q.fmu").exists()
+
+
+def test_fmu_manipulation_toolbox_checks_pass(fmu3):
+    """FMU Manipulation Toolbox's -check: the FMI 3.0 XSD and its semantic checks."""
+    from test_fmu_native import fmutool_check
+
+    done = fmutool_check(fmu3)
+    text = done.stdout + done.stderr
+    assert done.returncode == 0, text
+    assert "compliant with FMI-3.0" in text and "No semantic error against the FMI-3 standard" in text

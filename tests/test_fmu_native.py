@@ -488,3 +488,97 @@ def test_fmpy_in_a_fresh_venv_without_granbeam(native_fmu, fresh_fmpy_venv, tmp_
     got = np.array(json.loads(done.stdout))
     reference = native_outputs(default_values({"source.F0": F0}), [DT] * 60)["midspan.deflection"]
     assert np.max(np.abs(got - reference)) <= SAME_CALLS * np.max(np.abs(reference))
+
+
+# -- the state machine and hostile calls (tests/c_master/fmi2_hostile.c) -------------------------
+HOSTILE_SOURCE = Path(__file__).parent / "c_master" / "fmi2_hostile.c"
+CC = shutil.which("cc") or shutil.which("gcc")
+
+
+def hostile_master(unzipped: Path, out: Path, flags=()) -> Path:
+    subprocess.run([CC, "-std=c99", "-g", "-O1", *flags, "-Wall", "-Wextra", "-Werror", f"-I{unzipped / 'sources'}",
+                    "-o", str(out), str(HOSTILE_SOURCE), "-ldl", "-lm"], check=True)
+    return out
+
+
+def hostile_checks_pass(done: subprocess.CompletedProcess) -> int:
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "\n0 failed" in done.stdout and "FAIL" not in done.stdout
+    return done.stdout.count("PASS ")
+
+
+@pytest.fixture(scope="module")
+def hostile(unzipped, tmp_path_factory):
+    if CC is None:
+        pytest.skip("no C compiler")
+    return hostile_master(unzipped, tmp_path_factory.mktemp("hostile") / "fmi2_hostile")
+
+
+def test_every_call_in_every_state_and_the_hostile_calls(hostile, unzipped, guid):
+    """Each of the 30 co-simulation calls in each of the six states (instantiated, initialization
+    mode, step complete, step failed, terminated, error) against the standard's table in
+    fmi2_hostile.c; then NaN, infinities, wrong references, NULL arrays, truncated and corrupted
+    states, steps past the stop time and calls after an error: each an error status, every readable
+    value unchanged, and fmi2SetFMUstate recovers the instance bit for bit."""
+    done = subprocess.run([str(hostile), str(library(unzipped)), guid], env={}, capture_output=True, text=True,
+                          timeout=300)
+    assert hostile_checks_pass(done) > 400
+    assert "PASS fmi2SetReal {beam.length = 0.7, load.order = 2.5}: fmi2Error naming load.order" in done.stdout
+
+
+def test_hostile_master_under_sanitizers(unzipped, guid, tmp_path):
+    """The FMU's sources and the hostile master both built with -fsanitize=address,undefined."""
+    if CC is None:
+        pytest.skip("no C compiler")
+    flags = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all"]
+    sanitized = tmp_path / "sanitized.so"
+    try:
+        subprocess.run([CC, "-std=c99", "-g", "-O1", *flags, "-fPIC", "-shared", f"-I{unzipped / 'sources'}", "-o",
+                        str(sanitized), str(unzipped / "sources" / UNIT[2]), "-lm"], check=True, capture_output=True)
+        binary = hostile_master(unzipped, tmp_path / "fmi2_hostile_asan", flags)
+    except subprocess.CalledProcessError:
+        pytest.skip("the compiler cannot build with -fsanitize=address,undefined")
+    done = subprocess.run([str(binary), str(sanitized), guid], capture_output=True, text=True, timeout=600,
+                          env={"ASAN_OPTIONS": "detect_leaks=1"})
+    hostile_checks_pass(done)
+
+
+@pytest.mark.slow
+def test_hostile_master_under_valgrind(hostile, unzipped, guid):
+    if shutil.which("valgrind") is None:
+        pytest.skip("no valgrind")
+    done = subprocess.run(["valgrind", "--error-exitcode=9", "--leak-check=full", "--errors-for-leak-kinds=definite",
+                           str(hostile), str(library(unzipped)), guid], env={}, capture_output=True, text=True,
+                          timeout=900)
+    hostile_checks_pass(done)
+    assert "ERROR SUMMARY: 0 errors" in done.stderr
+
+
+def test_sources_link_with_a_function_prefix_and_export_nothing_else(unzipped, tmp_path):
+    """FMI2_FUNCTION_PREFIX (the official header's) renames every entry point; the model's
+    functions have internal linkage (granbeam_fmi2.c), so no gb_* symbol is global."""
+    if CC is None:
+        pytest.skip("no C compiler")
+    obj = tmp_path / "prefixed.o"
+    subprocess.run([CC, "-std=c99", "-O2", "-c", "-Wall", "-Wextra", "-pedantic", "-Werror",
+                    "-DFMI2_FUNCTION_PREFIX=GranularBeam_", f"-I{unzipped / 'sources'}", "-o", str(obj),
+                    str(unzipped / "sources" / UNIT[2])], check=True)
+    table = subprocess.run(["nm", "--defined-only", "-g", str(obj)], capture_output=True, text=True,
+                           check=True).stdout.split("\n")
+    names = [line.split()[-1] for line in table if line.strip()]
+    assert names and all(n.startswith("GranularBeam_fmi2") for n in names), names
+
+
+def fmutool_check(path: Path) -> subprocess.CompletedProcess:
+    pytest.importorskip("fmu_manipulation_toolbox")
+    return subprocess.run([sys.executable, "-c", "import sys; from fmu_manipulation_toolbox.cli.fmutool import "
+                           "fmutool; sys.argv = ['fmutool', '-input', sys.argv[1], '-check']; fmutool()", str(path)],
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_fmu_manipulation_toolbox_checks_pass(native_fmu):
+    """FMU Manipulation Toolbox's -check: the FMI 2.0 XSD and its semantic checks."""
+    done = fmutool_check(native_fmu)
+    text = done.stdout + done.stderr
+    assert done.returncode == 0, text
+    assert "compliant with FMI-2.0" in text and "No semantic error against the FMI-2 standard" in text
