@@ -549,6 +549,41 @@ def test_bad_value_is_refused_with_the_python_message(lib, name, value):
         native.close()
 
 
+def test_modeldescription_bounds_are_the_model_ranges(lib):
+    """Every min/max of the interface (the modelDescription's, inclusive as in FMI) is the range
+    the C model and the Python check take: the bound is accepted, the next double outside it is
+    refused by both. Open bounds (1 < q < 2, > 0) are the nearest doubles inside them, so the
+    C's strict comparisons and the XML's inclusive ones agree to the last bit."""
+    lib.gb_check_real.restype, lib.gb_check_real.argtypes = ctypes.c_int, [ctypes.c_void_p, ctypes.c_uint,
+                                                                           ctypes.c_double]
+    lib.gb_check_integer.restype, lib.gb_check_integer.argtypes = ctypes.c_int, [ctypes.c_void_p, ctypes.c_uint,
+                                                                                 ctypes.c_int]
+    native = NativeBeam(lib)
+    bounded = [v for v in VARIABLES if v.minimum is not None or v.maximum is not None]
+    try:
+        assert {v.name for v in bounded} >= {"load.order", "beam.length", "source.frequency", "modes"}
+        for variable in bounded:
+            check = lib.gb_check_real if variable.kind is Kind.REAL else lib.gb_check_integer
+            for bound, outward in ((variable.minimum, -math.inf), (variable.maximum, math.inf)):
+                if bound is None:
+                    continue
+                if variable.kind is Kind.REAL:
+                    outside = math.nextafter(bound, outward)
+                else:
+                    outside = bound + (1 if outward > 0 else -1)
+                assert check(native.model, VR[variable.name], bound) == GB_OK, (variable.name, bound)
+                check_value(variable.name, bound, start_values())
+                assert check(native.model, VR[variable.name], outside) == GB_ERROR, (variable.name, outside)
+                with pytest.raises(ParameterError):
+                    check_value(variable.name, outside, start_values())
+        unbounded = {v.name for v in VARIABLES if v.role in (Role.FIXED, Role.TUNABLE) and v.kind is Kind.REAL
+                     and v.minimum is None and v.maximum is None}
+        assert unbounded == {"load.cubic_stiffness"}  # any finite value (softening or hardening)
+        assert native.get("beam.length") == 0.22  # a check writes nothing
+    finally:
+        native.close()
+
+
 def test_read_only_fixed_and_mistyped_variables_are_refused(lib):
     native = NativeBeam(lib)
     try:
