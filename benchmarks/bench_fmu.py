@@ -17,6 +17,12 @@ every step), over ``--duration`` s of simulated time, one and three modes:
 Then the targets of issue 11 against these numbers (20 kHz, one mode unless said).
 
     .venv/bin/python benchmarks/bench_fmu.py [--duration 0.2] [--write benchmarks/RESULTS-fmu.md]
+
+``--fmi3`` measures only the native FMUs' FMI 2.0 and FMI 3.0 builds side by side (the C
+masters of tests/c_master and fmpy's FMU2Slave / FMU3Slave, 20 kHz) and the longest doStep the
+FMUs accept without a stop time (GB_MAX_STEPS_PER_CALL internal steps), one and five modes:
+
+    .venv/bin/python benchmarks/bench_fmu.py --fmi3 [--write-fmi3 FILE]
 """
 
 from __future__ import annotations
@@ -46,6 +52,8 @@ F0 = 2.0  # N
 FREQUENCY = 350.0  # Hz
 RUN_CALLS = "Solver.run calls alone, one per step"
 MASTER = Path(__file__).resolve().parent.parent / "tests" / "c_master" / "granbeam_master.c"
+MASTER3 = MASTER.parent / "fmi3_master.c"
+MAX_STEPS_PER_CALL = 1_000_000  # GB_MAX_STEPS_PER_CALL of native/beam_model.h
 
 
 def clocks() -> tuple[float, float]:
@@ -194,6 +202,102 @@ class CMaster:
                 "instantiate": float(values["instantiate_to_first_step_s"])}
 
 
+class CMaster3:
+    """The FMI 3.0 C master of the tests, compiled against the FMI 3.0 FMU's own sources/."""
+
+    def __init__(self, path: Path, folder: Path) -> None:
+        with zipfile.ZipFile(path) as archive:
+            archive.extractall(folder / "fmu")
+        self.library = next((folder / "fmu" / "binaries").glob("*/GranularBeam.so"))
+        self.guid = ElementTree.parse(folder / "fmu" / "modelDescription.xml").getroot().get("instantiationToken")
+        self.exe = folder / "fmi3_master"
+        compiler = shutil.which("cc") or shutil.which("gcc")
+        subprocess.run([compiler, "-std=c99", "-O2", f"-I{folder / 'fmu' / 'sources'}", "-o", str(self.exe),
+                        str(MASTER3), "-ldl", "-lm"], check=True)
+
+    bench = CMaster.bench
+
+
+def fmpy3_run(path: Path, duration: float, dt: float, n_modes: int) -> tuple[float, float]:
+    """fmpy's FMU3Slave: setFloat64 (F_d), doStep, getFloat64 of the seven real outputs each step."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi3 import FMU3Slave
+
+    description = read_model_description(str(path))
+    refs = {v.name: v.valueReference for v in description.modelVariables}
+    folder = extract(str(path))
+    fmu = FMU3Slave(guid=description.instantiationToken, unzipDirectory=folder, modelIdentifier="GranularBeam",
+                    instanceName="bench")
+    fmu.instantiate()
+    fmu.enterInitializationMode(startTime=0.0)
+    fmu.setInt32([refs["modes"]], [n_modes])
+    fmu.exitInitializationMode()
+    f_d = [refs["F_d"]]
+    out = [refs[n] for n in ("midspan.deflection", "midspan.velocity", "modal.displacement", "strain", "bead_force")]
+    n = round(duration / dt)
+    start = clocks()
+    t = 0.0
+    for _ in range(n):
+        fmu.setFloat64(f_d, [force_at(t)])
+        fmu.doStep(t, dt)
+        t += dt
+        fmu.getFloat64(out, nValues=7)
+    times = since(start)
+    fmu.terminate()
+    fmu.freeInstance()
+    shutil.rmtree(folder, ignore_errors=True)
+    return times
+
+
+def fmi3_section(repeats: int) -> str:
+    """The FMI 2.0 and FMI 3.0 native FMUs side by side, and the longest call without a stop time."""
+    global REPEATS
+    REPEATS = repeats
+    duration, rate = 0.2, 20_000.0
+    dt = 1.0 / rate
+    load_before = os.getloadavg()[0]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        two, three = build_fmu(tmp / "Two.fmu"), build_fmu(tmp / "Three.fmu", fmi=3)
+        master2, master3 = CMaster(two, tmp / "m2"), CMaster3(three, tmp / "m3")
+        for n_modes in MODES:
+            for host, master in (("FMI 2.0, C master", master2), ("FMI 3.0, C master", master3)):
+                runs = [master.bench(duration, dt, n_modes)["run"] for _ in range(REPEATS)]
+                rows.append((n_modes, host, min(runs, key=lambda times: times[1])))
+            rows.append((n_modes, "FMI 2.0, fmpy FMU2Slave", best(fmpy_run, two, duration, dt, n_modes)))
+            rows.append((n_modes, "FMI 3.0, fmpy FMU3Slave", best(fmpy3_run, three, duration, dt, n_modes)))
+        internal = default_values()["solver.internal_step"]
+        longest = 0.999 * MAX_STEPS_PER_CALL * internal  # s: just inside the limit
+        calls = {n: master2.bench(longest, longest, n)["instantiate"] for n in (1, 5)}
+    lines = [
+        "## FMU FMI 3.0: the native FMU as FMI 2.0 and FMI 3.0, and the longest call",
+        "",
+        f"Command: `.venv/bin/python benchmarks/bench_fmu.py --fmi3 --repeats {REPEATS}` "
+        f"({platform.processor() or platform.machine()}, {os.cpu_count()} cores, shared machine: load average "
+        f"{load_before:.1f} at the start, {os.getloadavg()[0]:.1f} at the end).",
+        "",
+        f"experiment-h45, 2 N at 350 Hz as F_d each step, the seven real outputs read each step, "
+        f"{duration:g} s at {rate / 1e3:g} kHz ({round(duration * rate)} doSteps), the run with the least CPU "
+        f"time of {REPEATS}.",
+        "",
+        "| modes | host | CPU (ms) | wall (ms) | CPU per doStep (us) |",
+        "|---:|---|---:|---:|---:|",
+    ]
+    for n_modes, host, (wall, cpu) in rows:
+        lines.append(f"| {n_modes} | {host} | {cpu * 1e3:.1f} | {wall * 1e3:.1f} | "
+                     f"{cpu / round(duration * rate) * 1e6:.2f} |")
+    lines += [
+        "",
+        f"The longest doStep accepted without a stop time ({MAX_STEPS_PER_CALL:.0e} internal steps, "
+        f"{longest:.3g} s of model time), one call from rest in the FMI 2.0 C master, wall time with "
+        f"instantiation: {calls[1]:.2f} s with one mode, {calls[5]:.2f} s with five. A longer step is refused at "
+        "once (tests/c_master/fmi2_hostile.c, fmi3_master.c).",
+        "",
+    ]
+    return "\n".join(lines)
+
+
 INSTANTIATE = """
 import json, sys, time
 from fmpy import extract, read_model_description
@@ -242,7 +346,15 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=0.2, help="simulated time per run (s)")
     parser.add_argument("--repeats", type=int, default=3, help="runs of each row; the least CPU time is kept")
     parser.add_argument("--write", type=Path, help="write the Markdown section to this file")
+    parser.add_argument("--fmi3", action="store_true", help="only the FMI 2.0 / FMI 3.0 comparison and the longest call")
+    parser.add_argument("--write-fmi3", type=Path, help="with --fmi3: write that section to this file")
     args = parser.parse_args()
+    if args.fmi3:
+        text = fmi3_section(args.repeats)
+        print(text)
+        if args.write_fmi3 is not None:
+            args.write_fmi3.write_text(text)
+        return 0
     REPEATS = args.repeats
     duration = args.duration
     load_before = os.getloadavg()[0]

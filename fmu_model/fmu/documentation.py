@@ -47,7 +47,7 @@ an error status and a message naming the variable, the value and the allowed ran
 several values is all or nothing. The instance is then in the error state: reset it, restore
 a state saved before, or free it.</li>
 <li>A step past the stop time of the experiment, or (with no stop time) a step of more than
-10<sup>7</sup> internal steps: refused at once with an error naming the times.</li>
+10<sup>6</sup> internal steps (2.4 s at the default internal step): refused at once with an error naming the times.</li>
 <li>A step below <code>solver.min_step</code> (internal_step / escape_refinement) or from a
 time that is not the FMU's: discarded, nothing changed.</li>
 <li>An escape: <code>escaped</code> true, finite outputs (the last state), the step ends

@@ -2,6 +2,8 @@
  * tests/test_fmu_fmi3.py): it loads the FMU's library with dlopen, as a tool does, and
  *
  *   fmi3_master run     LIB TOKEN STEPS DT F0 [MODES]  outputs after each step, F_d = F0 sin(2 pi 350 t)
+ *   fmi3_master bench   LIB TOKEN STEPS DT [MODES]     wall and CPU time of instantiate..first step and of
+ *                                                      the run (benchmarks/bench_fmu.py)
  *   fmi3_master hostile LIB TOKEN                      every call in every state against the state
  *                                                      machine, hostile calls, escape and early return:
  *                                                      one "PASS name" / "FAIL name" line each
@@ -11,6 +13,7 @@
  */
 #define _POSIX_C_SOURCE 200809L
 #include <dlfcn.h>
+#include <time.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -151,6 +154,44 @@ static int run(long steps, double dt, double amplitude, int modes) {
         }
         printf("\n");
     }
+    f.Terminate(c);
+    f.FreeInstance(c);
+    return 0;
+}
+
+static double clock_s(clockid_t clock) {
+    struct timespec t;
+    clock_gettime(clock, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+/* As granbeam_master.c bench: 2 N at 350 Hz as F_d each step, the outputs read each step. */
+static int bench(long steps, double dt, int modes) {
+    double t0 = clock_s(CLOCK_MONOTONIC), c0 = clock_s(CLOCK_PROCESS_CPUTIME_ID), t1, c1, t2, c2;
+    double out[N_OUTPUTS], reached;
+    fmi3Boolean terminate, early;
+    fmi3ValueReference vr = GB_VR_MODES;
+    fmi3Int32 value = modes;
+    fmi3Instance c = instantiate(0);
+    long k;
+    f.EnterInitializationMode(c, fmi3False, 0.0, 0.0, fmi3False, 0.0);
+    f.SetInt32(c, &vr, 1, &value, 1);
+    f.ExitInitializationMode(c);
+    step(c, 0.0, dt, 0.0, &terminate, &early, &reached);
+    t1 = clock_s(CLOCK_MONOTONIC);
+    c1 = clock_s(CLOCK_PROCESS_CPUTIME_ID);
+    for (k = 1; k < steps; k++) {
+        if (step(c, k * dt, dt, 2.0 * sin(6.283185307179586 * 350.0 * k * dt), &terminate, &early, &reached)
+            != fmi3OK) {
+            fprintf(stderr, "step %ld failed: %s\n", k, last_message);
+            return 1;
+        }
+        f.GetFloat64(c, OUTPUTS, 5, out, N_OUTPUTS);
+    }
+    t2 = clock_s(CLOCK_MONOTONIC);
+    c2 = clock_s(CLOCK_PROCESS_CPUTIME_ID);
+    printf("instantiate_to_first_step_s %.9g\ninstantiate_to_first_step_cpu_s %.9g\nrun_s %.9g\nrun_cpu_s %.9g\n"
+           "steps %ld\n", t1 - t0, c1 - c0, t2 - t1, c2 - c1, steps - 1);
     f.Terminate(c);
     f.FreeInstance(c);
     return 0;
@@ -551,7 +592,7 @@ static int hostile_checks(void) {
 
 int main(int argc, char **argv) {
     if (argc < 4) {
-        fprintf(stderr, "usage: %s run|hostile LIB TOKEN ...\n", argv[0]);
+        fprintf(stderr, "usage: %s run|bench|hostile LIB TOKEN ...\n", argv[0]);
         return 2;
     }
     load(argv[2]);
@@ -559,9 +600,12 @@ int main(int argc, char **argv) {
     if (strcmp(argv[1], "run") == 0 && argc >= 7) {
         return run(atol(argv[4]), atof(argv[5]), atof(argv[6]), argc > 7 ? atoi(argv[7]) : 1);
     }
+    if (strcmp(argv[1], "bench") == 0 && argc >= 6) {
+        return bench(atol(argv[4]), atof(argv[5]), argc > 6 ? atoi(argv[6]) : 1);
+    }
     if (strcmp(argv[1], "hostile") == 0) {
         return hostile_checks();
     }
-    fprintf(stderr, "usage: %s run|hostile LIB TOKEN ...\n", argv[0]);
+    fprintf(stderr, "usage: %s run|bench|hostile LIB TOKEN ...\n", argv[0]);
     return 2;
 }

@@ -85,11 +85,11 @@ extern "C" {
 #endif
 
 #define GB_MODEL_VERSION "1"          /* of this API; additive changes keep it */
-/* Internal steps one doStep may take when the master declared no stop time (about 2 s of
- * computing for one mode; 24 s of model time at the default internal step): a longer step
- * is refused at once rather than hold the master for hours. With a stop time the work
- * of a call is bounded by it. */
-#define GB_MAX_STEPS_PER_CALL 10000000.0
+/* Internal steps one doStep may take when the master declared no stop time (2.4 s of model
+ * time at the default internal step; the computing time it bounds is in
+ * benchmarks/RESULTS-fmu.md): a longer step is refused at once rather than hold the master
+ * for hours. With a stop time the work of a call is bounded by it. */
+#define GB_MAX_STEPS_PER_CALL 1000000.0
 #define GB_MAX_MODES 5                /* interface.MAX_MODES */
 #define GB_GAUGE_COUNT 3              /* interface.GAUGE_COUNT */
 
