@@ -91,6 +91,9 @@ def run_check(args: argparse.Namespace) -> int:
     with zipfile.ZipFile(args.path) as archive:
         if "modelDescription.xml" not in archive.namelist():
             raise opt.OptionError("FILE.fmu", f"{args.path}: not an FMU (no modelDescription.xml in the archive)")
+        if b'fmiVersion="3.0"' in archive.read("modelDescription.xml")[:1000]:
+            raise opt.OptionError("FILE.fmu", f"{args.path}: an FMI 3.0 FMU; check takes FMI 2.0 FMUs "
+                                  "(the FMI 3.0 FMU is checked by tests/test_fmu_fmi3.py)")
     from .fmu.reference_check import CHECK_TOLERANCE, check_fmu
 
     report = check_fmu(args.path)

@@ -323,3 +323,13 @@ def test_fmu_manipulation_toolbox_checks_pass(fmu3):
     text = done.stdout + done.stderr
     assert done.returncode == 0, text
     assert "compliant with FMI-3.0" in text and "No semantic error against the FMI-3 standard" in text
+
+
+def test_check_refuses_the_fmi3_fmu_in_one_line(fmu3, capsys):
+    from granbeam.analysis.cli import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fmu", "check", str(fmu3)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "FMI 3.0" in err and "Traceback" not in err
