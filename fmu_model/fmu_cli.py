@@ -11,7 +11,7 @@ from . import cli_options as opt
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
-        "fmu", help="build or check the FMI 2.0 co-simulation FMU",
+        "fmu", help="build or check the co-simulation FMU (FMI 2.0; --fmi 3 builds FMI 3.0)",
         description="FMI 2.0 co-simulation FMU of the buried beam. The native FMU (default) is the model in C, "
         "compiled here with the system C compiler: any FMI 2.0 master imports it, no Python needed. "
         "--runtime python builds the pythonfmu FMU, which needs granbeam installed in the importing Python. "
