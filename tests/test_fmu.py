@@ -302,14 +302,18 @@ def test_step_below_min_step_is_discarded_with_a_message(fmu_path, description):
     host = Host(fmu_path, description)
     try:
         host.start()
+        saved = host.fmu.getFMUstate()
         min_step = host.get("solver.min_step")
         assert min_step == pytest.approx(default_values()["solver.internal_step"] / 4)
         with pytest.raises(FMICallException, match="discard"):
             host.fmu.doStep(0.0, 0.5 * min_step)
         assert any("communicationStepSize" in m and "solver.min_step" in m for _, _, m in host.messages)
         for bad in (0.0, -DT, math.nan):
+            host.fmu.setFMUstate(saved)  # the native FMU is in stepFailed after a discard, as FMI 2.0 has it
             with pytest.raises(FMICallException, match="discard"):
                 host.fmu.doStep(0.0, bad)
+        host.fmu.setFMUstate(saved)
+        host.fmu.freeFMUstate(saved)
         host.step()  # a valid step still goes through
     finally:
         host.close()
