@@ -11,7 +11,7 @@ from . import cli_options as opt
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
-        "fmu", help="build or check the FMI 2.0 co-simulation FMU",
+        "fmu", help="build or check the co-simulation FMU (FMI 2.0; --fmi 3 builds FMI 3.0)",
         description="FMI 2.0 co-simulation FMU of the buried beam. The native FMU (default) is the model in C, "
         "compiled here with the system C compiler: any FMI 2.0 master imports it, no Python needed. "
         "--runtime python builds the pythonfmu FMU, which needs granbeam installed in the importing Python. "
@@ -23,11 +23,14 @@ def register(subparsers) -> None:
                             description="Build GranularBeam.fmu (defaults: the experiment-h45 beam).",
                             examples=["granbeam fmu build",
                                       "granbeam fmu build --runtime python --out beam-python.fmu",
+                                      "granbeam fmu build --fmi 3 --out GranularBeam3.fmu",
                                       "granbeam fmu build --out beam3.fmu --set modes=3 --set source.F0=2",
                                       "granbeam fmu build --parameters identified.toml --out lab.fmu"])
     build.add_argument("--runtime", choices=("native", "python"), default="native",
                        help="native: the model in C, compiled now, for any FMI 2.0 master; "
                        "python: pythonfmu, needs granbeam where it is imported")
+    build.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                       help="FMI version: 2 (FMI 2.0, default) or 3 (FMI 3.0 co-simulation, native runtime only)")
     build.add_argument("--out", type=Path, default=Path("GranularBeam.fmu"), metavar="FILE.fmu",
                        help="FMU file to write (.fmu)")
     build.add_argument("--parameters", metavar="PARAMS.toml",
@@ -95,10 +98,10 @@ def run_build(args: argparse.Namespace) -> int:
     opt.output_file(args.out, "--out", suffixes=(".fmu",))
     from .fmu.builder import build_fmu
 
-    path = build_fmu(args.out, settings, runtime=args.runtime)
-    needs = ("any FMI 2.0 co-simulation master imports it (linux64 binary, C sources in sources/)"
+    path = build_fmu(args.out, settings, runtime=args.runtime, fmi=args.fmi)
+    needs = (f"any FMI {args.fmi}.0 co-simulation master imports it (binary for this platform, C sources in sources/)"
              if args.runtime == "native" else "it needs granbeam installed in the importing Python")
-    print(f"built {path} ({path.stat().st_size / 1024:.0f} KiB, runtime {args.runtime}); {needs}")
+    print(f"built {path} ({path.stat().st_size / 1024:.0f} KiB, runtime {args.runtime}, FMI {args.fmi}.0); {needs}")
     return 0
 
 
@@ -111,6 +114,9 @@ def run_check(args: argparse.Namespace) -> int:
     with zipfile.ZipFile(args.path) as archive:
         if "modelDescription.xml" not in archive.namelist():
             raise opt.OptionError("FILE.fmu", f"{args.path}: not an FMU (no modelDescription.xml in the archive)")
+        if b'fmiVersion="3.0"' in archive.read("modelDescription.xml")[:1000]:
+            raise opt.OptionError("FILE.fmu", f"{args.path}: an FMI 3.0 FMU; check takes FMI 2.0 FMUs "
+                                  "(the FMI 3.0 FMU is checked by tests/test_fmu_fmi3.py)")
     from .fmu.reference_check import CHECK_TOLERANCE, check_fmu
 
     report = check_fmu(args.path)
