@@ -50,6 +50,7 @@ def parse_range(text: str, option: str) -> tuple[float, ...]:
 
 def _add_common(parser: argparse.ArgumentParser) -> None:
     opt.add_preset(parser)
+    opt.add_parameters(parser)
     opt.add_order(parser)
     parser.add_argument("--hold", type=opt.count, default=200,
                         help=f"forcing periods a level (> --window, <= {opt.MAX_PERIODS})")
@@ -75,8 +76,7 @@ def register(subparsers) -> None:
     _add_common(bif)
     bif.add_argument("--F1", required=True, metavar="F1|START:STOP:STEP",
                      help="drive amplitude, or a range to sweep (one value with an --omega range)")
-    bif.add_argument("--omega", metavar="OMEGA|START:STOP:STEP",
-                     help="drive angular frequency, or a range to sweep (default: the preset's)")
+    opt.add_frequency(bif, ranges=True)
     bif.add_argument("--from-rest", action="store_true", help="start every level from rest (parallel)")
     bif.add_argument("--ramp-levels", type=opt.count, default=8,
                      help="unanalysed steps raising F1 from 0 to the first level (continuation)")
@@ -100,7 +100,7 @@ def register(subparsers) -> None:
     _add_common(thr)
     thr.add_argument("--orders", help="comma-separated orders q, or 'study' for 1.1 .. 1.9 (figure 6) "
                      "(default: --q or the preset's)")
-    thr.add_argument("--omega", type=opt.number, help="drive angular frequency (default: the preset's)")
+    opt.add_frequency(thr)
     thr.add_argument("--start", type=opt.number, help="first coarse level F1 (default: per preset, "
                      "0.36 for validation; 0.4 x the Melnikov F1 in N for a physical preset)")
     thr.add_argument("--stop", type=opt.number, help="last coarse level F1 (default: 0.6; 4 x the Melnikov F1)")
@@ -125,10 +125,11 @@ def register(subparsers) -> None:
                   "granbeam lyapunov --F1 0.3 --q 1.5 --count 2 --periods 800 --json",
                   "granbeam lyapunov --preset experiment-h45 --F1 5 --modes 3"])
     opt.add_preset(lya)
+    opt.add_parameters(lya)
     opt.add_order(lya)
     lya.add_argument("--F1", type=opt.number, required=True,
                      help="drive amplitude (N; per unit mass for 'validation')")
-    lya.add_argument("--omega", type=opt.number, help="drive angular frequency (default: the preset's)")
+    opt.add_frequency(lya)
     lya.add_argument("--settle", type=opt.count, default=200, help="forcing periods before measuring")
     lya.add_argument("--periods", type=opt.count, default=400,
                      help=f"forcing periods measured (64 .. {opt.MAX_PERIODS})")
@@ -169,6 +170,14 @@ def _check_scheduler(address: str | None) -> None:
         raise opt.OptionError("--scheduler", "needs the Dask extra: pip install 'granbeam[dask]'") from None
 
 
+def _omega_from_frequency(args: argparse.Namespace) -> None:
+    """``--frequency HZ`` (physical presets) -> ``args.omega`` in rad/s, checked as --frequency;
+    every later use reads ``args.omega`` only."""
+    if getattr(args, "frequency", None) is not None:
+        args.omega = opt.omega_from_args(opt.preset_from_args(args), args)
+        args.frequency = None
+
+
 def _check_counts(args: argparse.Namespace) -> None:
     if args.hold > opt.MAX_PERIODS:
         raise ParameterError("--hold", args.hold, f"<= {opt.MAX_PERIODS} periods")
@@ -202,7 +211,7 @@ def _template(args, values, parameter=None, fixed=None, mode=None, **extra):
                            values=values, fixed=fixed, mode=mode or SweepMode.CONTINUATION,
                            hold_periods=args.hold, analysis_periods=args.window,
                            samples_per_period=args.samples, step=args.step,
-                           lyapunov=not args.no_lyapunov, **extra)
+                           lyapunov=not args.no_lyapunov, load=opt.load_from_args(args), **extra)
 
 
 def _sweep_cost(args, levels: int, omega: float | None, ramp: int = 0) -> None:
@@ -215,14 +224,13 @@ def _sweep_cost(args, levels: int, omega: float | None, ramp: int = 0) -> None:
 def run_bifurcation(args: argparse.Namespace) -> int:
     _check_counts(args)
     amplitudes = parse_range(args.F1, "--F1")
-    omegas = parse_range(args.omega, "--omega") if args.omega is not None else None
+    omega_option, omegas = opt.omega_levels_from_args(opt.preset_from_args(args), args, parse_range)
     sweep_omega = omegas is not None and len(omegas) > 1
     if sweep_omega and len(amplitudes) > 1:
-        raise opt.OptionError("--omega", f"= {args.omega}: one value when --F1 is a range (sweep one parameter)")
+        raise opt.OptionError(omega_option, f"= {args.omega or args.frequency}: one value when --F1 is a "
+                              "range (sweep one parameter)")
     for value in amplitudes:
         opt.check_range("--F1", value, 0.0)
-    for value in omegas or ():
-        opt.check_range("--omega", value, 0.0, low_open=True)
     if args.out is not None:
         opt.output_dir(args.out, "--out")
     _check_scheduler(args.scheduler)
@@ -284,7 +292,8 @@ def run_bifurcation(args: argparse.Namespace) -> int:
     for level in report["levels"]:
         le = "" if level["lyapunov"] is None else f"  LE = {level['lyapunov']:+.4f} {rate}"
         sym = {True: "symmetric", False: "asymmetric", None: ""}[level["symmetric"]]
-        print(f"F1 = {opt.fmt(level['F1'], force)}  omega = {opt.fmt(level['omega'], wunit)}  "
+        hertz = f" (f = {opt.fmt(level['omega'] / (2.0 * math.pi), 'Hz')})" if preset.physical else ""
+        print(f"F1 = {opt.fmt(level['F1'], force)}  omega = {opt.fmt(level['omega'], wunit)}{hertz}  "
               f"{level['label']:<12}{sym:<11}{le}")
     if amplitude:
         found = f"chaos threshold F1 = {opt.fmt(result.chaos_threshold, force, none='none (no chaotic level)')}"
@@ -321,9 +330,7 @@ PHYSICAL_RANGE = (0.4, 4.0, 1.0 / 25.0, 1.0 / 250.0)  # x the Melnikov F1 (N) of
 def _threshold_range(args, order: float) -> tuple[float, float, float, float]:
     """(start, stop, coarse step, fine step): the options given, else the preset's defaults; for
     a physical preset those follow its Melnikov F1 (N) at ``order``, 2 significant digits."""
-    from granbeam.fmu_model.presets import get_preset
-
-    preset = get_preset(args.preset, order)
+    preset = opt.preset_from_args(args).with_order(order)
     if preset.physical:
         from .melnikov import preset_threshold
 
@@ -394,6 +401,7 @@ def _verdict(result: ThresholdResult, options: ThresholdOptions, retry: dict | N
 
 def run_threshold(args: argparse.Namespace) -> int:
     _check_counts(args)
+    _omega_from_frequency(args)
     orders = _orders(args)
     if args.omega is not None:
         opt.check_range("--omega", args.omega, 0.0, low_open=True)
@@ -504,7 +512,7 @@ def _lyapunov_config(args, amplitude: float):
     with opt.named():
         return SweepConfig(preset=args.preset, order=args.q, values=(amplitude,), fixed=args.omega,
                            step=args.step, hold_periods=max(args.settle, 65),
-                           ramp_levels=0 if args.from_rest else 8)
+                           ramp_levels=0 if args.from_rest else 8, load=opt.load_from_args(args))
 
 
 def _modal_lyapunov_setup(args, config):
@@ -581,6 +589,7 @@ def _lyapunov_ramp(solver, state, config, args):
 
 
 def run_lyapunov(args: argparse.Namespace) -> int:
+    _omega_from_frequency(args)
     _check_lyapunov(args)
     from dataclasses import replace
 

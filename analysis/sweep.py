@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from granbeam.fmu_model.errors import ParameterError, check_finite, check_positive
+from granbeam.fmu_model.parameter_file import LoadParameters
 from granbeam.fmu_model.parameters import HarmonicDrive, check_order
 from granbeam.fmu_model.presets import PRESETS, Preset, get_preset
 from granbeam.fmu_model.solver import BaseSolver, RunStatus, Solver, SolverOptions, SolverState
@@ -74,7 +75,10 @@ class SweepConfig:
     from rest first ramps the parameter from 0 (F1) or holds it (omega) up to the first
     level in ``ramp_levels`` unanalysed steps of ``ramp_periods`` periods (0 = no
     ramp): the amplitude is raised step by step as on the rig, so a first level
-    above the from-rest escape amplitude stays in the well.
+    above the from-rest escape amplitude stays in the well. ``load``: a bead load and modal
+    damping (``--parameters PARAMS.toml``) in place of the physical preset's, applied before
+    ``order``; it travels with the config into every worker process, so every level of every
+    sweep runs the same model (``build_preset`` is the one place it is applied).
     """
 
     preset: str = "validation"
@@ -94,10 +98,15 @@ class SweepConfig:
     ramp_periods: int = 50
     exponents: int = 1
     renorm_every: int | None = None
+    load: LoadParameters | None = None
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
             raise ParameterError("preset", self.preset, " or ".join(sorted(PRESETS)))
+        if self.load is not None:
+            if not isinstance(self.load, LoadParameters):
+                raise ParameterError("parameters", type(self.load).__name__, "a LoadParameters or None")
+            get_preset(self.preset).with_load(self.load)  # a physical preset only
         if self.order is not None:
             check_order("order", self.order)
         for name, kind in (("parameter", ControlParameter), ("mode", SweepMode)):
@@ -145,7 +154,11 @@ class SweepConfig:
                 raise ParameterError("count" if name == "exponents" else name, value, "an integer >= 1")
 
     def build_preset(self) -> Preset:
-        return get_preset(self.preset, self.order)
+        """The named preset, with ``load`` and then ``order`` applied."""
+        preset = get_preset(self.preset)
+        if self.load is not None:
+            preset = preset.with_load(self.load)
+        return preset if self.order is None else preset.with_order(self.order)
 
     def drive(self, value: float) -> HarmonicDrive:
         """The drive of the level with parameter ``value``."""

@@ -199,7 +199,7 @@ def add_parameters(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--parameters", metavar="PARAMS.toml",
                         help="bead load and damping in SI ([load] linear_stiffness, cubic_stiffness, order, "
                         "viscous_coefficient; [damping] modal), e.g. from 'granbeam identify'; physical presets "
-                        "only; --q overrides its order")
+                        "only; --q overrides its order (default: the preset's load)")
 
 
 def add_order(parser: argparse.ArgumentParser, group=None) -> None:
@@ -218,8 +218,18 @@ def add_drive(parser: argparse.ArgumentParser, *, point_force: bool = True) -> N
     add_frequency(parser)
 
 
-def add_frequency(parser: argparse.ArgumentParser) -> None:
+def add_frequency(parser: argparse.ArgumentParser, *, ranges: bool = False) -> None:
+    """``--omega | --frequency``; with ``ranges`` each takes one value or START:STOP:STEP (a
+    sweep's levels, read by ``omega_levels_from_args``)."""
     frequency = parser.add_mutually_exclusive_group()
+    if ranges:
+        frequency.add_argument("--omega", metavar="OMEGA|START:STOP:STEP",
+                               help="drive angular frequency (rad/s; dimensionless for 'validation'), or a "
+                               "range to sweep (default: the preset's)")
+        frequency.add_argument("--frequency", metavar="HZ|START:STOP:STEP",
+                               help="drive frequency (Hz; physical presets only), or a range to sweep "
+                               "(default: --omega)")
+        return
     frequency.add_argument("--omega", type=number,
                            help="drive angular frequency (rad/s; dimensionless for 'validation'; "
                            "default: the preset's)")
@@ -235,25 +245,40 @@ def add_json(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print a JSON summary only")
 
 
+def load_from_args(args: argparse.Namespace):
+    """The ``LoadParameters`` of ``--parameters PARAMS.toml`` (None without it), checked as that
+    option: the file reads, its values are in range, and the preset is a physical one."""
+    from .parameter_file import load_parameters
+    from .presets import get_preset
+
+    parameters = getattr(args, "parameters", None)
+    if parameters is None:
+        return None
+    path = input_file(parameters, "--parameters")
+    with named():
+        preset = get_preset(args.preset)
+    if not preset.physical:
+        raise OptionError("--parameters", f"needs a physical preset ({', '.join(PHYSICAL_PRESETS)}); "
+                          f"'{preset.name}' is per unit mass")
+    try:
+        load = load_parameters(path)
+        preset.with_load(load)
+    except ParameterError as error:
+        raise OptionError("--parameters", str(error)) from None
+    return load
+
+
 def preset_from_args(args: argparse.Namespace):
     """The named preset with ``--parameters`` and then ``--q`` applied (checked as those options)."""
-    from .parameter_file import load_parameters
     from .parameters import check_order
     from .presets import get_preset
 
     order = getattr(args, "q", None)
-    parameters = getattr(args, "parameters", None)
+    load = load_from_args(args)
     with named():
         preset = get_preset(args.preset)
-    if parameters is not None:
-        path = input_file(parameters, "--parameters")
-        if not preset.physical:
-            raise OptionError("--parameters", f"needs a physical preset ({', '.join(PHYSICAL_PRESETS)}); "
-                              f"'{preset.name}' is per unit mass")
-        try:
-            preset = preset.with_load(load_parameters(path))
-        except ParameterError as error:
-            raise OptionError("--parameters", str(error)) from None
+    if load is not None:
+        preset = preset.with_load(load)
     with named():
         return preset if order is None else preset.with_order(check_order("--q", order))
 
@@ -273,6 +298,21 @@ def omega_from_args(preset, args: argparse.Namespace) -> float:
     if getattr(args, "omega", None) is not None:
         return check_range("--omega", args.omega, 0.0, low_open=True)
     return preset.drive.angular_frequency
+
+
+def omega_levels_from_args(preset, args: argparse.Namespace, parse) -> tuple[str, tuple[float, ...] | None]:
+    """(the option given, its levels in rad/s) of ``add_frequency(ranges=True)``; ``parse(text,
+    option)`` reads 'X' or 'START:STOP:STEP'. ``--frequency`` (Hz) needs a physical preset.
+    Without either option: ('--omega', None), the preset's frequency."""
+    frequency = getattr(args, "frequency", None)
+    if frequency is not None:
+        hertz = parse(frequency, "--frequency")
+        _only_physical(preset, "--frequency", hertz[0], "--omega")
+        return "--frequency", tuple(2.0 * math.pi * check_range("--frequency", f, 0.0, low_open=True, unit="Hz")
+                                    for f in hertz)
+    if getattr(args, "omega", None) is None:
+        return "--omega", None
+    return "--omega", tuple(check_range("--omega", w, 0.0, low_open=True) for w in parse(args.omega, "--omega"))
 
 
 def amplitude_from_args(preset, args: argparse.Namespace) -> float:
