@@ -96,7 +96,9 @@ def register(subparsers) -> None:
         "first chaotic level; compare with the Melnikov threshold (docs/model.md section 5).",
         examples=["granbeam threshold --q 1.3",
                   "granbeam threshold --orders 1.2,1.5 --start 0.3 --stop 0.5 --coarse-step 0.005",
-                  "granbeam threshold --orders study --out fig6/"])
+                  "granbeam threshold --orders study --out fig6/",
+                  "granbeam threshold --preset experiment-h45 --frequencies 300:400:25 --out fig10/",
+                  "granbeam threshold --omegas 0.76:0.84:0.02 --json"])
     _add_common(thr)
     thr.add_argument("--orders", help="comma-separated orders q, or 'study' for 1.1 .. 1.9 (figure 6) "
                      "(default: --q or the preset's)")
@@ -114,7 +116,17 @@ def register(subparsers) -> None:
     thr.add_argument("--workers", type=opt.count, help="processes for several orders (default: all cores)")
     thr.add_argument("--scheduler", metavar="ADDRESS",
                      help="Dask scheduler tcp://HOST:PORT (needs granbeam[dask]; default: local)")
-    thr.add_argument("--out", type=Path, metavar="DIR", help="folder for figures 3-6 and their CSV/JSON data (default: no files)")
+    thr.add_argument("--frequencies", metavar="START:STOP:STEP",
+                     help="a band of drive frequencies (Hz; physical presets): the numerical, Melnikov and "
+                     "escape thresholds at each, at one --q (figure 10; default: one frequency)")
+    thr.add_argument("--omegas", metavar="START:STOP:STEP",
+                     help="the same band as drive angular frequencies (dimensionless for 'validation'; "
+                     "default: one frequency)")
+    thr.add_argument("--measured", type=Path, metavar="FILE.csv",
+                     help="measured thresholds to draw on the band's figure: a CSV with a header naming f (Hz), "
+                     "F0 (N) and optionally label (default: none)")
+    thr.add_argument("--out", type=Path, metavar="DIR", help="folder for figures 3-6 (or, with a band, figure 10) "
+                     "and their CSV/JSON data (default: no files)")
 
     lya = opt.add_command(
         subparsers, "lyapunov", handler="granbeam.analysis.route_cli:run_lyapunov",
@@ -323,21 +335,13 @@ def _orders(args) -> list[float]:
     return [check_order("--orders", q) for q in orders]
 
 
-VALIDATION_RANGE = (0.36, 0.6, 0.002, 0.0002)  # F1 per unit mass around the study's 0.451
-PHYSICAL_RANGE = (0.4, 4.0, 1.0 / 25.0, 1.0 / 250.0)  # x the Melnikov F1 (N) of the first order
+def _threshold_range(args, order: float, omega: float | None = None) -> tuple[float, float, float, float]:
+    """(start, stop, coarse step, fine step): the options given, else the preset's defaults at
+    ``order`` and ``omega`` (default ``--omega``; ``granbeam.analysis.thresholds.search_range``)."""
+    from .thresholds import search_range
 
-
-def _threshold_range(args, order: float) -> tuple[float, float, float, float]:
-    """(start, stop, coarse step, fine step): the options given, else the preset's defaults; for
-    a physical preset those follow its Melnikov F1 (N) at ``order``, 2 significant digits."""
     preset = opt.preset_from_args(args).with_order(order)
-    if preset.physical:
-        from .melnikov import preset_threshold
-
-        scale = preset_threshold(preset, args.omega).modal_force
-        defaults = tuple(float(f"{scale * x:.2g}") for x in PHYSICAL_RANGE)
-    else:
-        defaults = VALIDATION_RANGE
+    defaults = search_range(preset, args.omega if omega is None else omega)
     given = (args.start, args.stop, args.coarse_step, args.fine_step)
     return tuple(d if g is None else g for g, d in zip(given, defaults))
 
@@ -350,7 +354,7 @@ def _step_failed(result: ThresholdResult) -> LevelResult | None:
 
 
 def _retry_finer(result: ThresholdResult, args, options: ThresholdOptions,
-                 progress: bool) -> tuple[ThresholdResult, dict]:
+                 progress: bool, omega: float | None = None) -> tuple[ThresholdResult, dict]:
     """The order again at half the step (a step failure is numerical: a finer step may carry the
     continuation past it). Returns the result to report and what was tried."""
     from dataclasses import replace
@@ -361,7 +365,7 @@ def _retry_finer(result: ThresholdResult, args, options: ThresholdOptions,
     step = result.coarse.step / 2.0
     retried = find_threshold(args.preset, result.order,
                              replace(options, template=replace(options.template, step=step)),
-                             args.omega, progress=progress)
+                             args.omega if omega is None else omega, progress=progress)
     again = _step_failed(retried)
     record = {"step": result.coarse.step, "failed_at_F1": failed.amplitude, "retry_step": retried.coarse.step,
               "retry_failed_at_F1": again.amplitude if again is not None else None}
@@ -399,18 +403,38 @@ def _verdict(result: ThresholdResult, options: ThresholdOptions, retry: dict | N
     return "; ".join(parts)
 
 
-def run_threshold(args: argparse.Namespace) -> int:
-    _check_counts(args)
-    _omega_from_frequency(args)
-    orders = _orders(args)
+def _band(args: argparse.Namespace) -> tuple[float, ...] | None:
+    """``--frequencies`` (Hz) or ``--omegas`` as angular frequencies, checked; None without a band."""
+    given = [name for name, value in (("--frequencies", args.frequencies), ("--omegas", args.omegas))
+             if value is not None]
+    if args.measured is not None and not given:
+        raise opt.OptionError("--measured", "draws on the band's figure: give --frequencies (and --out)")
+    if not given:
+        return None
+    option = given[0]
+    if len(given) > 1:
+        raise opt.OptionError("--omegas", "and --frequencies give the same band: use one")
     if args.omega is not None:
-        opt.check_range("--omega", args.omega, 0.0, low_open=True)
-    for name, value in (("--start", args.start), ("--stop", args.stop), ("--coarse-step", args.coarse_step),
-                        ("--fine-step", args.fine_step)):
-        if value is not None:
-            opt.check_range(name, value, 0.0, low_open=True)
-    fig5 = _fig5_levels(args.fig5)
-    start, stop, coarse, fine = _threshold_range(args, orders[0])
+        raise opt.OptionError(option, "is a band of frequencies: leave out --omega and --frequency")
+    if args.orders is not None:
+        raise opt.OptionError(option, "runs at one order: give --q, not --orders")
+    preset = opt.preset_from_args(args)
+    text = args.frequencies if option == "--frequencies" else args.omegas
+    values = parse_range(text, option)
+    if option == "--frequencies" and not preset.physical:
+        raise opt.OptionError("--frequencies", f"= {text} needs a physical preset ({', '.join(opt.PHYSICAL_PRESETS)}); "
+                              f"'{preset.name}' is per unit mass: use --omegas")
+    for value in values:
+        opt.check_range(option, value, 0.0, low_open=True, unit="Hz" if option == "--frequencies" else "")
+    if args.measured is not None and not preset.physical:
+        raise opt.OptionError("--measured", f"holds F0 in N against f in Hz: needs a physical preset "
+                              f"({', '.join(opt.PHYSICAL_PRESETS)})")
+    return tuple(2.0 * math.pi * v for v in values) if option == "--frequencies" else values
+
+
+def _checked_range(args, order: float, omega: float | None) -> tuple[float, float, float, float, float, float]:
+    """(start, stop, coarse, fine, coarse levels, fine levels) of one search, checked."""
+    start, stop, coarse, fine = _threshold_range(args, order, omega)
     if not stop > start:
         raise ParameterError("--stop", stop, f"> --start = {start:g}")
     if not fine < coarse:
@@ -420,6 +444,45 @@ def run_threshold(args: argparse.Namespace) -> int:
     for name, levels in (("--start/--stop/--coarse-step", coarse_levels), ("--coarse-step/--fine-step", fine_levels)):
         if levels > MAX_LEVELS:
             raise opt.OptionError(name, f": {levels:.3g} levels is more than the limit of {MAX_LEVELS}")
+    return start, stop, coarse, fine, coarse_levels, fine_levels
+
+
+def _why_no_chaos(result: ThresholdResult, args) -> dict | None:
+    """The explanation (``granbeam.analysis.explain``) of an order or frequency that escaped
+    without chaos and without a failed step; None otherwise."""
+    if result.threshold_F1 is not None or result.escape_F1 is None or _step_failed(result) is not None:
+        return None
+    from .classify import ResponseClass
+    from .explain import escape_without_chaos
+
+    preset = opt.preset_from_args(args).with_order(result.order)
+    bounded = [lv for lv in result.all_levels() if lv.state is not None and lv.amplitude < result.escape_F1]
+    periods = [lv.response.period for lv in bounded if lv.response.kind is ResponseClass.PERIODIC]
+    why = escape_without_chaos(preset.oscillator, result.angular_frequency, result.escape_F1,
+                               preset.beam_system.drive_factor if preset.physical else None,
+                               highest_period=max(periods) if periods else None,
+                               last_regular_F1=bounded[-1].amplitude if bounded else None)
+    return {"sentence": why.sentence(), "escape": why.escape_force, "melnikov": why.melnikov_force,
+            "fractional_b": why.fractional, "q": why.order, "Omega": why.scaled_frequency,
+            "damping_ratio": why.damping_ratio, "fractional_damping_ratio": why.fractional_damping_ratio,
+            "reference_damping": why.reference_damping, "highest_period": why.highest_period}
+
+
+def run_threshold(args: argparse.Namespace) -> int:
+    _check_counts(args)
+    _omega_from_frequency(args)
+    band = _band(args)
+    if band is not None:
+        return _run_band(args, band)
+    orders = _orders(args)
+    if args.omega is not None:
+        opt.check_range("--omega", args.omega, 0.0, low_open=True)
+    for name, value in (("--start", args.start), ("--stop", args.stop), ("--coarse-step", args.coarse_step),
+                        ("--fine-step", args.fine_step)):
+        if value is not None:
+            opt.check_range(name, value, 0.0, low_open=True)
+    fig5 = _fig5_levels(args.fig5)
+    start, stop, coarse, fine, coarse_levels, fine_levels = _checked_range(args, orders[0], args.omega)
     if args.out is not None:
         opt.output_dir(args.out, "--out")
     _check_scheduler(args.scheduler)
@@ -460,7 +523,8 @@ def run_threshold(args: argparse.Namespace) -> int:
     for r, retry in zip(results, retries):
         row = r.summary()
         row.update(verdict=_verdict(r, options, retry, unit, factor), retry=retry,
-                   step_failed_F1=_step_failed(r).amplitude if _step_failed(r) is not None else None)
+                   step_failed_F1=_step_failed(r).amplitude if _step_failed(r) is not None else None,
+                   why_no_chaos=_why_no_chaos(r, args))
         rows.append(row)
     report = dict(rows[0]) if len(rows) == 1 else {"preset": args.preset}
     report.update(table=rows, wall_s=wall, range={"start": start, "stop": stop, "coarse_step": coarse,
@@ -483,8 +547,103 @@ def run_threshold(args: argparse.Namespace) -> int:
               f"{cell(row['ratio_numerical_to_melnikov'], '6.3f')} {cell(row['escape_F1'], '10.4f')}")
     for row in rows:
         print(f"q = {row['q']:g}: {row['verdict']}")
+        if row["why_no_chaos"] is not None:
+            print(f"  {row['why_no_chaos']['sentence']}")
     if args.out is not None:
         print(f"figures and data: {len(report['files'])} files in {args.out}")
+    print(f"{wall:.1f} s")
+    return 0
+
+
+def _run_band(args: argparse.Namespace, omegas: tuple[float, ...]) -> int:
+    """``threshold --frequencies | --omegas``: ``granbeam.analysis.thresholds.frequency_thresholds``
+    over the band at one order, its table, figure 10 and the verdict at each frequency."""
+    for name, value in (("--start", args.start), ("--stop", args.stop), ("--coarse-step", args.coarse_step),
+                        ("--fine-step", args.fine_step)):
+        if value is not None:
+            opt.check_range(name, value, 0.0, low_open=True)
+    if args.fig5 is not None:
+        raise opt.OptionError("--fig5", "draws figure 5 of one order at one frequency: leave out --frequencies/--omegas")
+    order = _orders(args)[0]
+    ranges = [_checked_range(args, order, w) for w in omegas]
+    measured = ()
+    if args.measured is not None:
+        from .thresholds import read_measured_thresholds
+
+        path = opt.input_file(args.measured, "--measured")
+        try:
+            measured = read_measured_thresholds(path)
+        except ParameterError as error:
+            raise opt.OptionError("--measured", str(error)) from None
+        if args.out is None:
+            raise opt.OptionError("--measured", "is drawn on figure 10: give --out DIR too")
+    if args.out is not None:
+        opt.output_dir(args.out, "--out")
+    _check_scheduler(args.scheduler)
+    steps = sum(((r[4] + r[5]) * args.hold + 8 * 50) * _steps_per_period(args, w) for r, w in zip(ranges, omegas))
+    opt.check_steps(steps, opt.MAX_SWEEP_STEPS, "granbeam threshold",
+                    "sweep fewer frequencies, shorten --hold, or raise --step or --coarse-step")
+
+    from dataclasses import replace
+
+    from .thresholds import ThresholdOptions, frequency_thresholds
+
+    template = _template(args, (0.0,))
+    with opt.named():
+        template = replace(template, order=order)
+        options = [ThresholdOptions(start=r[0], stop=r[1], coarse_step=r[2], fine_step=r[3], template=template)
+                   for r in ranges]
+    began = time.perf_counter()
+    progress = opt.progress_enabled(args)
+    with opt.named():
+        band = frequency_thresholds(args.preset, omegas, options, order=order, workers=args.workers,
+                                    scheduler=args.scheduler, progress=progress)
+        results = list(band.results)
+        retries: list[dict | None] = []
+        for i, r in enumerate(results):
+            retry = None
+            if _step_failed(r) is not None:
+                if not args.json:
+                    print(f"omega = {r.angular_frequency:.6g}: the step failed at F1 = {_step_failed(r).amplitude:.5g}; "
+                          f"retrying this frequency at step {r.coarse.step / 2:.4g}", file=sys.stderr)
+                results[i], retry = _retry_finer(r, args, options[i], progress, omega=r.angular_frequency)
+            retries.append(retry)
+        band = replace(band, results=tuple(results))
+    wall = time.perf_counter() - began
+    preset = opt.preset_from_args(args)
+    unit = " N" if band.physical else ""
+    rows = band.rows()
+    for row, r, o, retry in zip(rows, results, options, retries):
+        row.update(verdict=_verdict(r, o, retry, unit, band.drive_factor), retry=retry,
+                   range={"start": o.start, "stop": o.stop, "coarse_step": o.coarse_step, "fine_step": o.fine_step},
+                   why_no_chaos=_why_no_chaos(r, args))
+    report = {"preset": args.preset, "q": band.order, "band": rows, "wall_s": wall}
+    if args.out is not None:
+        from .figures.frequency_band import plot_frequency_thresholds  # matplotlib only when drawing
+        from .thresholds import write_frequency_table
+
+        files = list(write_frequency_table(band, args.out))
+        files.append(plot_frequency_thresholds(band, Path(args.out) / "fig10_thresholds.png", measured))
+        report["files"] = [str(p) for p in files]
+    if args.json:
+        print(json.dumps(opt.json_ready(report)))
+        return 0
+    key, x_name = ("F0", "f (Hz)") if band.physical else ("F1", "omega")
+    print(f"{preset.name}, q = {band.order:g}: first chaos, Melnikov threshold and escape in {key}"
+          + (" (N)" if band.physical else " (per unit mass)") + f" over {len(rows)} drive frequencies")
+    print(f"{x_name:>9} {'threshold':>10} {'Melnikov':>10} {'escape':>10}")
+    for row in rows:
+        def cell(x):
+            return f"{x:10.4f}" if x is not None else f"{'-':>10}"
+        x = row["frequency"] if band.physical else row["omega"]
+        print(f"{x:9.4g} {cell(row[f'threshold_{key}'])} {cell(row[f'melnikov_{key}'])} {cell(row[f'escape_{key}'])}")
+    for row in rows:
+        x = f"f = {row['frequency']:g} Hz" if band.physical else f"omega = {row['omega']:g}"
+        print(f"{x}: {row['verdict']}")
+        if row["why_no_chaos"] is not None:
+            print(f"  {row['why_no_chaos']['sentence']}")
+    if args.out is not None:
+        print(f"table and figure 10: {len(report['files'])} files in {args.out}")
     print(f"{wall:.1f} s")
     return 0
 

@@ -6,7 +6,9 @@ bracket (last non-chaotic level, first chaotic one) with fine steps continued
 from the last non-chaotic state. The threshold is the first chaotic fine level:
 an upper bound, within ``fine_step``, of where chaos sets in along this path.
 ``threshold_table`` does this for several q in parallel and joins the Melnikov
-threshold of ``granbeam.analysis.melnikov`` (the study's figure 6). The second half of
+threshold of ``granbeam.analysis.melnikov`` (the study's figure 6); ``frequency_thresholds``
+does it for several drive frequencies at one q, with the Melnikov threshold and the escape
+amplitude at each (the study's figure 10). The second half of
 the module writes the data of the figures (CSV, JSON) and continues the typical
 levels of figure 5; ``granbeam.analysis.figures.route`` draws the figures.
 """
@@ -23,6 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from granbeam.fmu_model.errors import ParameterError, check_positive
+from granbeam.fmu_model.parameter_file import LoadParameters
+from granbeam.fmu_model.presets import Preset
 from granbeam.fmu_model.solver import RunStatus
 
 from .classify import ResponseClass
@@ -31,6 +35,21 @@ from .sweep import (LevelResult, SweepConfig, SweepMode, SweepResult, build_solv
                     map_parallel, run_sweep)
 
 STUDY_ORDERS = (1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 1.9)
+VALIDATION_RANGE = (0.36, 0.6, 0.002, 0.0002)  # F1 per unit mass around the study's 0.451
+PHYSICAL_RANGE = (0.4, 4.0, 1.0 / 25.0, 1.0 / 250.0)  # x the Melnikov F1 (N) at the drive frequency
+
+
+def search_range(preset: Preset, angular_frequency: float | None = None) -> tuple[float, float, float, float]:
+    """The default (start, stop, coarse_step, fine_step) of a threshold search in F1: for the
+    validation preset 0.36 .. 0.6 in 0.002, refined in 0.0002 (around the study's 0.451); for a
+    physical preset 0.4 .. 4 times its Melnikov F1 (N) at ``angular_frequency`` (rad/s; default
+    the preset's), in 1/25 of it, refined in 1/250, each to 2 significant digits."""
+    if not preset.physical:
+        return VALIDATION_RANGE
+    from .melnikov import preset_threshold
+
+    scale = preset_threshold(preset, angular_frequency).modal_force
+    return tuple(float(f"{scale * x:.2g}") for x in PHYSICAL_RANGE)
 
 
 @dataclass(frozen=True)
@@ -158,6 +177,194 @@ def threshold_table(preset: str = "validation", orders: Sequence[float] = STUDY_
     """``find_threshold`` for each order q, in parallel (local processes or Dask)."""
     tasks = [(preset, float(q), options, omega) for q in orders]
     return map_parallel(_threshold_task, tasks, workers, scheduler, progress, "thresholds")
+
+
+# ----------------------------------------------------------------------------- against frequency
+
+
+@dataclass(frozen=True, eq=False)
+class FrequencyThresholds:
+    """The chaos threshold against the drive frequency at one order q (the study's figure 10).
+
+    ``results[i]``: ``find_threshold`` at ``angular_frequencies[i]`` (rad/s; dimensionless for
+    the validation preset), the numerical first-chaos threshold and the escape amplitude in F1;
+    ``melnikov[i]``: the Melnikov threshold there (``granbeam.analysis.melnikov.chaos_threshold``,
+    docs/model.md section 5). ``drive_factor`` F1 / F0 of a physical preset (None for the
+    validation preset, which has no point force), so F0 = F1 / drive_factor (N).
+    """
+
+    preset: str
+    order: float
+    angular_frequencies: tuple[float, ...]
+    results: tuple[ThresholdResult, ...]
+    melnikov: tuple[object, ...]  # granbeam.analysis.melnikov.ChaosThreshold, one per frequency
+    drive_factor: float | None = None
+    load: LoadParameters | None = None
+
+    def __post_init__(self) -> None:
+        count = len(self.angular_frequencies)
+        if not count or len(self.results) != count or len(self.melnikov) != count:
+            raise ParameterError("results", len(self.results),
+                                 f"one result and one Melnikov threshold per frequency ({count})")
+
+    @property
+    def physical(self) -> bool:
+        return self.drive_factor is not None
+
+    @property
+    def frequencies(self) -> tuple[float, ...]:
+        """f = omega / (2 pi): Hz for a physical preset, cycles per time unit otherwise."""
+        return tuple(w / (2.0 * math.pi) for w in self.angular_frequencies)
+
+    def point_force(self, f1: float | None) -> float | None:
+        """F0 (N) of a modal force F1 (N); F1 itself for the validation preset; None stays None."""
+        if f1 is None:
+            return None
+        return f1 / abs(self.drive_factor) if self.physical else f1
+
+    def rows(self) -> list[dict]:
+        """One plain dict per frequency: ``frequency``, ``omega``, ``threshold_F1``, ``melnikov_F1``,
+        ``escape_F1`` (and the same as ``*_F0`` in N for a physical preset), ``bracket``, ``note``."""
+        rows = []
+        for f, w, r, m in zip(self.frequencies, self.angular_frequencies, self.results, self.melnikov):
+            row = {"frequency": f, "omega": w, "threshold_F1": r.threshold_F1,
+                   "melnikov_F1": float(m.modal_force), "escape_F1": r.escape_F1,
+                   "bracket": list(r.bracket) if r.bracket else None, "note": r.note}
+            if self.physical:
+                row.update(threshold_F0=self.point_force(r.threshold_F1), melnikov_F0=m.drive_force,
+                           escape_F0=self.point_force(r.escape_F1))
+            rows.append(row)
+        return rows
+
+
+def frequency_thresholds(preset: str, angular_frequencies: Sequence[float],
+                         options: ThresholdOptions | Sequence[ThresholdOptions] | None = None,
+                         order: float | None = None, load: LoadParameters | None = None,
+                         workers: int | None = None, scheduler: str | None = None,
+                         progress: bool = False) -> FrequencyThresholds:
+    """The numerical first-chaos threshold, the Melnikov threshold and the escape amplitude at
+    each drive frequency (rad/s), at one order (the study's figure 10).
+
+    Each frequency is ``find_threshold(preset, order, options_i, omega_i)``, so a point equals
+    ``granbeam threshold --omega omega_i`` with the same settings; the frequencies run in
+    parallel on ``workers`` local processes or on the Dask cluster at ``scheduler``.
+    ``options``: one ``ThresholdOptions`` for every frequency, one per frequency, or None for
+    ``search_range`` at each frequency with the default level settings; ``order``: q (default
+    the preset's, after ``load``); ``load``: a bead load and damping for a physical preset
+    (``--parameters``), placed in each options' template.
+    """
+    omegas = tuple(check_positive("omega", float(w)) for w in angular_frequencies)
+    if not omegas:
+        raise ParameterError("angular_frequencies", (), "at least one drive frequency")
+    if options is None:
+        template = SweepConfig(preset=preset, order=order, values=(0.0,), load=load)
+        model = template.build_preset()
+        per_frequency = []
+        for w in omegas:
+            start, stop, coarse, fine = search_range(model, w)
+            per_frequency.append(ThresholdOptions(start=start, stop=stop, coarse_step=coarse,
+                                                  fine_step=fine, template=template))
+    elif isinstance(options, ThresholdOptions):
+        per_frequency = [options] * len(omegas)
+    else:
+        per_frequency = list(options)
+        if len(per_frequency) != len(omegas):
+            raise ParameterError("options", len(per_frequency), f"one ThresholdOptions per frequency ({len(omegas)})")
+    if load is not None:
+        per_frequency = [replace(o, template=replace(o.template, load=load)) for o in per_frequency]
+    model = replace(per_frequency[0].template, preset=preset, order=order).build_preset()
+    q = float(model.oscillator.order)
+    tasks = [(preset, q, o, w) for o, w in zip(per_frequency, omegas)]
+    results = map_parallel(_threshold_task, tasks, workers, scheduler, progress, "frequencies")
+    from .melnikov import preset_threshold
+
+    factor = model.beam_system.drive_factor if model.physical else None
+    return FrequencyThresholds(preset=preset, order=q, angular_frequencies=omegas, results=tuple(results),
+                               melnikov=tuple(preset_threshold(model, w) for w in omegas),
+                               drive_factor=factor, load=per_frequency[0].template.load)
+
+
+@dataclass(frozen=True)
+class MeasuredThreshold:
+    """A measured chaos threshold: drive frequency ``frequency`` (Hz), point force ``force`` F0
+    (N) at the first chaotic level, and a ``label`` for the legend (e.g. the bead depth)."""
+
+    frequency: float
+    force: float
+    label: str = "measured"
+
+    def __post_init__(self) -> None:
+        check_positive("f", self.frequency)
+        if not (math.isfinite(self.force) and self.force >= 0.0):
+            raise ParameterError("F0", self.force, "a finite force >= 0 N")
+
+
+MAX_MEASURED_ROWS = 10_000
+
+
+def read_measured_thresholds(path: str | Path) -> tuple[MeasuredThreshold, ...]:
+    """Measured thresholds from a CSV with a header row naming columns ``f`` (Hz) and ``F0``
+    (N), and optionally ``label``; a bad file raises ``ParameterError`` naming the file, the row
+    (1 = the header) and the column."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as error:
+        raise ParameterError(str(path), "(unreadable)", f"a UTF-8 CSV file ({error})") from None
+    rows = list(csv.reader(text.splitlines()))
+    rows = [(i + 1, r) for i, r in enumerate(rows) if any(cell.strip() for cell in r)]
+    if not rows:
+        raise ParameterError(f"{path}: row 1", "(empty)", "a header row with columns f, F0[, label]")
+    header_row, header = rows[0]
+    names = [cell.strip() for cell in header]
+    for needed in ("f", "F0"):
+        if needed not in names:
+            raise ParameterError(f"{path}: row {header_row}", ",".join(names),
+                                 f"a header row naming column {needed} (columns f, F0[, label])")
+    if len(rows) - 1 > MAX_MEASURED_ROWS:
+        raise ParameterError(str(path), len(rows) - 1, f"at most {MAX_MEASURED_ROWS} rows")
+    index = {name: names.index(name) for name in ("f", "F0", "label") if name in names}
+    measured = []
+    for number, row in rows[1:]:
+        values = {}
+        for name in ("f", "F0"):
+            cell = row[index[name]].strip() if index[name] < len(row) else ""
+            try:
+                values[name] = float(cell)
+            except ValueError:
+                raise ParameterError(f"{path}: row {number}, column {name}", cell or "(empty)",
+                                     "a number" + (" in Hz" if name == "f" else " in N")) from None
+        label = row[index["label"]].strip() if "label" in index and index["label"] < len(row) else ""
+        try:
+            measured.append(MeasuredThreshold(values["f"], values["F0"], label or "measured"))
+        except ParameterError as error:
+            raise ParameterError(f"{path}: row {number}, column {error.name}", error.value,
+                                 error.allowed) from None
+    if not measured:
+        raise ParameterError(str(path), "(no rows)", "at least one row of f, F0 under the header")
+    return tuple(measured)
+
+
+def write_frequency_table(band: FrequencyThresholds, directory: Path) -> tuple[Path, Path]:
+    """frequency_thresholds.csv and .json (figure 10 data) in ``directory``."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    rows = band.rows()
+    columns = ["frequency", "omega", "threshold_F1", "melnikov_F1", "escape_F1"]
+    if band.physical:
+        columns += ["threshold_F0", "melnikov_F0", "escape_F0"]
+    csv_path = directory / "frequency_thresholds.csv"
+    with csv_path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(columns)
+        for row in rows:
+            writer.writerow(["" if row[c] is None else repr(float(row[c])) for c in columns])
+    units = ({"frequency": "Hz", "omega": "rad/s", "F1": "N (modal force)", "F0": "N (at the drive point)"}
+             if band.physical else {"frequency": "cycles per time unit", "omega": "1/time unit",
+                                    "F1": "per unit mass"})
+    data = {"preset": band.preset, "q": band.order, "units": units,
+            "parameters": band.load.values() if band.load is not None else None, "rows": rows}
+    return csv_path, write_json(data, directory / "frequency_thresholds.json")
 
 
 # ----------------------------------------------------------------------------- figures and data

@@ -21,6 +21,17 @@ class ParameterError(GranbeamError, ValueError):
             message += f"; {hint}"
         super().__init__(message)
 
+    def __reduce__(self):
+        """Pickled with its fields and message, so an error in a worker process (a sweep on
+        ``ProcessPoolExecutor`` or Dask) reaches the parent as itself, not as a broken pool."""
+        return _restore_parameter_error, (type(self), self.name, self.value, self.allowed, self.args)
+
+
+def _restore_parameter_error(cls, name, value, allowed, args):
+    error = cls.__new__(cls)
+    error.name, error.value, error.allowed, error.args = name, value, allowed, args
+    return error
+
 
 class SolverError(GranbeamError, RuntimeError):
     """The integration could not go on for a numerical reason (not a physical escape)."""

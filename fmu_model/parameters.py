@@ -195,6 +195,12 @@ class ScaledOscillator:
         for name in ("length_scale", "time_scale", "force_scale"):
             check_positive(name, getattr(self, name))
 
+    def fractional_damping_ratio(self, frequency: float) -> float:
+        """zeta_b = b Omega^(q-1) sin(q pi/2) / 2: the damping ratio that the fractional term
+        adds in steady harmonic motion at scaled frequency Omega (docs/model.md section 4)."""
+        check_positive("frequency", frequency)
+        return 0.5 * self.fractional * frequency ** (self.order - 1.0) * math.sin(0.5 * math.pi * self.order)
+
 
 @dataclass(frozen=True)
 class HarmonicDrive:

@@ -101,3 +101,113 @@ def test_parameters_file_order_and_q(tmp_path):
 
     with pytest.raises(ParameterError, match="parameters"):
         SweepConfig(preset="validation", values=(1.0,), load=load)
+
+
+# ----------------------------------------------------------------------------- the band (figure 10)
+
+# Coarse searches: each point of a band is find_threshold with these settings, so the reference
+# (the same command at one --omega / --frequency) must give the same numbers bit for bit.
+VALIDATION_SEARCH = ["--q", "1.1", "--start", "0.42", "--stop", "0.47", "--coarse-step", "0.005",
+                     "--fine-step", "0.001", "--hold", "100"]
+RIG_SEARCH = ["--preset", "experiment-h45", "--start", "20", "--stop", "40", "--coarse-step", "2",
+              "--fine-step", "0.5", "--hold", "60", "--window", "32", "--no-lyapunov"]
+
+
+def test_validation_band_equals_threshold_at_each_omega(capsys):
+    """Around the study's Omega = 0.8: chaos at both points (the route of docs/model.md section 6),
+    each threshold, bracket and escape equal to ``threshold --omega`` there, and the Melnikov F1
+    equal to ``melnikov --omega`` there."""
+    band = _json(capsys, ["threshold", "--omegas", "0.79:0.8:0.01", "--workers", "2", "--json"] + VALIDATION_SEARCH)
+    assert [row["omega"] for row in band["band"]] == [0.79, 0.8]
+    for row in band["band"]:
+        single = _json(capsys, ["threshold", "--omega", repr(row["omega"]), "--json"] + VALIDATION_SEARCH)
+        assert single["threshold_F1"] is not None
+        for key in ("threshold_F1", "bracket", "escape_F1", "melnikov_F1"):
+            assert row[key] == single[key], key
+        melnikov = _json(capsys, ["melnikov", "--q", "1.1", "--omega", repr(row["omega"]), "--json"])
+        assert row["melnikov_F1"] == melnikov["threshold_F1"]
+        assert row["melnikov_F1"] < row["threshold_F1"] < row["escape_F1"]  # first-order bound below the onset
+
+
+def test_rig_band_equals_threshold_at_each_frequency_with_its_table_and_figure(tmp_path, capsys):
+    measured = tmp_path / "measured.csv"
+    measured.write_text("f,F0,label\n340,9.5,H = 45 mm\n360,11,H = 45 mm\n350,7,H = 35 mm\n")
+    out = tmp_path / "fig10"
+    band = _json(capsys, ["threshold", "--frequencies", "340:360:20", "--workers", "2", "--out", str(out),
+                          "--measured", str(measured), "--json"] + RIG_SEARCH)
+    rows = band["band"]
+    assert [row["frequency"] for row in rows] == pytest.approx([340.0, 360.0], rel=1e-14)
+    for row in rows:
+        single = _json(capsys, ["threshold", "--frequency", repr(row["frequency"]), "--json"] + RIG_SEARCH)
+        for key in ("threshold_F1", "bracket", "escape_F1", "melnikov_F1"):
+            assert row[key] == single[key], key
+        melnikov = _json(capsys, ["melnikov", "--preset", "experiment-h45", "--frequency", repr(row["frequency"]),
+                                  "--json"])
+        assert row["melnikov_F0"] == melnikov["threshold_F0"]
+        assert row["threshold_F0"] is None and row["escape_F0"] > row["melnikov_F0"]
+        assert row["why_no_chaos"]["escape"] == row["escape_F0"]
+    assert rows[0]["melnikov_F0"] < rows[1]["melnikov_F0"]  # the threshold rises with f (section 5)
+    table = (out / "frequency_thresholds.csv").read_text().splitlines()
+    assert table[0].split(",")[:3] == ["frequency", "omega", "threshold_F1"] and len(table) == 3
+    data = json.loads((out / "frequency_thresholds.json").read_text())
+    assert [r["melnikov_F0"] for r in data["rows"]] == [r["melnikov_F0"] for r in rows]
+    assert (out / "fig10_thresholds.png").stat().st_size > 10_000
+
+
+def test_frequency_thresholds_api_draws_the_measured_points():
+    """The public function (what ``granbeam reproduce`` calls) and the figure: its Melnikov line
+    holds chaos_threshold's F0 at each frequency and the measured points sit where the file puts them."""
+    from granbeam.analysis.figures.base import plt
+    from granbeam.analysis.figures.frequency_band import plot_frequency_thresholds
+    from granbeam.analysis.melnikov import chaos_threshold
+    from granbeam.analysis.thresholds import (MeasuredThreshold, ThresholdOptions, frequency_thresholds)
+
+    template = SweepConfig(preset="experiment-h45", values=(0.0,), hold_periods=60, analysis_periods=32,
+                           lyapunov=False)
+    options = ThresholdOptions(start=26.0, stop=40.0, coarse_step=4.0, fine_step=1.0, template=template)
+    omegas = (2 * math.pi * 330.0, 2 * math.pi * 350.0)
+    band = frequency_thresholds("experiment-h45", omegas, options, workers=1)
+    preset = get_preset("experiment-h45")
+    expected = [chaos_threshold(preset.oscillator, w, preset.beam_system.drive_factor).drive_force for w in omegas]
+    assert [row["melnikov_F0"] for row in band.rows()] == expected
+    assert band.frequencies == pytest.approx((330.0, 350.0), rel=1e-14)
+    measured = (MeasuredThreshold(350.0, 9.5, "study, H = 45 mm"),)
+    fig = plot_frequency_thresholds(band, None, measured)
+    lines = {line.get_label(): line for line in fig.axes[0].get_lines()}
+    np.testing.assert_array_equal(lines["Melnikov criterion"].get_ydata(), expected)
+    assert tuple(lines["study, H = 45 mm"].get_xydata()[0]) == (350.0, 9.5)
+    plt.close(fig)
+
+
+@pytest.mark.parametrize("text, words", [
+    ("f,F0\n350,abc\n", "row 2, column F0"),
+    ("f,F0\n350,9\n-3,4\n", "row 3, column f"),
+    ("freq,F0\n350,9\n", "column f"),
+    ("f,F0\n", "at least one row"),
+])
+def test_bad_measured_file_exits_2_naming_row_and_column(text, words, tmp_path, capsys):
+    path = tmp_path / "measured.csv"
+    path.write_text(text)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["threshold", "--preset", "experiment-h45", "--frequencies", "340:360:20", "--measured", str(path),
+              "--out", str(tmp_path / "out")])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert "--measured" in err and words in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "out").exists()  # refused before anything is written
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["threshold", "--frequencies", "0.7:0.9:0.1"], "--frequencies"),
+    (["threshold", "--omegas", "0.7:0.9:0.1", "--omega", "0.8"], "--omegas"),
+    (["threshold", "--omegas", "0.7:0.9:0.1", "--orders", "1.1,1.2"], "--omegas"),
+    (["threshold", "--preset", "experiment-h45", "--frequencies", "300:200:10"], "--frequencies"),
+    (["threshold", "--preset", "experiment-h45", "--frequencies", "-10:20:10"], "--frequencies"),
+    (["threshold", "--measured", "x.csv"], "--measured"),
+])
+def test_bad_band_exits_2_naming_the_option(argv, option, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert option in err and len(err.strip().splitlines()) == 1
