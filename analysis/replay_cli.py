@@ -66,6 +66,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"observed threshold F0: {opt.fmt(observed, 'N', 4, 'none (no chaotic level)')}; "
           f"Melnikov threshold F0: {opt.fmt(melnikov, 'N', 4, 'none')}; "
           f"gaps: {len(summary['gaps'])}")
+    if summary["why_no_chaos"] is not None:
+        print(summary["why_no_chaos"])
     if "report" in summary:
         print(f"report: {summary['report']}")
     return 0

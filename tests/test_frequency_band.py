@@ -211,3 +211,79 @@ def test_bad_band_exits_2_naming_the_option(argv, option, capsys):
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert option in err and len(err.strip().splitlines()) == 1
+
+
+# ----------------------------------------------------------------------------- why no chaos
+
+def _rig_scaled_numbers(frequency: float = F_RIG) -> tuple[float, float, float]:
+    """(b, Omega, zeta_b) of the rig from Table 2 and the H = 45 mm load by the closed forms of
+    docs/model.md sections 3-4: m = rho S L/2, k = (E I pi^4 + k_L L^4)/(2 L^3), beta = beta_0 L/2 / m,
+    b = beta omega_0^(q-2), zeta_b = b Omega^(q-1) sin(q pi/2)/2."""
+    length, width, thickness, modulus, density = 0.220, 0.028, 0.0033, 210e9, 7850.0
+    k_l, q, beta_0 = 2.3e6, 1.4930, 47.78
+    mass = density * width * thickness * length / 2
+    stiffness = (modulus * width * thickness**3 / 12 * math.pi**4 + k_l * length**4) / (2 * length**3)
+    omega_0 = math.sqrt(stiffness / mass)
+    b = beta_0 * length / 2 / mass * omega_0 ** (q - 2)
+    omega = 2 * math.pi * frequency / omega_0
+    return b, omega, 0.5 * b * omega ** (q - 1) * math.sin(q * math.pi / 2)
+
+
+def test_explanation_numbers_follow_the_closed_form():
+    from granbeam.analysis.explain import escape_without_chaos
+    from granbeam.analysis.melnikov import preset_threshold
+
+    b, omega, zeta_b = _rig_scaled_numbers()
+    assert b == pytest.approx(1.3811, abs=1e-4)  # docs/model.md section 4
+    preset = get_preset("experiment-h45")
+    why = escape_without_chaos(preset.oscillator, 2 * math.pi * F_RIG, 31.5, 1.0, last_regular_F1=31.0)
+    assert why.fractional == pytest.approx(b, rel=1e-12)
+    assert why.scaled_frequency == pytest.approx(omega, rel=1e-12)
+    assert why.fractional_damping_ratio == pytest.approx(zeta_b, rel=1e-12)
+    assert why.melnikov_force == preset_threshold(preset).drive_force  # 11.97 N
+    # the validation preset at q = 1.1, Omega = 0.8: zeta = 0.2, b = 0.1
+    assert why.reference_damping == pytest.approx(0.2 + 0.05 * 0.8**0.1 * math.sin(1.1 * math.pi / 2), rel=1e-12)
+    text = why.sentence()
+    for number in (f"b = {b:.4g}", f"Omega = {omega:.4g}", f"damping ratio of {zeta_b:.3g}", "F0 = 31.5 N",
+                   f"{31.5 / why.melnikov_force:.3g} x the Melnikov threshold F0 = {why.melnikov_force:.4g} N"):
+        assert number in text, number
+
+
+def test_threshold_says_why_no_chaos_on_the_identified_load(capsys):
+    assert main(["threshold", "--frequency", str(F_RIG)] + RIG_SEARCH) == 0
+    out = capsys.readouterr().out
+    b, omega, zeta_b = _rig_scaled_numbers()
+    assert "no chaotic level before escape" in out
+    line = next(line for line in out.splitlines() if "why no chaos" in line)
+    assert f"b = {b:.4g}" in line and f"damping ratio of {zeta_b:.3g}" in line and "Melnikov threshold F0 = 11.97 N" in line
+
+
+def test_study_scene_stays_period_1_and_analyze_says_why(tmp_path, capsys):
+    """The study's experiment on the virtual rig (scenes/study-h45-350.toml, written in process
+    by the benchmark writer): F0 = 2.5, 6, 9, 9.5 N are the study's levels; the identified model
+    reads period 1 on each and escapes on the last level, and analyze explains it with the
+    recorded plant's numbers."""
+    from pathlib import Path
+
+    from granbeam.analysis.replay import analyse_run, read_log
+    from granbeam.shaker_bridge.direct_log import write_direct_log
+    from granbeam.shaker_bridge.scene import load_scene
+
+    scene = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "study-h45-350.toml")
+    assert scene.program.frequency == F_RIG
+    forces = [10.0 * v for v in scene.program.amplitudes]  # 10 N/V: amplifier gain 1, exciter 10 N/A
+    assert forces[:4] == pytest.approx([2.5, 6.0, 9.0, 9.5])
+    path = write_direct_log(scene, tmp_path / "study.mcap")
+    result = analyse_run(read_log(path))
+    labels = [a.label for a in result.levels]
+    assert labels[:-1] == ["P1"] * (len(forces) - 1) and labels[-1] == "escaped", labels
+    why = result.why_no_chaos
+    b, omega, zeta_b = _rig_scaled_numbers()
+    assert why is not None and why.highest_period == 1
+    assert why.fractional == pytest.approx(b, rel=1e-12) and why.fractional_damping_ratio == pytest.approx(zeta_b, rel=1e-12)
+    assert why.escape_force == result.levels[-1].F0 and why.melnikov_force == result.melnikov_threshold_F0
+    assert main(["analyze", str(path), "--report", str(tmp_path / "report")]) == 0
+    out = capsys.readouterr().out
+    assert why.sentence() in out
+    page = (tmp_path / "report" / "report.md").read_text()
+    assert "**Why no chaos**" in page and f"b = {b:.4g}" in page

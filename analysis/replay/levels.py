@@ -59,7 +59,7 @@ from .log import RunLog
 from .options import ReplayOptions
 from .results import GaugeCoherence, Level, LevelAnalysis, ReplayResult  # noqa: F401 (the API)
 from .level_program import COMMAND, find_levels
-from .melnikov_bridge import melnikov_threshold, observed_thresholds
+from .melnikov_bridge import escape_explanation, melnikov_threshold, observed_thresholds
 
 DISPLACEMENT = "beam/displacement"
 FORCE_SENSOR = "force_sensor/voltage"
@@ -188,14 +188,15 @@ def analyse_level(log: RunLog, level: Level, gauges: Gauges | None,
     period_samples = fs / f
     lo = max(level.start, centre.first_index)
     hi = min(level.stop, centre.first_index + centre.samples.size)
+    if hi > lo:  # an escape is read even from a level too short to classify (a log ends at the escape)
+        raw = centre.span(lo, hi)
+        in_gap = gap_mask(log, centre, lo, hi)
+        escaped = _escaped(log, level, raw, in_gap, lo, hi, fs)
+        if escaped is not None:
+            return escaped
     if hi - lo < options.min_periods * period_samples:
         return LevelAnalysis(level, None, note=f"only {max(0, hi - lo)} samples of the centre gauge "
                              f"in this level (< {options.min_periods} drive periods)")
-    raw = centre.span(lo, hi)
-    in_gap = gap_mask(log, centre, lo, hi)
-    escaped = _escaped(log, level, raw, in_gap, lo, hi, fs)
-    if escaped is not None:
-        return escaped
     a, b, periods, note = _window(level, lo, hi, in_gap, period_samples, options)
     if periods < options.min_periods:
         return LevelAnalysis(level, None, note=note, chain=chain_counts(log, lo, hi))
@@ -275,8 +276,11 @@ def analyse_run(log: RunLog, options: ReplayOptions = ReplayOptions()) -> Replay
             melnikov = melnikov_threshold(log, frequency)
         except ParameterError as error:
             warnings.append(f"no Melnikov threshold for this scene: {error}")
+    why = None
+    if melnikov is not None:
+        why = escape_explanation(log, analyses, frequency)
     centre = gauges.names[gauges.centre] if gauges is not None else None
     return ReplayResult(log=log, levels=analyses, options=options, centre_gauge=centre,
                         strain_unit=gauges.unit if gauges is not None else "",
                         observed_threshold_F0=observed, below_threshold_F0=below, melnikov=melnikov,
-                        warnings=tuple(warnings), chain_status=chain_status(log))
+                        warnings=tuple(warnings), chain_status=chain_status(log), why_no_chaos=why)

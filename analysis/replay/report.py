@@ -91,6 +91,9 @@ def write_report(result: ReplayResult, directory: str | Path, workers: int | Non
         verdict.append(f"- First chaotic level: **F0 = {_f(observed)} N**{bracket}.")
     else:
         verdict.append("- No level of this run was chaotic.")
+        if result.why_no_chaos is not None:
+            sentence = result.why_no_chaos.sentence()
+            verdict.append(f"- **Why no chaos**: {sentence.removeprefix('why no chaos: ')}.")
     if melnikov is not None:
         m = result.melnikov
         verdict.append(f"- Melnikov threshold (docs/model.md section 5) of the recorded plant at "

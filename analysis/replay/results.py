@@ -124,6 +124,7 @@ class ReplayResult:
     melnikov: ChaosThreshold | None
     warnings: tuple[str, ...]
     chain_status: dict = field(default_factory=dict)  # node -> counters of its last status in the log
+    why_no_chaos: object = None  # granbeam.analysis.explain.EscapeWithoutChaos: escaped, never chaotic
 
     @property
     def melnikov_threshold_F0(self) -> float | None:
@@ -156,6 +157,7 @@ class ReplayResult:
                              "first_index": c.first_index, "samples": int(c.samples.size),
                              "blocks": c.blocks, "ended": c.ended} for n, c in log.channels.items()},
             "chain_status": self.chain_status,
+            "why_no_chaos": None if self.why_no_chaos is None else self.why_no_chaos.sentence(),
             "warnings": list(self.warnings),
         }
 
