@@ -287,3 +287,22 @@ def test_study_scene_stays_period_1_and_analyze_says_why(tmp_path, capsys):
     assert why.sentence() in out
     page = (tmp_path / "report" / "report.md").read_text()
     assert "**Why no chaos**" in page and f"b = {b:.4g}" in page
+
+
+def test_band_with_a_parameters_file_is_that_load_s_curve(tmp_path, capsys):
+    """``--parameters`` gives the band of the file's load: its Melnikov F0 is ``melnikov
+    --parameters`` at each frequency (below the identified load's: a tenth of beta_0), and each
+    numerical point equals ``threshold --frequency --parameters`` there."""
+    path = _params(tmp_path)
+    search = ["--preset", "experiment-h45", "--start", "8", "--stop", "24", "--coarse-step", "2",
+              "--fine-step", "0.5", "--hold", "60", "--window", "32", "--no-lyapunov", "--parameters", str(path)]
+    band = _json(capsys, ["threshold", "--frequencies", "340:360:20", "--workers", "2", "--json"] + search)
+    for row in band["band"]:
+        light = _json(capsys, ["melnikov", "--preset", "experiment-h45", "--frequency", repr(row["frequency"]),
+                               "--parameters", str(path), "--json"])
+        identified = _json(capsys, ["melnikov", "--preset", "experiment-h45", "--frequency", repr(row["frequency"]),
+                                    "--json"])
+        assert row["melnikov_F0"] == light["threshold_F0"] < identified["threshold_F0"]
+    single = _json(capsys, ["threshold", "--frequency", repr(band["band"][0]["frequency"]), "--json"] + search)
+    for key in ("threshold_F1", "bracket", "escape_F1"):
+        assert band["band"][0][key] == single[key], key
