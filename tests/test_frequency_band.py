@@ -271,7 +271,8 @@ def test_study_scene_stays_period_1_and_analyze_says_why(tmp_path, capsys):
 
     scene = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "study-h45-350.toml")
     assert scene.program.frequency == F_RIG
-    forces = [10.0 * v for v in scene.program.amplitudes]  # 10 N/V: amplifier gain 1, exciter 10 N/A
+    assert scene.force_per_volt == pytest.approx(10.0)  # amplifier gain 1 A/V, exciter 10 N/A
+    forces = [scene.force_per_volt * v for v in scene.program.amplitudes]
     assert forces[:4] == pytest.approx([2.5, 6.0, 9.0, 9.5])
     path = write_direct_log(scene, tmp_path / "study.mcap")
     result = analyse_run(read_log(path))
