@@ -307,3 +307,22 @@ def test_band_with_a_parameters_file_is_that_load_s_curve(tmp_path, capsys):
     single = _json(capsys, ["threshold", "--frequency", repr(band["band"][0]["frequency"]), "--json"] + search)
     for key in ("threshold_F1", "bracket", "escape_F1"):
         assert band["band"][0][key] == single[key], key
+
+
+@pytest.mark.integration
+def test_band_on_a_dask_cluster_equals_the_local_band():
+    """``scheduler=``: the frequencies as Dask tasks on a real scheduler and worker (tcp on
+    127.0.0.1, in this process) give the local processes' numbers exactly."""
+    distributed = pytest.importorskip("distributed")
+    from granbeam.analysis.thresholds import ThresholdOptions, frequency_thresholds
+
+    template = SweepConfig(preset="experiment-h45", values=(0.0,), hold_periods=40, analysis_periods=32,
+                           lyapunov=False)
+    options = ThresholdOptions(start=26.0, stop=36.0, coarse_step=5.0, fine_step=2.5, template=template)
+    omegas = (2 * math.pi * 340.0, 2 * math.pi * 360.0)
+    local = frequency_thresholds("experiment-h45", omegas, options, workers=2)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        remote = frequency_thresholds("experiment-h45", omegas, options, scheduler=cluster.scheduler_address)
+    assert [r["escape_F1"] for r in remote.rows()] == [r["escape_F1"] for r in local.rows()]
+    assert remote.rows() == local.rows()
