@@ -93,7 +93,10 @@ def register(subparsers) -> None:
         subparsers, "threshold", handler="granbeam.analysis.route_cli:run_threshold",
         help="chaos threshold by continuation and refinement, against Melnikov",
         description="Find the first chaotic F1 by a coarse continuation sweep refined around the "
-        "first chaotic level; compare with the Melnikov threshold (docs/model.md section 5).",
+        "first chaotic level; compare with the Melnikov threshold (docs/model.md section 5). With "
+        "--frequencies (or --omegas) do it at each drive frequency of a band: the threshold against "
+        "frequency (the study's figure 10). An order or frequency that escapes without chaos is "
+        "explained in numbers (escape against Melnikov, the beads' scaled damping).",
         examples=["granbeam threshold --q 1.3",
                   "granbeam threshold --orders 1.2,1.5 --start 0.3 --stop 0.5 --coarse-step 0.005",
                   "granbeam threshold --orders study --out fig6/",
@@ -104,7 +107,8 @@ def register(subparsers) -> None:
                      "(default: --q or the preset's)")
     opt.add_frequency(thr)
     thr.add_argument("--start", type=opt.number, help="first coarse level F1 (default: per preset, "
-                     "0.36 for validation; 0.4 x the Melnikov F1 in N for a physical preset)")
+                     "0.36 for validation; 0.4 x the Melnikov F1 in N for a physical preset, at each "
+                     "frequency of a band)")
     thr.add_argument("--stop", type=opt.number, help="last coarse level F1 (default: 0.6; 4 x the Melnikov F1)")
     thr.add_argument("--coarse-step", type=opt.number,
                      help="F1 step of the coarse sweep (default: 0.002; the Melnikov F1 / 25)")
