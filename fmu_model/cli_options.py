@@ -197,9 +197,9 @@ def add_preset(parser: argparse.ArgumentParser, presets: Sequence[str] | None = 
 
 def add_parameters(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--parameters", metavar="PARAMS.toml",
-                        help="bead load and damping in SI ([load] linear_stiffness, cubic_stiffness, order, "
+                        help="bead load and damping in SI (file: [load] linear_stiffness, cubic_stiffness, order, "
                         "viscous_coefficient; [damping] modal), e.g. from 'granbeam identify'; physical presets "
-                        "only; --q overrides its order (default: the preset's load)")
+                        "only; --q overrides its order; default: the preset's)")
 
 
 def add_order(parser: argparse.ArgumentParser, group=None) -> None:
