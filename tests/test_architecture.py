@@ -18,6 +18,8 @@ def test_every_module_is_named_in_the_architecture_page():
         for source in sorted((ROOT / part).rglob("*")):
             if source.suffix not in (".py", ".c", ".h") or source.name == "__init__.py":
                 continue
+            if (source.parent / "LICENSE.txt").exists():  # third-party files kept as published (FMI headers)
+                continue
             inside = source.relative_to(ROOT / part).as_posix()
             if not ({source.name, inside, f"{part}/{inside}"} & named):
                 missing.append(f"{part}/{inside}")
