@@ -19,7 +19,7 @@ import os
 import sys
 
 from granbeam.fmu_model.errors import GranbeamError
-from granbeam.fmu_model.cli_options import Parser
+from granbeam.fmu_model.cli_options import Parser, command_paths
 
 # modules that register subcommands, in the order of `granbeam --help`, with the top-level
 # commands each registers: a run builds only its own command's parser
@@ -32,6 +32,8 @@ COMMAND_MODULES = {
     "granbeam.analysis.replay_cli": ("analyze",),
     "granbeam.fmu_model.fmu_cli": ("fmu",),
 }
+
+MAX_ERROR_CHARACTERS = 600  # one error line, at most
 
 
 class _Version(argparse.Action):
@@ -95,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser(argv[0] if argv else None).parse_args(argv)
     prog = getattr(args, "prog", f"granbeam {args.command}")
     try:
-        return int(_handler(args.handler)(args) or 0)
+        with command_paths():
+            return int(_handler(args.handler)(args) or 0)
     except GranbeamError as error:
         _fail(prog, f"error: {error}", 2)
     except OSError as error:
@@ -118,6 +121,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _fail(prog: str, message: str, status: int):
     text = " ".join(message.split())  # one line, whatever the message held
+    if len(text) > MAX_ERROR_CHARACTERS:  # an error never echoes a whole input back
+        text = text[:MAX_ERROR_CHARACTERS - 25] + f" ... ({len(text)} characters)"
     print(f"{prog}: {text}", file=sys.stderr)
     raise SystemExit(status)
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from granbeam.fmu_model import cli_options as opt
 from granbeam.fmu_model.errors import ParameterError
+from granbeam.fmu_model.output_files import replacing, write_text
 
 TABLE_ORDERS = tuple(round(1.1 + 0.1 * i, 1) for i in range(9))  # q = 1.1 .. 1.9 (figure 6)
 TABLE_CSV = "melnikov_q_table.csv"
@@ -114,12 +115,12 @@ def write_order_table(rows: tuple[ChaosThreshold, ...], directory: Path, preset:
     records = [opt.json_ready(row.as_dict()) for row in rows]
     keys = list(records[0])
     csv_path = directory / TABLE_CSV
-    with csv_path.open("w", newline="") as handle:
+    with replacing(csv_path, "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=keys)
         writer.writeheader()
         writer.writerows(records)
     json_path = directory / TABLE_JSON
-    json_path.write_text(json.dumps({"preset": preset.name, "units": units(preset), "rows": records},
+    write_text(json_path, json.dumps({"preset": preset.name, "units": units(preset), "rows": records},
                                     indent=1, allow_nan=False))
     return [csv_path, json_path]
 
@@ -137,7 +138,7 @@ def run_threshold(args: argparse.Namespace) -> int:
     preset = melnikov_preset(args)
     omega = opt.omega_from_args(preset, args)
     if args.q_table is not None:
-        opt.output_dir(args.q_table, "--q-table")
+        opt.output_dir(args.q_table, "--q-table", writes=("*.csv", "*.json"))
     if args.plot is not None:
         opt.output_file(args.plot, "--plot", suffixes=(".png",))
     from .melnikov import order_table, preset_threshold
@@ -206,7 +207,7 @@ def write_map_csv(result: ThresholdMap, path: Path) -> Path:
     """Long table: one row per (parameter, frequency) with F0 and F1 (N)."""
     import csv
 
-    with path.open("w", newline="") as handle:
+    with replacing(path, "w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow([parameter_header(result.plane), "frequency (Hz)", "threshold_F0 (N)",
                          "threshold_F1 (N)", "natural_frequency (rad/s)"])
@@ -227,7 +228,7 @@ def run_map(args: argparse.Namespace) -> int:
         opt.check_count(name, count, 2, MAX_AXIS)
     if preset.oscillator.gamma <= 0.0:
         raise opt.OptionError("--preset", f"{preset.name}: not softening (k_N >= 0)")
-    out = opt.output_dir(args.out, "--out")
+    out = opt.output_dir(args.out, "--out", writes=("*.csv", "*.json", "*.png"))
 
     import numpy as np
 

@@ -10,6 +10,7 @@ from pathlib import Path
 from granbeam.fmu_model import cli_options as opt
 
 MAX_WORKERS = 64
+REPORT_FILES = ("report.md", "summary.json", "*.png")  # what write_report puts in --report
 
 
 def register(subparsers) -> None:
@@ -37,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     opt.check_range("--settle", args.settle, 0.0, 1.0, high_open=True)
     opt.input_file(args.file, "FILE.mcap", "log file")
     if args.report is not None:
-        opt.output_dir(args.report, "--report")
+        opt.output_dir(args.report, "--report", writes=REPORT_FILES)
 
     from .replay import ReplayOptions, analyse_run, read_log
 

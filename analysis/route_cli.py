@@ -224,7 +224,7 @@ def run_bifurcation(args: argparse.Namespace) -> int:
     for value in omegas or ():
         opt.check_range("--omega", value, 0.0, low_open=True)
     if args.out is not None:
-        opt.output_dir(args.out, "--out")
+        opt.output_dir(args.out, "--out", writes=("*.csv", "*.json", "*.png"))
     _check_scheduler(args.scheduler)
     ramp = 0 if args.from_rest else args.ramp_levels * args.ramp_periods
     _sweep_cost(args, len(omegas if sweep_omega else amplitudes), min(omegas) if omegas else None, ramp)
@@ -413,7 +413,7 @@ def run_threshold(args: argparse.Namespace) -> int:
         if levels > MAX_LEVELS:
             raise opt.OptionError(name, f": {levels:.3g} levels is more than the limit of {MAX_LEVELS}")
     if args.out is not None:
-        opt.output_dir(args.out, "--out")
+        opt.output_dir(args.out, "--out", writes=("*.csv", "*.json", "*.png"))
     _check_scheduler(args.scheduler)
     _sweep_cost(args, round(len(orders) * (coarse_levels + fine_levels)), args.omega, 8 * 50 * len(orders))
 

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from granbeam.fmu_model.errors import ParameterError, check_positive
+from granbeam.fmu_model.output_files import replacing, write_text
 from granbeam.fmu_model.solver import RunStatus
 
 from .classify import ResponseClass
@@ -172,7 +173,7 @@ def _json_default(value):
 def write_json(data, path: Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=2, default=_json_default))
+    write_text(path, json.dumps(data, indent=2, default=_json_default))
     return path
 
 
@@ -182,7 +183,7 @@ def write_table(results: Sequence[ThresholdResult], directory: Path) -> tuple[Pa
     directory.mkdir(parents=True, exist_ok=True)
     rows = [r.summary() for r in results]
     csv_path = directory / "thresholds.csv"
-    with csv_path.open("w", newline="") as handle:
+    with replacing(csv_path, "w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(["q", "omega", "threshold_F1", "bracket_low", "bracket_high", "escape_F1",
                          "melnikov_F1", "ratio_numerical_to_melnikov"])
@@ -197,7 +198,7 @@ def write_bifurcation_csv(levels_: Sequence[LevelResult], path: Path) -> Path:
     """One row per Poincare point: F1, omega, x, v, class label, Lyapunov exponent."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as handle:
+    with replacing(path, "w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(["F1", "omega", "section_x", "section_v", "label", "lyapunov", "symmetric"])
         for lv in levels_:

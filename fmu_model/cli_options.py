@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import fnmatch
 import math
 import os
+import stat
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -199,7 +201,7 @@ def add_parameters(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--parameters", metavar="PARAMS.toml",
                         help="bead load and damping in SI ([load] linear_stiffness, cubic_stiffness, order, "
                         "viscous_coefficient; [damping] modal), e.g. from 'granbeam identify'; physical presets "
-                        "only; --q overrides its order")
+                        "only; --q overrides its order (default: the preset's load and damping)")
 
 
 def add_order(parser: argparse.ArgumentParser, group=None) -> None:
@@ -304,20 +306,63 @@ def units(preset) -> tuple[str, str, str]:
 
 # ----------------------------------------------------------------------------- paths
 
+# Every file this process took as an input (``input_file``) and every output it checked
+# (``output_file``, ``output_dir``): each pair is compared, in whichever order the command
+# checks them, so that no output is written over an input, whatever links the paths hold.
+_INPUTS: list[tuple[int, int, Path]] = []  # (st_dev, st_ino, resolved path)
+_OUTPUTS: list[tuple[Path, str, tuple[str, ...] | None]] = []  # (given path, option, folder patterns or None)
+
+
+def _check_clashes() -> None:
+    """Refuse the first output that is an input (same device and inode, or the same resolved
+    path), or a folder output holding an input under a name the command writes there."""
+    for path, option, writes in _OUTPUTS:
+        try:
+            info = os.stat(path)
+        except OSError:
+            info = None
+        resolved = path.resolve()
+        for device, inode, source in _INPUTS:
+            if (info is not None and (info.st_dev, info.st_ino) == (device, inode)) or resolved == source:
+                raise OptionError(option, f"{path}: is the input {source} (the same file); "
+                                  "a command never writes over its input: choose another name")
+            if writes is not None and source.parent == resolved and any(
+                    fnmatch.fnmatch(source.name, pattern) for pattern in writes):
+                raise OptionError(option, f"{path}: holds the input {source.name}, which the command "
+                                  "would write over; choose another folder")
+
+
+@contextlib.contextmanager
+def command_paths() -> Iterator[None]:
+    """The inputs and outputs of one command: forgotten when it ends (the next command,
+    in the same process, may well read what this one wrote)."""
+    _INPUTS.clear()
+    _OUTPUTS.clear()
+    try:
+        yield
+    finally:
+        _INPUTS.clear()
+        _OUTPUTS.clear()
+
+
+_KIND = {stat.S_IFIFO: "a FIFO (named pipe)", stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device",
+         stat.S_IFSOCK: "a socket", stat.S_IFDIR: "a folder"}
+
+
+def _kind(mode: int) -> str:
+    return _KIND.get(stat.S_IFMT(mode), "not a regular file")
+
 
 def _probe_write(path: Path, option: str) -> None:
-    """Learn now whether the run could write ``path``: append-open it if it exists, else create
-    and remove a sibling (the path itself never appears before the command writes it)."""
-    existed = path.exists()
-    probe = path if existed else path.parent / f".{path.name}.granbeam-probe-{os.getpid()}"
+    """Learn now whether the run could write into ``path``'s folder: create and remove a
+    sibling (the path itself is neither opened nor created before the command writes it)."""
+    probe = path.parent / f".{path.name}.granbeam-probe-{os.getpid()}"
     try:
-        with open(probe, "ab" if existed else "xb"):
-            pass
+        os.close(os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o600))
     except OSError as error:
         raise OptionError(option, f"{path}: cannot write here ({error.strerror or error})") from None
-    if not existed:
-        with contextlib.suppress(OSError):
-            probe.unlink()
+    with contextlib.suppress(OSError):
+        probe.unlink()
 
 
 def output_file(path: Path | str, option: str, *, suffixes: Sequence[str] | None = None,
@@ -326,6 +371,8 @@ def output_file(path: Path | str, option: str, *, suffixes: Sequence[str] | None
 
     ``suffixes``: the accepted endings (the format follows the suffix); ``force``:
     None where overwriting is normal, else whether an existing file may be replaced.
+    The file is never one of the inputs, and it is written through ``output_files``
+    (a temporary and a rename), so a link at the path is replaced, not followed.
     """
     path = Path(path)
     if not str(path):
@@ -340,19 +387,34 @@ def output_file(path: Path | str, option: str, *, suffixes: Sequence[str] | None
         raise OptionError(option, f"{path}: folder {parent} does not exist")
     if not parent.is_dir():
         raise OptionError(option, f"{path}: {parent} is not a folder")
-    if path.exists() and force is False:
+    _OUTPUTS.append((path, option, None))
+    _check_clashes()
+    exists = path.is_symlink() or path.exists()
+    if exists and force is False:
         raise OptionError(option, f"{path}: exists; pass --force to replace it, or choose another name")
+    if path.exists() and not stat.S_ISREG(os.stat(path).st_mode):
+        raise OptionError(option, f"{path}: is {_kind(os.stat(path).st_mode)}; give a regular file's name")
     _probe_write(path, option)
     return path
 
 
-def output_dir(path: Path | str, option: str) -> Path:
-    """A folder the command writes into: created now (with its parents), checked writable."""
+def output_dir(path: Path | str, option: str, writes: Sequence[str] = ("*",)) -> Path:
+    """A folder the command writes into: created now (with its parents), checked writable.
+
+    ``writes``: glob patterns of the names the command writes there; an input in the
+    folder with such a name is refused (it would be replaced). A folder given as a
+    symbolic link is refused: the report would land wherever the link points.
+    """
     path = Path(path)
     if not str(path):
         raise OptionError(option, ": expected a folder name, got ''")
+    if path.is_symlink():
+        raise OptionError(option, f"{path}: is a symbolic link (to {os.path.realpath(path)}); "
+                          "give the folder itself")
     if path.exists() and not path.is_dir():
         raise OptionError(option, f"{path}: is a file, not a folder")
+    _OUTPUTS.append((path, option, tuple(writes)))
+    _check_clashes()
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as error:
@@ -362,19 +424,34 @@ def output_dir(path: Path | str, option: str) -> Path:
 
 
 def input_file(path: Path | str, option: str, what: str = "file") -> Path:
-    """A file the command reads: it exists, is a file and can be opened."""
+    """A file the command reads: it exists, is a regular file (a FIFO, device or socket
+    would block the command or feed it without end: refused before any open) and can be
+    opened. It is remembered, so that no output of the command is written over it."""
     path = Path(path)
     if not str(path):
         raise OptionError(option, f": expected a {what} name, got ''")
-    if not path.exists():
-        raise OptionError(option, f"{path}: no such {what}")
-    if path.is_dir():
-        raise OptionError(option, f"{path}: is a folder, not a {what}")
     try:
-        with open(path, "rb"):
-            pass
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise OptionError(option, f"{path}: no such {what}") from None
     except OSError as error:
         raise OptionError(option, f"{path}: cannot read it ({error.strerror or error})") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise OptionError(option, f"{path}: is a folder, not a {what}")
+    if not stat.S_ISREG(info.st_mode):
+        raise OptionError(option, f"{path}: is {_kind(info.st_mode)}, not a regular file; give a {what}")
+    try:  # O_NONBLOCK: a FIFO swapped in since the stat does not block the open
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except OSError as error:
+        raise OptionError(option, f"{path}: cannot read it ({error.strerror or error})") from None
+    try:
+        info = os.fstat(fd)
+    finally:
+        os.close(fd)
+    if not stat.S_ISREG(info.st_mode):
+        raise OptionError(option, f"{path}: is {_kind(info.st_mode)}, not a regular file; give a {what}")
+    _INPUTS.append((info.st_dev, info.st_ino, path.resolve()))
+    _check_clashes()
     return path
 
 

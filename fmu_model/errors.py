@@ -9,14 +9,34 @@ class GranbeamError(Exception):
     """Root of every granbeam error."""
 
 
+MAX_ECHO_CHARACTERS = 80  # of a value echoed in an error: a million-element array is not printed back
+
+
+def echo(value: object, limit: int = MAX_ECHO_CHARACTERS) -> str:
+    """``repr(value)`` cut to ``limit`` characters, saying how long it was; a long list or
+    string is cut before ``repr`` builds the whole text."""
+    if isinstance(value, (list, tuple)) and len(value) > limit:
+        return f"{echo(type(value)(value[:limit]), limit)[:limit]}... ({len(value)} elements)"
+    if isinstance(value, (str, bytes)) and len(value) > limit:
+        return f"{value[:limit]!r}... ({len(value)} characters)"
+    if isinstance(value, dict) and len(value) > limit:
+        return f"{{...}} ({len(value)} keys)"
+    try:
+        text = repr(value)
+    except RecursionError:  # a value nested thousands deep
+        return f"<a {type(value).__name__} nested too deep to print>"
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
 class ParameterError(GranbeamError, ValueError):
-    """A parameter is outside its allowed range; the message names both."""
+    """A parameter is outside its allowed range; the message names both (the value echoed
+    at most ``MAX_ECHO_CHARACTERS`` long)."""
 
     def __init__(self, name: str, value: object, allowed: str, hint: str = "") -> None:
         self.name = name
         self.value = value
         self.allowed = allowed
-        message = f"{name} = {value!r} is out of range: allowed {allowed}"
+        message = f"{name} = {echo(value)} is out of range: allowed {allowed}"
         if hint:
             message += f"; {hint}"
         super().__init__(message)

@@ -14,6 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from . import cli_options as opt
+from .output_files import replacing
 
 # steps from which a run takes about a second (fast memory ~0.2 us a step, full ~10 us at 1e5
 # steps): shorter runs finish before a bar (and the import of tqdm) is worth it
@@ -135,9 +136,10 @@ def write_data(trajectory, path: Path, physical: bool) -> Path:
     if path.suffix.lower() == ".csv":
         header = "t (s),u (m),v (m/s)" if physical else "t,u,v (per unit mass, dimensionless time)"
         data = np.column_stack([trajectory.time, trajectory.displacement, trajectory.velocity])
-        np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.17g")
+        with replacing(path, "w") as handle:
+            np.savetxt(handle, data, delimiter=",", header=header, comments="", fmt="%.17g")
     else:
-        with path.open("wb") as handle:  # a file object: numpy adds no second suffix
+        with replacing(path, "wb") as handle:  # a file object: numpy adds no second suffix
             np.savez(handle, t=trajectory.time, u=trajectory.displacement, v=trajectory.velocity)
     return path
 

@@ -13,6 +13,7 @@ Keys under the rig prefix P:
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 from .scene import Scene
@@ -177,3 +178,19 @@ def channels(scene: Scene) -> list[ChannelSpec]:
                           ("adc_range_V", repr(g.adc_range)), ("adc_bits", repr(g.adc_bits)),
                           ("input", f"beam/strain/{i}"))))
     return out
+
+
+SAMPLE_BYTES = 8  # a sample as float64, the widest coding (ADC counts and compression only shrink it)
+BLOCK_OVERHEAD_BYTES = 96  # a block's header, message record and index entry
+SCENE_COPIES = 5  # the scene's TOML and description in the log's metadata and attachments
+FIXED_LOG_BYTES = 1 << 20  # schemas, channel metadata, status messages, summary, footer
+
+
+def estimated_log_bytes(scene: Scene, duration: float) -> int:
+    """An upper estimate of the log ``duration`` seconds of ``scene`` write (bytes): every
+    channel's samples at the widest coding, the blocks' overhead and the scene's copies."""
+    samples = duration * scene.daq.sample_rate
+    blocks = math.ceil(samples / scene.daq.block_size)
+    per_channel = samples * SAMPLE_BYTES + blocks * BLOCK_OVERHEAD_BYTES
+    text = len(scene.source.encode("utf-8")) + len(scene.description.encode("utf-8"))
+    return int(len(channels(scene)) * per_channel + SCENE_COPIES * text + FIXED_LOG_BYTES)

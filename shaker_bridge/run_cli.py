@@ -31,7 +31,8 @@ def register(subparsers) -> None:
     run.add_argument("scene", nargs="?", type=Path, help="scene TOML file (default: the embedded route to chaos)")
     run.add_argument("--out", type=Path, metavar="FILE.mcap",
                      help="MCAP file to write (default: ./<scene>-<UTC time>-<pid>.mcap, never an existing file)")
-    run.add_argument("--force", action="store_true", help="replace an existing --out file (default: refuse)")
+    run.add_argument("--force", action="store_true", help="replace an existing --out file, and run even when the "
+                     "log's estimated size exceeds the free disk (default: refuse both)")
     pacing = run.add_mutually_exclusive_group()
     pacing.add_argument("--realtime", dest="pacing", action="store_const", const="realtime",
                         help="tie the virtual clock to the wall clock (reports overruns)")
@@ -129,20 +130,43 @@ def _check_run(args: argparse.Namespace):
         _check_port_free(args.foxglove_host, args.foxglove_port)
     if args.scene is not None:
         opt.input_file(args.scene, "SCENE", "scene file")
-        try:
-            args.scene.read_bytes().decode("utf-8")
-        except UnicodeDecodeError as error:
-            raise opt.OptionError("SCENE", f"{args.scene}: not UTF-8 text (byte {error.start}); "
-                                  "a scene is a TOML file") from None
-        scene = load_scene(args.scene)
+        scene = load_scene(args.scene)  # bounded in size, UTF-8 and nesting
     else:
         scene = default_scene()
+    if scene.plant.fmu is not None:
+        opt.input_file(scene.plant.fmu, "plant.fmu", "FMU file")
     if args.out is None:
         out = _default_out(scene.name)
         opt.output_file(out, "--out", suffixes=(".mcap",), force=False)
     else:
         out = opt.output_file(args.out, "--out", suffixes=(".mcap",), force=args.force)
+    if out.is_symlink():  # the recorder streams into the file: a link would be written through
+        raise opt.OptionError("--out", f"{out}: is a symbolic link (to {os.path.realpath(out)}); "
+                              "give the file itself or a new name")
     return scene, out
+
+
+def _size(n: float) -> str:
+    for unit, scale in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= scale:
+            return f"{n / scale:.3g} {unit}"
+    return f"{n:.0f} B"
+
+
+def _check_disk(scene, duration: float, out: Path, force: bool) -> str:
+    """The log's estimated size and the free space on its disk, refused (naming both) when
+    the log would not fit, unless ``force``; the line the user sees before the run."""
+    import shutil
+
+    from .layout import estimated_log_bytes
+
+    estimate = estimated_log_bytes(scene, duration)
+    free = shutil.disk_usage(out.parent if str(out.parent) else ".").free
+    if estimate > free and not force:
+        raise opt.OptionError("--out", f"{out}: the log would take up to about {_size(estimate)} and its disk "
+                              f"has {_size(free)} free; free some space, shorten --duration, or pass --force "
+                              "to run anyway")
+    return f"log: up to about {_size(estimate)} into {out}; {_size(free)} free on its disk"
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -160,8 +184,10 @@ def run_command(args: argparse.Namespace) -> int:
                              recorder=RecorderOptions(replace=args.force), nodes=nodes, record=args.record)
     with opt.named(router="--router"):
         rig = Rig(scene, out, options)
+    disk_line = _check_disk(scene, rig.duration, out, args.force)
     if not args.json:
         print(rig.cost_line(), file=sys.stderr)
+        print(disk_line, file=sys.stderr)
     live = None
     bar = None
     previous = {}
@@ -269,8 +295,6 @@ def info_command(args: argparse.Namespace) -> int:
 
 def salvage_command(args: argparse.Namespace) -> int:
     opt.input_file(args.input, "IN", "log file")
-    if args.output.exists() and args.input.exists() and args.input.samefile(args.output):
-        raise opt.OptionError("OUT", f"{args.output}: is the input file itself; salvage writes a new file")
     opt.output_file(args.output, "OUT", suffixes=(".mcap",), force=args.force)
     import struct
 

@@ -66,6 +66,11 @@ def _string(name: str, value: Any, allowed: str) -> str:
     return value
 
 
+MAX_SCENE_BYTES = 1_000_000  # a scene is a few kB; it is stored in every log, so it stays small
+MAX_NAME_CHARACTERS = 100  # scene.name: it names the log file
+MAX_DESCRIPTION_CHARACTERS = 4000  # scene.description: a paragraph, written into the log's metadata
+
+
 NAME_CHARACTERS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-_.")
 KEY_CHARACTERS = NAME_CHARACTERS | {"/"}
 
@@ -321,10 +326,13 @@ class Scene:
     source: str = field(default="", compare=False, repr=False)  # TOML text it came from
 
     def __post_init__(self) -> None:
-        if (not isinstance(self.name, str) or not self.name or not set(self.name) <= NAME_CHARACTERS
-                or self.name.startswith(".")):
-            raise ParameterError("scene.name", self.name, "a name of letters, digits, - _ . (it names "
-                                 "the log file: no /, not starting with .)")
+        if (not isinstance(self.name, str) or not self.name or len(self.name) > MAX_NAME_CHARACTERS
+                or not set(self.name) <= NAME_CHARACTERS or self.name.startswith(".")):
+            raise ParameterError("scene.name", self.name, f"a name of 1 .. {MAX_NAME_CHARACTERS} letters, "
+                                 "digits, - _ . (it names the log file: no /, not starting with .)")
+        if not isinstance(self.description, str) or len(self.description) > MAX_DESCRIPTION_CHARACTERS:
+            raise ParameterError("scene.description", self.description,
+                                 f"a string of at most {MAX_DESCRIPTION_CHARACTERS} characters")
         limit = NYQUIST_MARGIN * self.daq.sample_rate
         if self.program.highest_frequency > limit:
             raise ParameterError("program.frequency", self.program.highest_frequency,
@@ -381,7 +389,20 @@ def _section(name: str, cls, table: Any):
 
 
 def parse_scene(text: str, origin: str = "<scene>") -> Scene:
-    """A ``Scene`` from TOML text; errors name the key and its allowed range."""
+    """A ``Scene`` from TOML text; errors name the key and its allowed range. Text past
+    ``MAX_SCENE_BYTES`` and nesting past the parser's depth (arrays, inline tables, dotted
+    keys thousands deep) are refused with the same one-line error."""
+    if len(text) > MAX_SCENE_BYTES:
+        raise ParameterError("scene", origin, f"a scene of at most {MAX_SCENE_BYTES} characters "
+                             f"(this one has {len(text)})")
+    try:
+        return _parse_scene(text, origin)
+    except RecursionError:
+        raise ParameterError("scene", origin, "a TOML file nested a few levels deep (a scene's tables "
+                             "hold numbers, strings and flat lists; this one nests past the parser's limit)") from None
+
+
+def _parse_scene(text: str, origin: str) -> Scene:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
@@ -412,7 +433,15 @@ def load_scene(path: str | Path) -> Scene:
     """Read and parse a scene file."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        size = path.stat().st_size
+        if size > MAX_SCENE_BYTES:
+            raise ParameterError("scene", str(path), f"a scene file of at most {MAX_SCENE_BYTES} bytes "
+                                 f"(this one has {size})")
+        with path.open("rb") as handle:  # read at most one byte past the limit: the file may grow
+            raw = handle.read(MAX_SCENE_BYTES + 1)
+        if len(raw) > MAX_SCENE_BYTES:
+            raise ParameterError("scene", str(path), f"a scene file of at most {MAX_SCENE_BYTES} bytes")
+        text = raw.decode("utf-8")
     except OSError as error:
         raise ParameterError("scene", str(path), f"a readable TOML file ({error.strerror})") from None
     except UnicodeDecodeError as error:

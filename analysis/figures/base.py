@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from granbeam.fmu_model.output_files import temporary_path
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -20,7 +22,8 @@ def save(fig, path: str | Path, dpi: int = DPI, tight: bool = True) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     if tight:
         fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
+    with temporary_path(path) as temporary:  # a rename: a link planted at path is not followed
+        fig.savefig(temporary, dpi=dpi, format=path.suffix.lstrip(".") or None)
     plt.close(fig)
     return path
 

@@ -7,6 +7,8 @@ import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from granbeam.fmu_model.output_files import write_text
+
 from ..figures.replay import level_figure, overview_figure, run_figure
 from .levels import ReplayResult
 
@@ -77,7 +79,7 @@ def write_report(result: ReplayResult, directory: str | Path, workers: int | Non
     run_png = run_figure(result, out / "run.png")
     overview_png = overview_figure(result, out / "levels.png")
     level_pngs = level_figures(result, out, workers)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    write_text(out / "summary.json", json.dumps(summary, indent=1))
     log = result.log
     scene = log.scene
     lines = [f"# Replay of `{Path(log.path).name}`", ""]
@@ -147,5 +149,5 @@ def write_report(result: ReplayResult, directory: str | Path, workers: int | Non
     if result.warnings:
         lines += ["", "### Warnings", ""] + [f"- {w}" for w in result.warnings]
     page = out / "report.md"
-    page.write_text("\n".join(lines) + "\n")
+    write_text(page, "\n".join(lines) + "\n")
     return page

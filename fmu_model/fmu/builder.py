@@ -20,7 +20,6 @@ share the first one's class.
 from __future__ import annotations
 
 import enum
-import shutil
 import sys
 import tempfile
 import uuid
@@ -30,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ParameterError
+from ..output_files import temporary_path
 from .interface import MODEL_NAME, REFERENCE
 from .fmu_computation import NO_RECORDING, FmuComputation
 from .model_description import model_description
@@ -141,8 +141,8 @@ def _finish(built: Path, out: Path, release: str, values: dict[str, Any]) -> Non
     import pythonfmu
     from xml.etree import ElementTree
 
-    partial = out.with_suffix(".fmu.part")
-    with zipfile.ZipFile(built) as source, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as target:
+    with (temporary_path(out) as partial, zipfile.ZipFile(built) as source,
+          zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as target):
         for info in source.infolist():
             data = source.read(info)
             if info.filename == "modelDescription.xml":
@@ -156,4 +156,3 @@ def _finish(built: Path, out: Path, release: str, values: dict[str, Any]) -> Non
                                          generation_tool=f"granbeam {release} (PythonFMU {pythonfmu.__version__})",
                                          start_values=values, needs_execution_tool=True)
             target.writestr(info, data)
-    shutil.move(partial, out)

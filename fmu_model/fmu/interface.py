@@ -52,6 +52,12 @@ class Role(enum.Enum):
         return self.value[2]
 
 
+# The solver step the FMU accepts (s): the scene's plant.step range; below it a communication
+# step would need more internal steps than one call may take (MAX_INTERNAL_STEPS_PER_CALL).
+MIN_INTERNAL_STEP = 1e-9
+MAX_INTERNAL_STEP = 1e-3
+
+
 @dataclass(frozen=True)
 class Variable:
     """One FMU variable: ``unit`` is a name from ``UNITS`` (None = no unit)."""
@@ -130,8 +136,9 @@ def _variables() -> tuple[Variable, ...]:
                               x))
     table += [
         Variable("solver.internal_step", R, F, "s",
-                 "time step of the fractional solver (shrunk to fit each communication step)",
-                 options.step),
+                 f"time step of the fractional solver (shrunk to fit each communication step), "
+                 f"{MIN_INTERNAL_STEP:g} .. {MAX_INTERNAL_STEP:g}",
+                 options.step, minimum=MIN_INTERNAL_STEP, maximum=MAX_INTERNAL_STEP),
         Variable("solver.tolerance", R, F, None,
                  "relative error of the sum-of-exponentials memory kernel, 1e-15 .. 1e-2",
                  options.tolerance, minimum=1e-15, maximum=1e-2),

@@ -21,6 +21,11 @@ def check_value(name: str, value: Any, values: dict[str, Any]) -> Any:
         value = int(value)
     else:
         value = check_finite(name, value)
+    if variable.minimum is not None and value < variable.minimum or (
+            variable.maximum is not None and value > variable.maximum):
+        raise ParameterError(name, value, f"{variable.minimum:g} .. {variable.maximum:g}"
+                             if variable.minimum is not None and variable.maximum is not None
+                             else f">= {variable.minimum:g}" if variable.maximum is None else f"<= {variable.maximum:g}")
     trial = {**values, name: value}
     prefix = name.split(".")[0]
     try:
