@@ -33,9 +33,13 @@ def register(subparsers) -> None:
                        help="replace a start value, e.g. --set source.F0=2 or --set modes=3 (repeatable; SI units; "
                        "default: the start values of the interface)")
     check = opt.add_command(commands, "check", handler="granbeam.fmu_model.fmu_cli:run_check",
-                            help="validate an FMU (native or python) against the Python solver",
+                            help="validate an FMU (native or python) against the Python solver; runs the FMU's code",
                             description="fmpy validation, a short fmpy run against the fast solver "
-                            "called directly, and a state roll-back; for either runtime.",
+                            "called directly, and a state roll-back; for either runtime. An FMU is code: "
+                            "this loads and runs its binary (in a child process, so a crash cannot take "
+                            "the command down, but the binary runs with your rights); check only FMUs "
+                            "you would run. The archive is checked first (member names and sizes, no DTD "
+                            "in modelDescription.xml, an ELF binary) and refused before extraction.",
                             examples=["granbeam fmu check GranularBeam.fmu --json"])
     check.add_argument("path", type=Path, metavar="FILE.fmu", help="the .fmu file")
     opt.add_json(check)
@@ -80,17 +84,16 @@ def run_build(args: argparse.Namespace) -> int:
 
 
 def run_check(args: argparse.Namespace) -> int:
-    import zipfile
-
     opt.input_file(args.path, "FILE.fmu", "FMU file")
-    if not zipfile.is_zipfile(args.path):
-        raise opt.OptionError("FILE.fmu", f"{args.path}: not an FMU (an FMU is a zip archive)")
-    with zipfile.ZipFile(args.path) as archive:
-        if "modelDescription.xml" not in archive.namelist():
-            raise opt.OptionError("FILE.fmu", f"{args.path}: not an FMU (no modelDescription.xml in the archive)")
-    from .fmu.reference_check import CHECK_TOLERANCE, check_fmu
+    from .fmu.archive import FmuArchiveError, inspect
 
-    report = check_fmu(args.path)
+    try:  # the zip's members, sizes, XML and binary, before anything is extracted or loaded
+        inspect(args.path)
+    except FmuArchiveError as error:
+        raise opt.OptionError("FILE.fmu", f": {error}") from None
+    from .fmu.reference_check import CHECK_TOLERANCE, check_in_child
+
+    report = check_in_child(args.path)
     if args.json:
         print(json.dumps({"problems": list(report.problems), "runtime": report.runtime, "steps": report.steps,
                           "max_deviation": report.max_deviation,

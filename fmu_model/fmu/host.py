@@ -32,7 +32,9 @@ class FmuHost:
 
     def __init__(self, path: str | Path, instance_name: str = "beam", unzip_dir: str | Path | None = None,
                  logging_on: bool = False) -> None:
-        from fmpy import calloc, extract, free, read_model_description
+        from fmpy import calloc, free, read_model_description
+
+        from .archive import extract
         from fmpy.fmi2 import (
             FMU2Slave,
             fmi2CallbackAllocateMemoryTYPE,
@@ -42,21 +44,33 @@ class FmuHost:
         )
 
         self.path = Path(path)
-        self.description = read_model_description(str(self.path))
-        self.refs = {v.name: v.valueReference for v in self.description.modelVariables}
-        self.messages: list[tuple[int, str, str]] = []  # (status, category, message)
         if unzip_dir is None:
             unzip_dir = tempfile.mkdtemp(prefix="granbeam_fmu_host_")
-        self.unzipped = extract(str(self.path), unzipdir=str(unzip_dir))
+        self.unzipped = str(unzip_dir)
+        try:  # archive.extract checks the members, sizes and XML before anything is parsed or loaded
+            extract(self.path, unzip_dir)
+            self.description = read_model_description(self.unzipped)
+        except Exception:
+            shutil.rmtree(self.unzipped, ignore_errors=True)
+            raise
+        self.refs = {v.name: v.valueReference for v in self.description.modelVariables}
+        self.messages: list[tuple[int, str, str]] = []  # (status, category, message)
         callbacks = fmi2CallbackFunctions()
         callbacks.logger = fmi2CallbackLoggerTYPE(self._logger)
         callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         self._callbacks = callbacks  # kept alive as long as the instance
-        self.fmu = FMU2Slave(guid=self.description.guid, unzipDirectory=self.unzipped,
-                             modelIdentifier=self.description.coSimulation.modelIdentifier,
-                             instanceName=instance_name)
         self._instantiated = False
+        try:
+            self.fmu = FMU2Slave(guid=self.description.guid, unzipDirectory=self.unzipped,
+                                 modelIdentifier=self.description.coSimulation.modelIdentifier,
+                                 instanceName=instance_name)
+        except (OSError, AttributeError) as error:  # not loadable, or an FMI function missing
+            shutil.rmtree(self.unzipped, ignore_errors=True)
+            detail = " ".join(str(error).split())[:200]
+            what = ("lacks an FMI function" if isinstance(error, AttributeError)
+                    else "cannot be loaded as a shared library")
+            raise GranbeamError(f"{self.path}: the FMU's binary {what} ({detail})") from None
         try:
             self.fmu.instantiate(loggingOn=logging_on, callbacks=callbacks)
         except Exception as error:

@@ -185,6 +185,9 @@ SETTABLE = tuple(v.name for v in VARIABLES if v.role in (Role.FIXED, Role.TUNABL
 OUTPUTS = tuple(v.name for v in VARIABLES if v.role in (Role.OUTPUT, Role.OUTPUT_FLAG))
 DEFAULT_STOP_TIME = experiment_h45().t_final  # s
 DEFAULT_COMMUNICATION_STEP = 5e-5  # s: 20 kHz, the rate of a strain-gauge analyser
+# Internal solver steps one fmi2DoStep may take: at the solver's 1-10 M steps/s a call stays
+# under about a second; a longer communication step is refused at once (the master splits it).
+MAX_INTERNAL_STEPS_PER_CALL = 1_000_000
 
 
 def start_values() -> dict[str, float | int | bool]:

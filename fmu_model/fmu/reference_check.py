@@ -162,3 +162,74 @@ def _rollback(path, start_values, step) -> tuple[bool, bool]:
         fmu.freeFMUstate(saved)
         fmu.freeFMUstate(restored)
     return first == again, first == thawed
+
+
+CHILD_TIMEOUT_S = 600.0  # a check takes seconds (the pythonfmu FMU's first numba compilation, a minute)
+
+
+def check_in_child(path: str | Path, timeout: float = CHILD_TIMEOUT_S) -> CheckReport:
+    """``check_fmu`` in a child Python: the FMU's binary is code this process did not build,
+    and a crash, a hang or an exit in it ends the child, not the command. The child writes
+    its report (or its one-line error) as JSON to a file; its own output is discarded.
+    ``GranbeamError`` names what went wrong."""
+    import json
+    import resource
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+
+    from ..errors import GranbeamError
+
+    def no_core() -> None:
+        resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+
+    with tempfile.TemporaryDirectory(prefix="granbeam_fmu_check_") as folder:
+        result = Path(folder) / "report.json"
+        try:
+            done = subprocess.run([sys.executable, "-m", __name__, str(path), str(result)],
+                                  stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL, timeout=timeout, preexec_fn=no_core, check=False)
+        except subprocess.TimeoutExpired:
+            raise GranbeamError(f"{path}: the check did not finish within {timeout:g} s "
+                                "(the FMU's binary hangs or works without bound)") from None
+        if done.returncode < 0:
+            name = signal.Signals(-done.returncode).name
+            raise GranbeamError(f"{path}: the FMU's binary crashed the checking process ({name}); "
+                                "the command itself is unharmed")
+        try:
+            data = json.loads(result.read_text()[:1_000_000])
+        except (OSError, ValueError):
+            raise GranbeamError(f"{path}: the checking process ended (status {done.returncode}) without a "
+                                "report: the FMU's binary ended it") from None
+    if "error" in data:
+        raise GranbeamError(str(data["error"]))
+    fields = data["report"]
+    return CheckReport(problems=tuple(fields["problems"]), runtime=fields["runtime"], steps=fields["steps"],
+                       max_deviation=fields["max_deviation"], rollback_identical=fields["rollback_identical"],
+                       serialized_identical=fields["serialized_identical"])
+
+
+def _child(argv: Sequence[str]) -> int:
+    """``python -m granbeam.fmu_model.fmu.reference_check FMU REPORT.json``: the child's side."""
+    import dataclasses
+    import json
+
+    from ..errors import GranbeamError
+
+    path, result = argv
+    try:
+        data = {"report": dataclasses.asdict(check_fmu(path))}
+    except GranbeamError as error:
+        data = {"error": " ".join(str(error).split())}
+    except Exception as error:  # noqa: BLE001 - what a hostile FMU makes fmpy raise, as one line
+        data = {"error": f"{path}: the FMU failed the check ({type(error).__name__}: "
+                         f"{' '.join(str(error).split())[:300]})"}
+    Path(result).write_text(json.dumps(data, default=float))  # inf deviation as Infinity, read back by json
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    raise SystemExit(_child(sys.argv[1:]))

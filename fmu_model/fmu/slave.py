@@ -11,6 +11,14 @@ is worked around in ``pythonfmu_refcounts``, ``exit_guard`` and ``host_log`` (do
 fmi2SetReal can only return fmi2OK or (by an exception) fmi2Fatal: a value out
 of range is rejected with fmi2Fatal and a message naming it; a bad
 communication step or an escape ends doStep with fmi2Discard.
+
+The slave keeps the FMI 2.0 co-simulation state machine of the native FMU
+(``PHASES``): a call out of it (fmi2Terminate before initialization,
+fmi2ExitInitializationMode without enter, a step before initialization) and a
+step past the experiment's stop time or of more than
+``MAX_INTERNAL_STEPS_PER_CALL`` solver steps are refused at once with a message,
+through an exception: the wrapper's only refusal above fmi2Discard is fmi2Fatal
+(the instance stays usable and can be freed).
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ from .interface import (
     BY_NAME,
     DEFAULT_COMMUNICATION_STEP,
     DEFAULT_STOP_TIME,
+    MAX_INTERNAL_STEPS_PER_CALL,
     OUTPUTS,
     VARIABLES,
     Kind,
@@ -44,6 +53,13 @@ from .snapshot import Snapshot, UnreadableState
 from .validation import check_value
 
 TIME_SLACK = 1e-9  # relative mismatch of currentCommunicationPoint tolerated (float sums)
+# the FMI 2.0 co-simulation phases, as the native FMU names them (fmi2_cosimulation.c)
+INSTANTIATED, INITIALIZATION, STEP, TERMINATED = ("instantiated", "initialization mode",
+                                                   "initialized", "terminated")
+
+
+class CallRefused(GranbeamError):
+    """A call out of the state machine, or a step the FMU will not take: refused (fmi2Fatal)."""
 
 
 class GranularBeamSlave(Fmi2Slave):
@@ -74,6 +90,8 @@ class GranularBeamSlave(Fmi2Slave):
         self.time = 0.0
         self.start_time = 0.0
         self.stopped = ""  # why the run cannot go on (escape, solver failure); "" while it can
+        self.phase = INSTANTIATED
+        self.stop_time: float | None = None  # the experiment's, when the master defined one
         for variable in VARIABLES:
             self._register(variable)
         if self._wrapped:
@@ -106,6 +124,7 @@ class GranularBeamSlave(Fmi2Slave):
 
     def _set(self, name: str, value: Any) -> None:
         variable = BY_NAME[name]
+        self._set_allowed(name)
         try:
             if variable.role in (Role.OUTPUT, Role.OUTPUT_FLAG, Role.CALCULATED):
                 raise ParameterError(name, value, f"nothing: {name} is computed by the FMU (read-only)")
@@ -151,13 +170,37 @@ class GranularBeamSlave(Fmi2Slave):
         return self._guarded(super().set_string, vrs, values)
 
     # -- FMI calls -------------------------------------------------------------
+    def _allowed(self, function: str, *phases: str) -> None:
+        if self.phase not in phases:
+            self._raise(CallRefused(f"{function} is not allowed when the FMU is {self.phase} "
+                                    "(FMI 2.0 co-simulation state machine)"))
+
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None) -> None:
+        self._allowed("fmi2SetupExperiment", INSTANTIATED)
         try:
             self.time = self.start_time = check_finite("startTime", start_time)
+            if stop_time is not None:
+                self.stop_time = check_finite("stopTime", stop_time)
+                if self.stop_time < self.start_time:
+                    raise ParameterError("stopTime", stop_time, f">= startTime = {self.start_time!r}")
         except ParameterError as error:
             self._raise(error)
 
+    def enter_initialization_mode(self) -> None:
+        self._allowed("fmi2EnterInitializationMode", INSTANTIATED)
+        self.phase = INITIALIZATION
+
+    def terminate(self) -> None:
+        self._allowed("fmi2Terminate", STEP)
+        self.phase = TERMINATED
+
+    def _set_allowed(self, name: str) -> None:
+        if self.phase == TERMINATED:
+            self._raise(CallRefused(f"fmi2Set* of {name} is not allowed when the FMU is terminated "
+                                    "(FMI 2.0 co-simulation state machine)"))
+
     def exit_initialization_mode(self) -> None:
+        self._allowed("fmi2ExitInitializationMode", INITIALIZATION)
         try:
             self.model = FmuComputation.from_values(self.values)
             self.state = self.model.solver.initial_state()
@@ -166,9 +209,15 @@ class GranularBeamSlave(Fmi2Slave):
         except GranbeamError as error:
             self.model = None
             self._raise(error)
+        self.phase = STEP
         self._update_outputs(self.state, 0.0)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        self._allowed("fmi2DoStep", STEP)
+        try:
+            self._bounded(current_time, step_size)
+        except CallRefused as error:
+            self._raise(error)
         try:
             return self._step(current_time, step_size)
         except GranbeamError as error:  # fmi2Discard: the master may retry another step
@@ -177,6 +226,24 @@ class GranularBeamSlave(Fmi2Slave):
             self._log(f"doStep at t = {current_time!r}: internal error\n{traceback.format_exc()}",
                       Fmi2Status.discard)
         return False
+
+    def _bounded(self, current_time: float, step_size: float) -> None:
+        """Refuse, before any work, a step past the stop time or of more internal steps than
+        one call may take (NaN and non-positive steps are left to ``_step``: fmi2Discard)."""
+        try:
+            now, step = float(current_time), float(step_size)
+        except (TypeError, ValueError):
+            return
+        if not (math.isfinite(now) and math.isfinite(step) and step > 0.0):
+            return
+        if self.stop_time is not None and now + step > self.stop_time + TIME_SLACK * max(step, abs(self.stop_time)):
+            raise CallRefused(f"fmi2DoStep from t = {now!r} by {step!r} s ends past the experiment's stop "
+                              f"time {self.stop_time!r} s (fmi2SetupExperiment)")
+        internal = step / self.values["solver.internal_step"]
+        if internal > MAX_INTERNAL_STEPS_PER_CALL:
+            raise CallRefused(f"fmi2DoStep of {step!r} s needs {internal:.3g} internal steps of "
+                              f"solver.internal_step = {self.values['solver.internal_step']!r} s, more than "
+                              f"the {MAX_INTERNAL_STEPS_PER_CALL} one call may take; split the step")
 
     def _step(self, current_time: float, step_size: float) -> bool:
         if self.model is None:
@@ -261,6 +328,7 @@ class GranularBeamSlave(Fmi2Slave):
                                        "a state made by fmi2SerializeFMUstate of this FMU"))
         self.values, self.model, self.state = values, model, state.solver_state
         self.outputs, self.time, self.stopped = dict(state.outputs), state.time, state.stopped
+        self.phase = STEP if model is not None else INSTANTIATED
         self.start_time = state.start_time
 
     @staticmethod
