@@ -183,7 +183,7 @@ def channels(scene: Scene) -> list[ChannelSpec]:
 SAMPLE_BYTES = 8  # a sample as float64, the widest coding (ADC counts and compression only shrink it)
 BLOCK_OVERHEAD_BYTES = 96  # a block's header, message record and index entry
 SCENE_COPIES = 5  # the scene's TOML and description in the log's metadata and attachments
-FIXED_LOG_BYTES = 1 << 20  # schemas, channel metadata, status messages, summary, footer
+FIXED_LOG_BYTES = 1 << 18  # schemas, channel metadata, status messages, summary, footer
 
 
 def estimated_log_bytes(scene: Scene, duration: float) -> int:

@@ -19,6 +19,7 @@ each identity publish or query only its own keys (``zenoh_config.router_config``
 from __future__ import annotations
 
 import datetime
+import fcntl
 import ipaddress
 import json
 import os
@@ -166,11 +167,91 @@ def _dictionary_text(passwords: dict[str, str]) -> bytes:
     return "".join(f"{name}:{password}\n" for name, password in passwords.items()).encode()
 
 
-def private_directory(prefix: str = "granbeam-rig-") -> tempfile.TemporaryDirectory:
-    """A temporary directory only its owner can enter (``mkdtemp`` makes it 0700)."""
-    directory = tempfile.TemporaryDirectory(prefix=prefix)
-    os.chmod(directory.name, 0o700)
-    return directory
+RUN_LOCK_FILE = "owner.lock"  # held (fcntl.flock) by the run that owns the folder, while it lives
+
+
+class RunDirectory(tempfile.TemporaryDirectory):
+    """A run's private folder ``<prefix><pid>-<random>`` (0700) in the temporary directory,
+    with ``owner.lock`` held locked by this process until ``cleanup``. A run killed with
+    SIGKILL cannot remove its folder (and the 0600 password files in it); the kernel releases
+    its lock, so the next run's ``remove_stale_run_folders`` can tell the folder is orphaned."""
+
+    def __init__(self, prefix: str) -> None:
+        remove_stale_run_folders(prefix)
+        super().__init__(prefix=f"{prefix}{os.getpid()}-")
+        os.chmod(self.name, 0o700)
+        self._lock = os.open(os.path.join(self.name, RUN_LOCK_FILE),
+                             os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o600)
+        fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+
+    def cleanup(self) -> None:
+        try:
+            super().cleanup()
+        finally:
+            if self._lock >= 0:
+                os.close(self._lock)
+                self._lock = -1
+
+
+def _owner_alive(folder: Path, prefix: str) -> bool:
+    """Whether the run that made ``folder`` still lives: its lock is held, or (no lock yet:
+    the folder is being made) the pid in its name is a live process."""
+    try:
+        fd = os.open(folder / RUN_LOCK_FILE, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except FileNotFoundError:
+        pid = folder.name[len(prefix):].split("-", 1)[0]
+        if not pid.isdigit():
+            return True  # not a name this module made: leave it
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+    except OSError:
+        return True
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True  # a live run holds it
+    finally:
+        os.close(fd)
+    return False
+
+
+def remove_stale_run_folders(prefix: str = "granbeam-rig-", limit: int = 1000) -> list[Path]:
+    """Remove this user's run folders (``<prefix><pid>-*`` directories, not links) whose
+    owner is gone; a live run's folder is never touched. At most ``limit`` entries are
+    looked at. Returns the folders removed."""
+    import shutil
+
+    removed = []
+    root = Path(tempfile.gettempdir())
+    try:
+        entries = [entry for _, entry in zip(range(limit), os.scandir(root))]
+    except OSError:
+        return removed
+    for entry in entries:
+        if not entry.name.startswith(prefix):
+            continue
+        try:
+            info = entry.stat(follow_symlinks=False)
+        except OSError:
+            continue
+        if not stat.S_ISDIR(info.st_mode) or info.st_uid != os.getuid():
+            continue
+        folder = Path(entry.path)
+        if not _owner_alive(folder, prefix):
+            shutil.rmtree(folder, ignore_errors=True)
+            removed.append(folder)
+    return removed
+
+
+def private_directory(prefix: str = "granbeam-rig-") -> RunDirectory:
+    """A temporary directory only its owner can enter (0700), locked by this process;
+    orphaned run folders of earlier runs are removed first (``RunDirectory``)."""
+    return RunDirectory(prefix)
 
 
 def inherited_credentials() -> Credentials | None:
