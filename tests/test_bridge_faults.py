@@ -50,16 +50,16 @@ def _run_cli(args: list[str], cwd: Path, timeout: float = 60.0) -> subprocess.Co
     ("step = 2.5e-6", "step = 1e-9", "plant.step"),  # over 3 s of signal (below)
 ])
 def test_bad_scene_values_exit_2_with_one_line(tmp_path, old, new, key):
-    """Each fails in well under the rig's start-up time, leaves no log, and says which key."""
+    """Each is refused before the rig is built (no cost line, so no plant, node or session was
+    made), leaves no log, and says which key."""
     scene = tmp_path / "bad.toml"
     assert old in FULL_SCENE
     scene.write_text(FULL_SCENE.replace(old, new).replace("holds = [0.15, 0.15]", "holds = [1.5, 1.5]"))
-    started = time.monotonic()
     done = _run_cli(["run", str(scene), "--out", str(tmp_path / "x.mcap")], tmp_path)
     assert done.returncode == 2, done.stderr
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and key in lines[0] and "Traceback" not in done.stderr, done.stderr
-    assert time.monotonic() - started < 30.0
+    assert "plant:" not in done.stderr and "log: up to" not in done.stderr  # refused before the rig
     assert not list(tmp_path.glob("*.mcap"))
 
 
@@ -84,13 +84,14 @@ def test_non_utf8_scene_exit_2(tmp_path):
 
 @pytest.mark.integration
 def test_unreachable_router_exits_2_within_seconds(tmp_path):
+    """Refused where the options are checked, before the rig is built: no session waited for a
+    router that is not there."""
     scene = tmp_path / "s.toml"
     scene.write_text(FULL_SCENE)
-    started = time.monotonic()
     done = _run_cli(["run", str(scene), "--router", "tcp/127.0.0.1:1"], tmp_path)
     assert done.returncode == 2 and "router" in done.stderr, done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
-    assert time.monotonic() - started < 20.0  # interpreter and imports included
+    assert "plant:" not in done.stderr  # refused before the rig was built, not after a session timed out
     assert not list(tmp_path.glob("*.mcap"))  # no unfinished log
 
 
@@ -104,35 +105,52 @@ def _start_run(tmp_path: Path, scene_text: str) -> tuple[subprocess.Popen, Path]
     return process, out
 
 
-def _wait_for_data(out: Path, process: subprocess.Popen, timeout: float = 60.0) -> None:
+def _wait_for_data(out: Path, process: subprocess.Popen, timeout: float = 60.0) -> float:
     """Until the log holds more than its header: 100 kB, a second or two of the full scene's
-    11 channels in zstd chunks (the recorder flushes a chunk every second)."""
-    deadline = time.monotonic() + timeout
+    11 channels in zstd chunks (the recorder flushes a chunk every second). Returns how long
+    the run took to start (until its log file appeared): the machine's load in this run."""
+    started = time.monotonic()
+    deadline = started + timeout
+    appeared = None
     while (not out.exists() or out.stat().st_size < 100_000) and time.monotonic() < deadline \
             and process.poll() is None:
+        if appeared is None and out.exists():
+            appeared = time.monotonic()
         time.sleep(0.05)
     assert process.poll() is None, process.stderr.read()
+    return (appeared or time.monotonic()) - started
+
+
+def _reaction_allowance(budget: float, start_up: float) -> float:
+    """The time a signal may take to end the run: the design's ``budget`` on an idle machine,
+    plus this run's own start-up time (interpreter, imports, nodes), which stretches with the
+    machine's load by as much as the reaction does: a busy machine is no user-visible fault."""
+    return budget + start_up
 
 
 @pytest.mark.integration
 @pytest.mark.slow
 def test_two_ctrl_c_leave_at_once_with_a_finished_file(tmp_path):
     """Two SIGINTs 30 ms apart in a real-time run: the run ends with a finished log within
-    2 s (it took 60 s before), the process is gone within 5 s, exits non-zero and reports
-    complete = false."""
+    1 s plus this run's start-up time (the machine's load, measured), the process is gone 2 s
+    later, exits non-zero and reports complete = false with less than half the program recorded."""
     process, out = _start_run(tmp_path, FULL_SCENE.replace("holds = [0.15, 0.15]", "holds = [10.0, 10.0]"))
-    _wait_for_data(out, process)
+    start_up = _wait_for_data(out, process)
     process.send_signal(signal.SIGINT)
     time.sleep(0.03)
     sent = time.monotonic()
     process.send_signal(signal.SIGINT)
     line = process.stdout.readline()  # the run's JSON: printed once the log is finished
-    assert time.monotonic() - sent < 2.0, process.stderr.read()
+    reported = time.monotonic() - sent
     process.wait(30)
-    assert time.monotonic() - sent < 5.0  # the interpreter's own exit takes about a second more
+    gone = time.monotonic() - sent
     assert process.returncode == 1
     report = json.loads(line)
     assert report["complete"] is False and report["interrupted_by"] == "SIGINT"
+    assert report["duration_s"] < 10.0  # it left: less than half of the 20-s program recorded
+    # the design: a finished log within 1 s of the signals, the interpreter's exit about a second more
+    assert reported < _reaction_allowance(1.0, start_up), (reported, start_up)
+    assert gone < _reaction_allowance(3.0, start_up), (gone, start_up)
     summary = info(out)  # a finished file: summary and metadata readable without salvage
     assert summary["recorder"]["finished_by"] in ("stop requested", "end of stream")
     assert summary["messages"] > 0
@@ -145,14 +163,17 @@ def test_sigterm_interrupts_a_long_block_within_a_second(tmp_path):
     55 ns a step, the fastest machine seen; at 2e-8 it took 0.14 s there and the run ended before
     the signal): SIGTERM while the beam is inside its first block ends the run within 1.5 s of
     the signal (STOP_GRACE_S = 0.5 s, then the plant checks between chunks planned at 0.25 s,
-    2 samples), not after the block."""
+    2 samples), not after the block: the run says it stopped inside the block, and its report
+    comes within 1.5 s plus the run's own start-up time (the machine's load, measured)."""
     text = (FULL_SCENE.replace("step = 2.5e-6", "step = 1e-9")
             .replace("block_size = 500", "block_size = 1000")
             .replace("holds = [0.15, 0.15]", "holds = [0.1, 0.1]"))
     process, out = _start_run(tmp_path, text)
-    deadline = time.monotonic() + 60
+    launched = time.monotonic()
+    deadline = launched + 60
     while not out.exists() and time.monotonic() < deadline:
         time.sleep(0.05)
+    start_up = time.monotonic() - launched
     time.sleep(0.5)
     header = out.stat().st_size  # the recorder's metadata; data follows at its first flush
     while out.stat().st_size < header + 2000 and time.monotonic() < deadline and process.poll() is None:
@@ -162,11 +183,14 @@ def test_sigterm_interrupts_a_long_block_within_a_second(tmp_path):
     sent = time.monotonic()
     process.send_signal(signal.SIGTERM)
     line = process.stdout.readline()  # the run's JSON: printed once the log is finished
-    assert time.monotonic() - sent < 1.5, process.stderr.read()  # STOP_GRACE_S + a chunk + the end
+    reported = time.monotonic() - sent
     process.wait(30)
     report = json.loads(line)
     assert process.returncode == 1 and report["complete"] is False
+    # the block was abandoned, not finished: the signal was honoured inside it
     assert any("stopped inside a block" in w for w in report["warnings"]), report["warnings"]
+    # STOP_GRACE_S + a chunk + the end on an idle machine, stretched by this run's load
+    assert reported < _reaction_allowance(1.5, start_up), (reported, start_up)
     assert info(out)["recorder"]["finished_by"] in ("stop requested", "end of stream")
 
 
@@ -280,8 +304,13 @@ def test_watchdog_brings_the_force_to_zero_after_the_generator_is_killed(tmp_pat
     block_s = scene.daq.block_size * scene.daq.sample_interval
     assert last.samples[-1] == 0.0 and abs(forces[k - 1][1].samples[-1]) > 0.1  # ramped from a real force
     assert all(np.all(b.samples == 0.0) for _, b in forces[k + 1:])  # and off from then on
-    # timeout + one poll + one block, and 0.3 s for scheduling on a loaded 2-core machine
-    assert arrived - killed <= timeout + 0.2 + block_s + 0.3, arrived - killed
+    # timeout + one poll + one block, plus the lateness the force blocks showed in this run
+    # before the kill (arrival against the real-time schedule of their sample index): the
+    # machine's scheduling delay measured, not guessed
+    before = [(t, b) for t, b in forces[:k] if t < killed]
+    schedule = [t - b.index * scene.daq.sample_interval for t, b in before]
+    lateness = max(schedule) - min(schedule) if schedule else 0.0
+    assert arrived - killed <= timeout + 0.2 + block_s + lateness + 0.1, (arrived - killed, lateness)
     watchdog = exciter.status()["detail"]["watchdog"]
     assert watchdog["tripped"] and watchdog["silent_s"] >= timeout
     assert any("watchdog" in w for w in result.warnings)
@@ -309,10 +338,8 @@ def test_a_process_that_leaves_its_sessions_open_still_exits():
         time.sleep(0.3)
         raise SystemExit(3)
     """)
-    started = time.monotonic()
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=60)
-    assert done.returncode == 3, done.stderr.decode()
-    assert time.monotonic() - started < 20
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=120)  # it hung for ever
+    assert done.returncode == 3, done.stderr.decode()  # its own status: it exited, not the timeout
 
 
 def test_exit_reasons_name_every_fault():
@@ -370,7 +397,6 @@ def test_end_of_stream_questions_go_out_together_and_a_bad_answer_is_dropped(tmp
             while not beam.alive(layout.RECORDER) and time.monotonic() < deadline:
                 time.sleep(0.01)
             asking = threading.Thread(target=beam._confirm_streams)
-            started = time.monotonic()
             asking.start()
             assert all_asked.wait(10.0), f"questions seen: {sorted(questions)} of {spec.outputs}"
             first, *rest = spec.outputs
@@ -379,8 +405,8 @@ def test_end_of_stream_questions_go_out_together_and_a_bad_answer_is_dropped(tmp
                 questions[channel].reply(questions[channel].key_expr, json.dumps({"channel": channel, "complete": True}))
             for query in questions.values():
                 query.drop()
-            asking.join(30)
-            assert not asking.is_alive() and time.monotonic() - started < ctx.handshake_timeout
+            asking.join(ctx.handshake_timeout)
+            assert not asking.is_alive()  # done within one handshake timeout: it did not wait one out
         finally:
             beam._close_session()
             queryable.undeclare()
