@@ -64,6 +64,8 @@ def router_command(args: argparse.Namespace) -> int:
     from .scene import default_scene, load_scene
     from .zenoh_config import router_config_dict
 
+    if args.scene:
+        opt.input_file(args.scene, "SCENE", "scene file")
     scene = load_scene(args.scene) if args.scene else default_scene()
     if args.print_config:
         print(json.dumps(router_config_dict(scene, args.listen, args.tls), indent=1))

@@ -59,6 +59,7 @@ def fifo(tmp_path) -> Path:
 @pytest.mark.parametrize("command", [
     ["analyze", "{fifo}"], ["mcap", "info", "{fifo}"], ["mcap", "salvage", "{fifo}", "{tmp}/out.mcap"],
     ["run", "{fifo}", "--out", "{tmp}/out.mcap"], ["fmu", "check", "{fifo}"],
+    ["rig", "router", "{fifo}", "--tls", "{tmp}"],
     ["simulate", "--preset", "experiment-h45", "--parameters", "{fifo}"],
     ["melnikov", "--preset", "experiment-h45", "--parameters", "{fifo}"],
 ])
@@ -222,6 +223,18 @@ def test_run_whose_log_would_not_fit_on_the_disk_is_refused(tmp_path):
                    "--out", "free", "--force")
     assert "GB" in line and line.count("GB") >= 2  # both sizes named
     assert not (tmp_path / "huge.mcap").exists()
+
+
+def test_log_size_estimate_bounds_the_real_log(real_log):
+    """The estimate printed before a run is an upper bound: samples at 8 bytes (the widest
+    coding) against the real log's zstd-compressed ADC counts and floats, and not so loose
+    that it would refuse runs that fit (within 10x of the real 0.5-s log)."""
+    from granbeam.shaker_bridge.layout import estimated_log_bytes
+    from granbeam.shaker_bridge.scene import default_scene
+
+    estimate = estimated_log_bytes(default_scene(), 0.5)
+    size = real_log.stat().st_size
+    assert size <= estimate <= 10 * size, (size, estimate)
 
 
 # -- --set values the model cannot run --------------------------------------------------------
