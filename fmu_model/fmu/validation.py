@@ -21,11 +21,14 @@ def check_value(name: str, value: Any, values: dict[str, Any]) -> Any:
         value = int(value)
     else:
         value = check_finite(name, value)
-    if variable.minimum is not None and value < variable.minimum or (
-            variable.maximum is not None and value > variable.maximum):
-        raise ParameterError(name, value, f"{variable.minimum:g} .. {variable.maximum:g}"
-                             if variable.minimum is not None and variable.maximum is not None
-                             else f">= {variable.minimum:g}" if variable.maximum is None else f"<= {variable.maximum:g}")
+    low, high = variable.minimum, variable.maximum  # the range modelDescription.xml declares
+    if (low is not None and value < low) or (high is not None and value > high):
+        kind = "an integer " if variable.kind is Kind.INTEGER else ""
+        if low is not None and high is not None:
+            allowed = f"{kind}{low:g} .. {high:g}"
+        else:
+            allowed = f"{kind}>= {low:g}" if high is None else f"{kind}<= {high:g}"
+        raise ParameterError(name, value, allowed)
     trial = {**values, name: value}
     prefix = name.split(".")[0]
     try:
