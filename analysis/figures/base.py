@@ -5,13 +5,13 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from granbeam.fmu_model.output_files import temporary_path
-
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib import ticker  # noqa: E402
+
+from granbeam.fmu_model.output_files import temporary_path  # noqa: E402
 
 DPI = 120
 
