@@ -19,7 +19,7 @@ import os
 import sys
 
 from granbeam.fmu_model.errors import GranbeamError
-from granbeam.fmu_model.cli_options import Parser, command_paths
+from granbeam.fmu_model.cli_options import Parser, command_paths, one_line
 
 # modules that register subcommands, in the order of `granbeam --help`, with the top-level
 # commands each registers: a run builds only its own command's parser
@@ -32,8 +32,6 @@ COMMAND_MODULES = {
     "granbeam.analysis.replay_cli": ("analyze",),
     "granbeam.fmu_model.fmu_cli": ("fmu",),
 }
-
-MAX_ERROR_CHARACTERS = 600  # one error line, at most
 
 
 class _Version(argparse.Action):
@@ -120,10 +118,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _fail(prog: str, message: str, status: int):
-    text = " ".join(message.split())  # one line, whatever the message held
-    if len(text) > MAX_ERROR_CHARACTERS:  # an error never echoes a whole input back
-        text = text[:MAX_ERROR_CHARACTERS - 25] + f" ... ({len(text)} characters)"
-    print(f"{prog}: {text}", file=sys.stderr)
+    print(one_line(f"{prog}: {message}"), file=sys.stderr)  # one line, never a whole input echoed
     raise SystemExit(status)
 
 

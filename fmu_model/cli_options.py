@@ -77,7 +77,18 @@ class Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
     def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+        self.exit(2, one_line(f"{self.prog}: error: {message} (see '{self.prog} --help')") + "\n")
+
+
+MAX_ERROR_CHARACTERS = 600  # of one error line: an error never echoes a whole input back
+
+
+def one_line(message: str) -> str:
+    """``message`` on one line (whitespace runs collapsed), cut to ``MAX_ERROR_CHARACTERS``."""
+    text = " ".join(message.split())
+    if len(text) > MAX_ERROR_CHARACTERS:
+        text = text[:MAX_ERROR_CHARACTERS - 25] + f" ... ({len(text)} characters)"
+    return text
 
 
 def add_command(subparsers, name: str, *, help: str, description: str, examples: Sequence[str],

@@ -23,7 +23,7 @@ GRANBEAM = [sys.executable, "-m", "granbeam"]
 # touch; `granbeam analyze` of a 0.5-s log runs under this limit at about 0.22 GB resident,
 # and a bomb that inflates gigabytes cannot run under it.
 ADDRESS_SPACE_LIMIT = 2 * 2**30
-MAX_LINE = 600  # characters of the one error line (analysis/cli.py MAX_ERROR_CHARACTERS)
+MAX_LINE = 600  # characters of the one error line (cli_options.MAX_ERROR_CHARACTERS)
 
 
 @dataclass(frozen=True)

@@ -237,6 +237,13 @@ def test_log_size_estimate_bounds_the_real_log(real_log):
     assert size <= estimate <= 10 * size, (size, estimate)
 
 
+@pytest.mark.parametrize("command", [["simulate", "--step", "x" * 100_000],
+                                     ["fmu", "build", "--set", "solver.tolerance=" + "y" * 100_000]])
+def test_a_100_kB_argument_is_not_echoed_whole(command, tmp_path):
+    line = refused(command, tmp_path)
+    assert "characters)" in line  # cut, and says how long it was
+
+
 # -- --set values the model cannot run --------------------------------------------------------
 
 @pytest.mark.parametrize("setting, allowed", [("solver.internal_step=1e-300", "1e-09 .. 0.001"),
