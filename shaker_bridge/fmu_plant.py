@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from granbeam.fmu_model.errors import GranbeamError, ParameterError
+from granbeam.fmu_model.fmu.archive import inspect as inspect_archive
 from granbeam.fmu_model.fmu.host import FmuCallError, FmuHost
 from granbeam.fmu_model.fmu.interface import GAUGE_COUNT
 
@@ -78,6 +79,7 @@ class FmuPlant:
 
             path = build_fmu(workdir / "GranularBeam.fmu")
         self.path = path
+        inspect_archive(path)  # members, sizes, XML and binary, before anything is read or loaded
         with zipfile.ZipFile(path) as archive:
             self.model_description = archive.read("modelDescription.xml")
         self.host = FmuHost(path, "beam", unzip_dir=workdir / "fmu-unzipped")

@@ -135,6 +135,12 @@ def _check_run(args: argparse.Namespace):
         scene = default_scene()
     if scene.plant.fmu is not None:
         opt.input_file(scene.plant.fmu, "plant.fmu", "FMU file")
+        from granbeam.fmu_model.fmu.archive import FmuArchiveError, inspect
+
+        try:  # the archive's checks before the rig is built (the plant repeats them before loading it)
+            inspect(scene.plant.fmu)
+        except FmuArchiveError as error:
+            raise opt.OptionError("plant.fmu", f": {error}") from None
     if args.out is None:
         out = _default_out(scene.name)
         opt.output_file(out, "--out", suffixes=(".mcap",), force=False)

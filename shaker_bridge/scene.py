@@ -300,11 +300,11 @@ class RigSpec:
 
     def __post_init__(self) -> None:
         prefix = self.prefix
-        if (not isinstance(prefix, str) or not prefix or not set(prefix) <= KEY_CHARACTERS
-                or "" in prefix.split("/")):
+        if (not isinstance(prefix, str) or not prefix or len(prefix) > MAX_NAME_CHARACTERS
+                or not set(prefix) <= KEY_CHARACTERS or "" in prefix.split("/")):
             raise ParameterError("rig.prefix", prefix,
-                                 "a zenoh key like 'granbeam/rig': words of letters, digits, - _ . "
-                                 "joined by single /")
+                                 f"a zenoh key like 'granbeam/rig' of at most {MAX_NAME_CHARACTERS} characters: "
+                                 "words of letters, digits, - _ . joined by single /")
         _number("rig.status_rate", self.status_rate, 0.1, 100.0)
         _integer("rig.seed", self.seed, 0, 2**63 - 1)
 

@@ -304,3 +304,16 @@ def test_pythonfmu_bounds_the_work_of_one_step(raw):
     assert "internal steps" in message and "split the step" in message
     raw.fmu.doStep(5e-5, 5e-5)  # the instance goes on
     assert math.isfinite(raw.fmu.getReal([raw.refs["midspan.deflection"]])[0])
+
+
+def test_scene_plant_fmu_gets_the_same_archive_checks(good_fmu, tmp_path):
+    """`granbeam run` with a scene whose plant.fmu holds a member climbing out: refused by the
+    same archive checks before the FMU is extracted or loaded, and no log is left."""
+    _rewrite(good_fmu, tmp_path / "climb.fmu", extra={"../../escaped.txt": b"out of the folder"})
+    text = (Path(__file__).resolve().parents[1] / "scenes" / "ideal-chain.toml").read_text()
+    scene = tmp_path / "fmu-scene.toml"
+    scene.write_text(text.replace('preset = "experiment-h45"', 'kind = "fmu"\nfmu = "climb.fmu"\npreset = "experiment-h45"', 1))
+    done = run_bounded(["run", str(scene), "--out", "x.mcap"], tmp_path, timeout=120)
+    assert_refused(done, "'..'", "refused")
+    assert not (tmp_path.parent / "escaped.txt").exists()
+    assert not (tmp_path / "x.mcap").exists()
