@@ -9,7 +9,7 @@ class GranbeamError(Exception):
     """Root of every granbeam error."""
 
 
-MAX_ECHO_CHARACTERS = 80  # of a value echoed in an error: a million-element array is not printed back
+MAX_ECHO_CHARACTERS = 160  # of a value echoed in an error: a million-element array is not printed back
 
 
 def echo(value: object, limit: int = MAX_ECHO_CHARACTERS) -> str:

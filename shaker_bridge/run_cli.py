@@ -128,6 +128,10 @@ def _check_run(args: argparse.Namespace):
         except ImportError:
             raise opt.OptionError("--foxglove", "needs the 'live' extra: pip install 'granbeam[live]'") from None
         _check_port_free(args.foxglove_host, args.foxglove_port)
+    if args.tls is not None:  # the lab files the run reads (a FIFO would block it)
+        for name in ("ca.pem", "passwords.txt"):
+            if (args.tls / name).exists():
+                opt.input_file(args.tls / name, "--tls", f"lab file ({name})")
     if args.scene is not None:
         opt.input_file(args.scene, "SCENE", "scene file")
         scene = load_scene(args.scene)  # bounded in size, UTF-8 and nesting

@@ -65,12 +65,15 @@ def _write_private(path: Path, data: bytes) -> None:
 
 
 def check_private(path: Path, name: str) -> Path:
-    """``path`` exists and neither its group nor others may read or write it."""
+    """``path`` is an existing regular file (a FIFO would block its reader) and neither its
+    group nor others may read or write it."""
     path = Path(path)
     try:
         mode = path.stat().st_mode
     except OSError:
         raise ParameterError(name, str(path), "an existing file") from None
+    if not stat.S_ISREG(mode):
+        raise ParameterError(name, str(path), "a regular file (not a FIFO, device or folder)")
     if mode & (stat.S_IRWXG | stat.S_IRWXO):
         raise ParameterError(name, f"{path} (mode {stat.S_IMODE(mode):o})",
                              "a file only its owner can read (chmod 600)")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import time
 from pathlib import Path
@@ -21,9 +22,10 @@ import pytest
 from hostile_run import GRANBEAM, assert_refused, run_bounded
 
 ROOT = Path(__file__).resolve().parents[1]
-# A refusal happens before any numerics: the interpreter and the command's imports hold
-# about 0.05-0.2 GB (measured); 0.4 GB leaves room and is far below what the bombs would take
-# (a 200 MB description read and copied five times, a million-element list echoed).
+# A refusal happens before any numerics: a refused command peaks at 15-20 MB resident (measured:
+# a FIFO, a 5000-deep scene, a 200 MB scene), the few that import numpy or fmpy first at about
+# 0.1 GB; 0.4 GB leaves room and is far below what the bombs would take (a 200 MB description
+# read and copied five times into the log, a million-element list echoed).
 REFUSAL_RSS = 400 * 2**20
 # The child is killed after this long: a command that blocks on a FIFO never returns, a
 # refusal takes the interpreter's start (about 1-3 s on a busy machine).
@@ -59,15 +61,21 @@ def fifo(tmp_path) -> Path:
 @pytest.mark.parametrize("command", [
     ["analyze", "{fifo}"], ["mcap", "info", "{fifo}"], ["mcap", "salvage", "{fifo}", "{tmp}/out.mcap"],
     ["run", "{fifo}", "--out", "{tmp}/out.mcap"], ["fmu", "check", "{fifo}"],
-    ["rig", "router", "{fifo}", "--tls", "{tmp}"],
+    ["rig", "router", "{fifo}", "--tls", "{tmp}"], ["run", "--router", "tls/127.0.0.1:{port}", "--tls", "{lab}"],
     ["simulate", "--preset", "experiment-h45", "--parameters", "{fifo}"],
     ["melnikov", "--preset", "experiment-h45", "--parameters", "{fifo}"],
 ])
 def test_fifo_input_is_refused_before_it_is_opened(command, fifo, tmp_path):
     """Without the check each command blocks in open() until a signal: the child's time limit
     would kill it (status -9), which assert_refused refuses."""
-    args = [part.format(fifo=fifo, tmp=tmp_path) for part in command]
-    refused(args, tmp_path, "FIFO", "not a regular file")
+    lab = tmp_path / "lab"  # a lab folder whose password dictionary is a FIFO
+    lab.mkdir()
+    (lab / "ca.pem").write_text("not read")
+    os.mkfifo(lab / "passwords.txt", 0o600)
+    with socket.create_server(("127.0.0.1", 0)) as router:  # answers the rig's probe, nothing more
+        args = [part.format(fifo=fifo, tmp=tmp_path, lab=lab, port=router.getsockname()[1]) for part in command]
+        needles = ("--tls", "passwords.txt") if "--router" in args else ()
+        refused(args, tmp_path, "FIFO", "not a regular file", *needles)
     assert not (tmp_path / "out.mcap").exists()
 
 
@@ -177,7 +185,7 @@ def test_scene_nested_5000_deep_is_refused(nesting, tmp_path):
 
 def test_scene_with_a_million_element_array_echoes_a_short_line(tmp_path):
     """A million elements (5 MB of text) pass the scene's size limit and are refused for it;
-    150000 (0.75 MB) reach the list's check, whose line echoes 80 characters of the list."""
+    150000 (0.75 MB) reach the list's check, whose line echoes 160 characters of the list."""
     scene = _scene(tmp_path, "[program]\namplitudes = [" + ", ".join(["0.5"] * 1_000_000) + "]\n")
     refused(["run", str(scene)], tmp_path, "at most 1000000 bytes")
     scene = _scene(tmp_path, "[program]\namplitudes = [" + ", ".join(["0.5"] * 150_000) + "]\n", "short.toml")
