@@ -338,7 +338,7 @@ def test_a_process_that_leaves_its_sessions_open_still_exits():
         time.sleep(0.3)
         raise SystemExit(3)
     """)
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=120)  # it hung for ever
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=120)  # the guard against a hang
     assert done.returncode == 3, done.stderr.decode()  # its own status: it exited, not the timeout
 
 
