@@ -19,7 +19,7 @@ import os
 import sys
 
 from granbeam.fmu_model.errors import GranbeamError
-from granbeam.fmu_model.cli_options import Parser
+from granbeam.fmu_model.cli_options import Parser, command_paths, one_line
 
 # modules that register subcommands, in the order of `granbeam --help`, with the top-level
 # commands each registers: a run builds only its own command's parser
@@ -96,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser(argv[0] if argv else None).parse_args(argv)
     prog = getattr(args, "prog", f"granbeam {args.command}")
     try:
-        return int(_handler(args.handler)(args) or 0)
+        with command_paths():
+            return int(_handler(args.handler)(args) or 0)
     except GranbeamError as error:
         _fail(prog, f"error: {error}", 2)
     except OSError as error:
@@ -118,8 +119,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _fail(prog: str, message: str, status: int):
-    text = " ".join(message.split())  # one line, whatever the message held
-    print(f"{prog}: {text}", file=sys.stderr)
+    print(one_line(f"{prog}: {message}"), file=sys.stderr)  # one line, never a whole input echoed
     raise SystemExit(status)
 
 

@@ -248,7 +248,7 @@ def run_bifurcation(args: argparse.Namespace) -> int:
     for value in amplitudes:
         opt.check_range("--F1", value, 0.0)
     if args.out is not None:
-        opt.output_dir(args.out, "--out")
+        opt.output_dir(args.out, "--out", writes=("*.csv", "*.json", "*.png"))
     _check_scheduler(args.scheduler)
     ramp = 0 if args.from_rest else args.ramp_levels * args.ramp_periods
     _sweep_cost(args, len(omegas if sweep_omega else amplitudes), min(omegas) if omegas else None, ramp)
@@ -488,7 +488,7 @@ def run_threshold(args: argparse.Namespace) -> int:
     fig5 = _fig5_levels(args.fig5)
     start, stop, coarse, fine, coarse_levels, fine_levels = _checked_range(args, orders[0], args.omega)
     if args.out is not None:
-        opt.output_dir(args.out, "--out")
+        opt.output_dir(args.out, "--out", writes=("*.csv", "*.json", "*.png"))
     _check_scheduler(args.scheduler)
     _sweep_cost(args, round(len(orders) * (coarse_levels + fine_levels)), args.omega, 8 * 50 * len(orders))
 
