@@ -435,3 +435,15 @@ def threshold_map(system: BeamSystem, plane: MapPlane, parameter_values=None, fr
     return ThresholdMap(plane=plane, parameter_values=values, frequencies=freqs, drive_force=f1 / factor,
                         modal_force=f1, natural_frequency=params["natural_frequency"],
                         base_value=base_value, base_frequency=base_frequency)
+
+
+def preset_maps(preset: Preset, planes: Sequence[MapPlane] = tuple(MapPlane), frequencies=None,
+                count: int = 81) -> list[ThresholdMap]:
+    """One ``threshold_map`` per plane around a physical preset's beam, each parameter axis
+    ``MapPlane.default_values`` (``count`` values) about the preset's load, the preset's drive
+    frequency marked (the study's figure 9; ``granbeam melnikov-map``)."""
+    if preset.beam_system is None:
+        raise ParameterError("preset", preset.name, "a physical preset (with a beam)")
+    system = preset.beam_system
+    return [threshold_map(system, plane, plane.default_values(float(getattr(system.load, plane.load_field)), count),
+                          frequencies, base_frequency=preset.drive.frequency) for plane in planes]

@@ -232,16 +232,12 @@ def run_map(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .figures.melnikov_figures import plot_threshold_map, plot_threshold_maps
-    from .melnikov import MapPlane, threshold_map
+    from .melnikov import MapPlane, preset_maps
 
     planes = list(MapPlane) if args.plane == "all" else [MapPlane(args.plane)]
-    system = preset.beam_system
     frequencies = np.linspace(f_min, f_max, args.nf)
     written, results = [], []
-    for plane in planes:
-        base = float(getattr(system.load, plane.load_field))
-        result = threshold_map(system, plane, plane.default_values(base, args.n), frequencies,
-                               base_frequency=preset.drive.frequency)
+    for plane, result in zip(planes, preset_maps(preset, planes, frequencies, args.n)):
         stem = f"melnikov_map_{plane.value}"
         title = f"{preset.name}: Melnikov threshold over {plane.symbol}-f"
         written.append(str(write_map_csv(result, out / f"{stem}.csv")))
