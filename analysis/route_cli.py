@@ -541,7 +541,7 @@ def _plot_convergence(args, solver, state, drive, period: float, natural_frequen
     force = f"F1 = {args.F1:g} N, f = {drive.frequency:.5g} Hz" if physical else \
         f"F1 = {args.F1:g}, omega = {drive.angular_frequency:.5g}"
     modes = "" if args.modes is None else f", {args.modes} modes"
-    title = f"Lyapunov exponents: {args.preset}, q = {solver.order:g}, {force}{modes}"
+    title = f"Lyapunov exponents\n{args.preset}, q = {solver.order:g}, {force}{modes}"
     return plot_lyapunov_convergence(convergence, args.plot, title, "s" if physical else "time unit",
                                      natural_frequency)
 

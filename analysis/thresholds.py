@@ -235,7 +235,8 @@ def typical_levels(levels_: Sequence[LevelResult], labels: Sequence[str] = TYPIC
 class TypicalResponse:
     """A level continued ``periods`` forcing periods from its end state (figure 5): ``x``, ``v``
     (preset units) at ``samples_per_period`` points a period, their Welch ``spectrum`` (frequency
-    in cycles per time unit) and the drive frequency ``f_drive`` (same unit)."""
+    in cycles per time unit), the drive frequency ``f_drive`` (same unit) and the ``rate`` of the
+    samples (per time unit)."""
 
     label: str
     level: LevelResult
@@ -243,6 +244,7 @@ class TypicalResponse:
     v: np.ndarray
     spectrum: object
     f_drive: float
+    rate: float = 0.0
 
     def as_dict(self) -> dict:
         lv = self.level
@@ -270,5 +272,6 @@ def typical_responses(chosen: dict[str, LevelResult], config: SweepConfig, perio
         x, v = traj.displacement, traj.velocity
         rate = samples_per_period / period if steps % samples_per_period == 0 else 1.0 / (every * solver.options.step)
         out.append(TypicalResponse(label=label, level=lv, x=x, v=v,
-                                   spectrum=welch_spectrum(x, rate, segments=4), f_drive=1.0 / period))
+                                   spectrum=welch_spectrum(x, rate, segments=4), f_drive=1.0 / period,
+                                   rate=rate))
     return out

@@ -33,6 +33,7 @@ from granbeam.analysis.sweep import SweepConfig, _escaped, build_solver, levels,
 from granbeam.analysis.thresholds import ThresholdOptions, find_threshold, melnikov_threshold
 from granbeam.fmu_model import HarmonicDrive, get_preset
 from granbeam.analysis.cli import main
+from granbeam.analysis.classify import ResponseClass
 from granbeam.fmu_model.solver import RunStatus
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -161,10 +162,82 @@ def test_route_outputs_and_the_stacked_figure_3(no_chaos, tmp_path):
     other = replace(result, order=1.4)
     fig = plot_bifurcation_stack([result, other], None)
     top, bottom = fig.axes
-    assert top.get_shared_x_axes().joined(top, bottom)
     assert [top.get_ylabel(), bottom.get_ylabel()] == ["q = 1.493", "q = 1.4"]
-    assert bottom.get_xlabel() == "drive amplitude F1 (N)"
-    assert result.melnikov_F1 in _vertical_lines(top)
+    assert bottom.get_xlabel() == "drive amplitude F1 (N) (each panel its own range)"
+    # the Melnikov 11.97 N lies far below the swept 27 .. 34 N: an arrow with its value, the panel's
+    # range kept on the levels
+    assert result.melnikov_F1 not in _vertical_lines(top)
+    assert f"Melnikov {result.melnikov_F1:.4g}" in [t.get_text() for t in top.texts]
+    assert top.get_xlim()[0] > result.melnikov_F1
+    assert "f = 350 Hz" in fig._suptitle.get_text()  # Hz for a physical preset
+    plt.close(fig)
+
+
+def _titles_inside(fig):
+    """Every axes title and the figure title lie inside the figure (none cut off)."""
+    fig.canvas.draw()
+    width = fig.bbox.width
+    texts = [t for ax in fig.axes for t in (ax.title, ax._left_title, ax._right_title) if t.get_text()]
+    texts += [fig._suptitle] if fig._suptitle is not None else []
+    assert texts
+    for text in texts:
+        box = text.get_window_extent()
+        assert box.x0 >= 0.0 and box.x1 <= width, text.get_text()
+
+
+def test_titles_of_the_physical_preset_fit_and_give_hertz(no_chaos):
+    result, _ = no_chaos
+    levels_ = result.all_levels()
+    for fig in (plot_bifurcation(levels_, result.coarse.config, None, threshold=None, melnikov=result.melnikov_F1),
+                plot_bifurcation_stack([result], None), plot_thresholds([result], None)):
+        _titles_inside(fig)
+        titles = [ax.get_title() for ax in fig.axes] + [fig._suptitle.get_text() if fig._suptitle else ""]
+        assert any("f = 350 Hz" in t for t in titles) and not any("rad/s" in t for t in titles)
+        plt.close(fig)
+
+
+@pytest.fixture(scope="module")
+def route_search():
+    """A short threshold search at q = 1.1 from well below the cascade (0.40) to escape."""
+    options = ThresholdOptions(start=0.40, stop=0.47, coarse_step=0.005, fine_step=0.001)
+    return find_threshold("validation", 1.1, options)
+
+
+def test_figure_3_gives_each_panel_the_route(route_search):
+    """Each panel spans the route itself: from the first doubling back by as much again, to the
+    last level, so the cascade fills half the panel instead of its right tenth; the numerical
+    threshold is a line inside it, the Melnikov value (0.372, far left) an arrow with its number."""
+    r = route_search
+    doubled = min(lv.amplitude for lv in r.all_levels()
+                  if lv.response.kind is ResponseClass.CHAOTIC or (lv.response.period or 0) >= 2)
+    last = max(lv.amplitude for lv in r.all_levels())
+    fig = plot_bifurcation_stack([r], None)
+    (ax,) = fig.axes
+    low, high = ax.get_xlim()
+    width = last - doubled
+    assert low == pytest.approx(doubled - width - 0.04 * 2 * width, rel=1e-9)
+    assert high == pytest.approx(last + 0.04 * 2 * width, rel=1e-9)
+    assert (doubled - low) / (high - low) < 0.6  # the cascade takes the right half, not a tenth
+    assert r.threshold_F1 in _vertical_lines(ax)
+    assert f"Melnikov {r.melnikov_F1:.4g}" in [t.get_text() for t in ax.texts]
+    plt.close(fig)
+
+
+def test_figure_5_shows_time_histories(route_search):
+    """Top row: the last 8 drive periods of each continued response, the samples themselves."""
+    from granbeam.analysis.figures.route import HISTORY_PERIODS, plot_typical
+    from granbeam.analysis.thresholds import typical_responses
+
+    r = route_search
+    responses = typical_responses(select_levels(r.all_levels(), ["P1", "chaos"]), r.coarse.config, periods=32)
+    fig = plot_typical(responses, r.coarse.config, None)
+    for column, item in enumerate(responses):
+        ax = fig.get_axes()[column]  # the first row: one time history a column
+        (line,) = ax.get_lines()
+        count = round(HISTORY_PERIODS * item.rate / item.f_drive)
+        np.testing.assert_array_equal(line.get_ydata(), item.x[-count:])
+        assert line.get_xdata()[-1] == pytest.approx((count - 1) * item.f_drive / item.rate, rel=1e-12)
+        assert ax.get_xlabel() == "t / drive period"
     plt.close(fig)
 
 
@@ -316,6 +389,31 @@ def test_level_figure_shows_the_gauges_together_and_fine_spectra(replay_result, 
     assert ax_e.get_ylabel() == "strain (µε)"
     amplitude = ax_f.get_lines()[0].get_ydata()
     assert np.median(amplitude[-50:]) == pytest.approx(7.5, rel=1e-3)  # V: the ideal chain, 1 N/V
+    plt.close(fig)
+
+
+def test_levels_figure_marks_the_threshold_without_hiding_the_chaotic_points(replay_result):
+    """The first chaotic level is a marker above the points (no line drawn through them), the
+    Melnikov threshold a dotted line beneath them; both carry their values."""
+    from granbeam.analysis.figures.replay import overview_figure
+
+    observed = replay_result.observed_threshold_F0
+    if observed is None:  # mark a level as if it were the first chaotic one: the drawing is the test
+        observed = replay_result.levels[-1].F0
+        result = replace(replay_result, observed_threshold_F0=observed)
+    else:
+        result = replay_result
+    fig = overview_figure(result, None)
+    (ax,) = fig.axes
+    assert observed not in _vertical_lines(ax)
+    (marker,) = [line for line in ax.get_lines() if line.get_label().startswith("first chaotic level")]
+    assert tuple(marker.get_xdata()) == (observed,) and marker.get_label().endswith(f"F0 = {observed:.4g} N")
+    points = [line for line in ax.get_lines() if line.get_linestyle() == "None" and line is not marker]
+    assert points and all(p.get_zorder() > 1 for p in points)
+    melnikov = result.melnikov_threshold_F0
+    if melnikov is not None:
+        (line,) = [line for line in ax.get_lines() if line.get_label().startswith("Melnikov")]
+        assert float(line.get_xdata()[0]) == melnikov and line.get_zorder() < points[0].get_zorder()
     plt.close(fig)
 
 

@@ -154,14 +154,18 @@ def overview_figure(result: ReplayResult, path: Path | None) -> Path:
     for item in result.levels:
         if item.section.size and item.F0 is not None:
             ax.plot(np.full(item.section.shape[0], item.F0), item.section[:, 0] * scale, ".", ms=3,
-                    color="C3" if item.chaotic else "C0")
-    if result.observed_threshold_F0 is not None:
-        ax.axvline(result.observed_threshold_F0, color="C3", ls="--", label="first chaotic level")
+                    color="C3" if item.chaotic else "C0", zorder=3)
+    observed = result.observed_threshold_F0
+    if observed is not None:  # a marker above the points, not a line through the chaotic ones
+        ax.plot([observed], [1.0], "v", color="C3", ms=9, transform=ax.get_xaxis_transform(), clip_on=False,
+                zorder=4, label=f"first chaotic level, F0 = {observed:.4g} N")
     if result.melnikov_threshold_F0 is not None:
-        ax.axvline(result.melnikov_threshold_F0, color="k", ls=":", label="Melnikov threshold")
+        ax.axvline(result.melnikov_threshold_F0, color="k", ls=":", zorder=1,
+                   label=f"Melnikov threshold, F0 = {result.melnikov_threshold_F0:.4g} N")
+    ax.margins(x=0.06)
     ax.set_xlabel("F0, force amplitude at the drive (N)")
     ax.set_ylabel(f"{s_label} at drive phase 0")
-    ax.set_title("stroboscopic samples per level (centre gauge)")
+    ax.set_title("stroboscopic samples per level (centre gauge; red: chaotic)", pad=12)
     ax.grid(alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)

@@ -46,10 +46,18 @@ class Units:
         return cls(" (per unit mass)", "", "time unit", 1.0, "u at forcing phase 0", "rad/time unit")
 
 
+def drive_text(preset: Preset, omega: float) -> str:
+    """The drive frequency as a reader of the preset expects it: f in Hz for a physical preset,
+    omega in the study's units for ``validation``."""
+    if preset.physical:
+        return f"f = {omega / (2.0 * np.pi):.5g} Hz"
+    return f"omega = {omega:.5g} {Units.of(preset).omega}"
+
+
 def _title(config: SweepConfig, omega: float, what: str) -> str:
+    """Two lines, so that no title runs off a figure: what is drawn, then preset, q and drive."""
     preset = config.build_preset()
-    units = Units.of(preset)
-    return f"{what}: {preset.name}, q = {preset.oscillator.order:g}, omega = {omega:.5g} {units.omega}"
+    return f"{what}\n{preset.name}, q = {preset.oscillator.order:g}, {drive_text(preset, omega)}"
 
 
 def stopped_level(levels_: Sequence[LevelResult]) -> LevelResult | None:
@@ -69,7 +77,9 @@ def plot_bifurcation(levels_: Sequence[LevelResult], config: SweepConfig, path: 
     amplitude = config.parameter is ControlParameter.AMPLITUDE
     fig, (ax, ax_le) = plt.subplots(2, 1, figsize=(7.8, 6.4), sharex=True,
                                     gridspec_kw={"height_ratios": [3, 1.3]})
-    values = [lv.drive.amplitude if amplitude else lv.drive.angular_frequency for lv in levels_]
+    hertz = preset.physical and not amplitude  # a frequency sweep of a physical preset: f in Hz
+    values = [lv.drive.amplitude if amplitude else
+              (lv.drive.frequency if hertz else lv.drive.angular_frequency) for lv in levels_]
     for value, lv in zip(values, levels_):
         if lv.section.size:
             color = "C3" if lv.response.kind is ResponseClass.CHAOTIC else "C0"
@@ -79,7 +89,8 @@ def plot_bifurcation(levels_: Sequence[LevelResult], config: SweepConfig, path: 
             ax.axvline(value, color="grey", ls=":", lw=0.8)
     failed = stopped_level(levels_)
     if failed is not None:
-        value = failed.drive.amplitude if amplitude else failed.drive.angular_frequency
+        value = failed.drive.amplitude if amplitude else \
+            (failed.drive.frequency if hertz else failed.drive.angular_frequency)
         ax.axvline(value, color="C1", lw=1.5, label=f"step failed at {value:.5g}: sweep stopped")
     low, high = (min(values), max(values)) if values else (0.0, 1.0)
     pad = 0.03 * (high - low) if high > low else 0.05 * abs(high) + 1e-12
@@ -111,41 +122,76 @@ def plot_bifurcation(levels_: Sequence[LevelResult], config: SweepConfig, path: 
     ax_le.plot(values, le, ".-", ms=3, lw=0.6)
     ax_le.axhline(0.0, color="k", lw=0.6)
     ax_le.set_ylabel(f"largest LE (1/{units.time})")
-    ax_le.set_xlabel(f"drive amplitude F1{units.force}" if amplitude else f"drive frequency omega ({units.omega})")
+    ax_le.set_xlabel(f"drive amplitude F1{units.force}" if amplitude else
+                     ("drive frequency f (Hz)" if hertz else f"drive frequency omega ({units.omega})"))
     ax_le.grid(alpha=0.3)
     plain_ticks(ax, ax_le)
     return finish(fig, path)
 
 
+def panel_range(levels_: Sequence[LevelResult]) -> tuple[float, float]:
+    """The F1 range of one panel of figure 3: the route itself. From the first period doubling
+    (period >= 2 or chaos) to the last level, widened to the left by that width again so the
+    period-1 branch leading into it shows; every level when nothing doubled."""
+    values = [lv.amplitude for lv in levels_]
+    if not values:
+        return 0.0, 1.0
+    low, high = min(values), max(values)
+    doubled = [lv.amplitude for lv in levels_ if lv.response.kind is ResponseClass.CHAOTIC
+               or (lv.response.period or 0) >= 2]
+    if doubled and high > min(doubled):
+        start = min(doubled)
+        low = max(low, start - (high - start))
+    pad = 0.04 * (high - low) if high > low else 0.05 * abs(high) + 1e-12
+    return low - pad, high + pad
+
+
+def _mark(ax, value: float | None, style: dict, name: str, xlim: tuple[float, float], y: float) -> None:
+    """A threshold on a panel: its line inside the range, else an arrow at the edge with its value."""
+    if value is None:
+        return
+    if xlim[0] <= value <= xlim[1]:
+        ax.axvline(value, **style)
+        return
+    left = value < xlim[0]
+    ax.annotate(f"{name} {value:.4g}", xy=(0.0 if left else 1.0, y), xycoords="axes fraction",
+                xytext=(0.05 if left else 0.95, y), textcoords="axes fraction", ha="left" if left else "right",
+                va="center", fontsize=7, color=style["color"], bbox={"fc": "white", "ec": "none", "alpha": 0.8},
+                arrowprops={"arrowstyle": "->", "color": style["color"]})
+
+
 def plot_bifurcation_stack(results: Sequence[ThresholdResult], path: Path | None) -> Path:
-    """Figure 3 as in the study: one bifurcation diagram per order q, stacked on a shared F1
-    axis, each with its numerical (dashed) and Melnikov (dotted) threshold."""
+    """Figure 3 as in the study: one bifurcation diagram per order q, stacked, each panel on its
+    own F1 range (``panel_range``: the route, not the whole search), with its numerical (dashed)
+    and Melnikov (dotted; an arrow with its value where it lies off the panel) thresholds."""
     if not results:
         raise ParameterError("results", 0, "at least one order")
     config = results[0].coarse.config
-    units = Units.of(config.build_preset())
-    fig, axes = plt.subplots(len(results), 1, figsize=(7.8, 1.35 * len(results) + 1.2), sharex=True,
-                             squeeze=False)
+    preset = config.build_preset()
+    units = Units.of(preset)
+    fig, axes = plt.subplots(len(results), 1, figsize=(7.8, 1.45 * len(results) + 1.3), squeeze=False)
     for ax, r in zip(axes[:, 0], results):
-        for lv in r.all_levels():
+        found = r.all_levels()
+        for lv in found:
             if lv.section.size:
                 color = "C3" if lv.response.kind is ResponseClass.CHAOTIC else "C0"
                 ax.plot(np.full(lv.section.shape[0], lv.amplitude), lv.section[:, 0] * units.displacement_scale,
                         ".", color=color, ms=2.0, mew=0)
-        if r.threshold_F1 is not None:
-            ax.axvline(r.threshold_F1, **THRESHOLD_STYLE)
-        if r.melnikov_F1 is not None:
-            ax.axvline(r.melnikov_F1, **MELNIKOV_STYLE)
-        failed = stopped_level(r.all_levels())
+        xlim = panel_range(found)
+        _mark(ax, r.threshold_F1, THRESHOLD_STYLE, "numerical threshold", xlim, 0.85)
+        _mark(ax, r.melnikov_F1, MELNIKOV_STYLE, "Melnikov", xlim, 0.15)
+        failed = stopped_level(found)
         if failed is not None:
             ax.axvline(failed.amplitude, color="C1", lw=1.5)
+        ax.set_xlim(*xlim)
         ax.set_ylabel(f"q = {r.order:g}", rotation=0, ha="right", va="center")
         ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=8)
         plain_ticks(ax)
-    axes[-1, 0].set_xlabel(f"drive amplitude F1{units.force}")
-    fig.suptitle(f"{units.displacement} against F1, {results[0].preset}, omega = "
-                 f"{results[0].angular_frequency:.5g} {units.omega}\n(red: chaotic; dashed: numerical "
-                 "threshold; dotted: Melnikov; orange: step failed)", fontsize=9)
+    axes[-1, 0].set_xlabel(f"drive amplitude F1{units.force} (each panel its own range)")
+    fig.suptitle(f"{units.displacement} against F1\n{results[0].preset}, "
+                 f"{drive_text(preset, results[0].angular_frequency)}\n(red: chaotic; dashed: numerical "
+                 "threshold; dotted or arrow: Melnikov; orange: step failed)", fontsize=9)
     return finish(fig, path)
 
 
@@ -177,8 +223,8 @@ def plot_thresholds(results: Sequence[ThresholdResult], path: Path | None) -> Pa
             no_chaos_label = False
     ax.set_xlabel("fractional order q")
     ax.set_ylabel(f"threshold amplitude F1{units.force}")
-    ax.set_title(f"chaos threshold, {results[0].preset}, omega = {results[0].angular_frequency:.5g} "
-                 f"{units.omega}", fontsize=10)
+    ax.set_title(f"chaos threshold against q\n{results[0].preset}, "
+                 f"{drive_text(config.build_preset(), results[0].angular_frequency)}", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     plain_ticks(ax)
@@ -209,27 +255,40 @@ def select_levels(levels_: Sequence[LevelResult], choices: Sequence[str | float]
     return chosen
 
 
+HISTORY_PERIODS = 8  # drive periods of each time history in figure 5
+
+
 def plot_typical(responses: Sequence[TypicalResponse], config: SweepConfig, path: Path | None) -> Path:
-    """Figure 5: phase portrait (with the Poincare points) and Welch spectrum of each typical
-    response, the frequency in multiples of the drive frequency."""
+    """Figure 5: for each typical response the time history of its last ``HISTORY_PERIODS``
+    drive periods, the phase portrait (with the Poincare points) and the Welch spectrum, the
+    frequency in multiples of the drive frequency."""
     preset = config.build_preset()
     units = Units.of(preset)
     scale = units.displacement_scale
     v_scale = 1e3 if preset.physical else 1.0
-    fig, axes = plt.subplots(2, len(responses), figsize=(max(7.0, 3.4 * len(responses)), 6.6),
-                             squeeze=False)
+    x_label = "U (um)" if preset.physical else "u"
+    fig, axes = plt.subplots(3, len(responses), figsize=(max(7.0, 3.4 * len(responses)), 9.4),
+                             squeeze=False, gridspec_kw={"height_ratios": [0.8, 1.2, 1.0]})
     for column, item in enumerate(responses):
         lv = item.level
         ax = axes[0, column]
-        ax.plot(item.x * scale, item.v * v_scale, lw=0.4)
-        ax.plot(lv.section[:, 0] * scale, lv.section[:, 1] * v_scale, ".", color="C3", ms=3)
-        ax.set_xlabel("U (um)" if preset.physical else "u")
-        ax.set_ylabel("dU/dt (mm/s)" if preset.physical else "du/dt")
-        ax.set_title(f"{item.label}: F1 = {lv.amplitude:.5g}{units.force_suffix}",
-                     fontsize=9)
+        period = 1.0 / item.f_drive
+        count = min(item.x.size, int(round(HISTORY_PERIODS * item.rate * period)))
+        t = np.arange(count) / item.rate
+        ax.plot(t / period, item.x[-count:] * scale, lw=0.7)
+        ax.set_xlabel("t / drive period")
+        ax.set_ylabel(x_label)
+        ax.set_title(f"{item.label}: F1 = {lv.amplitude:.5g}{units.force_suffix}", fontsize=9)
         ax.grid(alpha=0.3)
         plain_ticks(ax)
         ax = axes[1, column]
+        ax.plot(item.x * scale, item.v * v_scale, lw=0.4)
+        ax.plot(lv.section[:, 0] * scale, lv.section[:, 1] * v_scale, ".", color="C3", ms=3)
+        ax.set_xlabel(x_label)
+        ax.set_ylabel("dU/dt (mm/s)" if preset.physical else "du/dt")
+        ax.grid(alpha=0.3)
+        plain_ticks(ax)
+        ax = axes[2, column]
         spectrum = item.spectrum
         ax.semilogy(spectrum.frequency / item.f_drive, spectrum.power, lw=0.7)
         ax.set_xlim(0, 4)
@@ -237,8 +296,8 @@ def plot_typical(responses: Sequence[TypicalResponse], config: SweepConfig, path
         ax.set_xlabel("frequency / drive frequency")
         ax.set_ylabel("PSD of U (m^2/Hz)" if preset.physical else "PSD of u")
         ax.grid(alpha=0.3)
-    fig.suptitle(_title(config, responses[0].level.drive.angular_frequency, "typical responses")
-                 + "\n(red dots: Poincare section)", fontsize=10)
+    fig.suptitle(_title(config, responses[0].level.drive.angular_frequency, "typical responses "
+                        "(red dots: Poincare section)"), fontsize=10)
     return finish(fig, path)
 
 
@@ -268,5 +327,5 @@ def write_route_outputs(results: Sequence[ThresholdResult], directory: Path, typ
     return written
 
 
-__all__ = ["TYPICAL", "Units", "plot_bifurcation", "plot_bifurcation_stack", "plot_thresholds",
+__all__ = ["TYPICAL", "Units", "drive_text", "panel_range", "plot_bifurcation", "plot_bifurcation_stack", "plot_thresholds",
            "plot_typical", "select_levels", "stopped_level", "write_route_outputs"]
