@@ -29,7 +29,8 @@ def register(subparsers) -> None:
     parser.add_argument("--settle", type=opt.number, default=0.5,
                         help="fraction of each level left to the transient (0 .. 1)")
     parser.add_argument("--workers", type=opt.count, default=1,
-                        help=f"processes decoding the JSON blocks (1 .. {MAX_WORKERS})")
+                        help=f"accepted (1 .. {MAX_WORKERS}) and unused: the log's protobuf blocks are "
+                        "decoded channel by channel, vectorised, in this process")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -132,7 +132,9 @@ def register(subparsers) -> None:
     lya.add_argument("--settle", type=opt.count, default=200, help="forcing periods before measuring")
     lya.add_argument("--periods", type=opt.count, default=400,
                      help=f"forcing periods measured (64 .. {opt.MAX_PERIODS})")
-    lya.add_argument("--count", type=opt.count, default=1, help="number of exponents (1 .. 2 x modes)")
+    lya.add_argument("--count", type=opt.count, default=1,
+                     help="number of exponents, the largest first (1 .. 24, and at most the tangent "
+                     "dimension: 3 + memory terms a mode, 3 a mode without the beads' memory)")
     lya.add_argument("--from-rest", action="store_true", help="no ramp: F1 applied from rest")
     opt.add_step(lya)
     lya.add_argument("--modes", type=opt.count,
@@ -291,7 +293,7 @@ def run_bifurcation(args: argparse.Namespace) -> int:
         found += f"; escape F1 = {opt.fmt(result.escape_value, force, none='none (no level escaped)')}"
     else:
         found = f"chaos threshold omega = {opt.fmt(result.chaos_threshold, wunit, none='none (no chaotic level)')}"
-    print(f"{found}; {wall:.1f} s")
+    print(f"{found}; wall time {wall:.1f} s")
     return 0
 
 
@@ -402,20 +404,24 @@ def run_threshold(args: argparse.Namespace) -> int:
         if value is not None:
             opt.check_range(name, value, 0.0, low_open=True)
     fig5 = _fig5_levels(args.fig5)
-    start, stop, coarse, fine = _threshold_range(args, orders[0])
-    if not stop > start:
-        raise ParameterError("--stop", stop, f"> --start = {start:g}")
-    if not fine < coarse:
-        raise ParameterError("--fine-step", fine, f"< --coarse-step = {coarse:g}")
-    coarse_levels = (stop - start) / coarse + 1
-    fine_levels = coarse / fine + 1
-    for name, levels in (("--start/--stop/--coarse-step", coarse_levels), ("--coarse-step/--fine-step", fine_levels)):
-        if levels > MAX_LEVELS:
-            raise opt.OptionError(name, f": {levels:.3g} levels is more than the limit of {MAX_LEVELS}")
+    ranges = [_threshold_range(args, q) for q in orders]  # a physical preset's follow each order's Melnikov F1
+    total_levels = 0.0
+    for start, stop, coarse, fine in ranges:
+        if not stop > start:
+            raise ParameterError("--stop", stop, f"> --start = {start:g}")
+        if not fine < coarse:
+            raise ParameterError("--fine-step", fine, f"< --coarse-step = {coarse:g}")
+        coarse_levels = (stop - start) / coarse + 1
+        fine_levels = coarse / fine + 1
+        for name, levels in (("--start/--stop/--coarse-step", coarse_levels),
+                             ("--coarse-step/--fine-step", fine_levels)):
+            if levels > MAX_LEVELS:
+                raise opt.OptionError(name, f": {levels:.3g} levels is more than the limit of {MAX_LEVELS}")
+        total_levels += coarse_levels + fine_levels
     if args.out is not None:
         opt.output_dir(args.out, "--out")
     _check_scheduler(args.scheduler)
-    _sweep_cost(args, round(len(orders) * (coarse_levels + fine_levels)), args.omega, 8 * 50 * len(orders))
+    _sweep_cost(args, round(total_levels), args.omega, 8 * 50 * len(orders))
 
     from dataclasses import replace
 
@@ -425,15 +431,16 @@ def run_threshold(args: argparse.Namespace) -> int:
     with opt.named():
         for q in orders:
             replace(template, order=q)  # validates each order before any work starts
-        options = ThresholdOptions(start=start, stop=stop, coarse_step=coarse, fine_step=fine,
-                                   template=template)
+        per_order = [ThresholdOptions(start=start, stop=stop, coarse_step=coarse, fine_step=fine, template=template)
+                     for start, stop, coarse, fine in ranges]
+    options = per_order[0]
     began = time.perf_counter()
     progress = opt.progress_enabled(args)
     with opt.named():
         if len(orders) == 1 and args.scheduler is None:
             results = [find_threshold(args.preset, orders[0], options, args.omega, progress=progress)]
         else:
-            results = threshold_table(args.preset, orders, options, args.omega, workers=args.workers,
+            results = threshold_table(args.preset, orders, per_order, args.omega, workers=args.workers,
                                       scheduler=args.scheduler, progress=progress)
         retries: list[dict | None] = []
         for i, r in enumerate(results):
@@ -442,21 +449,23 @@ def run_threshold(args: argparse.Namespace) -> int:
                 if not args.json:
                     print(f"q = {r.order:g}: the step failed at F1 = {_step_failed(r).amplitude:.5g}; "
                           f"retrying this order at step {r.coarse.step / 2:.4g}", file=sys.stderr)
-                results[i], retry = _retry_finer(r, args, options, progress)
+                results[i], retry = _retry_finer(r, args, per_order[i], progress)
             retries.append(retry)
     wall = time.perf_counter() - began
     preset = opt.preset_from_args(args)
     factor = preset.beam_system.drive_factor if preset.physical else None
     unit = " N" if preset.physical else ""
     rows = []
-    for r, retry in zip(results, retries):
+    def range_of(o: ThresholdOptions) -> dict:
+        return {"start": o.start, "stop": o.stop, "coarse_step": o.coarse_step, "fine_step": o.fine_step}
+
+    for r, retry, o in zip(results, retries, per_order):
         row = r.summary()
-        row.update(verdict=_verdict(r, options, retry, unit, factor), retry=retry,
+        row.update(verdict=_verdict(r, o, retry, unit, factor), retry=retry, range=range_of(o),
                    step_failed_F1=_step_failed(r).amplitude if _step_failed(r) is not None else None)
         rows.append(row)
     report = dict(rows[0]) if len(rows) == 1 else {"preset": args.preset}
-    report.update(table=rows, wall_s=wall, range={"start": start, "stop": stop, "coarse_step": coarse,
-                                                   "fine_step": fine})
+    report.update(table=rows, wall_s=wall, range=range_of(options))
     if args.out is not None:
         from .figures.route import write_route_outputs  # matplotlib only when drawing
 
@@ -466,7 +475,13 @@ def run_threshold(args: argparse.Namespace) -> int:
         print(json.dumps(opt.json_ready(report)))
         return 0
     u = "(N)" if preset.physical else "(per unit mass)"
-    print(f"{preset.name}: F1 {u} from {start:g} to {stop:g} in steps of {coarse:g}, refined in {fine:g}")
+    if len(set(ranges)) == 1:
+        print(f"{preset.name}: F1 {u} from {options.start:g} to {options.stop:g} in steps of "
+              f"{options.coarse_step:g}, refined in {options.fine_step:g}")
+    else:
+        for q, o in zip(orders, per_order):
+            print(f"{preset.name}, q = {q:g}: F1 {u} from {o.start:g} to {o.stop:g} in steps of "
+                  f"{o.coarse_step:g}, refined in {o.fine_step:g}")
     print(f"{'q':>5} {'threshold F1':>13} {'Melnikov F1':>12} {'ratio':>6} {'escape F1':>10}")
     for row in rows:
         def cell(x, spec):
@@ -477,7 +492,7 @@ def run_threshold(args: argparse.Namespace) -> int:
         print(f"q = {row['q']:g}: {row['verdict']}")
     if args.out is not None:
         print(f"figures and data: {len(report['files'])} files in {args.out}")
-    print(f"{wall:.1f} s")
+    print(f"wall time: {wall:.1f} s")
     return 0
 
 

@@ -152,11 +152,16 @@ def _threshold_task(args) -> ThresholdResult:
 
 
 def threshold_table(preset: str = "validation", orders: Sequence[float] = STUDY_ORDERS,
-                    options: ThresholdOptions = ThresholdOptions(), omega: float | None = None,
-                    workers: int | None = None, scheduler: str | None = None,
+                    options: ThresholdOptions | Sequence[ThresholdOptions] = ThresholdOptions(),
+                    omega: float | None = None, workers: int | None = None, scheduler: str | None = None,
                     progress: bool = False) -> list[ThresholdResult]:
-    """``find_threshold`` for each order q, in parallel (local processes or Dask)."""
-    tasks = [(preset, float(q), options, omega) for q in orders]
+    """``find_threshold`` for each order q, in parallel (local processes or Dask); ``options``
+    one for every order, or one per order (a physical preset's range follows each order's
+    Melnikov threshold)."""
+    per_order = [options] * len(orders) if isinstance(options, ThresholdOptions) else list(options)
+    if len(per_order) != len(orders):
+        raise ParameterError("options", len(per_order), f"one ThresholdOptions or {len(orders)}, one per order")
+    tasks = [(preset, float(q), o, omega) for q, o in zip(orders, per_order)]
     return map_parallel(_threshold_task, tasks, workers, scheduler, progress, "thresholds")
 
 

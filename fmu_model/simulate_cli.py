@@ -133,7 +133,8 @@ def write_data(trajectory, path: Path, physical: bool) -> Path:
 
     path = Path(path)
     if path.suffix.lower() == ".csv":
-        header = "t (s),u (m),v (m/s)" if physical else "t,u,v (per unit mass, dimensionless time)"
+        header = ("t (s),u (m),v (m/s)" if physical else   # each column its name and unit
+                  "t (time unit),u (per unit mass),v (per unit mass per time unit)")
         data = np.column_stack([trajectory.time, trajectory.displacement, trajectory.velocity])
         np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.17g")
     else:

@@ -543,7 +543,9 @@ class BaseSolver(abc.ABC):
         fine = self._fast.advance(self, probe, fine_segment, None, None)
         if fine.status == oscillator_kernels.STATUS_ESCAPED:
             _, _, t_escape = self._confirm(probe, fine_segment, fine, False)
-            return RunStatus.ESCAPED, f"escape confirmed with step / {r}", t_escape
+            return (RunStatus.ESCAPED, f"escape confirmed with step / {r}: escape_refinement "
+                    f"{self.options.escape_refinement}, at most the step over the memory kernel's minimum lag",
+                    t_escape)
         step = self.options.step
         return (RunStatus.STEP_TOO_LARGE,
                 f"step {step:.6g} failed at t = {t_coarse:.6g} but step {step / r:.6g} "

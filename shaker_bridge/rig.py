@@ -29,7 +29,7 @@ from granbeam.fmu_model.errors import GranbeamError, ParameterError
 from . import layout
 from .nodes import POLL_S, WINDOW_BLOCKS, NodeContext, build_node
 from .pacing import Pacing
-from .plant import check_cost, check_fmu_file, make_plant
+from .plant import STEP_COST_S, check_cost, check_fmu_file, make_plant
 from .recorder import Recorder, RecorderOptions
 from .scene import Scene
 from .security import CREDENTIALS_ENV, OPERATOR, Keyring, private_directory
@@ -208,7 +208,8 @@ class Rig:
         """What the plant will cost, for the user before the run."""
         return (f"plant: {self.solver_steps:.3g} solver steps for {self.duration:g} s of signal "
                 f"({self.scene.plant.modes} mode(s), plant.step = {self.scene.plant.step:g} s), "
-                f"about {self.estimated_plant_s:.3g} s of computing")
+                f"at most about {self.estimated_plant_s:.2g} s of computing (bounded at "
+                f"{STEP_COST_S * 1e6:g} us a step and mode)")
 
     # -- start ----------------------------------------------------------------
     def start(self) -> None:

@@ -220,7 +220,10 @@ def run_command(args: argparse.Namespace) -> int:
             print(f"the beam escaped over the saddle at t = {result.t_escape:.6g} s")
         for line in result.warnings + result.errors:
             print(f"  {line}")
-        print(f"log: {Path(result.out).resolve()}")
+        if options.record:
+            print(f"log: {Path(result.out).resolve()}")
+        else:
+            print("log: none written here (--no-record: the recorder runs in another process)")
         for reason in result.exit_reasons:
             print(f"not a clean run: {reason}")
     return 1 if result.exit_reasons else 0

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -204,6 +205,48 @@ def test_escape_is_a_class_not_an_error(tmp_path):
     first_bad = int(np.argmax(~np.isfinite(read_log(path).channels["gauge/1"].samples)))
     assert abs(first_bad / scene.daq.sample_rate - run.t_escape) <= 1.0 / scene.daq.sample_rate
     assert result.observed_threshold_F0 is None
+
+
+def test_a_scene_without_gauges_is_classified_from_the_displacement_channel(tmp_path):
+    """No [gauges]: the levels are read from the plant's beam/displacement channel and say so;
+    the classes are the solver's own under the same force (the reference of the chaos run)."""
+    scene = parse_scene(CHAOS_SCENE.replace("[gauges]\nnoise = 2e-9\n", ""))
+    assert scene.gauges is None
+    result = analyse_run(read_log(write_direct_log(scene, tmp_path / "no-gauges.mcap")))
+    labels = [item.label for item in result.levels]
+    assert labels == ["P1", "P1", "P2", "chaos"]
+    assert labels == solver_labels(scene, result.levels, result.options)
+    assert all("classified from the model's beam/displacement channel" in item.note for item in result.levels)
+    assert any("no gauges in this scene" in w for w in result.warnings)
+    assert result.observed_threshold_F0 == pytest.approx(7.6, rel=1e-4)
+    from granbeam.analysis.replay.report import write_report
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no figure warns (an empty legend, a log of zero)
+        text = write_report(result, tmp_path / "report").read_text()
+    assert "the plant's `beam/displacement` channel (the scene has no gauges)" in text
+
+
+def test_the_run_figure_of_an_escaped_run_draws_without_warnings(tmp_path):
+    """After an escape the gauges give no finite values: the spectrogram ends there instead of
+    taking the log of zero power."""
+    from granbeam.analysis.figures.replay import run_figure
+
+    scene = parse_scene(CHAOS_SCENE.replace("[6.0, 7.3, 7.5, 7.6]", "[6.0, 7.9]")
+                        .replace("[0.5, 0.8, 0.8, 0.8]", "[0.3, 0.3]"))
+    run = run_scene(scene, tmp_path / "escape.mcap", RunOptions(run_timeout=120.0))
+    assert run.escaped
+    result = analyse_run(read_log(tmp_path / "escape.mcap"))
+    assert [item.label for item in result.levels] == ["P1", "escaped"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fig = run_figure(result, None)
+    (image,) = fig.axes[1].images
+    escape = min(item.level.start for item in result.levels if item.label == "escaped") / scene.daq.sample_rate
+    assert image.get_extent()[1] <= escape + 0.3  # the spectrogram stops within the escaped level
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
 
 
 def test_melnikov_threshold_from_the_recorded_scene(chaos_log):

@@ -77,7 +77,8 @@ def test_csv_by_suffix_matches_the_npz(tmp_path):
     assert main(args + ["--out", str(tmp_path / "run.csv")]) == 0
     data = np.load(tmp_path / "run.npz")
     lines = (tmp_path / "run.csv").read_text().splitlines()
-    assert lines[0].startswith("t,u,v")
+    # one name and one unit a column: csv readers take the header as the column names
+    assert lines[0].split(",") == ["t (time unit)", "u (per unit mass)", "v (per unit mass per time unit)"]
     table = np.loadtxt(tmp_path / "run.csv", delimiter=",", skiprows=1)
     assert table.shape == (data["t"].size, 3)
     assert np.array_equal(table[:, 1], data["u"]) and np.array_equal(table[:, 2], data["v"])

@@ -26,6 +26,8 @@ def strain_scale(result: ReplayResult) -> tuple[float, str, str]:
     else the channel's own unit."""
     if result.strain_unit == "strain":
         return MICRO, "strain (µε)", "strain rate (µε/ms)"
+    if result.strain_unit == "m":  # no gauges: the plant's displacement channel
+        return MICRO, "displacement (µm)", "velocity (µm/ms)"
     unit = result.strain_unit or "V"
     return 1.0, f"gauge ({unit})", f"gauge rate ({unit}/s)"
 
@@ -42,6 +44,12 @@ def gauge_strain(result: ReplayResult, name: str, start: int, stop: int) -> tupl
 
         y = bridge_strain(y, log.scene.gauges.gauge_factor, log.scene.gauges.excitation)
     return t, y
+
+
+def _read_channel(result: ReplayResult) -> str:
+    """The channel the classes were read from: the centre gauge, or without gauges the plant's
+    displacement."""
+    return result.centre_gauge if result.centre_gauge is not None else "beam/displacement"
 
 
 def period_spectrum(item: LevelAnalysis, samples_per_period: int) -> tuple[np.ndarray, np.ndarray, int]:
@@ -62,7 +70,7 @@ def level_figure(result: ReplayResult, item: LevelAnalysis, path: Path | None) -
     """One level: the gauges' time histories together (top), then the spectrum, the phase
     portrait and the Poincare section of the centre gauge."""
     scale, s_label, r_label = strain_scale(result)
-    rate_scale = scale * (1e-3 if result.strain_unit == "strain" else 1.0)
+    rate_scale = scale * (1e-3 if result.strain_unit in ("strain", "m") else 1.0)
     fig = plt.figure(figsize=(15, 8.2))
     grid = fig.add_gridspec(2, 3, height_ratios=[1.0, 1.15])
     ax_g = fig.add_subplot(grid[0, :])
@@ -92,8 +100,9 @@ def level_figure(result: ReplayResult, item: LevelAnalysis, path: Path | None) -
         # plain "1e-05" tick labels: the default 10^n labels go through mathtext (slow)
         ax_s.yaxis.set_major_formatter(ticker.LogFormatter(labelOnlyBase=True))
         ax_s.yaxis.set_minor_locator(ticker.NullLocator())
-        ax_s.legend(loc="upper right", fontsize=8)
-        ax_s.set_title(f"spectrum, {result.centre_gauge}: {segment}-period segments "
+        if ax_s.get_legend_handles_labels()[0]:
+            ax_s.legend(loc="upper right", fontsize=8)
+        ax_s.set_title(f"spectrum, {_read_channel(result)}: {segment}-period segments "
                        f"({lv.frequency / segment:.3g} Hz bins)", fontsize=10)
         ax_s.grid(alpha=0.3, which="both")
     ax_s.set_xlabel(f"frequency (multiples of f = {lv.frequency:g} Hz; minor ticks f/4)")
@@ -198,27 +207,31 @@ def run_figure(result: ReplayResult, path: Path | None) -> Path:
                                             gridspec_kw={"height_ratios": [1.4, 1.2, 0.7]})
     frequency = result.levels[0].level.frequency if result.levels else None
     command = log.channels.get(log.command_channel) if log.command_channel else None
-    if result.centre_gauge is not None and frequency:
-        channel = log.channels[result.centre_gauge]
+    read = _read_channel(result)
+    if read in log.channels and frequency:
+        channel = log.channels[read]
         end = channel.first_index + channel.samples.size
-        t, y = gauge_strain(result, result.centre_gauge, channel.first_index, end)
+        t, y = gauge_strain(result, read, channel.first_index, end)
         period_samples = channel.sample_rate / frequency
         times, highs, lows = period_extremes(t, y * scale, period_samples)
         ax_e.plot(times, highs, ".", ms=1.5, color="C0", label="maximum in each drive period")
         ax_e.plot(times, lows, ".", ms=1.5, color="C2", label="minimum in each drive period")
         ax_e.legend(fontsize=8, loc="lower left", markerscale=5)
-        good = np.nan_to_num(y * scale)
+        finite = np.flatnonzero(np.isfinite(y))
+        last = finite[-1] + 1 if finite.size else 0  # after an escape the gauges give no finite value
+        good = np.nan_to_num(y[:last] * scale)  # a gap inside is zeros: no power, drawn blank
         nfft = int(2 ** math.ceil(math.log2(16 * period_samples)))  # >= 16 periods: f/16 bins
         if good.size > nfft:
-            ax_sg.specgram(good, NFFT=nfft, Fs=channel.sample_rate, noverlap=nfft // 2,
-                           xextent=(t[0], t[-1]), cmap="magma", scale="dB", mode="psd")
+            with np.errstate(divide="ignore"):  # a segment all in a gap has zero power: -inf dB, blank
+                ax_sg.specgram(good, NFFT=nfft, Fs=channel.sample_rate, noverlap=nfft // 2,
+                               xextent=(t[0], t[last - 1]), cmap="magma", scale="dB", mode="psd")
             ax_sg.set_ylim(0.0, 3.0 * frequency)
             for k, name in ((0.25, "f/4"), (0.5, "f/2"), (1.0, "f")):
                 ax_sg.axhline(k * frequency, color="w", lw=0.4, ls=":")
                 ax_sg.text(t[0], k * frequency, f" {name}", color="w", fontsize=7, va="bottom")
-            ax_sg.set_title(f"spectrogram of {result.centre_gauge} ({channel.sample_rate / nfft:.3g} Hz bins, "
+            ax_sg.set_title(f"spectrogram of {read} ({channel.sample_rate / nfft:.3g} Hz bins, "
                             "dB of µε²/Hz)" if result.strain_unit == "strain" else
-                            f"spectrogram of {result.centre_gauge}", fontsize=10)
+                            f"spectrogram of {read}", fontsize=10)
     ax_e.set_ylabel(s_label)
     ax_sg.set_ylabel("frequency (Hz)")
     if command is not None and frequency:

@@ -178,11 +178,14 @@ def _plant_response(log: RunLog, a: int, b: int, fs: float, grid: np.ndarray, sp
 
 def analyse_level(log: RunLog, level: Level, gauges: Gauges | None,
                   options: ReplayOptions = ReplayOptions()) -> LevelAnalysis:
-    """Analyse one level (see the module docstring)."""
-    if gauges is None:
-        return LevelAnalysis(level, None, note="the log has no gauge channel")
+    """Analyse one level (see the module docstring); a log without gauges is classified from the
+    model's own displacement channel (``displacement_level``)."""
     if level.sweep_rate != 0.0:
         return LevelAnalysis(level, None, note="a frequency sweep, not a steady level: not classified")
+    if gauges is None:
+        if DISPLACEMENT in log.channels:
+            return displacement_level(log, level, options)
+        return LevelAnalysis(level, None, note=f"the log has no gauge channel and no {DISPLACEMENT}")
     centre = log.channels[gauges.names[gauges.centre]]
     fs, f = centre.sample_rate, level.frequency
     period_samples = fs / f
@@ -237,6 +240,51 @@ def analyse_level(log: RunLog, level: Level, gauges: Gauges | None,
                          chain=chain_counts(log, lo, hi))
 
 
+NO_GAUGES = f"no gauges in this scene: classified from the model's {DISPLACEMENT} channel (no measurement noise)"
+
+
+def displacement_level(log: RunLog, level: Level, options: ReplayOptions = ReplayOptions()) -> LevelAnalysis:
+    """One level of a log without gauges, read from the plant's displacement channel (m): the
+    same window, period grid, section and classifier as the gauges get, with the classifier's
+    own tolerances (the channel has no measurement noise) and without gauge coherence."""
+    channel = log.channels[DISPLACEMENT]
+    fs, f = channel.sample_rate, level.frequency
+    period_samples = fs / f
+    lo = max(level.start, channel.first_index)
+    hi = min(level.stop, channel.first_index + channel.samples.size)
+    if hi - lo < options.min_periods * period_samples:
+        return LevelAnalysis(level, None, note=f"only {max(0, hi - lo)} samples of {DISPLACEMENT} "
+                             f"in this level (< {options.min_periods} drive periods)")
+    raw = channel.span(lo, hi)
+    in_gap = gap_mask(log, channel, lo, hi)
+    escaped = _escaped(log, level, raw, in_gap, lo, hi, fs)
+    if escaped is not None:
+        return replace(escaped, note=escaped.note.replace("the gauges stop", f"{DISPLACEMENT} stops"))
+    a, b, periods, note = _window(level, lo, hi, in_gap, period_samples, options)
+    if periods < options.min_periods:
+        return LevelAnalysis(level, None, note=note, chain=chain_counts(log, lo, hi))
+    sp = options.samples_per_period
+    grid = _period_grid(log, a, b, fs, f, periods, sp)
+    u = raw[a - lo:b - lo]
+    spline = interpolate.CubicSpline((a + np.arange(b - a)) / fs, u)
+    x, v = spline(grid), spline(grid, 1)
+    w0, w1 = int(round((grid[0] - 1.0 / f / sp) * fs)), int(round(grid[-1] * fs))
+    base = options.classifier
+    response = classify(delay_section(x, sp)[0], x, sp, options=base)
+    symmetry_tol = base.symmetry_tolerance
+    if response.kind is ResponseClass.PERIODIC:
+        scale = float(np.max(np.abs(x))) or 1.0
+        response, symmetry_tol = _averaged_symmetry(response, x, sp, 0.0, scale, options)
+    spectrum = welch_spectrum(u[w0 - a:w1 - a], fs)
+    F0, F0_sensor = _force_amplitude(log, level, (w0, w1))
+    return LevelAnalysis(level, response, note="; ".join(n for n in (note, NO_GAUGES) if n), window=(w0, w1),
+                         periods=periods, F0=F0, F0_sensor=F0_sensor, spectrum=spectrum, time=grid, strain=x,
+                         strain_rate=v, section=stroboscopic_section(x, v, sp), noise=0.0,
+                         noise_density=0.0, period_tolerance=base.period_tolerance,
+                         symmetry_tolerance=symmetry_tol, plant_response=response,
+                         chain=chain_counts(log, lo, hi))
+
+
 def _averaged_symmetry(response: Response, x: np.ndarray, sp: int, sigma: float, scale: float,
                        options: ReplayOptions) -> tuple[Response, float]:
     """Symmetry of a periodic level judged on its synchronous average: the window folded
@@ -276,7 +324,10 @@ def analyse_run(log: RunLog, options: ReplayOptions = ReplayOptions()) -> Replay
         except ParameterError as error:
             warnings.append(f"no Melnikov threshold for this scene: {error}")
     centre = gauges.names[gauges.centre] if gauges is not None else None
+    if gauges is None and DISPLACEMENT in log.channels:
+        warnings.append(NO_GAUGES)
     return ReplayResult(log=log, levels=analyses, options=options, centre_gauge=centre,
-                        strain_unit=gauges.unit if gauges is not None else "",
+                        strain_unit=gauges.unit if gauges is not None else
+                        ("m" if DISPLACEMENT in log.channels else ""),
                         observed_threshold_F0=observed, below_threshold_F0=below, melnikov=melnikov,
                         warnings=tuple(warnings), chain_status=chain_status(log))

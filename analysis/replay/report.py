@@ -102,8 +102,14 @@ def write_report(result: ReplayResult, directory: str | Path, workers: int | Non
                      "not sufficient)" if ratio >= 1.0 else
                      "BELOW the Melnikov bound: not what the criterion predicts; check the run")
             verdict.append(f"- Observed / Melnikov = {ratio:.3g}: the onset is {agree}.")
-    else:
+    elif scene is None:
         verdict.append("- No Melnikov threshold: the log carries no scene to rebuild the plant from.")
+    elif not any(item.level.sweep_rate == 0.0 for item in result.levels):
+        verdict.append("- No Melnikov threshold: the drive frequency was swept, and the threshold depends on "
+                       "it (`granbeam melnikov --frequency F` gives it at any f).")
+    else:
+        verdict.append("- No Melnikov threshold: the criterion does not apply to the recorded plant "
+                       "(see the warnings below).")
     if log.gaps:
         verdict.append(f"- **{len(log.gaps)} gap(s)** in the recording (listed below); the affected "
                        "levels were analysed on their gap-free part.")
@@ -123,8 +129,10 @@ def write_report(result: ReplayResult, directory: str | Path, workers: int | Non
                      f"{s['amplitude_V']:.4g} | {_f(s['F0'])} | {s['label']} | {s['plant_label'] or '-'} | "
                      f"{_f(s['symmetric'], '')} | {_f(s['zero_one_K'], '.2f')} | {band} | "
                      f"{_f(s['gauges_in_phase'], '')} | {_percent(s['period_tolerance'])} | {s['note']} |")
-    lines += ["", "Class: period n (Pn) or chaos from the stroboscopic section of the centre gauge "
-              f"({result.centre_gauge}) with `granbeam.analysis.classify`; tolerances are raised to the measured "
+    source = (f"the centre gauge ({result.centre_gauge})" if result.centre_gauge is not None else
+              "the plant's `beam/displacement` channel (the scene has no gauges)")
+    lines += ["", f"Class: period n (Pn) or chaos from the stroboscopic section of {source} "
+              "with `granbeam.analysis.classify`; tolerances are raised to the measured "
               "noise (column `period tolerance`, in % of the amplitude). Plant, noise-free: the same "
               "classifier on the plant's `beam/displacement` channel, which has no measurement noise. Symmetric: x(t + T/2) = -x(t) on the "
               "synchronous average. K: the 0-1 test for chaos (about 1 = chaotic). Gauges in phase: each "

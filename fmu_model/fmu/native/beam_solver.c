@@ -278,7 +278,7 @@ static void escape(gb_solver *solver, const gb_solver_state *start, gb_solver_st
         end->escaped = 1;
         out->status = GB_RUN_ESCAPED;
         out->t_escape = (probe.time + (double)fine_end * fine_h) * s->time_scale;
-        snprintf(out->message, sizeof out->message, "escape confirmed with step / %d", refinement);
+        snprintf(out->message, sizeof out->message, "escape confirmed with step / %d: escape_refinement %d, at most the step over the memory kernel's minimum lag", refinement, solver->refinement);
         return;
     }
     out->status = GB_RUN_STEP_TOO_LARGE;
