@@ -223,7 +223,8 @@ def test_linear_beam_step_response_matches_closed_form(fmu_path, description):
     -(T_h/2)(pi/L)^2 sin(pi x/L) U). The trapezoidal rule's phase error over
     200 steps of omega_0 h = 0.005 is about 200 * 0.005^3 / 12 = 2e-6 rad: 1e-5."""
     force = 3.0
-    values = {"load.cubic_stiffness": 0.0, "load.viscous_coefficient": 0.0}
+    # the internal source off (its default plays 2 N at 350 Hz): the response to F_d alone
+    values = {"load.cubic_stiffness": 0.0, "load.viscous_coefficient": 0.0, "source.F0": 0.0}
     host = Host(fmu_path, description)
     try:
         host.start(values)
@@ -410,7 +411,8 @@ def test_two_builds_in_one_process_keep_their_own_defaults(fmu_path, description
     second_description = read_model_description(str(second))
     a, b = Host(fmu_path, description, "a"), Host(second, second_description, "b")
     try:
-        assert a.get("source.F0") == 0.0 and b.get("source.F0") == 1.25
+        # the interface's default source drives the beam (2 N, the experiment preset's drive)
+        assert a.get("source.F0") == 2.0 and b.get("source.F0") == 1.25
         assert a.get("drive_position") == 0.110 and b.get("drive_position") == 0.1
     finally:
         a.close()

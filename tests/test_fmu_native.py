@@ -335,14 +335,15 @@ def test_instances_and_builds_in_one_process_are_independent(native_fmu, tmp_pat
     steps = [DT] * 30
     with FmuHost(native_fmu, "a") as a, FmuHost(native_fmu, "b") as b, FmuHost(other, "c") as c:
         a.start({"source.F0": F0})
-        b.start()
+        b.start({"source.F0": 0.0})  # at rest: no input, the internal source (2 N by default) off
         c.start()
         rows = {name: [] for name in "abc"}
         for _ in steps:
             for name, host in zip("abc", (a, b, c)):
                 host.step(DT)
                 rows[name].append(host.real(REAL_OUTPUTS))
-    for name, values in (("a", {"source.F0": F0}), ("b", {}), ("c", {"source.F0": 1.25, "drive_position": 0.1})):
+    for name, values in (("a", {"source.F0": F0}), ("b", {"source.F0": 0.0}),
+                         ("c", {"source.F0": 1.25, "drive_position": 0.1})):
         table = np.array(rows[name])
         got = {n: table[:, i] for i, n in enumerate(REAL_OUTPUTS)}
         reference = native_outputs(default_values(values), steps)
@@ -386,8 +387,8 @@ def test_c_master_outputs_equal_the_python_solver(master, unzipped, guid, n_mode
                            str(n_modes)], env={}, capture_output=True, text=True, timeout=120, check=True)
     table = np.array([[float(x) for x in line.split()] for line in done.stdout.splitlines()])
     got = {name: table[:, i] for i, name in enumerate(REAL_OUTPUTS)}
-    # the master sets F_d = F0 sin(2 pi 350 t_k) at the start of step k
-    reference = native_outputs(default_values({"modes": n_modes}), [DT] * steps, forces(steps))
+    # the master sets F_d = F0 sin(2 pi 350 t_k) at the start of step k, the internal source off
+    reference = native_outputs(default_values({"modes": n_modes, "source.F0": 0.0}), [DT] * steps, forces(steps))
     assert max_deviation(got, reference) <= SAME_CALLS
 
 

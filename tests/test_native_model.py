@@ -185,7 +185,8 @@ def scene_values(q: float, modes: int) -> dict:
                    "load.viscous_coefficient": 2.0 * plant["fractional"] * m * omega0 ** (2.0 - q)
                    / system.beam.length,
                    "solver.internal_step": plant["step"], "solver.tolerance": plant["tolerance"],
-                   "source.frequency": scene["program"]["frequency"]})
+                   "source.frequency": scene["program"]["frequency"],
+                   "source.F0": 0.0})  # the rig's FMU plant drives through F_d alone (fmu_plant)
     return values
 
 
@@ -606,7 +607,9 @@ def test_two_instances_are_independent_and_reset_starts_again(lib):
             rows_b.append(b.outputs())
         assert rows_a == alone(a_values) and rows_b == alone(b_values)
         lib.gb_reset(a.model)
-        assert lib.gb_initialized(a.model) == 0 and a.get("source.F0") == 0.0 and a.get("midspan.deflection") == 0.0
+        # reset restores the table's start values: the source at its default 2 N (interface.py)
+        assert lib.gb_initialized(a.model) == 0 and a.get("source.F0") == start_values()["source.F0"] == 2.0
+        assert a.get("midspan.deflection") == 0.0
         for name, value in a_values.items():
             if VARIABLES[VR[name]].role in (Role.FIXED, Role.TUNABLE, Role.INPUT):
                 assert a.set(name, value) == GB_OK

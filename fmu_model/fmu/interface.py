@@ -3,9 +3,10 @@ annotates (units, dependencies). SI units throughout.
 
 Parameter defaults come from the ``experiment-h45`` preset (docs/model.md section 1),
 so the FMU and ``granbeam simulate --preset experiment-h45`` start from the same
-beam. The drive is the point force F_d at ``drive_position``; the internal sine
-source is off by default (``source.F0`` = 0) so a master that feeds ``F_d`` gets
-only its own force.
+beam. The drive is the point force F_d at ``drive_position`` plus the internal sine
+source, which by default plays the preset's drive (``source.F0`` = 2 N at 350 Hz, a periodic
+response from rest), so an FMU run with no input moves the beam; a master that drives
+through ``F_d`` alone sets ``source.F0`` = 0.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-from ..presets import EXPERIMENT_FREQUENCY, experiment_h45
+from ..presets import EXPERIMENT_FORCE, EXPERIMENT_FREQUENCY, experiment_h45
 from ..solver import SolverOptions
 
 MODEL_NAME = "GranularBeam"  # modelName and modelIdentifier of both FMUs
@@ -144,7 +145,9 @@ def _variables() -> tuple[Variable, ...]:
         Variable("solver.min_step", R, Role.CALCULATED, "s",
                  "smallest communication step accepted = internal_step / escape_refinement"),
         Variable("source.F0", R, T, "N",
-                 "amplitude F0 of the internal sine source at the drive point (0 = off; adds to F_d)", 0.0),
+                 "amplitude F0 of the internal sine source at the drive point (the experiment preset's "
+                 "periodic drive by default; 0 = off, to drive through F_d alone; adds to F_d)",
+                 EXPERIMENT_FORCE),
         Variable("source.frequency", R, T, "Hz", "frequency f of the internal sine source",
                  EXPERIMENT_FREQUENCY),
         Variable("F_d", R, Role.INPUT, "N",

@@ -139,8 +139,9 @@ static double cpu_now(void) { return clock_s(CLOCK_PROCESS_CPUTIME_ID); }
 
 /* Instantiate, set modes, initialize. */
 static fmi2Component start(const api *a, const char *name, const char *guid, int modes) {
-    fmi2ValueReference vr = GB_VR_MODES;
+    fmi2ValueReference vr = GB_VR_MODES, source = GB_VR_SOURCE_F0;
     fmi2Integer value = modes;
+    fmi2Real off = 0.0; /* this master drives through F_d alone: the internal source (2 N by default) off */
     fmi2Component c = a->instantiate(name, fmi2CoSimulation, guid, "file:///nonexistent", &CALLBACKS,
                                      fmi2False, fmi2False);
     if (c == NULL) {
@@ -149,7 +150,7 @@ static fmi2Component start(const api *a, const char *name, const char *guid, int
     }
     if (a->setup_experiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0) != fmi2OK
         || a->enter_initialization(c) != fmi2OK || a->set_integer(c, &vr, 1, &value) != fmi2OK
-        || a->exit_initialization(c) != fmi2OK) {
+        || a->set_real(c, &source, 1, &off) != fmi2OK || a->exit_initialization(c) != fmi2OK) {
         fprintf(stderr, "initialization failed: %s\n", last_message);
         exit(3);
     }

@@ -49,7 +49,7 @@ static const variable VARIABLES[GB_VR_COUNT] = {
     {"solver.escape_refinement", GB_KIND_INTEGER, FIXED, 4.0},
     {"solver.memory_horizon_steps", GB_KIND_REAL, FIXED, 100000000.0},
     {"solver.min_step", GB_KIND_REAL, CALCULATED, 0.0},
-    {"source.F0", GB_KIND_REAL, TUNABLE, 0.0},
+    {"source.F0", GB_KIND_REAL, TUNABLE, 2.0},
     {"source.frequency", GB_KIND_REAL, TUNABLE, 350.0},
     {"F_d", GB_KIND_REAL, INPUT, 0.0},
     {"midspan.deflection", GB_KIND_REAL, OUTPUT, 0.0},
