@@ -275,3 +275,21 @@ def test_a_failed_step_is_reported_not_classified_as_escape():
     assert level.summary()["status"] == "step too large"
     escaped = _escaped(HarmonicDrive(0.46, 0.8), RunStatus.ESCAPED, "escape confirmed")
     assert escaped.response.kind is ResponseClass.ESCAPED and escaped.response.symmetric is None
+
+
+def test_threshold_orders_each_get_their_own_physical_range(capsys):
+    """--orders on a physical preset: each order's default F range follows its own Melnikov F1
+    (0.4 x .. 4 x it, steps of 1/25 and 1/250, two digits), not the first order's."""
+    from granbeam.analysis.melnikov import preset_threshold
+    from granbeam.fmu_model import get_preset
+
+    code = main(["threshold", "--preset", "experiment-h45", "--orders", "1.1,1.3", "--hold", "80",
+                 "--window", "64", "--no-lyapunov", "--json"])
+    assert code == 0
+    rows = json.loads(capsys.readouterr().out)["table"]
+    for row, q in zip(rows, (1.1, 1.3)):
+        melnikov = preset_threshold(get_preset("experiment-h45", q)).modal_force
+        assert row["melnikov_F1"] == pytest.approx(melnikov, rel=1e-12)
+        expected = [float(f"{melnikov * x:.2g}") for x in (0.4, 4.0, 1 / 25, 1 / 250)]
+        assert [row["range"][k] for k in ("start", "stop", "coarse_step", "fine_step")] == expected
+    assert rows[0]["range"] != rows[1]["range"]
