@@ -408,3 +408,22 @@ def test_bad_held_force_names_itself(force):
         solver.run(state, 0.1, constant_force=force)
     same = solver.run(state, 0.1, constant_force=np.float64(0.2))  # not a float: converted, as 0.2
     assert same.state.x == solver.run(state, 0.1, constant_force=0.2).state.x
+
+
+def test_escape_message_names_the_refinement_used_and_the_one_asked_for():
+    """The confirmation runs at step / r with r = escape_refinement, fewer when the run's step is
+    shorter than escape_refinement memory lags (r = floor(h / min_lag)): a segment of 0.7 steps
+    (h = 0.0035 against min_lag = 0.005 / 4) confirms at step / 2, and says which it asked for."""
+    solver = Solver(validation(1.1), SolverOptions(step=0.005, escape_refinement=4))
+    full = solver.run(solver.initial_state(), 100.0, HarmonicDrive(0.6, OMEGA))
+    assert full.status is RunStatus.ESCAPED
+    assert full.message == ("escape confirmed with step / 4: escape_refinement 4, at most the step over "
+                            "the memory kernel's minimum lag")
+    state = solver.initial_state()
+    for _ in range(100_000):
+        short = solver.run(state, 0.0035, HarmonicDrive(0.6, OMEGA))
+        if short.status is not RunStatus.COMPLETED:
+            break
+        state = short.state
+    assert short.status is RunStatus.ESCAPED
+    assert short.message.startswith("escape confirmed with step / 2: escape_refinement 4")
