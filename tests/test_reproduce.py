@@ -7,10 +7,8 @@ load at 350 Hz (tests/test_figures.py). The command runs as a user runs it, in a
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import sys
-from pathlib import Path
 
 import matplotlib.image
 import pytest
