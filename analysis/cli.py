@@ -31,6 +31,7 @@ COMMAND_MODULES = {
     "granbeam.shaker_bridge.rig_cli": ("rig",),
     "granbeam.shaker_bridge.import_cli": ("import",),
     "granbeam.analysis.replay_cli": ("analyze",),
+    "granbeam.analysis.reproduce_cli": ("reproduce",),
     "granbeam.fmu_model.fmu_cli": ("fmu",),
 }
 

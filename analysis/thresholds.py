@@ -172,11 +172,16 @@ def _threshold_task(args) -> ThresholdResult:
 
 
 def threshold_table(preset: str = "validation", orders: Sequence[float] = STUDY_ORDERS,
-                    options: ThresholdOptions = ThresholdOptions(), omega: float | None = None,
-                    workers: int | None = None, scheduler: str | None = None,
+                    options: ThresholdOptions | Sequence[ThresholdOptions] = ThresholdOptions(),
+                    omega: float | None = None, workers: int | None = None, scheduler: str | None = None,
                     progress: bool = False) -> list[ThresholdResult]:
-    """``find_threshold`` for each order q, in parallel (local processes or Dask)."""
-    tasks = [(preset, float(q), options, omega) for q in orders]
+    """``find_threshold`` for each order q, in parallel (local processes or Dask); ``options``
+    one for every order, or one per order (a physical preset's range follows each order's
+    Melnikov threshold)."""
+    per_order = [options] * len(orders) if isinstance(options, ThresholdOptions) else list(options)
+    if len(per_order) != len(orders):
+        raise ParameterError("options", len(per_order), f"one ThresholdOptions or {len(orders)}, one per order")
+    tasks = [(preset, float(q), o, omega) for q, o in zip(orders, per_order)]
     return map_parallel(_threshold_task, tasks, workers, scheduler, progress, "thresholds")
 
 
@@ -443,7 +448,8 @@ def typical_levels(levels_: Sequence[LevelResult], labels: Sequence[str] = TYPIC
 class TypicalResponse:
     """A level continued ``periods`` forcing periods from its end state (figure 5): ``x``, ``v``
     (preset units) at ``samples_per_period`` points a period, their Welch ``spectrum`` (frequency
-    in cycles per time unit) and the drive frequency ``f_drive`` (same unit)."""
+    in cycles per time unit), the drive frequency ``f_drive`` (same unit) and the ``rate`` of the
+    samples (per time unit)."""
 
     label: str
     level: LevelResult
@@ -451,6 +457,7 @@ class TypicalResponse:
     v: np.ndarray
     spectrum: object
     f_drive: float
+    rate: float = 0.0
 
     def as_dict(self) -> dict:
         lv = self.level
@@ -478,5 +485,6 @@ def typical_responses(chosen: dict[str, LevelResult], config: SweepConfig, perio
         x, v = traj.displacement, traj.velocity
         rate = samples_per_period / period if steps % samples_per_period == 0 else 1.0 / (every * solver.options.step)
         out.append(TypicalResponse(label=label, level=lv, x=x, v=v,
-                                   spectrum=welch_spectrum(x, rate, segments=4), f_drive=1.0 / period))
+                                   spectrum=welch_spectrum(x, rate, segments=4), f_drive=1.0 / period,
+                                   rate=rate))
     return out
