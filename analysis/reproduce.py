@@ -60,6 +60,11 @@ class ReproduceOptions:
         return (31, 41) if self.quick else (121, 161)
 
     @property
+    def band(self) -> tuple[float, ...]:
+        """Figure 10: drive frequencies (Hz) of the rig's threshold band; quick: three."""
+        return (320.0, 350.0, 380.0) if self.quick else tuple(300.0 + 10.0 * k for k in range(11))
+
+    @property
     def experiment_step(self) -> float:
         """F0 step (N) of the experiment's continuation above the study's levels, up to escape."""
         return 1.0 if self.quick else 0.5
@@ -102,6 +107,15 @@ class StudyRun:
         factor = preset.beam_system.drive_factor  # the levels are F0; the sweep's are F1 = F0 factor
         return run_sweep(SweepConfig(preset="experiment-h45", fixed=omega,
                                      values=tuple(round(f * factor, 12) for f in study + above)))
+
+    @cached_property
+    def frequency_band(self):
+        """Figure 10: the threshold search of ``granbeam threshold --frequencies`` over ``band`` with
+        the identified load (each frequency's default search range)."""
+        from .thresholds import frequency_thresholds
+
+        return frequency_thresholds("experiment-h45", [2.0 * math.pi * f for f in self.options.band],
+                                    workers=self.options.workers, progress=self.progress)
 
     @cached_property
     def maps(self):
@@ -198,6 +212,15 @@ def _fig9(run: StudyRun, out: Path) -> list[Path]:
                                 f"(q = {preset.oscillator.order:g})")]
 
 
+def _fig10(run: StudyRun, out: Path) -> list[Path]:
+    from .figures.frequency_band import plot_frequency_thresholds
+    from .thresholds import MeasuredThreshold
+
+    measured = [MeasuredThreshold(ref.EXPERIMENT_FREQUENCY, ref.EXPERIMENT_LEVELS[-1].force, "study, H = 45 mm")]
+    return [plot_frequency_thresholds(run.frequency_band, out / "fig10_thresholds.png", measured,
+                                      "experiment-h45: chaos threshold F0 against the drive frequency")]
+
+
 FIGURES: tuple[FigureEntry, ...] = (
     FigureEntry(2, "The unperturbed oscillator of the rig's first mode (H = 45 mm): energy levels, the "
                 "centre, the two saddles and the heteroclinic orbits joining them, along which the "
@@ -219,6 +242,11 @@ FIGURES: tuple[FigureEntry, ...] = (
                 "section of the centre gauge; the gauges stay in phase when chaotic, as in the study.", _fig8),
     FigureEntry(9, "Melnikov threshold F0 (N) of the rig over the drive frequency and one parameter of the "
                 "granular load at a time (q, beta_0, k_L, k_N), the identified load marked.", _fig9),
+    FigureEntry(10, "Chaos threshold F0 against the drive frequency with the load identified at H = 45 mm: "
+                "the Melnikov threshold rises with the frequency, as the study's measured thresholds do; "
+                "the model finds no chaos before escape at these frequencies (circles: the escape "
+                "amplitude, about 2.6 times the Melnikov value), while the study measured chaos at "
+                "9.5 N at 350 Hz (docs/model.md section 10 says why they differ).", _fig10),
 )
 
 
@@ -296,9 +324,15 @@ def comparison(run: StudyRun) -> list[Row]:
     rows.append(Row("experiment, H = 45 mm", "model: first chaotic level at 350 Hz", "chaos at 9.5 N (measured)",
                     "none before escape" if chaos is None else f"{chaos / factor:.4g} N", chaos is not None,
                     "granbeam.analysis.sweep continuation of the experiment-h45 preset; why they differ: "
-                    "docs/model.md section 6", None if chaos is None else chaos / factor))
+                    "docs/model.md section 10", None if chaos is None else chaos / factor))
     rows.append(Row("experiment, H = 45 mm", x.name, f"about {x.value:g} N ({x.low:g} .. {x.high:g})",
                     _num(escape_f0, ".4g", " N"), x.holds(escape_f0), x.source, escape_f0))
+    band = run.frequency_band
+    melnikov_f0 = [m.drive_force for m in band.melnikov]
+    rows.append(Row("threshold against frequency (figure 10)", "Melnikov F0 over the band",
+                    "rises with f (measured)",
+                    ", ".join(f"{f:g} Hz: {v:.4g} N" for f, v in zip(run.options.band, melnikov_f0)),
+                    all(b > a for a, b in zip(melnikov_f0, melnikov_f0[1:])), ref.FREQUENCY_SOURCE))
     rig = run.rig
     labels = [item.label for item in rig.levels if item.response is not None]
     route = " -> ".join(dict.fromkeys(labels))
@@ -410,6 +444,6 @@ def _table(rows: Sequence[Row]) -> list[str]:
                      f"[{number}] |")
     lines += ["", "Sources:", ""] + [f"{n}. {_cell(text)}" for text, n in sources.items()]
     lines += ["", "Where the experiment and the model disagree (the identified load stays period 1 up to "
-              "escape at 350 Hz, while the study measured chaos at 9.5 N) docs/model.md section 6 says why: "
+              "escape at 350 Hz, while the study measured chaos at 9.5 N) docs/model.md section 10 says why: "
               "the load was identified under periodic motion, and the Melnikov value is a first-order bound.", ""]
     return lines

@@ -103,6 +103,8 @@ EXPERIMENT_LEVELS = (
     LevelReference(9.5, "chaos"),
 )
 EXPERIMENT_SOURCE = f"{STUDY}, experiment at H = 45 mm, 350 Hz: P1 at 2.5 N, P2 at 6 N, P4 at 9 N, chaos at 9.5 N"
+FREQUENCY_SOURCE = (f"{STUDY}, figure 10: the measured chaos threshold F0 rises with the drive "
+                    "frequency at every bead depth (H = 25, 35, 45 mm)")
 EXPERIMENT_ESCAPE = Reference(
     "model: escape from period 1 at 350 Hz", 31.2, 27.0, 34.0, "N",
     "docs/route-to-chaos.md (threshold --preset experiment-h45: no chaotic level before escape at 31.2 N)",

@@ -42,7 +42,7 @@ def _row(rows, quantity):
 def test_every_listed_figure_is_drawn_with_its_caption(quick):
     out, _, stdout = quick
     page = (out / "report.md").read_text()
-    assert [e.number for e in FIGURES] == [2, 3, 4, 5, 6, 8, 9]
+    assert [e.number for e in FIGURES] == [2, 3, 4, 5, 6, 8, 9, 10]
     for entry in FIGURES:
         assert f"### Figure {entry.number}\n\n{entry.caption}\n" in page
     images = [line[line.index("(") + 1:-1] for line in page.splitlines() if line.startswith("![")]
@@ -84,6 +84,8 @@ def test_the_experiments_numbers(quick):
     # the identified load stays period 1 at the study's levels (docs/model.md section 6)
     assert _row(rows, "class at F0 = 2.5 N")["agrees"] is True
     assert _row(rows, "model: first chaotic level at 350 Hz")["value"] is None
+    band = _row(rows, "Melnikov F0 over the band")  # figure 10: rising with f, 350 Hz the experiment's value
+    assert band["agrees"] is True and "350 Hz: 11.97 N" in band["project"]
     route = _row(rows, "classes along the level program (gauges)")
     assert route["agrees"] is True and _row(rows, "gauges in phase when chaotic")["agrees"] is True
 
