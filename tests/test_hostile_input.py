@@ -256,7 +256,7 @@ def test_a_100_kB_argument_is_not_echoed_whole(command, tmp_path):
 
 @pytest.mark.parametrize("setting, allowed", [("solver.internal_step=1e-300", "1e-09 .. 0.001"),
                                               ("solver.internal_step=1", "1e-09 .. 0.001"),
-                                              ("solver.tolerance=1", "1e-15 .. 0.01")])
+                                              ("solver.tolerance=1", "1e-15 <= tolerance <= 1e-2")])
 def test_fmu_build_refuses_a_set_value_out_of_the_model_range(setting, allowed, tmp_path):
     refused(["fmu", "build", "--set", setting, "--out", str(tmp_path / "x.fmu")], tmp_path,
             setting.split("=")[0], allowed)

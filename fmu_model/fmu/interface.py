@@ -190,8 +190,7 @@ _ABOVE_ZERO = math.nextafter(0.0, 1.0)  # x > 0: 5e-324, the smallest positive d
 # modelDescription.xml. Positions also lie on the beam (<= beam.length), checked at initialization.
 _BOUNDS: dict[str, tuple[float | None, float | None]] = {
     **{name: (_ABOVE_ZERO, None) for name in (
-        "beam.length", "beam.width", "beam.thickness", "beam.youngs_modulus", "beam.density",
-        "solver.internal_step")},
+        "beam.length", "beam.width", "beam.thickness", "beam.youngs_modulus", "beam.density")},
     **{name: (0.0, None) for name in (
         "load.linear_stiffness", "load.viscous_coefficient", "load.depth", "damping.modal",
         "damping.kelvin_voigt", "drive_position", "gauge_positions[1]", "gauge_positions[2]",

@@ -21,14 +21,6 @@ def check_value(name: str, value: Any, values: dict[str, Any]) -> Any:
         value = int(value)
     else:
         value = check_finite(name, value)
-    low, high = variable.minimum, variable.maximum  # the range modelDescription.xml declares
-    if (low is not None and value < low) or (high is not None and value > high):
-        kind = "an integer " if variable.kind is Kind.INTEGER else ""
-        if low is not None and high is not None:
-            allowed = f"{kind}{low:g} .. {high:g}"
-        else:
-            allowed = f"{kind}>= {low:g}" if high is None else f"{kind}<= {high:g}"
-        raise ParameterError(name, value, allowed)
     trial = {**values, name: value}
     prefix = name.split(".")[0]
     try:
@@ -46,6 +38,14 @@ def check_value(name: str, value: Any, values: dict[str, Any]) -> Any:
             check_non_negative(name, value)
     except ParameterError as error:
         raise ParameterError(name, value, error.allowed) from None
+    low, high = variable.minimum, variable.maximum  # the range modelDescription.xml declares
+    if (low is not None and value < low) or (high is not None and value > high):
+        kind = "an integer " if variable.kind is Kind.INTEGER else ""
+        if low is not None and high is not None:
+            allowed = f"{kind}{low:g} .. {high:g}"
+        else:
+            allowed = f"{kind}>= {low:g}" if high is None else f"{kind}<= {high:g}"
+        raise ParameterError(name, value, allowed)
     return value
 
 

@@ -199,8 +199,11 @@ static const char *value_range(unsigned int vr, double value)
     if (v->kind == GB_KIND_REAL && !isfinite(value)) return "a finite real number";
     switch (vr) {
     case GB_VR_BEAM_LENGTH: case GB_VR_BEAM_WIDTH: case GB_VR_BEAM_THICKNESS: case GB_VR_BEAM_YOUNGS_MODULUS:
-    case GB_VR_BEAM_DENSITY: case GB_VR_SOLVER_INTERNAL_STEP:
+    case GB_VR_BEAM_DENSITY:
         return value > 0.0 ? NULL : "> 0";
+    case GB_VR_SOLVER_INTERNAL_STEP: /* > 0 (SolverOptions), then interface.MIN/MAX_INTERNAL_STEP */
+        if (!(value > 0.0)) return "> 0";
+        return 1e-9 <= value && value <= 1e-3 ? NULL : "1e-09 .. 0.001";
     case GB_VR_LOAD_LINEAR_STIFFNESS: case GB_VR_LOAD_VISCOUS_COEFFICIENT: case GB_VR_LOAD_DEPTH:
     case GB_VR_DAMPING_MODAL: case GB_VR_DAMPING_KELVIN_VOIGT: case GB_VR_DRIVE_POSITION:
     case GB_VR_GAUGE_POSITION_1: case GB_VR_GAUGE_POSITION_2: case GB_VR_GAUGE_POSITION_3:
