@@ -144,7 +144,7 @@ def _python_blocks() -> list[tuple[str, int, str]]:
 
 
 PYTHON = _python_blocks()
-NEEDS_FMU = "GranularBeam.fmu"
+NEEDS_FMU = ("GranularBeam.fmu", "GranularBeam3.fmu")  # the documented FMI 2.0 and FMI 3.0 builds
 NOT_INSTALLED_HERE = ("libcosimpy", "OMSimulator")  # masters the docs show but the tests do not run
 
 
@@ -161,10 +161,11 @@ def test_every_python_block_compiles_and_imports_what_granbeam_has():
 
 @pytest.fixture(scope="module")
 def fmu_folder(tmp_path_factory):
-    """The documented native build, in the folder the fmpy blocks run in."""
+    """The documented native builds (FMI 2.0 and 3.0), in the folder the fmpy blocks run in."""
     folder = tmp_path_factory.mktemp("fmu-docs")
-    done = granbeam("granbeam fmu build --out GranularBeam.fmu", folder, timeout=300)
-    assert done.returncode == 0, done.stderr
+    for command in ("granbeam fmu build --out GranularBeam.fmu", "granbeam fmu build --fmi 3 --out GranularBeam3.fmu"):
+        done = granbeam(command, folder, timeout=300)
+        assert done.returncode == 0, done.stderr
     return folder
 
 
@@ -181,7 +182,7 @@ RUNNABLE = [(page, k, code) for page, k, code in PYTHON
 @pytest.mark.parametrize("page, k, code", RUNNABLE, ids=[f"{p} block {k}" for p, k, _ in RUNNABLE])
 def test_short_python_blocks_run(page, k, code, fmu_folder, tmp_path):
     """Each block in a fresh interpreter, in a folder that holds the documented FMU."""
-    cwd = fmu_folder if NEEDS_FMU in code else tmp_path
+    cwd = fmu_folder if any(name in code for name in NEEDS_FMU) else tmp_path
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180, cwd=cwd)
     assert done.returncode == 0, f"{page} block {k}: {done.stderr[-2000:]}"
 

@@ -353,7 +353,8 @@ def _expected() -> dict:
     return json.loads((DATA / "v1-rig.expected.json").read_text())
 
 
-ADDED_SINCE_V1 = {"chain_status"}  # the replay reads the chain's final statuses now
+# the replay reads the chain's final statuses now, and says why a run that escaped found no chaos
+ADDED_SINCE_V1 = {"chain_status", "why_no_chaos"}
 ADDED_PER_LEVEL = {"amplifier_clipped_samples", "exciter_limited_samples"}  # clipping shows per level
 
 

@@ -75,7 +75,8 @@ def test_fmu_built_from_the_parameters_reproduces_the_log(tmp_path):
     # the rig's solver step and memory tolerance (scene [plant] step and tolerance)
     assert main(["fmu", "build", "--parameters", str(params), "--out", str(fmu),
                  "--set", f"solver.internal_step={scene.plant.step}",
-                 "--set", f"solver.tolerance={scene.plant.tolerance}"]) == 0
+                 "--set", f"solver.tolerance={scene.plant.tolerance}",
+                 "--set", "source.F0=0"]) == 0  # driven through F_d alone: the FMU's own sine source off
 
     log = read_log(log_path)
     dt = 1.0 / scene.daq.sample_rate

@@ -123,6 +123,13 @@ static fmi3Status step(fmi3Instance c, double t, double dt, double force, fmi3Bo
     return f.DoStep(c, t, dt, fmi3True, &event, terminate, early, reached);
 }
 
+/* This master drives through F_d alone: the internal source (2 N by default) off, as granbeam_master.c does. */
+static void source_off(fmi3Instance c) {
+    fmi3ValueReference vr = GB_VR_SOURCE_F0;
+    fmi3Float64 off = 0.0;
+    f.SetFloat64(c, &vr, 1, &off, 1);
+}
+
 /* outputs in the order of the FMI 2.0 master: midspan, velocity, modal, strain[3], bead force */
 static const fmi3ValueReference OUTPUTS[] = {GB_VR_MIDSPAN_DEFLECTION, GB_VR_MIDSPAN_VELOCITY,
                                               GB_VR_MODAL_DISPLACEMENT, GB_VR_STRAIN_1, GB_VR_BEAD_FORCE};
@@ -138,6 +145,7 @@ static int run(long steps, double dt, double amplitude, int modes) {
     int i;
     f.EnterInitializationMode(c, fmi3False, 0.0, 0.0, fmi3False, 0.0);
     f.SetInt32(c, &vr, 1, &value, 1);
+    source_off(c);
     if (f.ExitInitializationMode(c) != fmi3OK) {
         fprintf(stderr, "initialization failed: %s\n", last_message);
         return 3;
@@ -176,6 +184,7 @@ static int bench(long steps, double dt, int modes) {
     long k;
     f.EnterInitializationMode(c, fmi3False, 0.0, 0.0, fmi3False, 0.0);
     f.SetInt32(c, &vr, 1, &value, 1);
+    source_off(c);
     f.ExitInitializationMode(c);
     step(c, 0.0, dt, 0.0, &terminate, &early, &reached);
     t1 = clock_s(CLOCK_MONOTONIC);
