@@ -1,8 +1,8 @@
 """``granbeam mcap``: signals, metadata and the summary of a rig log; salvage after a crash.
 
 Reading goes through the log package's one reader (``rig_log.reader``); ``info``
-reads the MCAP summary with the mcap library (an independent reader: what any
-MCAP tool sees). Every failure is a ``GranbeamError`` with one line: the CLI
+reads the MCAP summary section alone (its records parsed by the mcap library's
+record classes), never the chunks. Every failure is a ``GranbeamError`` with one line: the CLI
 prints it and exits 2.
 """
 
@@ -17,7 +17,7 @@ import numpy as np
 from granbeam.fmu_model.errors import GranbeamError, ParameterError
 
 from .rig_log import read_attachments, read_metadata, read_run, salvage
-from .rig_log.mcap_file import MAGIC
+from .rig_log.mcap_file import MAGIC, SummaryError, read_summary
 
 __all__ = ["Signal", "info", "read_attachments", "read_metadata", "read_signals", "salvage"]
 
@@ -63,33 +63,26 @@ def _check_magic(path: Path) -> None:
 
 
 def info(path: str | Path) -> dict:
-    """Channels with counts and rates, metadata names, attachments, the recorder's summary."""
-    from mcap.reader import make_reader
-
+    """Channels with counts and rates, metadata names, attachments, the recorder's summary:
+    from the summary section alone (``mcap_file.read_summary``: nothing inflated, every offset
+    checked against the file), so its time and memory do not grow with the log."""
     path = Path(path)
     _check_magic(path)
     try:
-        with path.open("rb") as stream:
-            reader = make_reader(stream)
-            summary = reader.get_summary()
-            if summary is None:
-                raise GranbeamError(f"{path}: no summary (unfinished file?): try 'granbeam mcap salvage'")
-            stats = summary.statistics
-            if stats is None:
-                raise GranbeamError(f"{path}: no statistics in the summary: try 'granbeam mcap salvage'")
-            channels = {}
-            for cid, channel in summary.channels.items():
-                channels[channel.topic] = {"messages": stats.channel_message_counts.get(cid, 0),
-                                           "schema": summary.schemas[channel.schema_id].name
-                                           if channel.schema_id in summary.schemas else "",
-                                           **dict(channel.metadata)}
-            metadata = {record.name: dict(record.metadata) for record in reader.iter_metadata()}
-            attachments = [a.name for a in reader.iter_attachments()]
-    except GranbeamError:
-        raise
-    except Exception as error:  # noqa: BLE001 - whatever the mcap library raises on a damaged file
-        raise GranbeamError(f"{path}: damaged MCAP file ({type(error).__name__}: {str(error)[:120]}): "
-                            "try 'granbeam mcap salvage'") from None
+        summary = read_summary(path)
+    except SummaryError as error:
+        raise GranbeamError(f"{error}: try 'granbeam mcap salvage'") from None
+    stats = summary.statistics
+    if stats is None:
+        raise GranbeamError(f"{path}: no statistics in the summary: try 'granbeam mcap salvage'")
+    channels = {}
+    for cid, channel in summary.channels.items():
+        channels[channel.topic] = {"messages": stats.channel_message_counts.get(cid, 0),
+                                   "schema": summary.schemas[channel.schema_id].name
+                                   if channel.schema_id in summary.schemas else "",
+                                   **dict(channel.metadata)}
+    metadata = {record.name: dict(record.metadata) for record in summary.metadata}
+    attachments = [a.name for a in summary.attachment_indexes]
     recorded = {}
     for key, value in metadata.get("summary", {}).items():
         try:

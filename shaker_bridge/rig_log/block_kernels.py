@@ -279,3 +279,29 @@ def recode_f64_to_counts(buf, offset, scale, quantise, out, values, spans) -> in
     for k in range(count):
         values[k] = offset + scale * np.float64(counts[k])
     return o
+
+
+@njit(cache=True)
+def chunk_records(body, max_records, opcodes, starts, ends):
+    """The records of an inflated chunk ``body``: record r has opcode ``opcodes[r]`` and its
+    content at body[starts[r]:ends[r]]. Returns the number found, -(n + 1) when the record
+    after the n-th runs past the body (the n before it stand), or ``-(max_records + 2)`` when
+    the chunk holds more than ``max_records`` records (a record bomb: nothing stands). A
+    trailing stub shorter than a record head ends the walk."""
+    pos = 0
+    n = 0
+    size = body.size
+    while size - pos >= 9:
+        if n >= max_records:
+            return -(max_records + 2)
+        length = np.uint64(0)
+        for k in range(8):
+            length |= np.uint64(body[pos + 1 + k]) << np.uint64(8 * k)
+        if length > np.uint64(size - pos - 9):
+            return -(n + 1)
+        opcodes[n] = body[pos]
+        starts[n] = pos + 9
+        ends[n] = pos + 9 + np.int64(length)
+        pos = ends[n]
+        n += 1
+    return n

@@ -46,12 +46,22 @@ from mcap.records import (
 
 from granbeam.fmu_model.errors import GranbeamError, ParameterError
 
+from .block_kernels import chunk_records
+
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
 OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 0x07, 0x08, 0x09, 0x0A
 OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0B, 0x0C, 0x0D, 0x0E, 0x0F
 KNOWN_OPCODES = frozenset(range(0x01, 0x10))
-MAX_CHUNK_BYTES = 1 << 31  # refuse to inflate a chunk claiming more (a damaged size field)
+# What one chunk may inflate to: a granbeam chunk is written when its records pass the writer's
+# chunk size (512 KiB), so it holds at most that plus one message (a block of at most 100,000
+# float64 samples, 0.8 MB) or one batch of previews: about 1.4 MB. 32 MiB leaves room for other
+# writers' chunk sizes; a chunk claiming more is damage (a forged size field or a bomb).
+MAX_CHUNK_BYTES = 32 << 20
+# Records one chunk may hold: a granbeam chunk holds at most about 14,000 (512 KiB of 40-byte
+# previews); more is a record bomb, treated as a damaged chunk.
+MAX_CHUNK_RECORDS = 1 << 18
+INFLATE_STEP = 1 << 20  # bytes inflated a step (the whole body is never allocated from a claim)
 ZSTD_LEVEL = 1  # on the delta-coded counts: 1 % larger than level 3 at half its CPU (6 vs 11 ms a default-scene log), 0.4 % larger at 3 than at 9
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time
 _RECORD_HEAD = struct.Struct("<BQ")
@@ -434,13 +444,11 @@ def _chunk_body(buf, start: int, end: int) -> bytes:
     if pos + length != end:
         raise ChunkFramingError(f"chunk records length {length} does not fit the record")
     if size > MAX_CHUNK_BYTES:
-        raise ValueError(f"chunk claims {size} bytes uncompressed")
+        raise ValueError(f"chunk claims {size} bytes uncompressed (a granbeam chunk holds at most "
+                         f"{MAX_CHUNK_BYTES})")
     data = buf[pos:end]
     if compression == "zstd":
-        try:
-            body = zstandard.ZstdDecompressor().decompress(data, max_output_size=max(size, 1))
-        except zstandard.ZstdError as error:
-            raise ValueError(f"zstd: {error}") from None
+        body = _inflate_zstd(data, size)
     elif compression == "":
         body = bytes(data)
     elif compression == "lz4":
@@ -448,7 +456,10 @@ def _chunk_body(buf, start: int, end: int) -> bytes:
             import lz4.frame
         except ImportError:
             raise ValueError("lz4 chunk (lz4 not installed)") from None
-        body = lz4.frame.decompress(bytes(data))
+        try:
+            body = lz4.frame.LZ4FrameDecompressor().decompress(bytes(data), max_length=size + 1)
+        except RuntimeError as error:
+            raise ValueError(f"lz4: {error}") from None
     else:
         raise ValueError(f"compression {compression[:20]!r}")
     if len(body) != size:
@@ -456,6 +467,25 @@ def _chunk_body(buf, start: int, end: int) -> bytes:
     if crc and zlib.crc32(body) != crc:
         raise ValueError("chunk CRC mismatch")
     return body
+
+
+def _inflate_zstd(data, size: int) -> bytes:
+    """The zstd frame(s) in ``data`` inflated as a stream, never to more than ``size`` + 1 bytes
+    whatever the frame header claims (a bomb stops at the cap); ValueError if damaged."""
+    parts, total = [], 0
+    try:
+        with zstandard.ZstdDecompressor().stream_reader(data, read_across_frames=True) as reader:
+            while total <= size:
+                part = reader.read(min(INFLATE_STEP, size + 1 - total))
+                if not part:
+                    break
+                parts.append(part)
+                total += len(part)
+    except zstandard.ZstdError as error:
+        raise ValueError(f"zstd: {error}") from None
+    if total > size:
+        raise ValueError(f"chunk inflates to more than the {size} bytes its header says")
+    return parts[0] if len(parts) == 1 else b"".join(parts)
 
 
 def _plausible(buf, pos: int, size: int) -> bool:
@@ -512,6 +542,10 @@ class Scanner:
         self.metadata: list[Metadata] = []
         self.attachments: list[Attachment] = []
         self._seen: set[bytes] = set()
+        self._spans: tuple | None = None
+        # (file position of the chunk record, offset of the message's data in its inflated
+        # body) of the last message yielded from a chunk; (-1, -1) for one outside chunks
+        self.where: tuple[int, int] = (-1, -1)
 
     def messages(self, skip_chunk=None):
         """Every intact message, in file order. ``skip_chunk(channel_id)``: called with the
@@ -596,6 +630,9 @@ class Scanner:
                     channel = _parse(Channel, buf[pos + 9:end])
                     self.channels[channel.id] = channel
                 elif opcode == OP_MESSAGE:  # outside chunks (not granbeam's): kept, never read twice
+                    if length < 22:
+                        raise ValueError("message record shorter than its fields")
+                    self.where = (-1, -1)
                     yield self._message(buf, pos, end)
                     anchor = end
                 elif opcode == OP_METADATA:
@@ -622,34 +659,54 @@ class Scanner:
         _, _, cid, seq, log_time, publish_time = _MESSAGE_HEAD.unpack_from(buf, pos)
         return ScannedMessage(cid, seq, log_time, publish_time, buf[pos + 31:end])
 
+    def _records(self, body, chunk_pos: int) -> int | None:
+        """The records of an inflated chunk into ``self._spans`` (``chunk_records``): their
+        number, or None for a record bomb (counted as a damaged chunk)."""
+        if self._spans is None:
+            self._spans = (np.empty(MAX_CHUNK_RECORDS, dtype=np.uint8), np.empty(MAX_CHUNK_RECORDS, dtype=np.int64),
+                           np.empty(MAX_CHUNK_RECORDS, dtype=np.int64))
+        opcodes, starts, ends = self._spans
+        n = chunk_records(np.frombuffer(body, dtype=np.uint8), MAX_CHUNK_RECORDS, opcodes, starts, ends)
+        if n == -(MAX_CHUNK_RECORDS + 2):
+            self.report.bad_chunks += 1
+            self.report.note(f"bad chunk at byte {chunk_pos}: more than {MAX_CHUNK_RECORDS} records "
+                             "(a granbeam chunk holds far fewer)")
+            return None
+        if n < 0:
+            self.report.bad_records += 1
+            self.report.note(f"record past the end of the chunk at byte {chunk_pos}")
+            n = -n - 1
+        return n
+
     def _chunk(self, body, skip_chunk, chunk_pos: int):
-        pos, size, first = 0, len(body), True
-        while pos < size:
-            if size - pos < 9:
-                break
-            opcode, length = _RECORD_HEAD.unpack_from(body, pos)
-            end = pos + 9 + length
-            if end > size:
-                self.report.bad_records += 1
-                self.report.note(f"record past the end of the chunk at byte {chunk_pos}")
-                return
+        n = self._records(body, chunk_pos)
+        if not n:
+            return
+        opcodes, starts, ends = (a[:n].tolist() for a in self._spans)
+        first = True
+        head = _MESSAGE_HEAD.unpack_from
+        for opcode, start, end in zip(opcodes, starts, ends):
             if opcode == OP_MESSAGE:
-                message = self._message(body, pos, end)
-                if first and skip_chunk is not None and skip_chunk(message.channel_id):
+                if end - start < 22:
+                    self.report.bad_records += 1
+                    self.report.note(f"message record shorter than its fields in the chunk at byte {chunk_pos}")
+                    continue
+                _, _, cid, seq, log_time, publish_time = head(body, start - 9)
+                if first and skip_chunk is not None and skip_chunk(cid):
                     return
                 first = False
-                yield message
+                self.where = (chunk_pos, start + 22)
+                yield ScannedMessage(cid, seq, log_time, publish_time, body[start + 22:end])
             elif opcode in (OP_SCHEMA, OP_CHANNEL):
-                raw = bytes(body[pos:end])
+                raw = bytes(body[start - 9:end])
                 if raw not in self._seen:  # version 2 repeats the definitions in every chunk
                     self._seen.add(raw)
                     if opcode == OP_SCHEMA:
-                        schema = _parse(Schema, body[pos + 9:end])
+                        schema = _parse(Schema, body[start:end])
                         self.schemas[schema.id] = schema
                     else:
-                        channel = _parse(Channel, body[pos + 9:end])
+                        channel = _parse(Channel, body[start:end])
                         self.channels[channel.id] = channel
-            pos = end
 
     def _find(self, buf, start: int, size: int, handled: set[int]) -> int | None:
         """The first record at or after ``start`` that parses, other than those ``handled``."""
@@ -700,3 +757,108 @@ class Scanner:
 
 def scan(path: str | Path) -> Scanner:
     return Scanner(path)
+
+
+# ----------------------------------------------------------------------------- the summary alone
+
+SUMMARY_OPCODES = frozenset({OP_SCHEMA, OP_CHANNEL, OP_STATISTICS, OP_CHUNK_INDEX, OP_ATTACHMENT_INDEX,
+                             OP_METADATA_INDEX})
+MAX_SUMMARY_RECORD = 64 << 20  # one summary, metadata or index record: far above any granbeam log's
+
+
+class SummaryError(GranbeamError):
+    """The footer or the summary section is missing or does not hold up (the message says which)."""
+
+
+@dataclass
+class Summary:
+    """What a file's summary section says, read without inflating anything: definitions,
+    statistics, index records, and the metadata records its index points at."""
+
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    statistics: Statistics | None = None
+    chunk_indexes: list[ChunkIndex] = field(default_factory=list)
+    attachment_indexes: list[AttachmentIndex] = field(default_factory=list)
+    metadata: list[Metadata] = field(default_factory=list)
+
+
+def read_summary(path: str | Path, chunk_indexes: bool = False) -> Summary:
+    """The summary section of ``path`` (``Summary``), in bounded time and memory: the footer's
+    offsets must point after the data section and before the footer, every record there must be
+    a summary record that fits it, and a metadata index entry must point at a metadata record
+    inside the data section; anything else raises ``SummaryError``. Nothing is inflated, so a
+    footer pointing at the chunks cannot make this walk them. ``chunk_indexes``: keep those too."""
+    with open(path, "rb") as handle:
+        size = os.fstat(handle.fileno()).st_size
+        if size < 8 + 9 + 20 + 8:
+            raise SummaryError(f"{path}: too short for a footer ({size} bytes)")
+        buf = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
+        try:
+            return _summary(memoryview(buf), size, path, chunk_indexes)
+        finally:
+            try:
+                buf.close()
+            except BufferError:
+                pass
+
+
+def _summary(buf, size: int, path, keep_chunk_indexes: bool) -> Summary:
+    foot = size - 8 - 29
+    if bytes(buf[size - 8:size]) != MAGIC or buf[foot] != OP_FOOTER:
+        raise SummaryError(f"{path}: no footer (unfinished file?)")
+    opcode, length, summary_start, offsets_start = struct.unpack_from("<BQQQ", buf, foot)
+    if length != 20:
+        raise SummaryError(f"{path}: damaged footer (length {length})")
+    if summary_start == 0:
+        raise SummaryError(f"{path}: no summary (unfinished file?)")
+    stop = offsets_start if offsets_start else foot
+    if not (8 < summary_start <= stop <= foot):
+        raise SummaryError(f"{path}: the footer points its summary at byte {summary_start} .. {stop}, "
+                           f"outside the summary's place (after the data, before byte {foot})")
+    out = Summary()
+    metadata_indexes: list[MetadataIndex] = []
+    pos = summary_start
+    parsers = {OP_SCHEMA: Schema, OP_CHANNEL: Channel, OP_STATISTICS: Statistics, OP_CHUNK_INDEX: ChunkIndex,
+               OP_ATTACHMENT_INDEX: AttachmentIndex, OP_METADATA_INDEX: MetadataIndex}
+    try:
+        while pos < stop:
+            if stop - pos < 9:
+                raise SummaryError(f"{path}: a cut record at byte {pos} of the summary")
+            opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
+            end = pos + 9 + length
+            if opcode not in SUMMARY_OPCODES:
+                raise SummaryError(f"{path}: a record of opcode 0x{opcode:02x} at byte {pos}, inside what the "
+                                   "footer calls the summary (which holds only definitions, statistics, indexes)")
+            if end > stop or length > MAX_SUMMARY_RECORD:
+                raise SummaryError(f"{path}: a summary record at byte {pos} runs past the summary")
+            if opcode != OP_CHUNK_INDEX or keep_chunk_indexes:
+                record = _parse(parsers[opcode], buf[pos + 9:end])
+                if opcode == OP_SCHEMA:
+                    out.schemas[record.id] = record
+                elif opcode == OP_CHANNEL:
+                    out.channels[record.id] = record
+                elif opcode == OP_STATISTICS:
+                    out.statistics = record
+                elif opcode == OP_CHUNK_INDEX:
+                    out.chunk_indexes.append(record)
+                elif opcode == OP_ATTACHMENT_INDEX:
+                    out.attachment_indexes.append(record)
+                else:
+                    metadata_indexes.append(record)
+            pos = end
+        for index in metadata_indexes:
+            if not (8 <= index.offset and index.offset + index.length <= summary_start
+                    and 9 <= index.length <= MAX_SUMMARY_RECORD and buf[index.offset] == OP_METADATA):
+                raise SummaryError(f"{path}: a metadata index entry points at byte {index.offset} "
+                                   f"({index.length} bytes), not at a metadata record")
+            opcode, length = _RECORD_HEAD.unpack_from(buf, index.offset)
+            if 9 + length != index.length:
+                raise SummaryError(f"{path}: the metadata record at byte {index.offset} is not the "
+                                   f"{index.length} bytes its index says")
+            out.metadata.append(_parse(Metadata, buf[index.offset + 9:index.offset + index.length]))
+    except SummaryError:
+        raise
+    except Exception as error:  # noqa: BLE001 - mcap's own errors, struct, decoding: a damaged summary
+        raise SummaryError(f"{path}: damaged summary ({type(error).__name__}: {str(error)[:80]})") from None
+    return out

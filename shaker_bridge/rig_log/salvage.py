@@ -87,6 +87,7 @@ def _copy(scanner: Scanner, source: Path, temporary: Path) -> SalvageResult:
         if out is None:
             profile = scanner.report.profile or PROFILE_NAME
             out = McapWriter(temporary, profile, "granbeam mcap salvage", replace=True).open()
+            out.release()  # chunks go to the file as they fill: the output is never held whole
         channel = scanner.channels.get(message.channel_id)
         if channel is None:
             orphans += 1
@@ -111,6 +112,7 @@ def _copy(scanner: Scanner, source: Path, temporary: Path) -> SalvageResult:
                            f"damaged, stopped by {report.stopped_by})")
     if out is None:
         out = McapWriter(temporary, report.profile or PROFILE_NAME, "granbeam mcap salvage", replace=True).open()
+        out.release()
     for record in scanner.metadata:
         out.add_metadata(record.name, dict(record.metadata))
     for attachment in scanner.attachments:
