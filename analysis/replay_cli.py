@@ -28,12 +28,14 @@ def register(subparsers) -> None:
     parser.add_argument("--json", action="store_true", help="print the JSON summary (default: a short table)")
     parser.add_argument("--settle", type=opt.number, default=0.5,
                         help="fraction of each level left to the transient (0 .. 1)")
-    parser.add_argument("--workers", type=opt.count, default=1,
-                        help=f"processes decoding the JSON blocks (1 .. {MAX_WORKERS})")
+    parser.add_argument("--workers", type=opt.count, default=None,
+                        help=f"processes analysing the levels, each reading its own part of the log "
+                        f"(1 .. {MAX_WORKERS}; default: the cores)")
 
 
 def run(args: argparse.Namespace) -> int:
-    opt.check_count("--workers", args.workers, 1, MAX_WORKERS)
+    if args.workers is not None:
+        opt.check_count("--workers", args.workers, 1, MAX_WORKERS)
     opt.check_range("--settle", args.settle, 0.0, 1.0, high_open=True)
     opt.input_file(args.file, "FILE.mcap", "log file")
     if args.report is not None:
@@ -44,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     with opt.named(settle_fraction="--settle"):
         options = ReplayOptions(settle_fraction=args.settle)
     log = read_log(args.file, workers=args.workers)
-    result = analyse_run(log, options)
+    result = analyse_run(log, options, workers=args.workers)
     summary = result.summary()
     if args.report is not None:
         from .replay.report import write_report

@@ -196,7 +196,7 @@ def run_figure(result: ReplayResult, path: Path | None) -> Path:
     command = log.channels.get(log.command_channel) if log.command_channel else None
     if result.centre_gauge is not None and frequency:
         channel = log.channels[result.centre_gauge]
-        end = channel.first_index + channel.samples.size
+        end = channel.stop_index
         t, y = gauge_strain(result, result.centre_gauge, channel.first_index, end)
         period_samples = channel.sample_rate / frequency
         times, highs, lows = period_extremes(t, y * scale, period_samples)

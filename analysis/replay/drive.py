@@ -13,12 +13,18 @@ FORCE = "exciter/force"
 COUNTERS = ("clipped", "limited", "saturated", "escaped", "dropped", "watchdog")
 
 
+PIECE = 1 << 20  # samples read at a time (a level of any length is counted in bounded memory)
+
+
 def _at_limit(log: RunLog, name: str, limit: float | None, lo: int, hi: int) -> int | None:
     channel = log.channels.get(name)
     if channel is None or limit is None:
         return None
-    x = channel.span(lo, hi)
-    return int(np.count_nonzero(np.abs(x[np.isfinite(x)]) >= limit))
+    total = 0
+    for p in range(lo, hi, PIECE):
+        x = channel.span(p, min(hi, p + PIECE))
+        total += int(np.count_nonzero(np.abs(x[np.isfinite(x)]) >= limit))
+    return total
 
 
 def chain_counts(log: RunLog, lo: int, hi: int) -> dict:

@@ -24,7 +24,7 @@ def find_levels(log: RunLog) -> tuple[Level, ...]:
     if command is None:
         raise ParameterError("channel", COMMAND, "a command channel in the log",
                              "levels are read from the generator's command channel")
-    end = command.first_index + command.samples.size
+    end = command.stop_index
     settings = [s for s in log.settings if s.start < end]
     if not settings:
         settings = list(_settings_from_samples(command, log))

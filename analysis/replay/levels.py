@@ -41,6 +41,9 @@ from __future__ import annotations
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -55,7 +58,7 @@ from ..signals import (delay_section, fit_sine, lowpass, noise_density, noise_ga
 from ..spectra import welch_spectrum
 from .drive import chain_counts, chain_status
 from .gauges import Gauges, coherence, filtered_strain, gap_mask, gauges_of
-from .log import RunLog
+from .log import ChannelData, RunLog
 from .options import ReplayOptions
 from .results import GaugeCoherence, Level, LevelAnalysis, ReplayResult  # noqa: F401 (the API)
 from .level_program import COMMAND, find_levels
@@ -97,38 +100,62 @@ def _force_amplitude(log: RunLog, level: Level, window: tuple[int, int]) -> tupl
 
 
 
-def _longest_run(good: np.ndarray) -> tuple[int, int]:
-    """[start, stop) of the longest run of True in ``good`` (stop = start if none)."""
-    if not np.any(good):
-        return 0, 0
-    edges = np.diff(np.concatenate(([0], good.astype(np.int8), [0])))
-    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    k = int(np.argmax(stops - starts))
-    return int(starts[k]), int(stops[k])
+def _gap_spans(log: RunLog, channel: ChannelData, lo: int, hi: int) -> list[tuple[int, int]]:
+    """The recorded gaps of ``channel`` inside lo..hi, as merged [start, stop) index spans."""
+    spans = sorted((max(lo, g.start_index), min(hi, g.start_index + g.missing_samples)) for g in log.gaps
+                   if g.channel == channel.name)
+    merged: list[list[int]] = []
+    for a, b in spans:
+        if b <= a:
+            continue
+        if merged and a <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    return [(a, b) for a, b in merged]
 
 
+def _longest_clean(gaps: list[tuple[int, int]], lo: int, hi: int) -> tuple[int, int]:
+    """[a, b) of the longest gap-free run of samples in lo..hi (the first of equal ones;
+    a = b = lo if none)."""
+    best, start = (lo, lo), lo
+    for a, b in gaps + [(hi, hi)]:
+        a = min(max(a, lo), hi)
+        b = min(max(b, a), hi)
+        if a - start > best[1] - best[0]:
+            best = (start, a)
+        start = max(start, b)
+    return best
 
-def _window(level: Level, lo: int, hi: int, in_gap: np.ndarray, period_samples: float,
-            options: ReplayOptions) -> tuple[int, int, int, str]:
-    """(a, b, periods, note): the gap-free samples a..b after the settling part of the level
-    and the whole drive periods analysed in them (periods < min_periods: not analysable)."""
+
+def _window(level: Level, lo: int, hi: int, gaps: list[tuple[int, int]], period_samples: float,
+            options: ReplayOptions) -> tuple[int, int, int, str, tuple[int, int]]:
+    """(a, b, periods, note, clean): the gap-free samples a..b after the settling part of the
+    level and the whole drive periods analysed in them (periods < min_periods: not
+    analysable); a..b is at most ``options.max_window_samples`` long (the last ones of the
+    longest clean run ``clean``, which the noise estimate reads whole)."""
     settle_samples = int(options.settle_fraction * (hi - lo))
     need = int(math.ceil((options.min_periods + 2) * period_samples))
     note = ""
-    if (hi - lo) - settle_samples < need and not np.any(in_gap):
+    if (hi - lo) - settle_samples < need and not gaps:
         settle_samples = max(int(0.25 * (hi - lo)), (hi - lo) - need)
         note = f"short level: only {settle_samples / period_samples:.0f} drive periods left to settle"
     settle = lo + settle_samples
-    a, b = _longest_run(~in_gap[settle - lo:])
-    a, b = settle + a, settle + b
+    a, b = _longest_clean(gaps, settle, hi)
+    clean = (a, b)
     if b - a < (hi - settle):
         note = f"a gap cuts the level: analysed samples {a}..{b} only"
+    if b - a > options.max_window_samples:
+        a = b - options.max_window_samples
+        note = (note + "; " if note else "") + (f"a long level: classified on its last {b - a} samples "
+                                                f"({(b - a) / period_samples:.0f} drive periods), noise from "
+                                                f"all {clean[1] - clean[0]} settled ones")
     usable = (b - a) / period_samples - 1.0  # the window starts at a phase-0 instant
     periods = min(options.max_periods, int(usable))
     if periods < options.min_periods:
         note = (note or "the level is too short") + \
             f": {max(0, int(usable))} drive periods after settling, need {options.min_periods}"
-    return a, b, periods, note
+    return a, b, periods, note, clean
 
 
 def _period_grid(log: RunLog, a: int, b: int, fs: float, f: float, periods: int, sp: int) -> np.ndarray:
@@ -147,20 +174,46 @@ def _period_grid(log: RunLog, a: int, b: int, fs: float, f: float, periods: int,
     return t_start + (np.arange(periods * sp) + 1) * (1.0 / f / sp)
 
 
-def _escaped(log: RunLog, level: Level, raw: np.ndarray, in_gap: np.ndarray, lo: int, hi: int,
-             fs: float) -> LevelAnalysis | None:
+def _first_escape(log: RunLog, channel: ChannelData, lo: int, hi: int, piece: int) -> int | None:
+    """The first sample in lo..hi where ``channel`` stops giving finite values outside a gap
+    (an escape), read ``piece`` samples at a time; None if there is none."""
+    for p in range(lo, hi, piece):
+        q = min(hi, p + piece)
+        bad = ~np.isfinite(channel.span(p, q)) & ~gap_mask(log, channel, p, q)
+        if np.any(bad):
+            return p + int(np.argmax(bad))
+    return None
+
+
+def _escaped(log: RunLog, level: Level, centre: ChannelData, lo: int, hi: int, fs: float,
+             options: ReplayOptions) -> LevelAnalysis | None:
     """The level's analysis if the gauges stop giving finite values in it (an escape), else None."""
-    escaped = ~np.isfinite(raw) & ~in_gap
-    if not np.any(escaped):
+    first = _first_escape(log, centre, lo, hi, options.max_window_samples)
+    if first is None:
         return None
-    first = lo + int(np.argmax(escaped))
     response = classify(np.zeros((0, 2)), np.zeros(0), 2, escaped=True)
     if first == lo:
         note = "the beam had escaped over the saddle before this level"
     else:
         note = f"the gauges stop giving finite values at t = {first / fs:.6g} s (escape over the saddle)"
     return LevelAnalysis(level, response, note=note, window=(first, hi),
-                         F0=_force_amplitude(log, level, (lo, first))[0], chain=chain_counts(log, lo, first))
+                         F0=_force_amplitude(log, level, (max(lo, first - options.max_window_samples), first))[0],
+                         chain=chain_counts(log, lo, first))
+
+
+def _noise(gauges: Gauges, centre: ChannelData, clean: tuple[int, int], window: np.ndarray, fs: float,
+           piece: int) -> float:
+    """The strain noise density (``noise_density``) of the settled clean run: of ``window``
+    (its last samples, already read) when that is the whole run, else Welch-averaged over the
+    whole run read ``piece`` samples at a time (every piece gives the same bins)."""
+    a, b = clean
+    if b - a <= piece:
+        return noise_density(window - np.mean(window), fs)
+    densities = []
+    for p in range(b - piece * ((b - a) // piece), b, piece):  # whole pieces ending at b
+        x = gauges.to_strain(centre.span(p, p + piece))
+        densities.append(noise_density(x - np.mean(x), fs))
+    return float(np.mean(densities))
 
 
 def _plant_response(log: RunLog, a: int, b: int, fs: float, grid: np.ndarray, sp: int,
@@ -187,16 +240,14 @@ def analyse_level(log: RunLog, level: Level, gauges: Gauges | None,
     fs, f = centre.sample_rate, level.frequency
     period_samples = fs / f
     lo = max(level.start, centre.first_index)
-    hi = min(level.stop, centre.first_index + centre.samples.size)
+    hi = min(level.stop, centre.stop_index)
     if hi - lo < options.min_periods * period_samples:
         return LevelAnalysis(level, None, note=f"only {max(0, hi - lo)} samples of the centre gauge "
                              f"in this level (< {options.min_periods} drive periods)")
-    raw = centre.span(lo, hi)
-    in_gap = gap_mask(log, centre, lo, hi)
-    escaped = _escaped(log, level, raw, in_gap, lo, hi, fs)
+    escaped = _escaped(log, level, centre, lo, hi, fs, options)
     if escaped is not None:
         return escaped
-    a, b, periods, note = _window(level, lo, hi, in_gap, period_samples, options)
+    a, b, periods, note, clean = _window(level, lo, hi, _gap_spans(log, centre, lo, hi), period_samples, options)
     if periods < options.min_periods:
         return LevelAnalysis(level, None, note=note, chain=chain_counts(log, lo, hi))
     sp = options.samples_per_period
@@ -210,8 +261,8 @@ def analyse_level(log: RunLog, level: Level, gauges: Gauges | None,
     # the strain at every grid phase where it reaches at least half its amplitude (the
     # rate is fc/f times noisier and only plotted; the columns are rescaled by the
     # classifier to the same size, so each gains at most 2 x in noise)
-    strain_ab = gauges.to_strain(raw[a - lo:b - lo])
-    n0 = noise_density(strain_ab - np.mean(strain_ab), fs)
+    strain_ab = gauges.to_strain(centre.span(a, b))
+    n0 = _noise(gauges, centre, clean, strain_ab, fs, options.max_window_samples)
     sigma_x = math.sqrt(n0 * noise_gains(sos, fs)[0])
     delay, column_max = delay_section(x, sp)
     base = options.classifier
@@ -253,11 +304,44 @@ def _averaged_symmetry(response: Response, x: np.ndarray, sp: int, sigma: float,
 
 
 
-def analyse_run(log: RunLog, options: ReplayOptions = ReplayOptions()) -> ReplayResult:
-    """Every level of ``log``, the observed chaos threshold and the Melnikov one."""
+_SHARED: dict = {}  # the run being analysed, inherited by forked level workers (never pickled)
+
+
+def _analyse_shared(k: int) -> LevelAnalysis:
+    log, levels, gauges, options = _SHARED["run"]
+    return analyse_level(log, levels[k], gauges, options)
+
+
+def default_workers() -> int:
+    """The cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def analyse_levels(log: RunLog, levels: tuple[Level, ...], gauges: Gauges | None, options: ReplayOptions,
+                   workers: int | None = 1) -> tuple[LevelAnalysis, ...]:
+    """``analyse_level`` of each level, over ``workers`` forked processes (None: the cores),
+    each reading its own levels' parts of the file; in this process when 1 or one level."""
+    workers = default_workers() if workers is None else workers
+    workers = min(workers, len(levels))
+    if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+        return tuple(analyse_level(log, level, gauges, options) for level in levels)
+    _SHARED["run"] = (log, levels, gauges, options)
+    try:
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+            return tuple(pool.map(_analyse_shared, range(len(levels))))
+    finally:
+        _SHARED.clear()
+
+
+def analyse_run(log: RunLog, options: ReplayOptions = ReplayOptions(), workers: int | None = 1) -> ReplayResult:
+    """Every level of ``log``, the observed chaos threshold and the Melnikov one; the levels
+    analysed over ``workers`` processes (``analyse_levels``)."""
     levels = find_levels(log)
     gauges = gauges_of(log)
-    analyses = tuple(analyse_level(log, level, gauges, options) for level in levels)
+    analyses = analyse_levels(log, levels, gauges, options, workers)
     warnings = list(log.warnings)
     first, observed, below = observed_thresholds(analyses)
     frequencies = sorted({lv.frequency for lv in levels if lv.sweep_rate == 0.0})

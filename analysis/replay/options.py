@@ -20,7 +20,11 @@ class ReplayOptions:
     classifier's own; ``in_phase_correlation`` and ``in_phase_degrees``: the gauge
     criterion; ``broadband_db``: height of the broadband floor above the noise floor;
     ``band_width_db``: the band is where the floor stays within this of its highest point;
-    ``classifier``: the base options of ``granbeam.analysis.classify``.
+    ``classifier``: the base options of ``granbeam.analysis.classify``;
+    ``max_window_samples``: the longest span of one channel a level's analysis holds at
+    once (its classification window at most; the noise of a longer settled part is
+    Welch-averaged over pieces of this length, the drive chain's counts are read in them):
+    what bounds the replay's memory, whatever the level's length.
     """
 
     settle_fraction: float = 0.5
@@ -33,6 +37,7 @@ class ReplayOptions:
     broadband_db: float = 10.0
     band_width_db: float = 10.0
     classifier: ClassifierOptions = field(default_factory=ClassifierOptions)
+    max_window_samples: int = 1 << 20
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.settle_fraction < 1.0:
@@ -49,6 +54,8 @@ class ReplayOptions:
             raise ParameterError("in_phase_correlation", self.in_phase_correlation, "0 < value < 1")
         if not 0.0 < self.in_phase_degrees <= 90.0:
             raise ParameterError("in_phase_degrees", self.in_phase_degrees, "0 < value <= 90")
+        if not isinstance(self.max_window_samples, int) or not 4096 <= self.max_window_samples <= 1 << 26:
+            raise ParameterError("max_window_samples", self.max_window_samples, "an integer in 4096 .. 2**26")
         check_positive("broadband_db", self.broadband_db)
         check_positive("band_width_db", self.band_width_db)
 

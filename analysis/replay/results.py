@@ -153,7 +153,7 @@ class ReplayResult:
             "melnikov": self.melnikov.as_dict() if self.melnikov is not None else None,
             "gaps": [g.as_dict() for g in log.gaps],
             "channels": {n: {"unit": c.unit, "sample_interval_s": c.sample_interval,
-                             "first_index": c.first_index, "samples": int(c.samples.size),
+                             "first_index": c.first_index, "samples": int(c.size),
                              "blocks": c.blocks, "ended": c.ended} for n, c in log.channels.items()},
             "chain_status": self.chain_status,
             "warnings": list(self.warnings),

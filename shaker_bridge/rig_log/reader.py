@@ -2,11 +2,22 @@
 
 ``read_run(path)`` walks the file once (``mcap_file.Scanner``: damaged chunks
 and records are skipped and counted, a cut end stops the walk) and returns
-``RunContents``: each channel as one uniform array on its DAQ clock (t = index
-* dt; missing blocks reported as ``Gap`` and filled with NaN, so a sample's
-position is its time), the node statuses, the level changes, every metadata
-record, the scene (``Scene.from_dict`` of the structured record, else the
-TOML) and what the walk met. Previews are left in their chunks undecoded.
+``RunContents``: each channel on its DAQ clock (t = index * dt; missing blocks
+reported as ``Gap`` and read as NaN, so a sample's position is its time), the
+node statuses, the level changes, every metadata record, the scene
+(``Scene.from_dict`` of the structured record, else the TOML) and what the walk
+met. Previews are left in their chunks undecoded.
+
+The walk keeps no samples: it checks every block (its header, its count against
+its bytes, its index against its sequence number and log time, then its samples
+decoded once and let go) and keeps, per channel, where each block lies (the
+chunk's file position and the block's place in it). A channel's ``span(a, b)``
+inflates only the chunks holding samples a .. b (an LRU of inflated chunks, at
+most ``CHUNK_CACHE_BYTES``), so what a reader holds is what it asks for;
+``samples`` (the whole channel) is built on first use. A block that fails a check
+is dropped, counted (``RunContents.dropped_blocks``) and named in a warning; the
+rest of the log is read. Blocks outside chunks and version 1 JSON blocks are kept
+in memory as read (no granbeam writer puts them there in long logs).
 """
 
 from __future__ import annotations
@@ -14,6 +25,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import orjson
@@ -89,15 +101,152 @@ class ChannelData:
         return self.first_index * self.sample_interval
 
     @property
+    def size(self) -> int:
+        """Samples the channel spans (gaps included)."""
+        return int(self.samples.size)
+
+    @property
+    def stop_index(self) -> int:
+        return self.first_index + self.size
+
+    @property
     def time(self) -> np.ndarray:
         """Sample times (s from the start of the run)."""
-        return (self.first_index + np.arange(self.samples.size)) * self.sample_interval
+        return (self.first_index + np.arange(self.size)) * self.sample_interval
 
     def span(self, start_index: int, stop_index: int) -> np.ndarray:
         """Samples with DAQ indices in [start_index, stop_index) (clipped to the channel)."""
         lo = max(0, start_index - self.first_index)
         hi = max(lo, min(self.samples.size, stop_index - self.first_index))
         return self.samples[lo:hi]
+
+
+CHUNK_CACHE_BYTES = 96 << 20  # inflated chunks kept for span reads (a level window of 11 channels fits)
+
+
+class ChunkCache:
+    """Inflated chunks of one file by file position, least recently used let go past
+    ``budget`` bytes. Opened on first use (so a forked worker opens its own view)."""
+
+    def __init__(self, path: str | Path, budget: int = CHUNK_CACHE_BYTES) -> None:
+        self.path, self.budget = Path(path), budget
+        self._bodies: dict[int, bytes] = {}
+        self._size = 0
+        self._file = None
+        self._pid = None
+
+    def body(self, position: int) -> bytes:
+        body = self._bodies.pop(position, None)
+        if body is None:
+            body = self._inflate(position)
+            self._size += len(body)
+            while self._bodies and self._size > self.budget:
+                oldest = next(iter(self._bodies))
+                self._size -= len(self._bodies.pop(oldest))
+        self._bodies[position] = body  # most recent last
+        return body
+
+    def _inflate(self, position: int) -> bytes:
+        import os
+        import struct
+
+        from .mcap_file import _chunk_body
+
+        if self._file is None or self._pid != os.getpid():
+            self._file, self._pid = open(self.path, "rb"), os.getpid()
+        self._file.seek(position)
+        head = self._file.read(9)
+        if len(head) != 9:
+            raise LogError(f"{self.path}: the file changed while it was read (chunk at byte {position} is gone)")
+        _, length = struct.unpack("<BQ", head)
+        content = self._file.read(length)
+        try:
+            return _chunk_body(content, 0, len(content))
+        except ValueError as error:
+            raise LogError(f"{self.path}: the file changed while it was read (chunk at byte {position}: "
+                           f"{error})") from None
+
+
+class Blocks(NamedTuple):
+    """Where a channel's kept blocks lie, in sequence order: ``index``, ``count``, ``chunk``
+    (file position of the chunk record, -1 for a block held in ``held``), ``offset`` and
+    ``length`` of the payload in the inflated chunk (or the position in ``held``)."""
+
+    index: np.ndarray
+    count: np.ndarray
+    chunk: np.ndarray
+    offset: np.ndarray
+    length: np.ndarray
+    held: tuple
+
+
+class StreamedChannel(ChannelData):
+    """A ``ChannelData`` whose samples stay in the file: ``span`` decodes the blocks it
+    covers (from chunks inflated through ``cache``), ``samples`` the whole channel (built
+    on first use and kept)."""
+
+    def __init__(self, name: str, unit: str, sample_interval: float, first_index: int, size: int, blocks: int,
+                 ended: bool, seqs: tuple, settings: tuple, metadata: dict, located: Blocks,
+                 cache: ChunkCache) -> None:
+        for key, value in (("name", name), ("unit", unit), ("sample_interval", sample_interval),
+                           ("first_index", first_index), ("blocks", blocks), ("ended", ended), ("seqs", seqs),
+                           ("settings", settings), ("metadata", metadata), ("_size", int(size)),
+                           ("_located", located), ("_cache", cache), ("_whole", None)):
+            object.__setattr__(self, key, value)
+
+    def __repr__(self) -> str:
+        return f"StreamedChannel({self.name!r}, {self._size} samples, {self.blocks} blocks)"
+
+    @property
+    def size(self) -> int:
+        return self._size
+
+    @property
+    def samples(self) -> np.ndarray:
+        if self._whole is None:
+            if self._size > MAX_SAMPLES:
+                raise LogError(f"channel {self.name}: {self._size} samples, too many to hold at once "
+                               "(a damaged or forged block index, or a log to read by spans)")
+            object.__setattr__(self, "_whole", self._read(self.first_index, self.first_index + self._size))
+        return self._whole
+
+    def span(self, start_index: int, stop_index: int) -> np.ndarray:
+        if self._whole is not None:
+            return ChannelData.span(self, start_index, stop_index)
+        return self._read(max(start_index, self.first_index), min(stop_index, self.first_index + self._size))
+
+    def _read(self, lo: int, hi: int) -> np.ndarray:
+        """Samples lo .. hi (inside the channel): NaN, then every block that overlaps."""
+        out = np.full(max(0, hi - lo), np.nan)
+        if hi <= lo:
+            return out
+        b = self._located
+        first = int(np.searchsorted(b.index + b.count, lo, side="right"))
+        last = int(np.searchsorted(b.index, hi, side="left"))
+        if last <= first:
+            return out
+        groups: dict[int, list[int]] = {}
+        for k in range(first, last):
+            groups.setdefault(int(b.chunk[k]), []).append(k)
+        for chunk, ks in groups.items():
+            if chunk < 0:
+                raws = [b.held[int(b.offset[k])] for k in ks]
+            else:
+                body = memoryview(self._cache.body(chunk))
+                raws = decode_many([body[int(b.offset[k]):int(b.offset[k] + b.length[k])] for k in ks])
+            for k, raw in zip(ks, raws):
+                if isinstance(raw, DecodeError):
+                    raise LogError(f"channel {self.name}: a block that read well read badly the second time "
+                                   f"(the file changed while it was read?): {raw}")
+            values = decode_samples(raws)
+            offset = 0
+            for k, raw in zip(ks, raws):
+                start, count = int(b.index[k]), int(b.count[k])
+                a, z = max(start, lo), min(start + count, hi)
+                if z > a:
+                    out[a - lo:z - lo] = values[offset + a - start:offset + z - start]
+                offset += raw.count
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,12 +264,14 @@ class RunContents:
     warnings: tuple[str, ...]
     scan: ScanReport
     undecodable: int
+    dropped_blocks: int = 0  # sample blocks that failed their checks (named in ``warnings``)
 
     @property
     def damaged(self) -> bool:
-        """True when the walk skipped a damaged part or the file has no proper end."""
+        """True when the walk skipped a damaged part, dropped a block, or the file has no proper end."""
         s = self.scan
-        return bool(s.bad_chunks or s.bad_records or s.skipped_bytes) or not s.stopped_by.startswith("end of file")
+        return bool(s.bad_chunks or s.bad_records or s.skipped_bytes or self.dropped_blocks) \
+            or not s.stopped_by.startswith("end of file")
 
     @property
     def plant(self) -> dict:
@@ -156,71 +307,210 @@ def _v1_block(payload) -> RawBlock:
     return block
 
 
-def assemble(name: str, blocks: list[RawBlock], metadata: dict, warnings: list[str]) -> tuple[ChannelData, list[Gap]]:
-    """One channel's blocks (any order) as a uniform array with its gaps."""
-    ended = any(b.eos for b in blocks)
-    data = sorted((b for b in blocks if not b.eos), key=lambda b: b.seq)
-    eos = sorted((b for b in blocks if b.eos), key=lambda b: -b.seq)  # the last one stands
-    units = {b.unit for b in data} or {b.unit for b in eos}
-    intervals = {b.dt for b in data} or {b.dt for b in eos}
+LOG_TIME_SLACK_NS = 1_000_000  # a version 2 block's log time is ns(index x dt): 1 ms of slack
+BATCH = 16384  # block payloads parsed together (bounds the parser's tables whatever a chunk holds)
+
+
+class _Columns:
+    """What the walk keeps of one channel's blocks, in file order (8 int64 a block)."""
+
+    def __init__(self) -> None:
+        from array import array
+
+        self.seq, self.index, self.count, self.eos = array("q"), array("q"), array("q"), array("q")
+        self.chunk, self.offset, self.length = array("q"), array("q"), array("q")
+        self.units: tuple[set[str], set[str]] = (set(), set())  # of data blocks, of end-of-stream blocks
+        self.intervals: tuple[set[float], set[float]] = (set(), set())
+        self.settings: dict = {}  # each distinct setting -> the first seq naming it
+        self.held: list[RawBlock] = []
+
+    def add(self, raw: RawBlock, chunk: int, offset: int, length: int) -> None:
+        if chunk < 0:
+            offset, length = len(self.held), 0
+            self.held.append(raw._replace(data=bytes(raw.data), missing=bytes(raw.missing)))
+        for column, value in ((self.seq, raw.seq), (self.index, raw.index), (self.count, raw.count),
+                              (self.eos, int(raw.eos)), (self.chunk, chunk), (self.offset, offset),
+                              (self.length, length)):
+            column.append(value)
+        self.units[raw.eos].add(raw.unit)
+        self.intervals[raw.eos].add(raw.dt)
+        for setting in raw.settings:
+            key = tuple(sorted(setting.items()))
+            if key not in self.settings or raw.seq < self.settings[key][0]:
+                self.settings[key] = (raw.seq, setting)
+
+
+def _block_problem(raw: RawBlock, log_time: int | None) -> str | None:
+    """Why a parsed block cannot be what it says (None if it can): a count its bytes cannot
+    hold (a count is at least one byte), or a log time that is not its first sample's time."""
+    if raw.kind is SampleCoding.COUNTS and not raw.count <= len(raw.data) <= 10 * raw.count:
+        return f"{len(raw.data)} bytes of ADC counts cannot hold {raw.count} samples"
+    if log_time is not None and abs(log_time - raw.index * raw.dt * 1e9) > LOG_TIME_SLACK_NS:
+        return (f"block index {raw.index} (t = {raw.index * raw.dt:.6g} s) against its log time "
+                f"{log_time / 1e9:.6g} s")
+    return None
+
+
+class _Drops:
+    """Blocks dropped by the checks, by reason (a few examples of each kept)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.reasons: dict[str, int] = {}
+        self.examples: list[str] = []
+
+    def add(self, channel: str, kind: str, detail: str) -> None:
+        self.count += 1
+        self.reasons[kind] = self.reasons.get(kind, 0) + 1
+        if len(self.examples) < 3:
+            self.examples.append(f"{channel[:60]}: {detail[:160]}")
+
+    def warning(self) -> str | None:
+        if not self.count:
+            return None
+        kinds = ", ".join(f"{n} {k}" for k, n in sorted(self.reasons.items()))
+        return (f"dropped {self.count} sample block(s) that fail their checks ({kinds}), the rest read; "
+                f"e.g. {'; '.join(self.examples)}")
+
+
+def _check_samples(blocks: list[tuple], drops: _Drops) -> list[tuple]:
+    """The (raw, ...) entries whose samples decode (all at once; one by one if that fails)."""
+    raws = [entry[0] for entry in blocks if entry[0].count]
+    try:
+        decode_samples(raws)
+        return blocks
+    except DecodeError:
+        pass
+    kept = []
+    for entry in blocks:
+        try:
+            if entry[0].count:
+                decode_samples([entry[0]])
+            kept.append(entry)
+        except DecodeError as error:
+            drops.add(entry[0].channel, "with samples that do not decode", str(error))
+    return kept
+
+
+def _layout(name: str, columns: _Columns, metadata: dict, warnings: list[str], drops: _Drops, run_end: int | None,
+            cache: ChunkCache) -> tuple[ChannelData, list[Gap]]:
+    """One channel's blocks as a ``StreamedChannel`` with its gaps: duplicates (the same seq)
+    and blocks whose index does not follow from their seq, or that start inside the block
+    before them, are dropped; an end-of-stream block that claims more than the run holds is
+    dropped (``run_end``: the last sample index any channel's data reaches)."""
+    c = columns
+    seq, index, count = (np.frombuffer(x, dtype=np.int64) if len(x) else np.zeros(0, np.int64)
+                         for x in (c.seq, c.index, c.count))
+    eos = np.frombuffer(c.eos, dtype=np.int64).astype(bool) if len(c.eos) else np.zeros(0, bool)
+    chunk, offset, length = (np.frombuffer(x, dtype=np.int64) if len(x) else np.zeros(0, np.int64)
+                             for x in (c.chunk, c.offset, c.length))
+    units = c.units[0] or c.units[1]
+    intervals = c.intervals[0] or c.intervals[1]
     if len(units) > 1:
-        raise LogError(f"channel {name}: blocks in several units {sorted(units)}")
+        raise LogError(f"channel {name}: blocks in several units {sorted(units)[:4]}")
     if len(intervals) > 1 and (max(intervals) - min(intervals)) > 1e-9 * max(intervals):
-        raise LogError(f"channel {name}: blocks with several sample intervals {sorted(intervals)} s")
-    unit, dt = units.pop(), max(intervals)
-    unique: list[RawBlock] = []
-    for block in data:
-        if unique and block.seq == unique[-1].seq:
-            if block.index != unique[-1].index or block.data != unique[-1].data:
-                warnings.append(f"channel {name}: two different blocks with seq {block.seq}; kept the first")
+        raise LogError(f"channel {name}: blocks with several sample intervals {sorted(intervals)[:4]} s")
+    unit, dt = next(iter(units)), max(intervals)
+    data = np.flatnonzero(~eos)
+    data = data[np.argsort(seq[data], kind="stable")]
+    # duplicates: the first in file order stands
+    keep = np.ones(data.size, dtype=bool)
+    same = np.flatnonzero(seq[data][1:] == seq[data][:-1]) + 1
+    if same.size:
+        for k in same:  # a run of equal seq: compare each with the first of its run
+            j = k - 1
+            while j > 0 and seq[data[j - 1]] == seq[data[k]]:
+                j -= 1
+            a, z = data[j], data[k]
+            if (index[a], count[a], length[a]) != (index[z], count[z], length[z]):
+                warnings.append(f"channel {name}: two different blocks with seq {seq[z]}; kept the first")
+        keep[same] = False
+        data = data[keep]
+    sizes = count[data][count[data] > 0]
+    if data.size and sizes.size:
+        low, high = int(sizes.min()), int(sizes.max())
+        s, i = seq[data], index[data]
+        plausible = (i >= s * low - high) & (i <= s * high + high)
+        for k in data[~plausible]:
+            drops.add(name, "with an index its seq cannot reach", f"seq {seq[k]} at index {index[k]} "
+                      f"(blocks of {low} .. {high} samples)")
+        data = data[plausible]
+    kept, expected = [], None
+    for k in data.tolist():  # a block starting inside the one before it cannot be right
+        if expected is not None and index[k] < expected:
+            drops.add(name, "inside the block before", f"seq {seq[k]} starts at sample {index[k]}, "
+                      f"inside the previous block (which ends at {expected})")
             continue
-        unique.append(block)
-    settings = tuple(s for b in unique for s in b.settings)
-    seqs = tuple(b.seq for b in unique) + tuple(b.seq for b in eos[:1])
+        kept.append(k)
+        expected = index[k] + count[k]
+    data = np.asarray(kept, dtype=np.int64)
+    ends = np.flatnonzero(eos)
+    ends = ends[np.argsort(-seq[ends], kind="stable")]
+    if ends.size:
+        last_seq = seq[data[-1]] if data.size else -1
+        last_end = index[data[-1]] + count[data[-1]] if data.size else 0
+        low = int(sizes.min()) if sizes.size else 1
+        high = int(sizes.max()) if sizes.size else 1
+        good = []
+        for k in ends.tolist():
+            tail = seq[k] - (last_seq + 1)
+            if (run_end is not None and index[k] > max(run_end, last_end) + high) or tail < 0 \
+                    or tail > max(0, index[k] - last_end) // max(low, 1) + 1:
+                drops.add(name, "end-of-stream claiming more than the run holds",
+                          f"seq {seq[k]} at index {index[k]} (the data end at seq {last_seq}, index {last_end})")
+            else:
+                good.append(k)
+        ends = np.asarray(good, dtype=np.int64)
+    ended = bool(ends.size)
+    settings = tuple(setting for _, setting in sorted(c.settings.values(), key=lambda v: v[0]))
+    seqs = tuple(seq[data].tolist()) + tuple(seq[ends[:1]].tolist())
     gaps: list[Gap] = []
-    if not unique:
-        return ChannelData(name, unit, dt, eos[0].index if eos else 0, np.zeros(0), 0, ended, seqs,
-                           settings, metadata), gaps
-    first = unique[0]
-    if first.seq != 0:
-        gaps.append(Gap(name, 0, first.seq, 0, first.index, 0.0, first.index * dt))
-    last_seq = eos[0].seq if eos else unique[-1].seq + 1  # the EOS seq is one past the last block
-    tail = last_seq - (unique[-1].seq + 1)
-    block_size = max(b.count for b in unique)
-    stop_index = unique[-1].index + unique[-1].count
+
+    def located(rows) -> Blocks:
+        return Blocks(index[rows].copy(), count[rows].copy(), chunk[rows].copy(), offset[rows].copy(),
+                      length[rows].copy(), tuple(c.held))
+
+    if not data.size:
+        first_index = int(index[ends[0]]) if ends.size else 0
+        return StreamedChannel(name, unit, dt, first_index, 0, 0, ended, seqs, settings, metadata,
+                               located(data), cache), gaps
+    first, last = int(data[0]), int(data[-1])
+    if seq[first] != 0:
+        gaps.append(Gap(name, 0, int(seq[first]), 0, int(index[first]), 0.0, int(index[first]) * dt))
+    last_seq = int(seq[ends[0]]) if ends.size else int(seq[last]) + 1  # the EOS seq is one past the last block
+    tail = last_seq - (int(seq[last]) + 1)
+    block_size = int(count[data].max())
+    stop_index = int(index[last] + count[last])
     if tail > 0:  # blocks missing just before the end: up to the EOS index, else whole blocks
-        eos_index = eos[0].index if eos else stop_index
+        eos_index = int(index[ends[0]]) if ends.size else stop_index
         stop_index = eos_index if eos_index > stop_index else stop_index + tail * block_size
-    if stop_index - first.index > MAX_SAMPLES:
-        raise LogError(f"channel {name}: blocks claim {stop_index - first.index} samples "
-                       f"(index {first.index} .. {stop_index}): a damaged or forged block index")
-    values = decode_samples(unique)
-    contiguous = all(b.seq == a.seq + 1 and b.index == a.index + a.count for a, b in zip(unique, unique[1:]))
-    if contiguous and tail <= 0:
-        samples = values
-    else:
-        samples = np.full(stop_index - first.index, np.nan)
-    expected_seq, expected_index, offset = first.seq, first.index, 0
-    for block in unique:
-        if block.index < expected_index:
-            raise LogError(f"channel {name}: block seq {block.seq} starts at sample {block.index}, "
-                           f"inside the previous block (which ends at {expected_index})")
-        if block.seq != expected_seq or block.index != expected_index:
-            gaps.append(Gap(name, expected_seq, block.seq - expected_seq, expected_index,
-                            block.index - expected_index, expected_index * dt,
-                            (block.index - expected_index) * dt))
-        if samples is not values:
-            lo = block.index - first.index
-            samples[lo:lo + block.count] = values[offset:offset + block.count]
-        offset += block.count
-        expected_seq, expected_index = block.seq + 1, block.index + block.count
+    s, i, n = seq[data], index[data], count[data]
+    jumps = np.flatnonzero((s[1:] != s[:-1] + 1) | (i[1:] != i[:-1] + n[:-1])) + 1
+    for k in jumps.tolist():
+        exp_seq, exp_index = int(s[k - 1] + 1), int(i[k - 1] + n[k - 1])
+        gaps.append(Gap(name, exp_seq, int(s[k]) - exp_seq, exp_index, int(i[k]) - exp_index, exp_index * dt,
+                        (int(i[k]) - exp_index) * dt))
+    expected_seq, expected_index = int(seq[last]) + 1, int(index[last] + count[last])
     if tail > 0:
         gaps.append(Gap(name, expected_seq, tail, expected_index, stop_index - expected_index,
                         expected_index * dt, (stop_index - expected_index) * dt))
-    elif eos and eos[0].index > expected_index:
+    elif ends.size and index[ends[0]] > expected_index:
         warnings.append(f"channel {name} ends at t = {expected_index * dt:.6g} s, before the run "
-                        f"(its end-of-stream marks t = {eos[0].index * dt:.6g} s)")
-    return ChannelData(name, unit, dt, first.index, samples, len(unique), ended, seqs, settings, metadata), gaps
+                        f"(its end-of-stream marks t = {int(index[ends[0]]) * dt:.6g} s)")
+    return StreamedChannel(name, unit, dt, int(index[first]), stop_index - int(index[first]), int(data.size), ended,
+                           seqs, settings, metadata, located(data), cache), gaps
+
+
+def assemble(name: str, blocks: list[RawBlock], metadata: dict, warnings: list[str]) -> tuple[ChannelData, list[Gap]]:
+    """One channel's blocks (any order, held in memory) as a channel with its gaps (the checks
+    of ``read_run``; a dropped block is named in ``warnings``)."""
+    columns, drops = _Columns(), _Drops()
+    for raw in blocks:
+        columns.add(raw, -1, 0, 0)
+    channel, gaps = _layout(name, columns, metadata, warnings, drops, None, ChunkCache(""))
+    if drops.count:
+        warnings.append(drops.warning())
+    return channel, gaps
 
 
 # ----------------------------------------------------------------------------- the scene
@@ -312,32 +602,59 @@ def read_run(path: str | Path, prefix: str | None = None) -> RunContents:
     def skip_chunk(cid: int) -> bool:  # version 2 writes previews in chunks of their own
         return scanner.report.profile == PROFILE and kind_of(cid) == "preview"
 
-    blocks: dict[str, list[RawBlock]] = {}
+    columns: dict[str, _Columns] = {}
     topics: dict[str, int] = {}
     statuses, level_payloads, warnings = [], [], []
     undecodable = 0
-    pending: list = []  # (channel id, payload) of protobuf blocks, decoded together at the end
+    drops = _Drops()
+    pending: list = []  # (channel id, payload, chunk position, offset in the chunk, log time) of protobuf blocks
 
-    def take(cid: int, block) -> None:
+    def undecoded(error: DecodeError) -> None:
         nonlocal undecodable
-        if isinstance(block, DecodeError):
-            undecodable += 1
-            if undecodable <= 3:
-                warnings.append(f"skipped a message that is not a sample block: {block}")
-            return
-        blocks.setdefault(block.channel, []).append(block)
-        topics.setdefault(block.channel, cid)
+        undecodable += 1
+        if undecodable <= 3:
+            warnings.append(f"skipped a message that is not a sample block: {error}")
+
+    def keep(entries: list[tuple]) -> None:
+        for raw, cid, chunk, offset, length in _check_samples(entries, drops):
+            entry = columns.get(raw.channel)
+            if entry is None:
+                entry = columns[raw.channel] = _Columns()
+                topics[raw.channel] = cid
+            entry.add(raw, chunk, offset, length)
+
+    def flush() -> None:
+        version2 = scanner.report.profile == PROFILE
+        entries = []
+        for (cid, payload, chunk, offset, log_time), raw in zip(pending, decode_many([p[1] for p in pending])):
+            if isinstance(raw, DecodeError):
+                undecoded(raw)
+                continue
+            problem = _block_problem(raw, log_time if version2 else None)
+            if problem is not None:
+                drops.add(raw.channel, "whose fields disagree", problem)
+                continue
+            entries.append((raw, cid, chunk, offset, len(payload)))
+        pending.clear()
+        keep(entries)
 
     try:
         for message in scanner.messages(skip_chunk):
             kind = kind_of(message.channel_id)
             if kind == "block":
-                pending.append((message.channel_id, message.data))
+                chunk, offset = scanner.where
+                if pending and (chunk != pending[-1][2] or len(pending) >= BATCH):
+                    flush()
+                pending.append((message.channel_id, message.data, chunk, offset, message.log_time))
+                if chunk < 0:
+                    flush()
             elif kind == "v1":
                 try:
-                    take(message.channel_id, _v1_block(message.data))
+                    raw = _v1_block(message.data)
                 except DecodeError as error:
-                    take(message.channel_id, error)
+                    undecoded(error)
+                    continue
+                keep([(raw, message.channel_id, -1, 0, 0)])
             elif kind == "status":
                 try:
                     statuses.append(orjson.loads(message.data))
@@ -345,17 +662,16 @@ def read_run(path: str | Path, prefix: str | None = None) -> RunContents:
                     warnings.append("skipped an undecodable status message")
             elif kind == "level":
                 level_payloads.append(bytes(message.data))
+        if pending:
+            flush()
     except NotMcapError as error:
         raise LogError(f"{path}: not a readable granbeam MCAP log ({str(error).split(': ', 1)[-1]})") from None
-    if pending:
-        for (cid, _), block in zip(pending, decode_many([data for _, data in pending])):
-            take(cid, block)
     report = scanner.report
     if undecodable > 3:
         warnings.append(f"skipped {undecodable} undecodable messages in all")
     metadata = {record.name: dict(record.metadata) for record in scanner.metadata}
     version = 2 if report.profile == PROFILE else 1
-    total = sum(len(v) for v in blocks.values())
+    total = sum(len(v.seq) for v in columns.values())
     if total == 0:
         raise LogError(f"{path}: not a readable granbeam MCAP log (no sample blocks: {report.chunks} chunks "
                        f"read, {report.bad_chunks} damaged, stopped by {report.stopped_by})")
@@ -367,13 +683,18 @@ def read_run(path: str | Path, prefix: str | None = None) -> RunContents:
                         f"{report.skipped_bytes} bytes passed over); analysed the {total} intact sample blocks")
     channels: dict[str, ChannelData] = {}
     gaps: list[Gap] = []
-    for name in sorted(blocks):
+    cache = ChunkCache(path)
+    run_end = _run_end(columns)
+    for name in sorted(columns):
         channel = scanner.channels.get(topics[name])
-        data, channel_gaps = assemble(name, blocks[name], dict(channel.metadata) if channel else {}, warnings)
+        data, channel_gaps = _layout(name, columns[name], dict(channel.metadata) if channel else {}, warnings,
+                                     drops, run_end, cache)
         channels[name] = data
         gaps.extend(channel_gaps)
-        if not data.ended and not damaged:
+        if not data.ended and not damaged and not drops.count:
             warnings.append(f"channel {name} has no end-of-stream message: the run stopped early")
+    if drops.count:
+        warnings.append(drops.warning())
     _check_recorder_summary(metadata, gaps, warnings)
     for gap in gaps:
         warnings.append(f"gap in {gap.channel}: {gap.missing_blocks} block(s) from seq {gap.first_seq}, "
@@ -386,7 +707,20 @@ def read_run(path: str | Path, prefix: str | None = None) -> RunContents:
     return RunContents(path=str(path), version=version, channels=channels, gaps=tuple(gaps),
                        statuses=tuple(s for s in statuses if isinstance(s, dict)), levels=levels,
                        metadata=metadata, scene=scene, warnings=tuple(warnings), scan=report,
-                       undecodable=undecodable)
+                       undecodable=undecodable, dropped_blocks=drops.count)
+
+
+def _run_end(columns: dict[str, _Columns]) -> int | None:
+    """The median over channels of the last sample index their data blocks reach (what an
+    end-of-stream block is held to: one forged channel cannot move it)."""
+    ends = []
+    for c in columns.values():
+        if len(c.index):
+            index, count = np.frombuffer(c.index, dtype=np.int64), np.frombuffer(c.count, dtype=np.int64)
+            eos = np.frombuffer(c.eos, dtype=np.int64).astype(bool)
+            if np.any(~eos):
+                ends.append(int(np.max((index + count)[~eos])))
+    return int(np.median(ends)) if ends else None
 
 
 def _levels(payloads: list[bytes]) -> list[dict]:
