@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from granbeam.shaker_bridge.rig_log.reader import StreamedChannel
+
 from .log import RunLog
 
 CURRENT = "amplifier/current"
@@ -20,6 +22,8 @@ def _at_limit(log: RunLog, name: str, limit: float | None, lo: int, hi: int) -> 
     channel = log.channels.get(name)
     if channel is None or limit is None:
         return None
+    if isinstance(channel, StreamedChannel):  # reads only the blocks whose peak reaches the limit
+        return channel.count_at_least(limit, lo, hi)
     total = 0
     for p in range(lo, hi, PIECE):
         x = channel.span(p, min(hi, p + PIECE))

@@ -58,6 +58,8 @@ from ..signals import (delay_section, fit_sine, lowpass, noise_density, noise_ga
 from ..spectra import welch_spectrum
 from .drive import chain_counts, chain_status
 from .gauges import Gauges, coherence, filtered_strain, gap_mask, gauges_of
+from granbeam.shaker_bridge.rig_log.reader import StreamedChannel
+
 from .log import ChannelData, RunLog
 from .options import ReplayOptions
 from .results import GaugeCoherence, Level, LevelAnalysis, ReplayResult  # noqa: F401 (the API)
@@ -176,7 +178,10 @@ def _period_grid(log: RunLog, a: int, b: int, fs: float, f: float, periods: int,
 
 def _first_escape(log: RunLog, channel: ChannelData, lo: int, hi: int, piece: int) -> int | None:
     """The first sample in lo..hi where ``channel`` stops giving finite values outside a gap
-    (an escape), read ``piece`` samples at a time; None if there is none."""
+    (an escape), read ``piece`` samples at a time (a channel left in its file answers from
+    what its walk noted of each block); None if there is none."""
+    if isinstance(channel, StreamedChannel):  # gaps hold no block: a block's NaN is never in one
+        return channel.first_nonfinite(lo, hi)
     for p in range(lo, hi, piece):
         q = min(hi, p + piece)
         bad = ~np.isfinite(channel.span(p, q)) & ~gap_mask(log, channel, p, q)
@@ -251,10 +256,13 @@ def analyse_level(log: RunLog, level: Level, gauges: Gauges | None,
     if periods < options.min_periods:
         return LevelAnalysis(level, None, note=note, chain=chain_counts(log, lo, hi))
     sp = options.samples_per_period
-    grid = _period_grid(log, a, b, fs, f, periods, sp)
+    # the grid's periods end at b: the phase fit, the filter and the splines need only them and
+    # 8 periods more (a level shorter than max_periods + 8 periods: all of a..b, as before)
+    c = max(a, b - int(math.ceil((periods + 8) * period_samples)))
+    grid = _period_grid(log, c, b, fs, f, periods, sp)
     sos = lowpass(fs, options.harmonics * f)
-    spline = interpolate.CubicSpline((a + np.arange(b - a)) / fs,
-                                     filtered_strain(gauges, centre, sos, a, b, log, lo, hi, period_samples))
+    spline = interpolate.CubicSpline((c + np.arange(b - c)) / fs,
+                                     filtered_strain(gauges, centre, sos, c, b, log, lo, hi, period_samples))
     x, v = spline(grid), spline(grid, 1)
     w0, w1 = int(round((grid[0] - 1.0 / f / sp) * fs)), int(round(grid[-1] * fs))
     # noise and the tolerances it allows. The classifier sees a delay section of the strain:
@@ -284,7 +292,7 @@ def analyse_level(log: RunLog, level: Level, gauges: Gauges | None,
                          period_tolerance=period_tol, symmetry_tolerance=symmetry_tol, band=band,
                          coherence=coherence(log, gauges, (w0, w1), 2.0 * math.pi * f, options, sos,
                                              (lo, hi), period_samples),
-                         plant_response=_plant_response(log, a, b, fs, grid, sp, options),
+                         plant_response=_plant_response(log, c, b, fs, grid, sp, options),
                          chain=chain_counts(log, lo, hi))
 
 

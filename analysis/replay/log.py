@@ -5,7 +5,8 @@ reader, ``granbeam.shaker_bridge.rig_log.reader``.
 * dt; missing blocks as ``Gap`` records and NaN, so a sample's position is its
 time), the generator settings, the node statuses (final ones included: the
 amplifier's clip count, the exciter's limit count), the level changes, the
-scene and the plant parameters the recorder wrote. A file cut short or damaged
+scene and the plant parameters the recorder wrote. Samples are not held: each channel
+reads the span asked for from the file (docs/replay.md, "Memory"). A file cut short or damaged
 part way is read up to and past the damage (intact chunks only): the result is
 then marked ``salvaged`` and carries a warning; a file with nothing readable
 raises ``LogError``. The walk reads each record once and never waits, so it
@@ -85,10 +86,11 @@ def _gauge_key(name: str) -> tuple:
     return (int(digits) if digits else 0, name)
 
 
-def read_log(path: str | Path, workers: int | None = None) -> RunLog:
-    """Read a granbeam MCAP log (see the module docstring). ``workers`` is accepted for
-    the CLI's ``--workers`` and unused: decoding is vectorised per channel now."""
-    run = read_run(path)
+def read_log(path: str | Path, workers: int | None = 1) -> RunLog:
+    """Read a granbeam MCAP log (see the module docstring): its channels stay in the file and
+    are read by span (``ChannelData.span``); ``workers`` processes walk its chunks (None: the
+    cores; ``rig_log.reader.read_run``)."""
+    run = read_run(path, workers=workers)
     channels = run.channels
     command = next((n for n, c in channels.items() if c.settings), None)
     if command is None:

@@ -533,6 +533,45 @@ def decode_samples(blocks: list[RawBlock]) -> np.ndarray:
     return values
 
 
+def block_stats(blocks: list[RawBlock]) -> tuple[np.ndarray, np.ndarray]:
+    """Decode-check ``blocks`` (``decode_samples``'s checks: the ADC counts fill each block's
+    count exactly, missing positions inside the block; DecodeError if not) and give, per
+    block, an upper bound of its largest |sample| over the finite ones (``peaks``, in its
+    unit) and the position of its first sample that is not finite (``first_bad``, -1 if
+    none), without keeping the float64 values of ADC counts."""
+    n = len(blocks)
+    peaks, first_bad = np.zeros(n), np.full(n, -1, dtype=np.int64)
+    coded = [k for k, b in enumerate(blocks) if b.count and b.kind is SampleCoding.COUNTS]
+    if coded:
+        counts = np.array([blocks[k].count for k in coded], dtype=np.int64)
+        scratch = np.empty(int(counts.sum()), dtype=np.int64)
+        data = blocks[coded[0]].data if len(coded) == 1 else b"".join(blocks[k].data for k in coded)
+        done = counts_from_deltas(np.frombuffer(data, dtype=np.uint8), counts, scratch)
+        if done != scratch.size:
+            raise DecodeError(f"ADC counts do not match the blocks' sample counts ({done} of {scratch.size})")
+        starts = np.cumsum(counts) - counts
+        low, high = np.minimum.reduceat(scratch, starts), np.maximum.reduceat(scratch, starts)
+        scales = np.array([blocks[k].scale for k in coded])
+        offsets = np.array([blocks[k].offset for k in coded])
+        peaks[coded] = np.maximum(np.abs(offsets + scales * low), np.abs(offsets + scales * high))
+    for k, b in enumerate(blocks):
+        if not b.count:
+            continue
+        if b.kind in _SIZES:
+            x = np.frombuffer(b.data, dtype="<f8" if b.kind is SampleCoding.F64 else "<f4")
+            good = np.isfinite(x)
+            peaks[k] = float(np.max(np.abs(x[good]))) if good.any() else 0.0
+            if not good.all():
+                first_bad[k] = int(np.argmin(good))
+        if b.missing:
+            where = decode_varints(b.missing)
+            if where.size and int(where.max()) >= b.count:
+                raise DecodeError("a missing-sample position past the block")
+            if where.size:
+                first_bad[k] = int(where.min()) if first_bad[k] < 0 else min(first_bad[k], int(where.min()))
+    return peaks, first_bad
+
+
 def warm_up() -> None:
     """Load (or compile) the numba kernels now, before a run, not at its first block."""
     counts = Coding(SampleCoding.COUNTS, scale=1.0)

@@ -543,13 +543,17 @@ class Scanner:
         self.attachments: list[Attachment] = []
         self._seen: set[bytes] = set()
         self._spans: tuple | None = None
+        self._skip_chunks: frozenset = frozenset()
         # (file position of the chunk record, offset of the message's data in its inflated
         # body) of the last message yielded from a chunk; (-1, -1) for one outside chunks
         self.where: tuple[int, int] = (-1, -1)
 
-    def messages(self, skip_chunk=None):
+    def messages(self, skip_chunk=None, skip_chunks: frozenset = frozenset()):
         """Every intact message, in file order. ``skip_chunk(channel_id)``: called with the
-        first message of a chunk; True leaves the rest of that chunk undecoded."""
+        first message of a chunk; True leaves the rest of that chunk undecoded.
+        ``skip_chunks``: (file position, record length) of chunks not to inflate at all (the
+        chunk index says what they hold); a chunk record found there is passed over."""
+        self._skip_chunks = skip_chunks
         try:
             handle = open(self.path, "rb")
         except OSError as error:
@@ -603,6 +607,10 @@ class Scanner:
                 report.stopped_by = "end of file"
                 return
             try:
+                if opcode == OP_CHUNK and (pos, end - pos) in self._skip_chunks:
+                    report.chunks += 1
+                    anchor = pos = end
+                    continue
                 if opcode == OP_CHUNK:
                     try:
                         body = _chunk_body(buf, pos + 9, end)
@@ -682,6 +690,12 @@ class Scanner:
         n = self._records(body, chunk_pos)
         if not n:
             return
+        if skip_chunk is not None:  # decided on the first message, before listing the records
+            messages = np.flatnonzero(self._spans[0][:n] == OP_MESSAGE)
+            if messages.size:
+                start = int(self._spans[1][messages[0]])
+                if self._spans[2][messages[0]] - start >= 22 and skip_chunk(_MESSAGE_HEAD.unpack_from(body, start - 9)[2]):
+                    n = int(messages[0])  # the definitions before it are still read
         opcodes, starts, ends = (a[:n].tolist() for a in self._spans)
         first = True
         head = _MESSAGE_HEAD.unpack_from

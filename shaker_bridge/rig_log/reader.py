@@ -23,6 +23,8 @@ in memory as read (no granbeam writer puts them there in long logs).
 from __future__ import annotations
 
 import json
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -33,8 +35,8 @@ import orjson
 from granbeam.fmu_model.errors import GranbeamError, ParameterError
 
 from ..scene import Scene, parse_scene
-from .codec import DecodeError, RawBlock, SampleCoding, decode_many, decode_samples
-from .mcap_file import NotMcapError, ScanReport, Scanner
+from .codec import DecodeError, RawBlock, SampleCoding, block_stats, decode_many, decode_samples
+from .mcap_file import MAGIC, NotMcapError, ScanReport, Scanner, SummaryError, read_summary
 from .schemas import (
     BLOCK_SCHEMA_NAME,
     LEVEL_SCHEMA_NAME,
@@ -121,7 +123,7 @@ class ChannelData:
         return self.samples[lo:hi]
 
 
-CHUNK_CACHE_BYTES = 96 << 20  # inflated chunks kept for span reads (a level window of 11 channels fits)
+CHUNK_CACHE_BYTES = 48 << 20  # inflated chunks kept for span reads: a level window (2^20 samples) of 11 channels, about 26 MB, fits
 
 
 class ChunkCache:
@@ -174,10 +176,13 @@ class Blocks(NamedTuple):
 
     index: np.ndarray
     count: np.ndarray
+    stop: np.ndarray
     chunk: np.ndarray
     offset: np.ndarray
     length: np.ndarray
     held: tuple
+    peak: np.ndarray  # an upper bound of each block's largest |sample|
+    bad: np.ndarray  # each block's first non-finite sample (-1: none)
 
 
 class StreamedChannel(ChannelData):
@@ -215,16 +220,72 @@ class StreamedChannel(ChannelData):
             return ChannelData.span(self, start_index, stop_index)
         return self._read(max(start_index, self.first_index), min(stop_index, self.first_index + self._size))
 
+    def _blocks_in(self, lo: int, hi: int) -> tuple[int, int]:
+        b = self._located
+        return int(np.searchsorted(b.stop, lo, side="right")), int(np.searchsorted(b.index, hi, side="left"))
+
+    def first_nonfinite(self, lo: int, hi: int) -> int | None:
+        """The first sample in lo .. hi that a block holds and that is not finite (from what the
+        walk noted of each block: nothing is read); None if there is none."""
+        first, last = self._blocks_in(lo, hi)
+        b = self._located
+        for k in np.flatnonzero(b.bad[first:last] >= 0).tolist():
+            start, count = int(b.index[first + k]), int(b.count[first + k])
+            if start + int(b.bad[first + k]) >= lo:
+                return start + int(b.bad[first + k])
+            x = self._read(max(lo, start), min(hi, start + count))  # the first bad one is before lo
+            bad = ~np.isfinite(x)
+            if bad.any():
+                return max(lo, start) + int(np.argmax(bad))
+        return None
+
+    def count_at_least(self, limit: float, lo: int, hi: int) -> int:
+        """Finite samples in lo .. hi with |x| >= ``limit``: only the blocks whose peak reaches
+        it are read."""
+        first, last = self._blocks_in(lo, hi)
+        b = self._located
+        total = 0
+        for k in (first + np.flatnonzero(b.peak[first:last] >= limit)).tolist():
+            x = self._read(max(lo, int(b.index[k])), min(hi, int(b.stop[k])))
+            total += int(np.count_nonzero(np.abs(x[np.isfinite(x)]) >= limit))
+        return total
+
     def _read(self, lo: int, hi: int) -> np.ndarray:
         """Samples lo .. hi (inside the channel): NaN, then every block that overlaps."""
         out = np.full(max(0, hi - lo), np.nan)
         if hi <= lo:
             return out
         b = self._located
-        first = int(np.searchsorted(b.index + b.count, lo, side="right"))
+        first = int(np.searchsorted(b.stop, lo, side="right"))
         last = int(np.searchsorted(b.index, hi, side="left"))
         if last <= first:
             return out
+        chunks, offsets, lengths = (x[first:last].tolist() for x in (b.chunk, b.offset, b.length))
+        payloads, bodies = [], {}
+        for chunk, offset, length in zip(chunks, offsets, lengths):
+            if chunk >= 0:
+                body = bodies.get(chunk)
+                if body is None:
+                    body = bodies[chunk] = memoryview(self._cache.body(chunk))
+                payloads.append(body[offset:offset + length])
+        parsed = iter(decode_many(payloads)) if payloads else iter(())
+        raws = [next(parsed) if chunk >= 0 else b.held[offset] for chunk, offset in zip(chunks, offsets)]
+        for raw in raws:
+            if isinstance(raw, DecodeError):
+                raise LogError(f"channel {self.name}: a block that read well read badly the second time "
+                               f"(the file changed while it was read?): {raw}")
+        values = decode_samples(raws)
+        starts = b.index[first:last]
+        if starts[0] >= lo and b.stop[last - 1] <= hi and values.size == hi - lo \
+                and np.all(starts == lo + np.cumsum(b.count[first:last]) - b.count[first:last]):
+            return values  # contiguous blocks filling lo .. hi exactly
+        offset = 0
+        for start, raw in zip(starts.tolist(), raws):
+            a, z = max(start, lo), min(start + raw.count, hi)
+            if z > a:
+                out[a - lo:z - lo] = values[offset + a - start:offset + z - start]
+            offset += raw.count
+        return out
         groups: dict[int, list[int]] = {}
         for k in range(first, last):
             groups.setdefault(int(b.chunk[k]), []).append(k)
@@ -319,18 +380,34 @@ class _Columns:
 
         self.seq, self.index, self.count, self.eos = array("q"), array("q"), array("q"), array("q")
         self.chunk, self.offset, self.length = array("q"), array("q"), array("q")
+        self.peak, self.bad = array("d"), array("q")  # largest |sample| (a bound), first non-finite (-1)
         self.units: tuple[set[str], set[str]] = (set(), set())  # of data blocks, of end-of-stream blocks
         self.intervals: tuple[set[float], set[float]] = (set(), set())
         self.settings: dict = {}  # each distinct setting -> the first seq naming it
         self.held: list[RawBlock] = []
 
-    def add(self, raw: RawBlock, chunk: int, offset: int, length: int) -> None:
+    def extend(self, other: _Columns) -> None:
+        """Append ``other``'s blocks (read after these)."""
+        base = len(self.held)
+        self.held += other.held
+        for name in ("seq", "index", "count", "eos", "chunk", "length", "peak", "bad"):
+            getattr(self, name).extend(getattr(other, name))
+        for chunk, offset in zip(other.chunk, other.offset):
+            self.offset.append(offset + base if chunk < 0 else offset)
+        for mine, theirs in zip(self.units + self.intervals, other.units + other.intervals):
+            mine |= theirs
+        for key, value in other.settings.items():
+            if key not in self.settings or value[0] < self.settings[key][0]:
+                self.settings[key] = value
+
+    def add(self, raw: RawBlock, chunk: int, offset: int, length: int, peak: float = np.inf,
+            bad: int = -1) -> None:
         if chunk < 0:
             offset, length = len(self.held), 0
             self.held.append(raw._replace(data=bytes(raw.data), missing=bytes(raw.missing)))
         for column, value in ((self.seq, raw.seq), (self.index, raw.index), (self.count, raw.count),
                               (self.eos, int(raw.eos)), (self.chunk, chunk), (self.offset, offset),
-                              (self.length, length)):
+                              (self.length, length), (self.peak, peak), (self.bad, bad)):
             column.append(value)
         self.units[raw.eos].add(raw.unit)
         self.intervals[raw.eos].add(raw.dt)
@@ -365,6 +442,12 @@ class _Drops:
         if len(self.examples) < 3:
             self.examples.append(f"{channel[:60]}: {detail[:160]}")
 
+    def merge(self, other: _Drops) -> None:
+        self.count += other.count
+        for kind, n in other.reasons.items():
+            self.reasons[kind] = self.reasons.get(kind, 0) + n
+        self.examples = (self.examples + other.examples)[:3]
+
     def warning(self) -> str | None:
         if not self.count:
             return None
@@ -374,19 +457,18 @@ class _Drops:
 
 
 def _check_samples(blocks: list[tuple], drops: _Drops) -> list[tuple]:
-    """The (raw, ...) entries whose samples decode (all at once; one by one if that fails)."""
-    raws = [entry[0] for entry in blocks if entry[0].count]
+    """The (raw, ...) entries whose samples decode (all at once; one by one if that fails),
+    each with its ``block_stats`` (peak, first bad sample) appended."""
     try:
-        decode_samples(raws)
-        return blocks
+        peaks, bad = block_stats([entry[0] for entry in blocks])
+        return [entry + (p, q) for entry, p, q in zip(blocks, peaks.tolist(), bad.tolist())]
     except DecodeError:
         pass
     kept = []
     for entry in blocks:
         try:
-            if entry[0].count:
-                decode_samples([entry[0]])
-            kept.append(entry)
+            peaks, bad = block_stats([entry[0]])
+            kept.append(entry + (float(peaks[0]), int(bad[0])))
         except DecodeError as error:
             drops.add(entry[0].channel, "with samples that do not decode", str(error))
     return kept
@@ -402,8 +484,9 @@ def _layout(name: str, columns: _Columns, metadata: dict, warnings: list[str], d
     seq, index, count = (np.frombuffer(x, dtype=np.int64) if len(x) else np.zeros(0, np.int64)
                          for x in (c.seq, c.index, c.count))
     eos = np.frombuffer(c.eos, dtype=np.int64).astype(bool) if len(c.eos) else np.zeros(0, bool)
-    chunk, offset, length = (np.frombuffer(x, dtype=np.int64) if len(x) else np.zeros(0, np.int64)
-                             for x in (c.chunk, c.offset, c.length))
+    chunk, offset, length, bad = (np.frombuffer(x, dtype=np.int64) if len(x) else np.zeros(0, np.int64)
+                                  for x in (c.chunk, c.offset, c.length, c.bad))
+    peak = np.frombuffer(c.peak, dtype=np.float64) if len(c.peak) else np.zeros(0)
     units = c.units[0] or c.units[1]
     intervals = c.intervals[0] or c.intervals[1]
     if len(units) > 1:
@@ -467,8 +550,8 @@ def _layout(name: str, columns: _Columns, metadata: dict, warnings: list[str], d
     gaps: list[Gap] = []
 
     def located(rows) -> Blocks:
-        return Blocks(index[rows].copy(), count[rows].copy(), chunk[rows].copy(), offset[rows].copy(),
-                      length[rows].copy(), tuple(c.held))
+        return Blocks(index[rows].copy(), count[rows].copy(), index[rows] + count[rows], chunk[rows].copy(),
+                      offset[rows].copy(), length[rows].copy(), tuple(c.held), peak[rows].copy(), bad[rows].copy())
 
     if not data.size:
         first_index = int(index[ends[0]]) if ends.size else 0
@@ -505,8 +588,8 @@ def assemble(name: str, blocks: list[RawBlock], metadata: dict, warnings: list[s
     """One channel's blocks (any order, held in memory) as a channel with its gaps (the checks
     of ``read_run``; a dropped block is named in ``warnings``)."""
     columns, drops = _Columns(), _Drops()
-    for raw in blocks:
-        columns.add(raw, -1, 0, 0)
+    for raw, _, _, _, _, peak, bad in _check_samples([(raw, 0, -1, 0, 0) for raw in blocks], drops):
+        columns.add(raw, -1, 0, 0, peak, bad)
     channel, gaps = _layout(name, columns, metadata, warnings, drops, None, ChunkCache(""))
     if drops.count:
         warnings.append(drops.warning())
@@ -565,23 +648,32 @@ def scene_from_metadata(metadata: dict[str, dict[str, str]], warnings: list[str]
 # ----------------------------------------------------------------------------- reading
 
 
-def read_run(path: str | Path, prefix: str | None = None) -> RunContents:
-    """Read a rig log (see the module docstring); ``prefix`` keeps only channels under it."""
-    path = Path(path)
-    if not path.is_file():
-        raise ParameterError("FILE", str(path), "an existing MCAP file")
-    scanner = Scanner(path)
-    kinds: dict[int, str] = {}
+class _Collector:
+    """What the walk keeps of the messages it is given: each block checked and located
+    (``_Columns``), statuses, level changes, warnings, drops. One per process of the walk;
+    ``merge`` joins another's (a worker's) in file order."""
 
-    def kind_of(cid: int) -> str:
-        kind = kinds.get(cid)
+    def __init__(self, scanner: Scanner, prefix: str | None) -> None:
+        self.scanner, self.prefix = scanner, prefix
+        self.kinds: dict[int, str] = {}
+        self.columns: dict[str, _Columns] = {}
+        self.topics: dict[str, int] = {}
+        self.statuses: list = []
+        self.level_payloads: list[bytes] = []
+        self.warnings: list[str] = []
+        self.undecodable = 0
+        self.drops = _Drops()
+        self.pending: list = []  # (channel id, payload, chunk position, offset in it, log time) of protobuf blocks
+
+    def kind_of(self, cid: int) -> str:
+        kind = self.kinds.get(cid)
         if kind is None:
-            channel = scanner.channels.get(cid)
+            channel = self.scanner.channels.get(cid)
             if channel is None:
                 return "unknown"  # not defined yet: do not cache
-            schema = scanner.schemas.get(channel.schema_id)
+            schema = self.scanner.schemas.get(channel.schema_id)
             name = schema.name if schema is not None else ""
-            if prefix is not None and not channel.topic.startswith(f"{prefix}/"):
+            if self.prefix is not None and not channel.topic.startswith(f"{self.prefix}/"):
                 kind = "other"
             elif name == BLOCK_SCHEMA_NAME:
                 kind = "block"
@@ -596,76 +688,228 @@ def read_run(path: str | Path, prefix: str | None = None) -> RunContents:
                 kind = "preview"
             else:
                 kind = "other"
-            kinds[cid] = kind
+            self.kinds[cid] = kind
         return kind
 
-    def skip_chunk(cid: int) -> bool:  # version 2 writes previews in chunks of their own
-        return scanner.report.profile == PROFILE and kind_of(cid) == "preview"
+    def skip_chunk(self, cid: int) -> bool:  # version 2 writes previews in chunks of their own
+        return self.scanner.report.profile == PROFILE and self.kind_of(cid) == "preview"
 
-    columns: dict[str, _Columns] = {}
-    topics: dict[str, int] = {}
-    statuses, level_payloads, warnings = [], [], []
-    undecodable = 0
-    drops = _Drops()
-    pending: list = []  # (channel id, payload, chunk position, offset in the chunk, log time) of protobuf blocks
+    def undecoded(self, error: DecodeError) -> None:
+        self.undecodable += 1
+        if self.undecodable <= 3:
+            self.warnings.append(f"skipped a message that is not a sample block: {error}")
 
-    def undecoded(error: DecodeError) -> None:
-        nonlocal undecodable
-        undecodable += 1
-        if undecodable <= 3:
-            warnings.append(f"skipped a message that is not a sample block: {error}")
-
-    def keep(entries: list[tuple]) -> None:
-        for raw, cid, chunk, offset, length in _check_samples(entries, drops):
-            entry = columns.get(raw.channel)
+    def keep(self, entries: list[tuple]) -> None:
+        for raw, cid, chunk, offset, length, peak, bad in _check_samples(entries, self.drops):
+            entry = self.columns.get(raw.channel)
             if entry is None:
-                entry = columns[raw.channel] = _Columns()
-                topics[raw.channel] = cid
-            entry.add(raw, chunk, offset, length)
+                entry = self.columns[raw.channel] = _Columns()
+                self.topics[raw.channel] = cid
+            entry.add(raw, chunk, offset, length, peak, bad)
 
-    def flush() -> None:
-        version2 = scanner.report.profile == PROFILE
+    def flush(self) -> None:
+        version2 = self.scanner.report.profile == PROFILE
         entries = []
+        pending = self.pending
         for (cid, payload, chunk, offset, log_time), raw in zip(pending, decode_many([p[1] for p in pending])):
             if isinstance(raw, DecodeError):
-                undecoded(raw)
+                self.undecoded(raw)
                 continue
             problem = _block_problem(raw, log_time if version2 else None)
             if problem is not None:
-                drops.add(raw.channel, "whose fields disagree", problem)
+                self.drops.add(raw.channel, "whose fields disagree", problem)
                 continue
             entries.append((raw, cid, chunk, offset, len(payload)))
         pending.clear()
-        keep(entries)
+        self.keep(entries)
+
+    def take(self, message) -> None:
+        kind = self.kind_of(message.channel_id)
+        if kind == "block":
+            chunk, offset = self.scanner.where
+            pending = self.pending
+            if pending and (chunk != pending[-1][2] or len(pending) >= BATCH):
+                self.flush()
+            pending.append((message.channel_id, message.data, chunk, offset, message.log_time))
+            if chunk < 0:
+                self.flush()
+        elif kind == "v1":
+            try:
+                raw = _v1_block(message.data)
+            except DecodeError as error:
+                self.undecoded(error)
+                return
+            self.keep([(raw, message.channel_id, -1, 0, 0)])
+        elif kind == "status":
+            try:
+                self.statuses.append(orjson.loads(message.data))
+            except orjson.JSONDecodeError:
+                self.warnings.append("skipped an undecodable status message")
+        elif kind == "level":
+            self.level_payloads.append(bytes(message.data))
+
+    def finish(self) -> None:
+        if self.pending:
+            self.flush()
+
+    def result(self) -> tuple:
+        """What a worker sends back (picklable), for ``merge``."""
+        r = self.scanner.report
+        return (self.columns, self.topics, self.statuses, self.level_payloads, self.warnings, self.undecodable,
+                self.drops, (r.chunks, r.bad_chunks, r.bad_records, list(r.problems)),
+                dict(self.scanner.channels), dict(self.scanner.schemas))
+
+    def merge(self, part: tuple) -> None:
+        columns, topics, statuses, levels, warnings, undecodable, drops, scan, channels, schemas = part
+        for name, theirs in columns.items():
+            mine = self.columns.get(name)
+            if mine is None:
+                self.columns[name] = theirs
+                self.topics[name] = topics[name]
+            else:
+                mine.extend(theirs)
+        self.statuses += statuses
+        self.level_payloads += levels
+        self.warnings += warnings
+        self.undecodable += undecodable
+        self.drops.merge(drops)
+        r = self.scanner.report
+        r.chunks += scan[0] - scan[1]  # the walk that passed over a worker's chunks counted each as read
+        r.bad_chunks += scan[1]
+        r.bad_records += scan[2]
+        for problem in scan[3]:
+            r.note(problem)
+        for cid, channel in channels.items():
+            self.scanner.channels.setdefault(cid, channel)
+        for sid, schema in schemas.items():
+            self.scanner.schemas.setdefault(sid, schema)
+
+
+_SHARED: dict = {}  # the file a forked walk worker reads (inherited, never pickled)
+
+
+def _walk_chunks(chunks: list[tuple[int, int]]) -> tuple:
+    """A worker's part of the walk: the chunks at (file position, record length), each
+    inflated and its messages collected as the serial walk does; returns ``_Collector.result``."""
+    import mmap as _mmap
+
+    from .mcap_file import _chunk_body
+
+    path, prefix, profile, schemas, channels = _SHARED["walk"]
+    scanner = Scanner(path)
+    scanner.schemas.update(schemas)
+    scanner.channels.update(channels)
+    scanner.report.profile = profile
+    collector = _Collector(scanner, prefix)
+    with open(path, "rb") as handle:
+        buf = _mmap.mmap(handle.fileno(), 0, access=_mmap.ACCESS_READ)
+        view = memoryview(buf)
+        for position, length in chunks:
+            try:
+                body = _chunk_body(view, position + 9, position + length)
+            except ValueError as error:
+                scanner.report.bad_chunks += 1
+                scanner.report.note(f"bad chunk at byte {position}: {error}")
+                continue
+            for message in scanner._chunk(memoryview(body), collector.skip_chunk, position):
+                collector.take(message)
+            collector.finish()
+        collector.finish()
+        del view
+    return collector.result()
+
+
+def _profile(path: Path) -> str:
+    """The profile in the header record (empty if it does not read)."""
+    import struct
+
+    with open(path, "rb") as handle:
+        head = handle.read(8 + 9 + 4 + 64)
+    if len(head) < 21 or head[:8] != MAGIC or head[8] != 0x01:
+        return ""
+    (n,) = struct.unpack_from("<I", head, 17)
+    return head[21:21 + n].decode(errors="replace") if n <= 64 else ""
+
+
+def _chunk_plan(path: Path, workers: int) -> tuple[frozenset, list[list[tuple[int, int]]]]:
+    """(chunks the walk need not inflate, the data chunks split into ``workers`` parts of
+    about equal bytes, in file order) from the summary's chunk index, each entry checked
+    against the record it points at; no parts (a serial walk) if any entry does not check
+    or the log is not version 2."""
+    import struct
 
     try:
-        for message in scanner.messages(skip_chunk):
-            kind = kind_of(message.channel_id)
-            if kind == "block":
-                chunk, offset = scanner.where
-                if pending and (chunk != pending[-1][2] or len(pending) >= BATCH):
-                    flush()
-                pending.append((message.channel_id, message.data, chunk, offset, message.log_time))
-                if chunk < 0:
-                    flush()
-            elif kind == "v1":
-                try:
-                    raw = _v1_block(message.data)
-                except DecodeError as error:
-                    undecoded(error)
-                    continue
-                keep([(raw, message.channel_id, -1, 0, 0)])
-            elif kind == "status":
-                try:
-                    statuses.append(orjson.loads(message.data))
-                except orjson.JSONDecodeError:
-                    warnings.append("skipped an undecodable status message")
-            elif kind == "level":
-                level_payloads.append(bytes(message.data))
-        if pending:
-            flush()
+        summary = read_summary(path, chunk_indexes=True)
+    except (SummaryError, OSError):
+        return frozenset(), []
+    previews = {cid for cid, c in summary.channels.items()
+                if summary.schemas.get(c.schema_id) is not None
+                and summary.schemas[c.schema_id].name == PREVIEW_SCHEMA_NAME}
+    indexes = sorted(summary.chunk_indexes, key=lambda i: i.chunk_start_offset)
+    preview_chunks = frozenset((i.chunk_start_offset, i.chunk_length) for i in indexes
+                               if i.message_index_offsets and set(i.message_index_offsets) <= previews)
+    data = [(i.chunk_start_offset, i.chunk_length) for i in indexes
+            if (i.chunk_start_offset, i.chunk_length) not in preview_chunks]
+    if workers <= 1 or len(data) < 4 * workers or _profile(path) != PROFILE:
+        return preview_chunks, []
+    size = path.stat().st_size
+    with open(path, "rb") as handle:
+        for position, length in data:
+            handle.seek(position)
+            head = handle.read(9)
+            if len(head) != 9 or head[0] != 0x06 or 9 + struct.unpack_from("<Q", head, 1)[0] != length \
+                    or position + length > size:
+                return preview_chunks, []
+    total = sum(length for _, length in data)
+    parts, part, filled = [], [], 0
+    for chunk in data:
+        part.append(chunk)
+        filled += chunk[1]
+        if filled >= total * (len(parts) + 1) / workers and len(parts) < workers - 1:
+            parts.append(part)
+            part = []
+    parts.append(part)
+    return preview_chunks, [p for p in parts if p]
+
+
+def read_run(path: str | Path, prefix: str | None = None, workers: int | None = 1) -> RunContents:
+    """Read a rig log (see the module docstring); ``prefix`` keeps only channels under it.
+    ``workers`` > 1 (None: the cores): a finished version 2 log's data chunks are walked by
+    that many forked processes, split by the summary's chunk index (checked entry by entry;
+    the rest of the file, and any log whose index does not check, by this process)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ParameterError("FILE", str(path), "an existing MCAP file")
+    if workers is None:
+        import os
+
+        workers = max(1, len(os.sched_getaffinity(0))) if hasattr(os, "sched_getaffinity") else 1
+    scanner = Scanner(path)
+    collector = _Collector(scanner, prefix)
+    skip, parts = _chunk_plan(path, workers)
+    try:
+        if parts and "fork" in multiprocessing.get_all_start_methods():
+            summary = read_summary(path)
+            _SHARED["walk"] = (path, prefix, PROFILE, summary.schemas, summary.channels)
+            try:
+                with ProcessPoolExecutor(len(parts), mp_context=multiprocessing.get_context("fork")) as pool:
+                    futures = [pool.submit(_walk_chunks, part) for part in parts]
+                    walked = skip | {chunk for part in parts for chunk in part}
+                    for message in scanner.messages(collector.skip_chunk, walked):
+                        collector.take(message)
+                    collector.finish()
+                    for future in futures:
+                        collector.merge(future.result())
+            finally:
+                _SHARED.clear()
+        else:
+            for message in scanner.messages(collector.skip_chunk, skip):
+                collector.take(message)
+            collector.finish()
     except NotMcapError as error:
         raise LogError(f"{path}: not a readable granbeam MCAP log ({str(error).split(': ', 1)[-1]})") from None
+    columns, topics, drops, warnings = collector.columns, collector.topics, collector.drops, collector.warnings
+    statuses, level_payloads, undecodable = collector.statuses, collector.level_payloads, collector.undecodable
     report = scanner.report
     if undecodable > 3:
         warnings.append(f"skipped {undecodable} undecodable messages in all")
