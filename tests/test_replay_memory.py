@@ -1,0 +1,54 @@
+"""The replay in bounded memory, for real: a full-chain log whose samples alone (as float64)
+would take more than the resident-memory bound set here is analysed by ``granbeam analyze``
+in a child process that stays under it.
+
+The log: the default scene's 11 channels at 20 kHz for 240 s (52.8 M samples: 422 MB as
+float64, about 1.1 GB as the replay held it when it kept every decoded sample), written
+from synthetic signals (``rig_log.synthetic``, 10 levels of 24 s, blocks of 10,000 samples
+so that it is written in seconds). The bound, 400 MB of peak RSS (``os.wait4`` of the child),
+is below the samples alone; the child runs under an address-space limit (``RLIMIT_AS``) of
+1.5 GiB as well. What it must find: period 1 on every level, the gauges in phase (what the
+synthetic signals are), and every sample counted."""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+
+import pytest
+
+from granbeam.shaker_bridge.rig_log.synthetic import write_synthetic_log
+
+DURATION_S = 240.0
+CHANNELS, RATE_HZ = 11, 20_000.0
+RSS_LIMIT_MB = 400.0
+ADDRESS_LIMIT = 3 << 29  # 1.5 GiB
+
+
+@pytest.fixture(scope="module")
+def long_log(tmp_path_factory):
+    return write_synthetic_log(tmp_path_factory.mktemp("long") / "long.mcap", DURATION_S, block_size=10_000)
+
+
+def test_a_log_larger_than_the_memory_bound_is_analysed_within_it(long_log, tmp_path):
+    samples = int(CHANNELS * RATE_HZ * DURATION_S)
+    assert samples * 8 / 1e6 > RSS_LIMIT_MB  # holding the samples whole could not pass
+    out = tmp_path / "summary.json"
+    with open(out, "w") as stdout:
+        proc = subprocess.Popen([sys.executable, "-m", "granbeam", "analyze", str(long_log), "--json"],
+                                stdout=stdout, stderr=subprocess.PIPE,
+                                preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_AS, (ADDRESS_LIMIT,) * 2))
+        err = proc.stderr.read().decode()
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+    assert proc.returncode == 0, err[-2000:]
+    peak_mb = usage.ru_maxrss / 1024.0
+    assert peak_mb < RSS_LIMIT_MB, f"peak RSS {peak_mb:.0f} MB"
+    summary = json.loads(out.read_text())
+    assert sum(c["samples"] for c in summary["channels"].values()) == samples
+    assert [level["label"] for level in summary["levels"]] == ["P1"] * 10
+    assert all(level["gauges_in_phase"] for level in summary["levels"])
+    assert not summary["salvaged"] and summary["gaps"] == []
