@@ -18,6 +18,7 @@ import resource
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from granbeam.shaker_bridge.rig_log.synthetic import write_synthetic_log
@@ -52,3 +53,42 @@ def test_a_log_larger_than_the_memory_bound_is_analysed_within_it(long_log, tmp_
     assert [level["label"] for level in summary["levels"]] == ["P1"] * 10
     assert all(level["gauges_in_phase"] for level in summary["levels"])
     assert not summary["salvaged"] and summary["gaps"] == []
+
+
+def test_workers_read_and_analyse_as_one_process(tmp_path):
+    """The walk split over 2 forked workers by the chunk index, and the levels analysed over 2,
+    give exactly what one process gives (the same blocks, gaps, statuses, levels and numbers)."""
+    from granbeam.analysis.replay import analyse_run, read_log
+    from granbeam.shaker_bridge.direct_log import write_direct_log
+    from granbeam.shaker_bridge.rig_log import read_run
+    from granbeam.shaker_bridge.scene import parse_scene
+
+    scene = parse_scene("""
+[scene]
+name = "workers"
+[plant]
+order = 1.1
+damping_ratio = 0.2
+fractional = 0.1
+[program]
+frequency = 260.4
+amplitudes = [0.6707, 0.7379, 0.7546]
+holds = [0.3, 0.3, 0.3]
+[daq]
+sample_rate = 20000.0
+block_size = 500
+[force_sensor]
+[gauges]
+""")
+    path = write_direct_log(scene, tmp_path / "log.mcap", drop={"gauge/1": {7}}, chunk_size=16 * 1024)
+    one, two = read_run(path, workers=1), read_run(path, workers=2)
+    assert one.scan.chunks == two.scan.chunks > 16  # enough chunks that the walk is split
+    assert sorted(one.channels) == sorted(two.channels)
+    for name, channel in one.channels.items():
+        other = two.channels[name]
+        assert (channel.seqs, channel.settings, channel.first_index, channel.size) == \
+            (other.seqs, other.settings, other.first_index, other.size)
+        assert np.array_equal(channel.samples, other.samples, equal_nan=True)
+    assert (one.gaps, one.statuses, one.levels, one.warnings) == (two.gaps, two.statuses, two.levels, two.warnings)
+    serial, parallel = analyse_run(read_log(path), workers=1), analyse_run(read_log(path, workers=2), workers=2)
+    assert json.dumps(serial.summary()) == json.dumps(parallel.summary())
