@@ -34,8 +34,9 @@ def load() -> str:
     return "%.1f %.1f %.1f" % os.getloadavg()
 
 
-def run(argv: list[str], before: Path | None = None) -> tuple[float, float, str, int]:
-    """(wall s, peak RSS MB, stdout, exit status) of ``python -m granbeam ARGV`` in a child."""
+def run(argv: list[str], before: Path | None = None) -> tuple[float, float, str, int, float]:
+    """(wall s, peak RSS MB, stdout, exit status, CPU s) of ``python -m granbeam ARGV`` in a
+    child (its CPU time and peak RSS include the workers it forks)."""
     env = dict(os.environ)
     if before is not None:
         env["PYTHONPATH"] = str(before) + os.pathsep + env.get("PYTHONPATH", "")
@@ -48,7 +49,7 @@ def run(argv: list[str], before: Path | None = None) -> tuple[float, float, str,
         proc.returncode = os.waitstatus_to_exitcode(status)
         out.seek(0)
         text = out.read().decode()
-    return wall, usage.ru_maxrss / 1024.0, text, proc.returncode
+    return wall, usage.ru_maxrss / 1024.0, text, proc.returncode, usage.ru_utime + usage.ru_stime
 
 
 def compare(new: dict, old: dict) -> str:
@@ -84,17 +85,17 @@ def main() -> None:
                      ("mcap info, before", ["mcap", "info", str(path)], args.before)]
         for name, argv, before in jobs:
             before_load = load()
-            wall, rss, out, code = run(argv, before)
+            wall, rss, out, code, cpu = run(argv, before)
             results[name] = out
-            rows.append((f"{duration:g}", name, wall, samples / wall / 1e6, rss, code, before_load, load()))
-            print(f"  {name:18s} {wall:7.2f} s {samples / wall / 1e6:6.2f} M samples/s {rss:7.0f} MB  exit {code}  "
-                  f"load {before_load} -> {load()}", flush=True)
+            rows.append((f"{duration:g}", name, wall, samples / wall / 1e6, cpu, rss, code, before_load, load()))
+            print(f"  {name:18s} {wall:7.2f} s {samples / wall / 1e6:6.2f} M samples/s  CPU {cpu:6.2f} s "
+                  f"{rss:7.0f} MB  exit {code}  load {before_load} -> {load()}", flush=True)
         if "analyze, before" in results:
             print("  " + compare(json.loads(results["analyze"]), json.loads(results["analyze, before"])), flush=True)
-    print("\n| log (s) | command | wall (s) | M samples/s | peak RSS (MB) | exit | load before -> after |")
-    print("|---|---|---|---|---|---|---|")
-    for duration, name, wall, rate, rss, code, l0, l1 in rows:
-        print(f"| {duration} | {name} | {wall:.2f} | {rate:.2f} | {rss:.0f} | {code} | {l0} -> {l1} |")
+    print("\n| log (s) | command | wall (s) | M samples/s | CPU (s) | peak RSS (MB) | exit | load before -> after |")
+    print("|---|---|---|---|---|---|---|---|")
+    for duration, name, wall, rate, cpu, rss, code, l0, l1 in rows:
+        print(f"| {duration} | {name} | {wall:.2f} | {rate:.2f} | {cpu:.2f} | {rss:.0f} | {code} | {l0} -> {l1} |")
 
 
 if __name__ == "__main__":
