@@ -400,6 +400,25 @@ class _Columns:
             if key not in self.settings or value[0] < self.settings[key][0]:
                 self.settings[key] = value
 
+    def add_many(self, rows: list[tuple]) -> None:
+        """``add`` of each (raw, chunk, offset, length, peak, bad), the columns extended once."""
+        if any(row[1] < 0 or row[0].settings for row in rows):
+            for row in rows:
+                self.add(*row)
+            return
+        self.seq.extend([row[0].seq for row in rows])
+        self.index.extend([row[0].index for row in rows])
+        self.count.extend([row[0].count for row in rows])
+        self.eos.extend([int(row[0].eos) for row in rows])
+        self.chunk.extend([row[1] for row in rows])
+        self.offset.extend([row[2] for row in rows])
+        self.length.extend([row[3] for row in rows])
+        self.peak.extend([row[4] for row in rows])
+        self.bad.extend([row[5] for row in rows])
+        for raw, *_ in rows:
+            self.units[raw.eos].add(raw.unit)
+            self.intervals[raw.eos].add(raw.dt)
+
     def add(self, raw: RawBlock, chunk: int, offset: int, length: int, peak: float = np.inf,
             bad: int = -1) -> None:
         if chunk < 0:
@@ -700,12 +719,14 @@ class _Collector:
             self.warnings.append(f"skipped a message that is not a sample block: {error}")
 
     def keep(self, entries: list[tuple]) -> None:
+        rows: dict[str, list[tuple]] = {}
         for raw, cid, chunk, offset, length, peak, bad in _check_samples(entries, self.drops):
-            entry = self.columns.get(raw.channel)
-            if entry is None:
-                entry = self.columns[raw.channel] = _Columns()
+            if raw.channel not in self.columns:
+                self.columns[raw.channel] = _Columns()
                 self.topics[raw.channel] = cid
-            entry.add(raw, chunk, offset, length, peak, bad)
+            rows.setdefault(raw.channel, []).append((raw, chunk, offset, length, peak, bad))
+        for name, found in rows.items():
+            self.columns[name].add_many(found)
 
     def flush(self) -> None:
         version2 = self.scanner.report.profile == PROFILE
