@@ -92,3 +92,28 @@ block_size = 500
     assert (one.gaps, one.statuses, one.levels, one.warnings) == (two.gaps, two.statuses, two.levels, two.warnings)
     serial, parallel = analyse_run(read_log(path), workers=1), analyse_run(read_log(path, workers=2), workers=2)
     assert json.dumps(serial.summary()) == json.dumps(parallel.summary())
+
+
+def test_run_figure_summaries_read_by_pieces_equal_the_whole_channel(tmp_path, monkeypatch):
+    """The run figure's per-period extremes and spectrogram, read 20,000 samples at a time,
+    are what the whole channel gives: ``period_extremes`` exactly, matplotlib's ``specgram``
+    (PSD, Hann, half overlap) to rounding (1e-9 relative)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import mlab
+
+    from granbeam.analysis.figures import replay as figures
+    from granbeam.analysis.replay import read_log
+
+    path = write_synthetic_log(tmp_path / "short.mcap", 4.0, levels=2)
+    channel = read_log(path).channels["gauge/1"]
+    period = channel.sample_rate / 260.0
+    monkeypatch.setattr(figures, "RUN_PIECE", 20_000)
+    times, highs, lows, (power, top) = figures.run_summary(channel, lambda y: y, period, 2048, 780.0)
+    for mine, whole in zip((times, highs, lows), figures.period_extremes(channel.time, channel.samples, period)):
+        assert np.array_equal(mine, whole)
+    reference, frequencies, _ = mlab.specgram(channel.samples, NFFT=2048, Fs=channel.sample_rate, noverlap=1024,
+                                              mode="psd")
+    assert power.shape[1] == reference.shape[1] and top >= 780.0
+    np.testing.assert_allclose(power, reference[:power.shape[0]], rtol=1e-9)

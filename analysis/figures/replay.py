@@ -184,6 +184,60 @@ def period_extremes(t: np.ndarray, y: np.ndarray, period_samples: float) -> tupl
     return np.array(times), np.array(highs), np.array(lows)
 
 
+RUN_PIECE = 1 << 20  # samples of a channel the run figure reads at a time
+
+
+def gauge_strain_values(result: ReplayResult, y: np.ndarray) -> np.ndarray:
+    """Gauge samples converted as ``gauge_strain`` converts them."""
+    log = result.log
+    if result.strain_unit == "strain" and log.scene is not None and log.scene.gauges is not None:
+        from granbeam.shaker_bridge.chain import bridge_strain
+
+        return bridge_strain(y, log.scene.gauges.gauge_factor, log.scene.gauges.excitation)
+    return y
+
+
+def run_summary(channel, convert, period_samples: float, nfft: int | None = None, top: float | None = None):
+    """Fixed-size summaries of a whole channel, read ``RUN_PIECE`` samples at a time (so the run
+    figure holds no channel whole): (time of each whole drive period, its maximum, its minimum:
+    ``period_extremes`` of ``convert(samples)``; periods with a missing sample left out) and,
+    given ``nfft``, the PSD spectrogram of the samples (NaN as 0; Hann frames of ``nfft``, half
+    overlapping, as matplotlib's ``specgram``) up to ``top`` Hz as (power (bins, frames), its
+    top frequency), or None when the channel is shorter than a frame."""
+    first, size, fs = channel.first_index, channel.size, channel.sample_rate
+    count = int(size // period_samples)
+    edges = np.round(np.arange(count + 1) * period_samples).astype(np.int64)
+    per_piece = max(1, int(RUN_PIECE // period_samples))
+    times, highs, lows = [], [], []
+    for k0 in range(0, count, per_piece):
+        k1 = min(count, k0 + per_piece)
+        y = convert(channel.span(first + int(edges[k0]), first + int(edges[k1])))
+        local = edges[k0:k1] - edges[k0]
+        good = np.logical_and.reduceat(np.isfinite(y), local)
+        safe = np.where(np.isfinite(y), y, 0.0)
+        times.append((first + edges[k0:k1][good]) * channel.sample_interval)
+        highs.append(np.maximum.reduceat(safe, local)[good])
+        lows.append(np.minimum.reduceat(safe, local)[good])
+    join = (lambda parts: np.concatenate(parts) if parts else np.zeros(0))
+    spectrogram = None
+    if nfft is not None and size > nfft:
+        hop = nfft // 2
+        frames = (size - nfft) // hop + 1
+        window = np.hanning(nfft)
+        bins = int(min(nfft // 2 + 1, math.ceil(1.1 * top * nfft / fs) + 1))
+        columns = []
+        per = max(1, RUN_PIECE // hop)
+        for j0 in range(0, frames, per):
+            j1 = min(frames, j0 + per)
+            x = np.nan_to_num(convert(channel.span(first + j0 * hop, first + (j1 - 1) * hop + nfft)))
+            view = np.lib.stride_tricks.sliding_window_view(x, nfft)[::hop][: j1 - j0]
+            spectrum = np.abs(np.fft.rfft(view * window, axis=1)[:, :bins]) ** 2 / (fs * np.sum(window**2))
+            spectrum[:, 1:] *= 2.0  # one-sided (the bins kept are below Nyquist)
+            columns.append(spectrum.T)
+        spectrogram = (np.concatenate(columns, axis=1), (bins - 0.5) * fs / nfft)
+    return join(times), join(highs), join(lows), spectrogram
+
+
 def run_figure(result: ReplayResult, path: Path | None) -> Path:
     """The whole run: the centre gauge's maximum and minimum in each drive period (one line
     per branch: period 2 shows two, chaos a cloud), its spectrogram up to 3 f (subharmonics
@@ -196,29 +250,29 @@ def run_figure(result: ReplayResult, path: Path | None) -> Path:
     command = log.channels.get(log.command_channel) if log.command_channel else None
     if result.centre_gauge is not None and frequency:
         channel = log.channels[result.centre_gauge]
-        end = channel.stop_index
-        t, y = gauge_strain(result, result.centre_gauge, channel.first_index, end)
         period_samples = channel.sample_rate / frequency
-        times, highs, lows = period_extremes(t, y * scale, period_samples)
+        nfft = int(2 ** math.ceil(math.log2(16 * period_samples)))  # >= 16 periods: f/16 bins
+        times, highs, lows, spectrogram = run_summary(
+            channel, lambda y: gauge_strain_values(result, y) * scale, period_samples, nfft, 3.0 * frequency)
         ax_e.plot(times, highs, ".", ms=1.5, color="C0", label="maximum in each drive period")
         ax_e.plot(times, lows, ".", ms=1.5, color="C2", label="minimum in each drive period")
         ax_e.legend(fontsize=8, loc="lower left", markerscale=5)
-        good = np.nan_to_num(y * scale)
-        nfft = int(2 ** math.ceil(math.log2(16 * period_samples)))  # >= 16 periods: f/16 bins
-        if good.size > nfft:
-            ax_sg.specgram(good, NFFT=nfft, Fs=channel.sample_rate, noverlap=nfft // 2,
-                           xextent=(t[0], t[-1]), cmap="magma", scale="dB", mode="psd")
+        t0, t1 = channel.start_time, (channel.stop_index - 1) * channel.sample_interval
+        if spectrogram is not None:
+            power, top = spectrogram
+            ax_sg.imshow(10.0 * np.log10(np.maximum(power, np.finfo(float).tiny)), origin="lower", aspect="auto",
+                         extent=(t0, t1, 0.0, top), cmap="magma", interpolation="nearest")
             ax_sg.set_ylim(0.0, 3.0 * frequency)
             for k, name in ((0.25, "f/4"), (0.5, "f/2"), (1.0, "f")):
                 ax_sg.axhline(k * frequency, color="w", lw=0.4, ls=":")
-                ax_sg.text(t[0], k * frequency, f" {name}", color="w", fontsize=7, va="bottom")
+                ax_sg.text(t0, k * frequency, f" {name}", color="w", fontsize=7, va="bottom")
             ax_sg.set_title(f"spectrogram of {result.centre_gauge} ({channel.sample_rate / nfft:.3g} Hz bins, "
                             "dB of µε²/Hz)" if result.strain_unit == "strain" else
                             f"spectrogram of {result.centre_gauge}", fontsize=10)
     ax_e.set_ylabel(s_label)
     ax_sg.set_ylabel("frequency (Hz)")
     if command is not None and frequency:
-        times, highs, lows = period_extremes(command.time, command.samples, command.sample_rate / frequency)
+        times, highs, lows, _ = run_summary(command, lambda y: y, command.sample_rate / frequency)
         ax_f.plot(times, 0.5 * (highs - lows), lw=1.0, color="C1")
         ax_f.set_ylabel(f"command amplitude ({command.unit})")
     for item in result.levels:
