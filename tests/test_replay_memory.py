@@ -3,7 +3,7 @@ would take more than the resident-memory bound set here is analysed by ``granbea
 in a child process that stays under it.
 
 The log: the default scene's 11 channels at 20 kHz for 240 s (52.8 M samples: 422 MB as
-float64, about 1.1 GB as the replay held it when it kept every decoded sample), written
+float64, about 1.1 GB at the 21 bytes a sample of holding every decoded sample), written
 from synthetic signals (``rig_log.synthetic``, 10 levels of 24 s, blocks of 10,000 samples
 so that it is written in seconds). The bound, 400 MB of peak RSS (``os.wait4`` of the child),
 is below the samples alone; the child runs under an address-space limit (``RLIMIT_AS``) of

@@ -257,7 +257,7 @@ def analyse_level(log: RunLog, level: Level, gauges: Gauges | None,
         return LevelAnalysis(level, None, note=note, chain=chain_counts(log, lo, hi))
     sp = options.samples_per_period
     # the grid's periods end at b: the phase fit, the filter and the splines need only them and
-    # 8 periods more (a level shorter than max_periods + 8 periods: all of a..b, as before)
+    # 8 periods more (on a level shorter than max_periods + 8 periods: all of a..b)
     c = max(a, b - int(math.ceil((periods + 8) * period_samples)))
     grid = _period_grid(log, c, b, fs, f, periods, sp)
     sos = lowpass(fs, options.harmonics * f)

@@ -62,6 +62,7 @@ MAX_CHUNK_BYTES = 32 << 20
 # previews); more is a record bomb, treated as a damaged chunk.
 MAX_CHUNK_RECORDS = 1 << 18
 INFLATE_STEP = 1 << 20  # bytes inflated a step (the whole body is never allocated from a claim)
+RELEASE_STEP = 64 << 20  # bytes of the mapped file a walk reads before it lets their pages go
 ZSTD_LEVEL = 1  # on the delta-coded counts: 1 % larger than level 3 at half its CPU (6 vs 11 ms a default-scene log), 0.4 % larger at 3 than at 9
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time
 _RECORD_HEAD = struct.Struct("<BQ")
@@ -544,6 +545,7 @@ class Scanner:
         self._seen: set[bytes] = set()
         self._spans: tuple | None = None
         self._skip_chunks: frozenset = frozenset()
+        self._map, self._released = None, 0  # the mapped file, and where its pages were let go up to
         # (file position of the chunk record, offset of the message's data in its inflated
         # body) of the last message yielded from a chunk; (-1, -1) for one outside chunks
         self.where: tuple[int, int] = (-1, -1)
@@ -563,6 +565,7 @@ class Scanner:
             if size == 0:
                 raise NotMcapError(f"{self.path}: empty file, not an MCAP log")
             buf = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
+            self._map, self._released = buf, 0
             try:
                 yield from self._walk(memoryview(buf), size, skip_chunk)
             finally:
@@ -610,6 +613,7 @@ class Scanner:
                 if opcode == OP_CHUNK and (pos, end - pos) in self._skip_chunks:
                     report.chunks += 1
                     anchor = pos = end
+                    self.release(end)  # even a record head maps the pages around it
                     continue
                 if opcode == OP_CHUNK:
                     try:
@@ -628,6 +632,7 @@ class Scanner:
                         report.chunks += 1
                         yield from self._chunk(memoryview(body), skip_chunk, pos)
                     anchor = end
+                    self.release(end)
                 elif opcode == OP_HEADER:
                     profile, _ = _str(buf, pos + 9, end)
                     report.profile = profile
@@ -662,6 +667,20 @@ class Scanner:
                 report.note(f"damaged record 0x{opcode:02x} at byte {pos} ({type(error).__name__})")
             pos = end
         report.stopped_by = "end of file (no footer)"
+
+    def release(self, stop: int) -> None:
+        """Let the file's pages before byte ``stop`` go from this process (every ``RELEASE_STEP``
+        bytes): a mapped file's pages count as resident once read, so a walk would otherwise
+        hold the whole file. They are read again from the page cache if touched (a resync)."""
+        if self._map is None or stop - self._released < RELEASE_STEP:
+            return
+        stop -= stop % mmap.PAGESIZE
+        try:
+            self._map.madvise(mmap.MADV_DONTNEED, self._released, stop - self._released)
+        except (AttributeError, OSError, ValueError):  # no madvise here: the pages stay
+            self._map = None
+            return
+        self._released = stop
 
     def _message(self, buf, pos: int, end: int) -> ScannedMessage:
         _, _, cid, seq, log_time, publish_time = _MESSAGE_HEAD.unpack_from(buf, pos)

@@ -286,28 +286,6 @@ class StreamedChannel(ChannelData):
                 out[a - lo:z - lo] = values[offset + a - start:offset + z - start]
             offset += raw.count
         return out
-        groups: dict[int, list[int]] = {}
-        for k in range(first, last):
-            groups.setdefault(int(b.chunk[k]), []).append(k)
-        for chunk, ks in groups.items():
-            if chunk < 0:
-                raws = [b.held[int(b.offset[k])] for k in ks]
-            else:
-                body = memoryview(self._cache.body(chunk))
-                raws = decode_many([body[int(b.offset[k]):int(b.offset[k] + b.length[k])] for k in ks])
-            for k, raw in zip(ks, raws):
-                if isinstance(raw, DecodeError):
-                    raise LogError(f"channel {self.name}: a block that read well read badly the second time "
-                                   f"(the file changed while it was read?): {raw}")
-            values = decode_samples(raws)
-            offset = 0
-            for k, raw in zip(ks, raws):
-                start, count = int(b.index[k]), int(b.count[k])
-                a, z = max(start, lo), min(start + count, hi)
-                if z > a:
-                    out[a - lo:z - lo] = values[offset + a - start:offset + z - start]
-                offset += raw.count
-        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -825,6 +803,7 @@ def _walk_chunks(chunks: list[tuple[int, int]]) -> tuple:
     with open(path, "rb") as handle:
         buf = _mmap.mmap(handle.fileno(), 0, access=_mmap.ACCESS_READ)
         view = memoryview(buf)
+        scanner._map, scanner._released = buf, chunks[0][0] - chunks[0][0] % _mmap.PAGESIZE if chunks else 0
         for position, length in chunks:
             try:
                 body = _chunk_body(view, position + 9, position + length)
@@ -835,6 +814,7 @@ def _walk_chunks(chunks: list[tuple[int, int]]) -> tuple:
             for message in scanner._chunk(memoryview(body), collector.skip_chunk, position):
                 collector.take(message)
             collector.finish()
+            scanner.release(position + length)
         collector.finish()
         del view
     return collector.result()
