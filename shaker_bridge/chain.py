@@ -94,8 +94,9 @@ class Generator:
         self.settings: list[Setting] = []
         start = 0
         if program.kind is ProgramKind.LEVELS:
-            for amplitude, hold in zip(program.amplitudes, program.holds):
-                self.settings.append(Setting(start, amplitude, program.frequency))
+            for amplitude, hold, frequency in zip(program.amplitudes, program.holds,
+                                                  program.level_frequencies()):
+                self.settings.append(Setting(start, amplitude, frequency))
                 start += seconds_to_samples(hold, sample_rate)
         else:
             rate = (program.stop_frequency - program.frequency) / program.holds[0]

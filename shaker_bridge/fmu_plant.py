@@ -35,6 +35,8 @@ def fmu_parameters(spec: PlantSpec, sample_rate: float, gauges: GaugeSpec | None
     oscillator, system = plant_model(spec, gauges)
     values = {
         "modes": spec.modes,
+        "load.linear_stiffness": system.load.linear_stiffness,
+        "load.cubic_stiffness": system.load.cubic_stiffness,
         "load.order": oscillator.order,
         "damping.measured": True,
         "damping.modal": oscillator.modal_damping,

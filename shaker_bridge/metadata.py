@@ -72,8 +72,9 @@ def _modes_parameters(scene: Scene) -> dict:
 
 def run_metadata(scene: Scene, pacing: Pacing, duration: float, extra: dict | None = None) -> dict[str, dict[str, str]]:
     """MCAP metadata records: name -> {key: string}."""
-    program_levels = [{"amplitude_V": a, "hold_s": h, "force_N": a * scene.force_per_volt}
-                      for a, h in zip(scene.program.amplitudes, scene.program.holds)]
+    program_levels = [{"amplitude_V": a, "hold_s": h, "force_N": a * scene.force_per_volt, "frequency_hz": f}
+                      for a, h, f in zip(scene.program.amplitudes, scene.program.holds,
+                                         scene.program.level_frequencies())]
     run = {"pacing": pacing.value, "duration_s": repr(duration), "prefix": scene.rig.prefix,
            "time_base": "log_time = virtual DAQ time in ns from the start of the run",
            "sample_rate_hz": repr(scene.daq.sample_rate), "block_size": str(scene.daq.block_size),

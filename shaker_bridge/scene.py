@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from granbeam.fmu_model.errors import ParameterError, check_finite
+from granbeam.fmu_model.parameter_file import LoadParameters
 
 MAX_MODES = 5  # Galerkin modes a plant may carry (as the FMU's ``modes``)
 BEAM_LENGTH = 0.220  # m, span of the experiment-h45 beam (the only preset a scene takes)
@@ -84,6 +85,13 @@ class PlantSpec:
     ``modes``: number N of Galerkin modes, 1 .. 5 (docs/model.md section 3, "Several modes"):
     1 = the single mode of the preset, N > 1 = modes 1 .. N coupled by the cubic load.
     ``drive_position``: xi (m from the left support) replacing the preset's (None = keep).
+    ``parameters``: the bead load and modal damping in SI (``[plant.load]``: linear_stiffness,
+    cubic_stiffness, order, viscous_coefficient; ``[plant.damping]``: modal; each key optional,
+    the preset's value otherwise), applied to the preset's beam first. The scaled keys then act on
+    that beam: ``damping_ratio`` zeta and ``fractional`` b are taken relative to its modal mass and
+    omega_0 (so with another k_L the same zeta is another c). A scene may not set a load key and
+    its scaled counterpart (``order`` and ``load.order``, ``damping_ratio`` and ``damping.modal``,
+    ``fractional`` and ``load.viscous_coefficient``): it is refused naming both.
     """
 
     kind: PlantKind = PlantKind.NATIVE
@@ -96,9 +104,24 @@ class PlantSpec:
     fmu: str | None = None
     modes: int = 1
     drive_position: float | None = None
+    parameters: LoadParameters = field(default_factory=LoadParameters)
 
     def __post_init__(self) -> None:
         _integer("plant.modes", self.modes, 1, MAX_MODES)
+        if isinstance(self.parameters, dict):  # Scene.to_dict() form, from a log's metadata
+            try:
+                object.__setattr__(self, "parameters", LoadParameters(**self.parameters))
+            except TypeError:
+                raise ParameterError("plant.parameters", self.parameters,
+                                     "the fields of LoadParameters") from None
+        if not isinstance(self.parameters, LoadParameters):
+            raise ParameterError("plant.load", self.parameters, "tables [plant.load] and [plant.damping]")
+        for scaled, key in (("order", "order"), ("damping_ratio", "modal_damping"),
+                            ("fractional", "viscous_coefficient")):
+            if getattr(self, scaled) is not None and getattr(self.parameters, key) is not None:
+                raise ParameterError(f"plant.{scaled}", getattr(self, scaled),
+                                     f"absent when plant.{LoadParameters.variable(key)} is set "
+                                     "(the same quantity twice: keep one)")
         if self.drive_position is not None:
             _number("plant.drive_position", self.drive_position, 0.0, BEAM_LENGTH, low_open=True)
             if self.drive_position >= BEAM_LENGTH:
@@ -131,7 +154,9 @@ class PlantSpec:
 class ProgramSpec:
     """The signal generator program (output in V at the generator's terminals).
 
-    levels: sine at ``frequency`` (Hz); ``amplitudes`` (V peak) held for ``holds`` (s) in turn.
+    levels: sine at ``frequency`` (Hz); ``amplitudes`` (V peak) held for ``holds`` (s) in turn;
+    ``frequencies`` (Hz, one a level) when given replaces ``frequency`` level by level (a
+    stepped sine; the generator's phase stays continuous across the steps).
     sweep: ``amplitudes[0]`` (V) with the frequency going linearly from
     ``frequency`` to ``stop_frequency`` (Hz) over ``holds[0]`` (s).
     """
@@ -141,6 +166,7 @@ class ProgramSpec:
     amplitudes: tuple[float, ...] = (0.5,)
     holds: tuple[float, ...] = (0.5,)
     stop_frequency: float | None = None
+    frequencies: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.kind, ProgramKind):
@@ -167,7 +193,17 @@ class ProgramSpec:
             if self.stop_frequency is not None:
                 raise ParameterError("program.stop_frequency", self.stop_frequency,
                                      "only with program.kind = sweep")
+            if self.frequencies is not None:
+                value = self.frequencies
+                if not isinstance(value, (list, tuple)) or len(value) != len(self.amplitudes):
+                    raise ParameterError("program.frequencies", value,
+                                         f"one frequency (Hz) per amplitude ({len(self.amplitudes)} values)")
+                object.__setattr__(self, "frequencies", tuple(
+                    _number(f"program.frequencies[{i}]", f, 0.0, 1e5, low_open=True)
+                    for i, f in enumerate(value)))
         else:
+            if self.frequencies is not None:
+                raise ParameterError("program.frequencies", self.frequencies, "only with program.kind = levels")
             if len(self.amplitudes) != 1 or len(self.holds) != 1:
                 raise ParameterError("program.amplitudes", list(self.amplitudes),
                                      "one amplitude and one hold (the sweep time) for a sweep")
@@ -182,7 +218,11 @@ class ProgramSpec:
 
     @property
     def highest_frequency(self) -> float:
-        return max(self.frequency, self.stop_frequency or 0.0)
+        return max(self.frequency, self.stop_frequency or 0.0, *(self.frequencies or ()))
+
+    def level_frequencies(self) -> tuple[float, ...]:
+        """The frequency (Hz) of each level (a sweep: its start frequency)."""
+        return self.frequencies if self.frequencies is not None else (self.frequency,) * len(self.amplitudes)
 
 
 @dataclass(frozen=True)
@@ -363,11 +403,19 @@ _NULLABLE = {"bandwidth", "clip", "force_limit", "order", "damping_ratio", "frac
              "stop_frequency", "drive_position", "watchdog_timeout"}
 
 
+PLANT_TABLES = ("load", "damping")  # [plant.load], [plant.damping]: PlantSpec.parameters
+
+
 def _section(name: str, cls, table: Any):
     if not isinstance(table, dict):
         raise ParameterError(name, table, "a TOML table")
-    allowed = [f.name for f in fields(cls)]
+    allowed = [f.name for f in fields(cls) if not (cls is PlantSpec and f.name == "parameters")]
     values = {}
+    if cls is PlantSpec:
+        tables = {key: table[key] for key in PLANT_TABLES if key in table}
+        table = {key: value for key, value in table.items() if key not in PLANT_TABLES}
+        values["parameters"] = LoadParameters.from_tables(tables, where="plant.")
+        allowed += list(PLANT_TABLES)
     for key, value in table.items():
         if key not in allowed:
             raise ParameterError(f"{name}.{key}", value, "a key among " + ", ".join(allowed))

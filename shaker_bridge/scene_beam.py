@@ -20,12 +20,14 @@ from .scene import GaugeSpec, PlantSpec
 def plant_model(spec: PlantSpec, gauges: GaugeSpec | None = None) -> tuple[ModalOscillator, BeamSystem]:
     """The oscillator the scene asks for and the beam it belongs to.
 
+    The scene's bead load and modal damping in SI (``plant.parameters``, its ``[plant.load]``
+    and ``[plant.damping]``) replace the preset's first (``LoadParameters.apply``); then
     ``damping_ratio`` zeta and ``fractional`` b replace the scaled values of
     docs/model.md section 4 while the modal mass, stiffness and saddle stay the
     beam's: c = 2 zeta m omega_0, beta_1 = b m omega_0^(2-q).
     """
     preset = get_preset(spec.preset)
-    system = preset.beam_system
+    system = spec.parameters.apply(preset.beam_system)
     if spec.order is not None:
         system = system.with_order(spec.order)
     if gauges is not None:
