@@ -30,6 +30,7 @@ COMMAND_MODULES = {
     "granbeam.shaker_bridge.run_cli": ("run", "mcap"),
     "granbeam.shaker_bridge.rig_cli": ("rig",),
     "granbeam.analysis.replay_cli": ("analyze",),
+    "granbeam.analysis.identify_cli": ("identify",),
     "granbeam.fmu_model.fmu_cli": ("fmu",),
 }
 
