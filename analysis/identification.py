@@ -286,14 +286,19 @@ def read_identification_data(log: RunLog, settle_fraction: float = 0.5) -> LogDa
                 why = "escaped over the saddle: " + analysis.note
             elif response.kind is ResponseClass.CHAOTIC:
                 why = "chaotic: a periodic fit cannot follow it"
+            elif response.kind is ResponseClass.NOT_SETTLED:
+                why = ("never settled: the response still drifts at the end of the level (the replay's "
+                       "classifier); hold the level longer")
             elif response.kind is not ResponseClass.PERIODIC or response.period != 1:
-                why = f"{response.label}: harmonic balance and the fit use period-1 levels"
+                what = f"period {response.period}" if response.kind is ResponseClass.PERIODIC else response.label
+                why = f"{what} ({response.label}): harmonic balance and the fit use period-1 levels"
             elif not np.all(np.isfinite(force[lo:hi])) or not np.all(np.isfinite(strains[:, lo:hi])):
                 why = "a gap in the force or a gauge"
             else:
                 why = _unsettled(force, strains, lo, hi, fs, level.frequency, settle_fraction, noise)
             if response is not None and stage2_end is None and (
-                    response.kind is not ResponseClass.PERIODIC or response.period != 1):
+                    response.kind in (ResponseClass.CHAOTIC, ResponseClass.ESCAPED)
+                    or (response.kind is ResponseClass.PERIODIC and response.period != 1)):
                 stage2_end = lo  # the history after an escape or chaos is not reproducible
         uses.append(LevelUse(log.path, level.number, level.frequency, F0, lo, hi, why))
     if stage2_end is None:

@@ -155,3 +155,274 @@ def test_stepped_sine_program_plays_one_frequency_a_level():
     assert [(s.start, s.amplitude, s.frequency) for s in generator.settings] == [(0, 0.1, 250.0), (200, 0.2, 400.0)]
     with pytest.raises(ParameterError, match="program.frequencies"):
         parse_scene(scene_text().replace("holds = [0.01]", "holds = [0.01]\nfrequencies = [250.0, 400.0]"))
+
+
+# ----------------------------------------------------------------------------- identification
+
+from pathlib import Path  # noqa: E402
+
+from granbeam.analysis import identification as ident  # noqa: E402
+
+SWEEP = Path(__file__).resolve().parents[1] / "scenes" / "identify-sweep.toml"
+H45 = LoadParameters(2.3e6, -1.6e15, 1.493, 47.78, 5.10912)
+# two loads of the range a lab may meet (docs/identify.md): light beads at low q, stiff beads at high q
+LIGHT = LoadParameters(1.6e6, -2.2e15, 1.22, 30.0, 4.0)
+STIFF = LoadParameters(3.6e6, -0.8e15, 1.78, 12.0, 6.5)
+
+
+def sweep_text(load: LoadParameters | None = None, noise: float | None = None, program: str | None = None,
+               seed: int | None = None) -> str:
+    """The identify-sweep scene with another load ([plant.load], [plant.damping]), gauge noise, program."""
+    text = SWEEP.read_text()
+    if noise is not None:
+        text = text.replace("noise = 2e-7", f"noise = {noise!r}")
+    if seed is not None:
+        text = text.replace("seed = 1", f"seed = {seed}")
+    if program is not None:
+        head, rest = text.split("[program]", 1)
+        text = head + program + "\n[daq]" + rest.split("[daq]", 1)[1]
+    if load is not None:
+        values = {k: v for k, v in load.values().items()}
+        tables = "\n[plant.load]\n" + "".join(f"{k.split('.', 1)[1]} = {v!r}\n" for k, v in values.items()
+                                             if k.startswith("load.")) + \
+            f"\n[plant.damping]\nmodal = {values['damping.modal']!r}\n"
+        text = text.replace("[program]", tables + "\n[program]", 1)
+    return text
+
+
+def write_log(tmp_path, name: str, text: str):
+    from granbeam.analysis.replay import read_log
+    from granbeam.shaker_bridge.direct_log import write_direct_log
+
+    return read_log(write_direct_log(parse_scene(text, f"{name}.toml"), tmp_path / f"{name}.mcap"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("truth", [H45, LIGHT, STIFF], ids=["experiment-h45", "light-q1.22", "stiff-q1.78"])
+def test_stage2_recovers_every_parameter_from_a_noise_free_sweep(tmp_path, truth):
+    """Gauge noise 0 (only the 24-bit ADC's rounding of 2.4e-11 V, 1e-4 of the smallest level's
+    strain): the output error plays the same plant code as the rig, so its optimum is the truth up to
+    that rounding and the force channel's fixed point (1e-6 of its peak); every free parameter is
+    required within 1e-3 relative. Stage 1 (harmonic balance) is held only to 5 %: it neglects the
+    power-law start-up tail and the higher harmonics."""
+    log = write_log(tmp_path, "sweep", sweep_text(truth, noise=0.0))
+    result = ident.identify([log])
+    for name, expected in truth.values().items():
+        estimate = result.estimates[name]
+        assert estimate.free
+        assert estimate.value == pytest.approx(expected, rel=1e-3), name
+        # the interval of a noise-free fit is about the rounding: it may miss by a few of its widths
+        assert abs(estimate.value - expected) <= max(20 * estimate.stderr, 1e-6 * abs(expected)), name
+        if name != "damping.modal":  # c is 1-3 % of the damping: stage 1 gets it only roughly
+            assert result.stage1.estimates[name].value == pytest.approx(expected, rel=0.05), name
+    for residual in result.residuals:
+        assert residual.rms < 3.0 * residual.noise
+    summary = result.summary()
+    assert set(summary) == {"parameters", "stage1", "correlation", "levels_used", "levels_left_out",
+                            "residual", "wall_s"}
+    for item in result.levels_left_out:
+        assert item.why  # every level left out says why
+
+
+def test_held_out_program_is_predicted_to_the_gauge_noise(tmp_path):
+    """Parameters identified from the sweep (default gauge noise 2e-7 V, c fixed as the study did)
+    predict a different program (levels at 300 Hz and 260 Hz the sweep does not hold, another noise
+    seed): the gauges' residual equals their noise to within 5 % (the noise of an rms over 3 x 8000
+    samples is 0.5 %; a 2 % model error would add 0.25 microstrain to a 0.2 noise)."""
+    log = write_log(tmp_path, "sweep", sweep_text())
+    result = ident.identify([log], fixed=LoadParameters(modal_damping=5.10912))
+    other = write_log(tmp_path, "other", sweep_text(seed=7, program="""[program]
+kind = "levels"
+frequency = 300.0
+frequencies = [300.0, 300.0, 260.0]
+amplitudes = [0.05, 0.15, 0.1]
+holds = [0.12, 0.12, 0.16]
+"""))
+    data = ident.read_identification_data(other)
+    predicted = ident.simulate_strains(data, result.parameters())
+    residual = predicted - data.strains[:, :data.stage2_end]
+    truth = ident.simulate_strains(data, H45)
+    assert np.sqrt(np.mean((truth - data.strains[:, :data.stage2_end]) ** 2, axis=1)) == \
+        pytest.approx(data.strain_noise, rel=0.03)  # the check can tell: the true model leaves the noise
+    rms = np.sqrt(np.mean(residual**2, axis=1))
+    assert np.all(rms <= 1.05 * data.strain_noise), (rms, data.strain_noise)
+    # and a model off by the stage-1 spread would not pass: c doubled changes the response visibly
+    wrong = ident.simulate_strains(data, LoadParameters(**{**dataclass_values(result.parameters()),
+                                                            "viscous_coefficient": 1.2 * 47.78}))
+    assert np.sqrt(np.mean((wrong - data.strains[:, :data.stage2_end]) ** 2)) > 1.1 * data.strain_noise[0]
+
+
+def dataclass_values(parameters: LoadParameters) -> dict:
+    import dataclasses
+
+    return {f.name: getattr(parameters, f.name) for f in dataclasses.fields(parameters)}
+
+
+def test_levels_that_cannot_be_used_are_named(tmp_path):
+    """The default route-to-chaos scene: period 1, period 1, period 2, period 4, chaos. Only the
+    period-1 levels are used; the others are left out, each with why (docs/replay.md classifies them)."""
+    from granbeam.analysis.replay import read_log
+    from granbeam.shaker_bridge.direct_log import write_direct_log
+    from granbeam.shaker_bridge.scene import default_scene
+
+    log = read_log(write_direct_log(default_scene(), tmp_path / "route.mcap"))
+    data = ident.read_identification_data(log)
+    whys = [u.why for u in data.levels]
+    assert whys[0] == "" and whys[1] == ""
+    assert whys[2].startswith("period 2") and whys[3].startswith("period 4")
+    assert whys[4].startswith("chaotic") or whys[4].startswith("after a level left out")
+    assert data.stage2_end == data.levels[2].start  # the output error stops before the first period-2 level
+    # two usable levels cannot pin down five parameters: one clear line
+    with pytest.raises(ident.IdentificationError, match="2 usable level"):
+        ident.identify([log])
+
+
+def test_escaped_level_is_left_out_and_the_rest_fitted(tmp_path):
+    program = """[program]
+kind = "levels"
+frequency = 200.0
+frequencies = [150.0, 200.0, 250.0, 300.0, 350.0, 220.0]
+amplitudes = [0.05, 0.05, 0.05, 0.05, 0.05, 3.0]
+holds = [0.12, 0.12, 0.12, 0.12, 0.12, 0.1]
+"""
+    log = write_log(tmp_path, "escape", sweep_text(noise=0.0, program=program))
+    data = ident.read_identification_data(log)
+    assert data.levels[-1].why.startswith("escaped") or data.levels[-1].why.startswith("no samples")
+    assert all(not u.why for u in data.levels[:-1])
+    result = ident.identify([log], fixed=LoadParameters(modal_damping=5.10912, cubic_stiffness=-1.6e15))
+    assert [u.number for u in result.levels_left_out] == [5]
+    assert result.estimates["load.linear_stiffness"].value == pytest.approx(2.3e6, rel=1e-3)
+
+
+def test_caputo_start_up_tail_decays_as_t_to_minus_q_minus_1():
+    """docs/identify.md, how long to hold a level: from rest under F sin(omega t) the response of
+    m u'' + c u' + k u + beta D^q u is the steady state Im(F e^{i omega t} / Z(i omega)), the poles'
+    part (exponential) and the branch cut of Z(s)^(-1) = (m s^2 + c s + k + beta s^q)^(-1) on the
+    negative axis, whose contribution for t > 0 is
+
+        u_cut(t) = -(1/pi) integral_0^inf e^{-r t} Im[ F omega / ((r^2 + omega^2) Z(r e^{i pi})) ] dr
+
+    (quadrature: the independent reference), with the asymptotic series
+    u_cut ~ (F/omega) [-(beta/k^2) t^(-q-1)/Gamma(-q) + (2 c beta/k^3) t^(-q-2)/Gamma(-q-1)].
+    The solver's u - u_ss is checked against the quadrature to 2 % at t = 40 and 60 (the poles'
+    part, here e^-(t) or faster, and the fast kernel's 1e-12 are below that), and against the two
+    terms of the series to 6 % (the next term is of relative size 3 (q+1)(q+2) c^2 / (k t)^2)."""
+    from scipy import integrate
+
+    from granbeam.fmu_model import HarmonicDrive, ModalOscillator, Solver, SolverOptions
+
+    m, c, k, beta, q, F, omega = 1.0, 2.0, 1.0, 1.0, 1.5, 1.0, 1.0
+    solver = Solver(ModalOscillator(m, c, k, 0.0, beta, q), SolverOptions(step=0.002, tolerance=1e-12))
+    trajectory = solver.run(solver.initial_state(), 60.0, HarmonicDrive(F, omega), record_every=500)
+    t, u = trajectory.time, trajectory.displacement
+    z = k - m * omega**2 + 1j * c * omega + beta * (1j * omega) ** q
+    steady = np.imag(F * np.exp(1j * omega * t) / z)
+
+    def cut(when: float) -> float:
+        def integrand(r):
+            zr = m * r * r - c * r + k + beta * r**q * np.exp(1j * np.pi * q)
+            return math.exp(-r * when) * (1.0 / zr).imag * F * omega / (r * r + omega**2)
+        return -integrate.quad(integrand, 0.0, np.inf, limit=200)[0] / math.pi
+
+    for when in (40.0, 60.0):
+        i = int(np.argmin(np.abs(t - when)))
+        deviation = u[i] - steady[i]
+        assert deviation == pytest.approx(cut(t[i]), rel=0.02), when
+        series = (F / omega) * (-(beta / k**2) * t[i] ** (-q - 1) / math.gamma(-q)
+                                + (2 * c * beta / k**3) * t[i] ** (-q - 2) / math.gamma(-q - 1))
+        assert deviation == pytest.approx(series, rel=0.06), when
+    # the power law, not an exponential: from 40 to 60 the tail falls by (60/40)^-(q+1) x (1 +- 6 %)
+    i40, i60 = int(np.argmin(np.abs(t - 40.0))), int(np.argmin(np.abs(t - 60.0)))
+    ratio = (u[i60] - steady[i60]) / (u[i40] - steady[i40])
+    assert ratio == pytest.approx(cut(t[i60]) / cut(t[i40]), rel=0.02)
+    assert 0.2 < ratio < 0.5  # an exponential with the poles' rate (>= 1 1/s) would give < e^-20
+
+
+def run_cli(argv, capsys):
+    from granbeam.analysis.cli import main
+
+    try:
+        status = main(argv)
+    except SystemExit as stop:
+        status = stop.code
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
+def test_identify_json_interface_and_params_file(tmp_path, capsys):
+    """--json prints exactly the documented object; --out writes a parameters file every command takes."""
+    import json
+
+    from granbeam.fmu_model.parameter_file import load_parameters
+    from granbeam.shaker_bridge.direct_log import write_direct_log
+
+    program = """[program]
+kind = "levels"
+frequency = 200.0
+frequencies = [150.0, 200.0, 250.0, 300.0, 350.0, 420.0, 220.0, 220.0]
+amplitudes = [0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0.15, 0.3]
+holds = [0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12]
+"""
+    path = write_direct_log(parse_scene(sweep_text(noise=0.0, program=program), "short.toml"), tmp_path / "short.mcap")
+    out = tmp_path / "params.toml"
+    status, stdout, stderr = run_cli(["identify", str(path), "--fix", "damping.modal=5.10912", "--json",
+                                      "--out", str(out)], capsys)
+    assert status == 0, stderr
+    summary = json.loads(stdout)
+    assert set(summary) == {"parameters", "stage1", "correlation", "levels_used", "levels_left_out",
+                            "residual", "wall_s"}
+    names = ["load.linear_stiffness", "load.cubic_stiffness", "load.order", "load.viscous_coefficient",
+             "damping.modal"]
+    for block in ("parameters", "stage1"):
+        assert list(summary[block]) == names
+        for item in summary[block].values():
+            assert set(item) == {"value", "stderr", "interval95", "free"}
+            assert item["interval95"][0] <= item["value"] <= item["interval95"][1]
+    assert summary["parameters"]["damping.modal"] == {"value": 5.10912, "stderr": 0.0,
+                                                      "interval95": [5.10912, 5.10912], "free": False}
+    assert set(summary["correlation"]) == set(names[:4])
+    assert len(summary["levels_used"]) == 8 and summary["levels_left_out"] == []
+    written = load_parameters(out)
+    for name, value in written.values().items():
+        assert value == pytest.approx(summary["parameters"][name]["value"], rel=1e-15)
+    assert written.linear_stiffness == pytest.approx(2.3e6, rel=1e-3)
+
+
+@pytest.mark.parametrize("extra, words", [
+    (["--fix", "load.order=2.0"], "load.order"),
+    (["--fix", "order=1.5"], "--fix"),
+    (["--fix", "damping.modal=abc"], "--fix"),
+    (["--free", "load.stiffness"], "--free"),
+    (["--fix", "damping.modal=5", "--free", "damping.modal"], "--free"),
+    (["--settle", "1.5"], "--settle"),
+    (["--out", "params.txt"], "--out"),
+])
+def test_identify_bad_options_exit_2(tmp_path, capsys, extra, words):
+    path = tmp_path / "none.mcap"
+    path.write_bytes(b"")
+    status, stdout, stderr = run_cli(["identify", str(path), *extra], capsys)
+    assert status == 2
+    assert len(stderr.strip().splitlines()) == 1 and words in stderr
+
+
+def test_identify_log_without_force_channel_exits_2(tmp_path, capsys):
+    """A scene without exciter and force sensor records no force: identification cannot start."""
+    from granbeam.shaker_bridge.direct_log import write_direct_log
+
+    text = scene_text().replace("[exciter]\nforce_constant = 10.0\n", "")
+    path = write_direct_log(parse_scene(text, "noforce.toml"), tmp_path / "noforce.mcap")
+    status, stdout, stderr = run_cli(["identify", str(path)], capsys)
+    assert status == 2 and len(stderr.strip().splitlines()) == 1
+    assert "no force channel" in stderr and "Traceback" not in stderr
+    # an unusable log (every level too short to settle) is refused in one line naming why
+    text = scene_text()
+    path = write_direct_log(parse_scene(text, "short.toml"), tmp_path / "short.mcap")
+    status, stdout, stderr = run_cli(["identify", str(path)], capsys)
+    assert status == 2 and "no usable level" in stderr
+
+
+def test_order_at_the_end_of_its_range_is_refused():
+    with pytest.raises(ident.IdentificationError, match="1 < q < 2"):
+        ident._check_order(1.00001, "stage 2")
+    with pytest.raises(ident.IdentificationError, match="1 < q < 2"):
+        ident._check_order(2.3, "stage 1")
