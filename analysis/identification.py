@@ -93,7 +93,8 @@ class Estimate:
 
 @dataclass(frozen=True)
 class LevelUse:
-    """A level of a log and whether it is used: ``why`` is empty when it is."""
+    """A level of a log and whether it is used: ``why`` is empty when the output error fits it,
+    ``stage1_note`` empty when harmonic balance uses it too (a settled period-1 level)."""
 
     log: str
     number: int
@@ -101,12 +102,21 @@ class LevelUse:
     F0: float | None  # force amplitude at the drive (N)
     start: int  # DAQ samples
     stop: int
-    why: str = ""
+    why: str = ""  # why it is left out (of both stages)
+    stage1_note: str = ""  # why harmonic balance does not use it (the output error does)
+
+    @property
+    def in_stage1(self) -> bool:
+        return not self.why and not self.stage1_note
 
     def as_dict(self) -> dict:
         out = {"log": self.log, "level": self.number, "frequency_hz": self.frequency, "F0_N": self.F0}
         if self.why:
             out["why"] = self.why
+        else:
+            out["stage1"] = self.in_stage1
+            if self.stage1_note:
+                out["stage1_why_not"] = self.stage1_note
         return out
 
 
@@ -269,38 +279,41 @@ def read_identification_data(log: RunLog, settle_fraction: float = 0.5) -> LogDa
     uses: list[LevelUse] = []
     stage2_end = None
     for level in find_levels(log):
-        why = ""
+        why = note = ""  # why: left out of both stages; note: why stage 1 does not use it
         lo, hi = level.start, min(level.stop, n)
         F0 = None
         if level.sweep_rate != 0.0:
             why = "a frequency sweep, not a steady level"
         elif hi - lo <= 0:
             why = "no samples: the log ends before this level"
+        elif not np.all(np.isfinite(force[lo:hi])) or not np.all(np.isfinite(strains[:, lo:hi])):
+            analysis = analyse_level(log, level, gauges, options)
+            F0 = analysis.F0
+            if analysis.response is not None and analysis.response.kind is ResponseClass.ESCAPED:
+                why = "escaped over the saddle: " + analysis.note
+            else:
+                why = "a gap in the force or a gauge"
+            stage2_end = lo if stage2_end is None else stage2_end
         else:
             analysis = analyse_level(log, level, gauges, options)
             F0 = analysis.F0
             response = analysis.response
             if response is None:
-                why = f"not analysable: {analysis.note}"
+                note = f"not analysable: {analysis.note}"
             elif response.kind is ResponseClass.ESCAPED:
                 why = "escaped over the saddle: " + analysis.note
             elif response.kind is ResponseClass.CHAOTIC:
-                why = "chaotic: a periodic fit cannot follow it"
+                why = "chaotic: neither stage can follow it"
             elif response.kind is ResponseClass.NOT_SETTLED:
-                why = ("never settled: the response still drifts at the end of the level (the replay's "
-                       "classifier); hold the level longer")
-            elif response.kind is not ResponseClass.PERIODIC or response.period != 1:
-                what = f"period {response.period}" if response.kind is ResponseClass.PERIODIC else response.label
-                why = f"{what} ({response.label}): harmonic balance and the fit use period-1 levels"
-            elif not np.all(np.isfinite(force[lo:hi])) or not np.all(np.isfinite(strains[:, lo:hi])):
-                why = "a gap in the force or a gauge"
+                note = ("never settled: the response still drifts at the end of the level (the replay's "
+                        "classifier); hold the level longer")
+            elif response.period != 1:
+                note = f"period {response.period} ({response.label}): harmonic balance uses period-1 levels"
             else:
-                why = _unsettled(force, strains, lo, hi, fs, level.frequency, settle_fraction, noise)
-            if response is not None and stage2_end is None and (
-                    response.kind in (ResponseClass.CHAOTIC, ResponseClass.ESCAPED)
-                    or (response.kind is ResponseClass.PERIODIC and response.period != 1)):
+                note = _unsettled(force, strains, lo, hi, fs, level.frequency, settle_fraction, noise)
+            if why and stage2_end is None:
                 stage2_end = lo  # the history after an escape or chaos is not reproducible
-        uses.append(LevelUse(log.path, level.number, level.frequency, F0, lo, hi, why))
+        uses.append(LevelUse(log.path, level.number, level.frequency, F0, lo, hi, why, note))
     if stage2_end is None:
         stage2_end = n
     # levels after the first escaped / chaotic one are left out of both stages
@@ -407,18 +420,19 @@ def _modal_of(system, parameters: LoadParameters) -> dict[str, float]:
 
 def harmonic_balance(data: Sequence[LogData], fixed: LoadParameters = LoadParameters(),
                      settle_fraction: float = 0.5) -> Stage1:
-    """Stage 1 (module docstring) on the used levels of ``data``; ``fixed`` values are held."""
+    """Stage 1 (module docstring) on the settled period-1 levels of ``data``; ``fixed`` values are held."""
     start = time.perf_counter()
-    levels = [_level_phasors(d, u, settle_fraction) for d in data for u in d.levels if not u.why]
+    levels = [_level_phasors(d, u, settle_fraction) for d in data for u in d.levels if u.in_stage1]
     if not levels:
-        raise IdentificationError("no usable level in the logs (see levels_left_out): nothing to identify")
+        raise IdentificationError("no settled period-1 level in the logs for harmonic balance (see "
+                                  "levels_left_out and each level's stage1_why_not): nothing to start from")
     _, system = plant_model(data[0].scene.plant, data[0].scene.gauges)
     if system.mode != 1:
         raise IdentificationError(f"the scene drives mode {system.mode}: identification uses mode 1")
     fixed_modal = _modal_of(system, fixed)
     free_count = 4 - len(fixed_modal) + (fixed.order is None)
     if 2 * len(levels) < free_count + 1:
-        raise IdentificationError(f"{len(levels)} usable level(s) for {free_count} free parameters: "
+        raise IdentificationError(f"{len(levels)} settled period-1 level(s) for {free_count} free parameters: "
                                   "harmonic balance needs more levels (docs/identify.md, designing a sweep)")
 
     def ssr(q: float) -> float:

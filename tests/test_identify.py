@@ -203,8 +203,8 @@ def test_stage2_recovers_every_parameter_from_a_noise_free_sweep(tmp_path, truth
     """Gauge noise 0 (only the 24-bit ADC's rounding of 2.4e-11 V, 1e-4 of the smallest level's
     strain): the output error plays the same plant code as the rig, so its optimum is the truth up to
     that rounding and the force channel's fixed point (1e-6 of its peak); every free parameter is
-    required within 1e-3 relative. Stage 1 (harmonic balance) is held only to 5 %: it neglects the
-    power-law start-up tail and the higher harmonics."""
+    required within 1e-3 relative. The light load escapes at the sweep's 2 N level at 220 Hz: that
+    level is left out by name and the fit uses the ones before it."""
     log = write_log(tmp_path, "sweep", sweep_text(truth, noise=0.0))
     result = ident.identify([log])
     for name, expected in truth.values().items():
@@ -213,7 +213,9 @@ def test_stage2_recovers_every_parameter_from_a_noise_free_sweep(tmp_path, truth
         assert estimate.value == pytest.approx(expected, rel=1e-3), name
         # the interval of a noise-free fit is about the rounding: it may miss by a few of its widths
         assert abs(estimate.value - expected) <= max(20 * estimate.stderr, 1e-6 * abs(expected)), name
-        if name != "damping.modal":  # c is 1-3 % of the damping: stage 1 gets it only roughly
+        if name in ("load.linear_stiffness", "load.order"):
+            # stage 1 only starts stage 2: near q = 1 (and with c a few % of the damping) beta_0 and c
+            # trade off in it, so only k_L and q are held, to 5 %
             assert result.stage1.estimates[name].value == pytest.approx(expected, rel=0.05), name
     for residual in result.residuals:
         assert residual.rms < 3.0 * residual.noise
@@ -267,13 +269,13 @@ def test_levels_that_cannot_be_used_are_named(tmp_path):
 
     log = read_log(write_direct_log(default_scene(), tmp_path / "route.mcap"))
     data = ident.read_identification_data(log)
-    whys = [u.why for u in data.levels]
-    assert whys[0] == "" and whys[1] == ""
-    assert whys[2].startswith("period 2") and whys[3].startswith("period 4")
-    assert whys[4].startswith("chaotic") or whys[4].startswith("after a level left out")
-    assert data.stage2_end == data.levels[2].start  # the output error stops before the first period-2 level
-    # two usable levels cannot pin down five parameters: one clear line
-    with pytest.raises(ident.IdentificationError, match="2 usable level"):
+    assert [u.in_stage1 for u in data.levels] == [True, True, False, False, False]
+    assert data.levels[2].stage1_note.startswith("period 2") and data.levels[3].stage1_note.startswith("period 4")
+    assert not data.levels[2].why and not data.levels[3].why  # the output error plays them: stable orbits
+    assert data.levels[4].why.startswith("chaotic")
+    assert data.stage2_end == data.levels[4].start  # the output error stops before the chaotic level
+    # two settled period-1 levels cannot start five parameters: one clear line
+    with pytest.raises(ident.IdentificationError, match="2 settled period-1 level"):
         ident.identify([log])
 
 
@@ -288,7 +290,7 @@ holds = [0.12, 0.12, 0.12, 0.12, 0.12, 0.1]
     log = write_log(tmp_path, "escape", sweep_text(noise=0.0, program=program))
     data = ident.read_identification_data(log)
     assert data.levels[-1].why.startswith("escaped") or data.levels[-1].why.startswith("no samples")
-    assert all(not u.why for u in data.levels[:-1])
+    assert all(u.in_stage1 for u in data.levels[:-1])
     result = ident.identify([log], fixed=LoadParameters(modal_damping=5.10912, cubic_stiffness=-1.6e15))
     assert [u.number for u in result.levels_left_out] == [5]
     assert result.estimates["load.linear_stiffness"].value == pytest.approx(2.3e6, rel=1e-3)
@@ -418,7 +420,7 @@ def test_identify_log_without_force_channel_exits_2(tmp_path, capsys):
     text = scene_text()
     path = write_direct_log(parse_scene(text, "short.toml"), tmp_path / "short.mcap")
     status, stdout, stderr = run_cli(["identify", str(path)], capsys)
-    assert status == 2 and "no usable level" in stderr
+    assert status == 2 and "no settled period-1 level" in stderr
 
 
 def test_order_at_the_end_of_its_range_is_refused():
