@@ -24,20 +24,22 @@ def register(subparsers) -> None:
         "stage 1 harmonic balance on each settled level, stage 2 output error (the recorded force played "
         "again on the scene's plant, least squares on the gauges). Reports standard errors, 95 % "
         "intervals, the correlation matrix and the residual per gauge. See docs/identify.md.",
-        examples=["granbeam run scenes/identify-sweep.toml --fast --out sweep.mcap && granbeam identify sweep.mcap",
-                  "granbeam identify sweep.mcap --fix damping.modal=5.10912 --out params.toml",
+        examples=["granbeam identify sweep.mcap --fix damping.modal=5.10912 --out params.toml",
+                  "granbeam run scenes/identify-sweep.toml --fast --out sweep.mcap && granbeam identify sweep.mcap",
                   "granbeam identify a.mcap b.mcap --free load.cubic_stiffness --json",
                   "granbeam identify sweep.mcap --report report/"])
     parser.add_argument("logs", type=Path, nargs="+", metavar="LOG.mcap", help="rig logs (granbeam run, import)")
     parser.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
-                        help=f"hold a parameter at a value (SI); NAME is one of {', '.join(NAMES)}; repeatable")
+                        help=f"hold a parameter at a value (SI); NAME is one of {', '.join(NAMES)}; repeatable "
+                        "(default: none fixed)")
     parser.add_argument("--free", action="append", default=None, metavar="NAME",
                         help="fit only these parameters (repeatable; the others keep the scene's values "
                         "or --fix's); default: every parameter not fixed")
     parser.add_argument("--out", type=Path, metavar="PARAMS.toml",
-                        help="write the identified parameters as a parameters file (for --parameters and scenes)")
+                        help="write the identified parameters as a parameters file (for --parameters and scenes; "
+                        "default: none written)")
     parser.add_argument("--report", type=Path, metavar="DIR",
-                        help="write identification.png and summary.json into this folder (created)")
+                        help="write identification.png and summary.json into this folder (created; default: no report)")
     parser.add_argument("--settle", type=opt.number, default=0.5,
                         help="fraction of each level harmonic balance leaves to the transient (0 .. 1)")
     parser.add_argument("--stage1-only", action="store_true",

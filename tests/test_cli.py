@@ -43,7 +43,8 @@ LEAVES = list(_subparsers(build_parser()))
 def test_every_subcommand_is_reachable():
     names = {" ".join(path) for path, _ in LEAVES}
     assert names == {"simulate", "melnikov", "melnikov-map", "bifurcation", "threshold", "lyapunov", "run",
-                     "mcap info", "mcap salvage", "rig certs", "rig router", "analyze", "fmu build", "fmu check"}
+                     "mcap info", "mcap salvage", "rig certs", "rig router", "analyze", "identify", "fmu build",
+                     "fmu check"}
 
 
 def _commands(parser: argparse.ArgumentParser) -> set[str]:
