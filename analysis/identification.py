@@ -485,7 +485,7 @@ def harmonic_balance(data: Sequence[LogData], fixed: LoadParameters = LoadParame
             modal, scale = factors[name]
             err = 0.0 if is_fixed else modal_err[modal] * scale
             interval = (value - Z95 * err, value + Z95 * err)
-        estimates[name] = Estimate(value, float(err), (float(interval[0]), float(interval[1])), not is_fixed)
+        estimates[name] = Estimate(value, float(err), _in_domain(name, interval), not is_fixed)
     _check_order(q, "stage 1 (harmonic balance)")
     a, b = _hb_rows(levels, q)
     z_scale = np.sqrt(np.mean(b**2))
@@ -644,12 +644,31 @@ def output_error(data: Sequence[LogData], start: LoadParameters, free: Sequence[
             i = free.index(name)
             e = float(err[i])
             interval = (value - Z95 * e, value + Z95 * e)
-            if name == "load.order" and profile_order and p > 0:
-                interval, profile = _profile_order(problem, z, jac, rss, sigma2, i)
-            estimates[name] = Estimate(value, e, (float(interval[0]), float(interval[1])), True)
+            at_bound = [f for k, f in enumerate(free) if _at_bound(problem, z, k)]
+            if name == "load.order" and profile_order and p > 0 and not at_bound:
+                profiled, profile = _profile_order(problem, z, jac, rss, sigma2, i)
+                if profiled[0] < value < profiled[1]:  # else the profile failed: keep the Jacobian's
+                    interval = profiled
+            estimates[name] = Estimate(value, e, _in_domain(name, interval), True)
         else:
             estimates[name] = Estimate(value, 0.0, (value, value), False)
     return estimates, correlation, z, problem, {"rss": rss, "sigma2": sigma2, "n": n, **profile}
+
+
+def _at_bound(problem: _Problem, z: np.ndarray, k: int) -> bool:
+    """Whether free parameter k sits on its bound (within 1e-5 of its scale)."""
+    lo, hi = problem.bounds()
+    return bool(z[k] - lo[k] < 1e-5 or hi[k] - z[k] < 1e-5)
+
+
+def _in_domain(name: str, interval: tuple[float, float]) -> tuple[float, float]:
+    """An interval cut to the parameter's domain (k_L, beta_0, c >= 0; 1 < q < 2)."""
+    low, high = float(interval[0]), float(interval[1])
+    if name == "load.order":
+        return max(low, ORDER_MIN), min(high, ORDER_MAX)
+    if name in ("load.linear_stiffness", "load.viscous_coefficient", "damping.modal"):
+        return max(low, 0.0), max(high, 0.0)
+    return low, high
 
 
 def _profile_order(problem: _Problem, z: np.ndarray, jac: np.ndarray, rss: float, sigma2: float, i: int):
@@ -749,6 +768,10 @@ def identify(logs: Sequence[RunLog], fixed: LoadParameters = LoadParameters(), f
     if stage2:
         estimates, correlation, z, problem, info = output_error(data, starting, names)
         _check_order(estimates["load.order"].value, "stage 2 (output error)")
+        for k, name in enumerate(names):
+            if _at_bound(problem, z, k):
+                warnings.append(f"{SYMBOLS[name]} ends on its bound ({estimates[name].value:.4g}): this data cannot "
+                                f"determine it, and the intervals assume it can; fix it with --fix {name}=VALUE")
         best = problem.parameters(z)
         evaluations = problem.evaluations
     else:
