@@ -123,9 +123,10 @@ def main() -> int:
         lines += ["### Scaling with levels and modes", "",
                   "Default noise, c fixed. More levels: the sweep's program played 2 x over (28 levels). "
                   "More modes: `plant.modes` = 2 in the scene that makes the log and is played again.", "",
-                  "| log | levels | modes | signal (s) | stage 1 (s) | stage 2 (s) | simulations | s a simulation |",
-                  "|---|---|---|---|---|---|---|---|"]
-        for repeat, modes in ((1, 1), (2, 1), (1, 2)):
+                  "| log | levels | modes | signal (s) | stage 1 (s) | stage 2 (s) | simulations | s a simulation "
+                  "| stage 1 error | stage 2 error |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for repeat, modes in ((1, 1), (2, 1), (1, 2), (1, 3)):
             log = make_log(folder, f"scale-{repeat}-{modes}", scene_text(modes=modes, repeat=repeat))
             start = time.perf_counter()
             result = run(log, FIX_C)
@@ -133,8 +134,14 @@ def main() -> int:
             signal = log.channels["gauge/0"].samples.size / 20000.0
             lines.append(f"| sweep x{repeat} | {levels} | {modes} | {signal:.2f} | {result.stage1.wall_s:.3f} | "
                          f"{result.stage2_wall_s:.1f} | {result.evaluations} | "
-                         f"{result.stage2_wall_s / max(1, result.evaluations):.3f} |")
+                         f"{result.stage2_wall_s / max(1, result.evaluations):.3f} | "
+                         f"{fmt_errors(errors(result.stage1.estimates))} | {fmt_errors(errors(result.estimates))} |")
             print(lines[-1], time.perf_counter() - start, file=sys.stderr)
+    lines += ["", "Targets: stage 1 under 2 s (it takes 0.03-0.4 s: one linear least squares per trial q), stage 2 "
+              "on the identify-sweep log under 60 s (one simulation of the 2.3 s program is 0.1-0.3 s; a fit "
+              "takes 30-150 of them, the most when c is free and runs into its bound). Stage 2's time grows "
+              "with the signal played (levels x hold) times the simulations, and with the modes as the N-mode "
+              "solver's step cost; stage 1's with the levels only.", ""]
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
