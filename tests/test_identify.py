@@ -428,3 +428,14 @@ def test_order_at_the_end_of_its_range_is_refused():
         ident._check_order(1.00001, "stage 2")
     with pytest.raises(ident.IdentificationError, match="1 < q < 2"):
         ident._check_order(2.3, "stage 1")
+
+
+def test_fmu_plant_is_given_the_scene_load():
+    """The rig's FMU plant sets every value of [plant.load] and [plant.damping] on the FMU (the FMU's
+    own variables, docs/fmu.md), so kind = "fmu" plays the same beam as the native plant."""
+    from granbeam.shaker_bridge.fmu_plant import fmu_parameters
+
+    scene = parse_scene(scene_text(tables=OTHER_TABLES))
+    values = fmu_parameters(scene.plant, scene.daq.sample_rate, scene.gauges)
+    for name, value in OTHER_LOAD.values().items():
+        assert values[name] == pytest.approx(value, rel=1e-15), name
