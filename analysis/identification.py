@@ -307,8 +307,10 @@ def read_identification_data(log: RunLog, settle_fraction: float = 0.5) -> LogDa
             elif response.kind is ResponseClass.NOT_SETTLED:
                 note = ("never settled: the response still drifts at the end of the level (the replay's "
                         "classifier); hold the level longer")
-            elif response.period != 1:
-                note = f"period {response.period} ({response.label}): harmonic balance uses period-1 levels"
+            elif response.period != 1:  # a true subharmonic, or the beat of a transient that has not died
+                note = _unsettled(force, strains, lo, hi, fs, level.frequency, settle_fraction, noise) or \
+                    (f"period {response.period} by the replay's classifier (a subharmonic, or a transient not yet "
+                     "died out): harmonic balance uses settled period-1 levels")
             else:
                 note = _unsettled(force, strains, lo, hi, fs, level.frequency, settle_fraction, noise)
             if why and stage2_end is None:
