@@ -42,7 +42,7 @@ from granbeam.fmu_model.parameters import ORDER_MAX, ORDER_MIN
 from granbeam.shaker_bridge.chain import bridge_strain
 from granbeam.shaker_bridge.plant import NativePlant
 from granbeam.shaker_bridge.scene import PlantKind, Scene
-from granbeam.shaker_bridge.scene_beam import plant_model
+from granbeam.shaker_bridge.scene_beam import plant_modal_system, plant_model
 
 from .classify import ClassifierOptions, ResponseClass
 from .replay.gauges import gauges_of
@@ -365,7 +365,12 @@ def _level_phasors(data: LogData, use: LevelUse, settle_fraction: float) -> Leve
     F0 = _phasor(data.force[a:use.stop], t, omega)
     strains = np.array([_phasor(row[a:use.stop], t, omega) for row in data.strains])
     factors = np.array(system.strain_factors())
-    amplitude = complex(np.sum(factors * strains) / np.sum(factors**2))
+    # the modal amplitudes of the scene's modes from the gauges (least squares, minimum norm when
+    # there are more modes than gauges): mode 1's is U, so the higher modes' share of the strain
+    # (mode 3 adds 9 times mode 1's curvature per metre) does not bias it
+    _, _, projection = plant_modal_system(data.scene.plant, data.scene.gauges)
+    modal = np.linalg.lstsq(projection.strain_factors.astype(complex), strains, rcond=None)[0]
+    amplitude = complex(modal[0])
     return LevelPhasors(use, omega, system.drive_factor * F0, amplitude, strains, factors,
                         oscillator.modal_mass, (a, use.stop))
 

@@ -122,7 +122,8 @@ def main() -> int:
                   f"longest {max(stage2_times):.1f} s.", ""]
         lines += ["### Scaling with levels and modes", "",
                   "Default noise, c fixed. More levels: the sweep's program played 2 x over (28 levels). "
-                  "More modes: `plant.modes` = 2 in the scene that makes the log and is played again.", "",
+                  "More modes: `plant.modes` = 2 or 3 in the scene that makes the log and is played again (mode 2 "
+                  "has a node at the midspan drive and stays at rest: its row shows the solver's cost only).", "",
                   "| log | levels | modes | signal (s) | stage 1 (s) | stage 2 (s) | simulations | s a simulation "
                   "| stage 1 error | stage 2 error |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
