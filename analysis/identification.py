@@ -67,7 +67,8 @@ LOOSE_RELATIVE = 0.01  # ... when one of them has a relative standard error abov
 SETTLE_TOLERANCE = 0.01  # relative change of the first harmonic between the halves of a window
 ORDER_MARGIN = 1e-4  # the fit keeps q inside (1 + margin, 2 - margin)
 CLASSIFIED_PERIOD = 4  # longest period the level check tells apart (the replay's classifier)
-MAX_EVALUATIONS = 200  # output-error simulations of one fit (each plays every log once)
+MAX_EVALUATIONS = 200
+FIT_TOLERANCE = 1e-12  # least_squares' xtol, ftol, gtol: far below the 1e-3 asked of a noise-free fit
 
 
 class IdentificationError(GranbeamError):
@@ -623,7 +624,7 @@ def output_error(data: Sequence[LogData], start: LoadParameters, free: Sequence[
         lo, hi = problem.bounds()
         z0 = np.clip(z0, lo + 1e-9, hi - 1e-9)
         fit = optimize.least_squares(problem.residual, z0, bounds=(lo, hi), method="trf", x_scale=1.0,
-                                     diff_step=1e-6, xtol=1e-12, ftol=1e-12, gtol=1e-12,
+                                     diff_step=1e-6, xtol=FIT_TOLERANCE, ftol=FIT_TOLERANCE, gtol=FIT_TOLERANCE,
                                      max_nfev=MAX_EVALUATIONS)
         z, jac, residual = fit.x, fit.jac, fit.fun
     else:

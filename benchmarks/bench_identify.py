@@ -142,7 +142,14 @@ def main() -> int:
               "on the identify-sweep log under 60 s (one simulation of the 2.3 s program is 0.1-0.3 s; a fit "
               "takes 30-150 of them, the most when c is free and runs into its bound). Stage 2's time grows "
               "with the signal played (levels x hold) times the simulations, and with the modes as the N-mode "
-              "solver's step cost; stage 1's with the levels only.", ""]
+              "solver's step cost; stage 1's with the levels only.", "",
+              "Notes. With c free and the default noise, c ends on its bound 0 (its standard error is the size "
+              "of c: the beads do 97 % of the damping) and identify says so; fix it, as the study did. With "
+              "three modes stage 1 is off by 2-18 % (mode 1 is separated from mode 3 at three gauges near "
+              "midspan, which amplifies the noise 13-fold) and stage 2 still reaches the noise. From a poor "
+              "stage-1 start near q = 1.2 (tests/test_identify.py's light load, noise-free, where beta_0 and c "
+              "nearly coincide) stage 2 needs about 550 simulations, 35-120 s on this shared machine, and "
+              "still recovers every parameter to 1e-3.", ""]
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
