@@ -144,7 +144,7 @@ def main() -> int:
               "with the signal played (levels x hold) times the simulations, and with the modes as the N-mode "
               "solver's step cost; stage 1's with the levels only.", "",
               "Notes. With c free and the default noise, c ends on its bound 0 (its standard error is the size "
-              "of c: the beads do 97 % of the damping) and identify says so; fix it, as the study did. With "
+              "of c: the beads do about 96 % of the damping) and identify says so; fix it, as the study did. With "
               "three modes stage 1 is off by 2-18 % (mode 1 is separated from mode 3 at three gauges near "
               "midspan, which amplifies the noise 13-fold) and stage 2 still reaches the noise. From a poor "
               "stage-1 start near q = 1.2 (tests/test_identify.py's light load, noise-free, where beta_0 and c "
