@@ -367,10 +367,13 @@ holds = [0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12]
 """
     path = write_direct_log(parse_scene(sweep_text(noise=0.0, program=program), "short.toml"), tmp_path / "short.mcap")
     out = tmp_path / "params.toml"
+    report = tmp_path / "report"
     status, stdout, stderr = run_cli(["identify", str(path), "--fix", "damping.modal=5.10912", "--json",
-                                      "--out", str(out)], capsys)
+                                      "--out", str(out), "--report", str(report)], capsys)
     assert status == 0, stderr
     summary = json.loads(stdout)
+    assert json.loads((report / "summary.json").read_text()) == summary
+    assert (report / "identification.png").stat().st_size > 10_000
     assert set(summary) == {"parameters", "stage1", "correlation", "levels_used", "levels_left_out",
                             "residual", "wall_s"}
     names = ["load.linear_stiffness", "load.cubic_stiffness", "load.order", "load.viscous_coefficient",
@@ -439,3 +442,21 @@ def test_fmu_plant_is_given_the_scene_load():
     values = fmu_parameters(scene.plant, scene.daq.sample_rate, scene.gauges)
     for name, value in OTHER_LOAD.values().items():
         assert values[name] == pytest.approx(value, rel=1e-15), name
+
+
+def test_backbone_of_the_figure():
+    """The figure's backbone solves m omega^2 = k + beta_1 cos(q pi/2) omega^q + (3/4) gamma_1 A^2:
+    with beta_1 = 0 it is the closed form sqrt((k + (3/4) gamma_1 A^2) / m) / (2 pi), and with the
+    beads it satisfies the equation to the bisection's 1e-12."""
+    from granbeam.analysis.figures.identification import backbone
+
+    m, k, gamma_1 = 0.0797874, 333545.0, -1.32e14
+    amplitudes = np.array([0.0, 10e-6, 30e-6])
+    expected = np.sqrt((k + 0.75 * gamma_1 * amplitudes**2) / m) / (2 * math.pi)
+    assert backbone(k, m, 0.0, 1.5, gamma_1, amplitudes) == pytest.approx(expected, rel=1e-12)
+    beta_1, q = 5.2558, 1.493
+    f = backbone(k, m, beta_1, q, gamma_1, amplitudes)
+    w = 2 * math.pi * f
+    residual = k + beta_1 * math.cos(q * math.pi / 2) * w**q + 0.75 * gamma_1 * amplitudes**2 - m * w**2
+    assert np.all(np.abs(residual) < 1e-9 * k)
+    assert f[2] < f[1] < f[0]  # softening: the backbone bends to lower frequency
