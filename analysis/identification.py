@@ -68,6 +68,7 @@ SETTLE_TOLERANCE = 0.01  # relative change of the first harmonic between the hal
 ORDER_MARGIN = 1e-4  # the fit keeps q inside (1 + margin, 2 - margin)
 CLASSIFIED_PERIOD = 4  # longest period the level check tells apart (the replay's classifier)
 MAX_EVALUATIONS = 200
+MAX_FIT_S = 900.0  # wall time an output-error fit may take (s)
 FIT_TOLERANCE = 1e-12  # least_squares' xtol, ftol, gtol: far below the 1e-3 asked of a noise-free fit
 
 
@@ -568,6 +569,7 @@ class _Problem:
         self.measured = [d.strains[:, : d.stage2_end][:, m] for d, m in zip(self.data, self.masks)]
         self.weights = [1.0 / d.strain_noise[:, None] for d in self.data]
         self.evaluations = 0
+        self.started = time.perf_counter()
 
     def values(self, z: np.ndarray) -> dict[str, float]:
         out = dict(self.start)
@@ -582,6 +584,9 @@ class _Problem:
         self.evaluations += 1
         if self.evaluations > 10 * MAX_EVALUATIONS:
             raise IdentificationError(f"the output-error fit took more than {10 * MAX_EVALUATIONS} simulations")
+        if time.perf_counter() - self.started > MAX_FIT_S:
+            raise IdentificationError(f"the output-error fit took more than {MAX_FIT_S:g} s ({self.evaluations} "
+                                      "simulations): fix the parameters the data cannot tell apart, or shorten the logs")
         parameters = self.parameters(z)
         return [simulate_strains(d, parameters)[:, m] for d, m in zip(self.data, self.masks)]
 
