@@ -39,7 +39,6 @@ from scipy import optimize
 from granbeam.fmu_model.errors import GranbeamError, ParameterError
 from granbeam.fmu_model.parameter_file import LoadParameters
 from granbeam.fmu_model.parameters import ORDER_MAX, ORDER_MIN
-from granbeam.shaker_bridge.chain import bridge_strain
 from granbeam.shaker_bridge.plant import NativePlant
 from granbeam.shaker_bridge.scene import PlantKind, Scene
 from granbeam.shaker_bridge.scene_beam import plant_modal_system, plant_model
@@ -50,7 +49,6 @@ from .replay.level_program import find_levels
 from .replay.levels import analyse_level
 from .replay.log import RunLog
 from .replay.options import ReplayOptions
-from .replay.results import Level
 
 # the parameters, by FMU variable name, and the LoadParameters field of each
 PARAMETER_NAMES = ("load.linear_stiffness", "load.cubic_stiffness", "load.order", "load.viscous_coefficient",

@@ -13,7 +13,6 @@ beta_0 = 47.78, c = 5.10912) unless a row says otherwise.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import tempfile
 import time
