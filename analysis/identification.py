@@ -226,9 +226,14 @@ class LogData:
     strain_noise: np.ndarray  # (gauges,) m/m
     levels: tuple[LevelUse, ...]  # every level, why set on those left out
     stage2_end: int  # DAQ sample up to which the program is played and fitted
+    force_source: str = EXCITER_FORCE  # the channel the force was read from
 
 
 def force_into_beam(log: RunLog) -> np.ndarray:
+    return _force(log)[0]
+
+
+def _force(log: RunLog) -> tuple[np.ndarray, str]:
     """The force into the beam at the drive (N): the exciter's channel, else the force sensor's
     voltage over its sensitivity; a log with neither raises ``IdentificationError``."""
     scene = log.scene
@@ -244,7 +249,7 @@ def force_into_beam(log: RunLog) -> np.ndarray:
     if channel.first_index != 0:
         raise IdentificationError(f"{log.path}: the force channel starts at sample {channel.first_index}, "
                                   "not at the start of the run")
-    return channel.samples * scale
+    return channel.samples * scale, channel.name
 
 
 def _phasor(x: np.ndarray, t: np.ndarray, omega: float) -> complex:
@@ -262,7 +267,7 @@ def read_identification_data(log: RunLog, settle_fraction: float = 0.5) -> LogDa
         raise IdentificationError(f"{log.path}: the log records no scene (the beam and chain are unknown)")
     if scene.gauges is None or not log.gauge_channels:
         raise IdentificationError(f"{log.path}: no gauge channel; identification fits the gauges")
-    force = force_into_beam(log)
+    force, force_source = _force(log)
     gauges = gauges_of(log)
     fs = log.channels[gauges.names[0]].sample_rate
     n = min(force.size, *(log.channels[g].first_index + log.channels[g].samples.size for g in gauges.names))
@@ -325,7 +330,7 @@ def read_identification_data(log: RunLog, settle_fraction: float = 0.5) -> LogDa
         stage2_end = int(np.argmax(~np.isfinite(force[:stage2_end])))
         uses = [u if u.why or u.stop <= stage2_end else dataclasses.replace(
             u, why="after a gap in the force channel") for u in uses]
-    return LogData(log.path, scene, fs, force, strains, gauges.names, noise, tuple(uses), stage2_end)
+    return LogData(log.path, scene, fs, force, strains, gauges.names, noise, tuple(uses), stage2_end, force_source)
 
 
 def _unsettled(force, strains, lo, hi, fs, frequency, settle_fraction, noise) -> str:
@@ -809,8 +814,12 @@ def identify(logs: Sequence[RunLog], fixed: LoadParameters = LoadParameters(), f
     warnings += _identifiability_warnings(correlation, estimates)
     for r in residuals:
         if r.rms > 2.0 * r.noise and r.noise > 0:
+            sensed = [d.name for d in data if d.force_source == FORCE_SENSOR]
+            why = (f" (the force is the force sensor's reading in {', '.join(sensed)}: its noise drives the "
+                   "simulated gauges, and the intervals leave it out)" if sensed else "")
             warnings.append(f"gauge {r.name}: the residual ({r.rms:.3g}) is {r.rms / r.noise:.3g} times the gauge "
-                            "noise: the model does not explain the data to the noise (docs/identify.md, when it fails)")
+                            "noise: the model does not explain the data to the noise" + why +
+                            " (docs/identify.md, when it fails)")
             break
     return Identification(estimates, stage1, correlation, levels_used, left_out, tuple(residuals),
                           tuple(warnings), evaluations, stage2_wall, time.perf_counter() - start,

@@ -460,3 +460,18 @@ def test_backbone_of_the_figure():
     residual = k + beta_1 * math.cos(q * math.pi / 2) * w**q + 0.75 * gamma_1 * amplitudes**2 - m * w**2
     assert np.all(np.abs(residual) < 1e-9 * k)
     assert f[2] < f[1] < f[0]  # softening: the backbone bends to lower frequency
+
+
+def test_force_sensor_as_the_only_force_record(tmp_path):
+    """A chain without an exciter channel (the lab's case: the force sensor is the record): the fit
+    reads force_sensor/voltage over its sensitivity. Its noise (1e-4 V, 4.4 mN rms a sample, 2 % of
+    the stepped sine's 0.2 N) enters the input: with gauge noise 0 the parameters still come within
+    2e-3 (the beam filters the white input noise), and the residual warning names the force sensor."""
+    text = sweep_text(noise=0.0).replace("[exciter]\nforce_constant = 10.0\nforce_limit = 45.0\n", "") \
+        .replace("gain = 1.0\n", "gain = 10.0\n", 1)
+    log = write_log(tmp_path, "sensor", text)
+    assert "exciter/force" not in log.channels
+    result = ident.identify([log], fixed=LoadParameters(modal_damping=5.10912))
+    for name, expected in H45.values().items():
+        assert result.estimates[name].value == pytest.approx(expected, rel=2e-3), name
+    assert any("force sensor" in w for w in result.warnings)
