@@ -66,6 +66,7 @@ SETTLE_TOLERANCE = 0.01  # relative change of the first harmonic between the hal
 ORDER_MARGIN = 1e-4  # the fit keeps q inside (1 + margin, 2 - margin)
 CLASSIFIED_PERIOD = 4  # longest period the level check tells apart (the replay's classifier)
 MAX_EVALUATIONS = 200
+CALIBRATION_STEPS = 12  # fixed-point steps of the bias-corrected harmonic balance (one simulation each)
 MAX_FIT_S = 900.0  # wall time an output-error fit may take (s)
 FIT_TOLERANCE = 1e-12  # least_squares' xtol, ftol, gtol: far below the 1e-3 asked of a noise-free fit
 
@@ -735,6 +736,52 @@ def _profile_order(problem: _Problem, z: np.ndarray, jac: np.ndarray, rss: float
     return (q_values[0], q_values[1]), {"order_profile_evaluations": evaluations, "order_profile_target": target}
 
 
+def calibrated_start(data: Sequence[LogData], start: LoadParameters, stage1: Stage1, free: Sequence[str],
+                     held: LoadParameters, settle_fraction: float, iterations: int = CALIBRATION_STEPS) -> LoadParameters:
+    """Stage 2's start: stage 1 with its own bias taken out. Harmonic balance applied to the plant's
+    simulation at p gives HB(sim(p)); where the model fits, p = truth is the solution of
+    HB(sim(p)) = HB(measured), which the fixed-point step p <- p + HB(measured) - HB(sim(p)) finds
+    in a few simulations (the start-up transients, unsettled levels and harmonics that bias
+    harmonic balance bias both sides alike). Each step's output-error cost is computed from the
+    same simulation; the cheapest point met is returned (``start`` if none improves on it)."""
+    target = stage1.parameters().values()
+    current = start.values()
+    best, best_cost = dict(current), math.inf
+    for _ in range(iterations):
+        parameters = LoadParameters(**{FIELDS[n]: v for n, v in current.items()})
+        try:
+            simulated = [simulate_strains(d, parameters) for d in data]
+        except ParameterError:
+            break
+        cost = 0.0
+        copies = []
+        for d, sim in zip(data, simulated):
+            mask = _fit_mask(d)
+            r = (sim[:, mask] - d.strains[:, : d.stage2_end][:, mask]) / d.strain_noise[:, None]
+            cost += float(np.sum(np.where(np.isfinite(r), r, 1e6) ** 2))
+            full = np.full(d.strains.shape, np.nan)
+            full[:, : sim.shape[1]] = sim
+            copies.append(dataclasses.replace(d, strains=full))
+        if cost < best_cost:  # the cost need not fall at every step: along a valley it may rise first
+            best, best_cost = dict(current), cost
+        try:
+            again = harmonic_balance(copies, held, settle_fraction).parameters().values()
+        except (IdentificationError, ParameterError):
+            break
+        step = {n: target[n] - again[n] for n in free}
+        current = dict(current)
+        for n in free:
+            value = current[n] + step[n]
+            if n == "load.order":
+                value = min(max(value, ORDER_MIN + 10 * ORDER_MARGIN), ORDER_MAX - 10 * ORDER_MARGIN)
+            elif n != "load.cubic_stiffness":
+                value = max(value, 0.0)
+            current[n] = value
+        if max(abs(step[n]) / max(abs(current[n]), 1e-300) for n in free) < 1e-6:
+            break
+    return LoadParameters(**{FIELDS[n]: v for n, v in best.items()})
+
+
 # ----------------------------------------------------------------------------- the whole
 
 
@@ -782,6 +829,7 @@ def identify(logs: Sequence[RunLog], fixed: LoadParameters = LoadParameters(), f
             start_values[name] = scene_values[name]
     starting = LoadParameters(**{FIELDS[n]: v for n, v in start_values.items()})
     if stage2:
+        starting = calibrated_start(data, starting, stage1, names, held_parameters, settle_fraction)
         estimates, correlation, z, problem, info = output_error(data, starting, names)
         _check_order(estimates["load.order"].value, "stage 2 (output error)")
         for k, name in enumerate(names):

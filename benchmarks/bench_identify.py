@@ -147,8 +147,10 @@ def main() -> int:
               "three modes stage 1 is off by 2-18 % (mode 1 is separated from mode 3 at three gauges near "
               "midspan, which amplifies the noise 13-fold) and stage 2 still reaches the noise. From a poor "
               "stage-1 start near q = 1.2 (tests/test_identify.py's light load, noise-free, where beta_0 and c "
-              "nearly coincide) stage 2 needs about 550 simulations, 35-120 s on this shared machine, and "
-              "still recovers every parameter to 1e-3.", ""]
+              "nearly coincide) stage 2 needed 556 simulations (35-120 s on this shared machine) from stage 1 "
+              "itself and needs 86 plus 12 from the calibrated start (stage 1's bias removed by harmonic balance "
+              "of the model's own simulation, docs/identify.md); the simulations counted in the tables are the "
+              "least-squares ones, the 1-12 calibration steps come on top.", ""]
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
