@@ -138,7 +138,7 @@ def main() -> int:
                          f"{fmt_errors(errors(result.stage1.estimates))} | {fmt_errors(errors(result.estimates))} |")
             print(lines[-1], time.perf_counter() - start, file=sys.stderr)
     lines += ["", "Targets: stage 1 under 2 s (it takes 0.03-0.4 s: one linear least squares per trial q), stage 2 "
-              "on the identify-sweep log under 60 s (one simulation of the 2.3 s program is 0.1-0.3 s; a fit "
+              "on the identify-sweep log under 60 s (one simulation of the 2.3 s program is 0.07 s on an idle machine, 0.3 s under load; a fit "
               "takes 30-150 of them, the most when c is free and runs into its bound). Stage 2's time grows "
               "with the signal played (levels x hold) times the simulations, and with the modes as the N-mode "
               "solver's step cost; stage 1's with the levels only.", "",
