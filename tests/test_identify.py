@@ -475,3 +475,27 @@ def test_force_sensor_as_the_only_force_record(tmp_path):
     for name, expected in H45.values().items():
         assert result.estimates[name].value == pytest.approx(expected, rel=2e-3), name
     assert any("force sensor" in w for w in result.warnings)
+
+
+def test_stage1_only_reports_harmonic_balance(tmp_path, capsys):
+    """--stage1-only: the parameters are stage 1's, no simulation is fitted, the interface is the same."""
+    import json
+
+    from granbeam.shaker_bridge.direct_log import write_direct_log
+
+    program = """[program]
+kind = "levels"
+frequency = 200.0
+frequencies = [150.0, 200.0, 250.0, 300.0, 350.0, 420.0, 220.0, 220.0]
+amplitudes = [0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0.15, 0.3]
+holds = [0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12]
+"""
+    path = write_direct_log(parse_scene(sweep_text(noise=0.0, program=program), "s1.toml"), tmp_path / "s1.mcap")
+    status, stdout, stderr = run_cli(["identify", str(path), "--stage1-only", "--json"], capsys)
+    assert status == 0, stderr
+    summary = json.loads(stdout)
+    assert summary["parameters"] == summary["stage1"]
+    assert summary["residual"]["evaluations"] == 0
+    # harmonic balance alone: k_L and q to 1 % on these settled levels (docs/identify.md, stage 1)
+    assert summary["parameters"]["load.linear_stiffness"]["value"] == pytest.approx(2.3e6, rel=0.01)
+    assert summary["parameters"]["load.order"]["value"] == pytest.approx(1.493, rel=0.01)
