@@ -499,3 +499,32 @@ holds = [0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12]
     # harmonic balance alone: k_L and q to 1 % on these settled levels (docs/identify.md, stage 1)
     assert summary["parameters"]["load.linear_stiffness"]["value"] == pytest.approx(2.3e6, rel=0.01)
     assert summary["parameters"]["load.order"]["value"] == pytest.approx(1.493, rel=0.01)
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_the_readme_example_runs(tmp_path):
+    """README: `granbeam run scenes/identify-sweep.toml --fast --out sweep.mcap && granbeam identify
+    sweep.mcap --out params.toml`, as a user runs it (the rig over Zenoh, then the command), from a
+    folder with the repository's scenes/ beside it. With every parameter free and the default noise
+    k_L, k_N and q come within 2 %, 5 % and 2 % (their 95 % intervals are 1.8 %, 4 % and 0.5 % wide with
+    c fixed, RESULTS-identify), and the file is the one --parameters takes."""
+    import json
+
+    from granbeam.fmu_model.parameter_file import load_parameters
+
+    (tmp_path / "scenes").symlink_to(SWEEP.parent)
+    readme = (SWEEP.parents[1] / "README.md").read_text()
+    line = next(x for x in readme.splitlines() if x.startswith("granbeam run scenes/identify-sweep.toml"))
+    run_line, identify_line = (part.strip() for part in line.split("&&"))
+    for command in (run_line, identify_line + " --json"):
+        done = subprocess.run([sys.executable, "-m", "granbeam", *command.split()[1:]], capture_output=True,
+                              text=True, timeout=280, cwd=tmp_path, stdin=subprocess.DEVNULL)
+        assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    values = {name: item["value"] for name, item in summary["parameters"].items()}
+    assert values["load.linear_stiffness"] == pytest.approx(2.3e6, rel=0.02)
+    assert values["load.cubic_stiffness"] == pytest.approx(-1.6e15, rel=0.05)
+    assert values["load.order"] == pytest.approx(1.493, rel=0.02)
+    written = load_parameters(tmp_path / "params.toml")
+    assert written.values() == pytest.approx(values, rel=1e-15)
