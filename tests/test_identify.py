@@ -528,3 +528,22 @@ def test_the_readme_example_runs(tmp_path):
     assert values["load.order"] == pytest.approx(1.493, rel=0.02)
     written = load_parameters(tmp_path / "params.toml")
     assert written.values() == pytest.approx(values, rel=1e-15)
+
+
+@pytest.mark.slow
+def test_identify_sweep_stays_below_escape_where_its_comments_say(tmp_path):
+    """scenes/identify-sweep.toml at the eight corners of the range a lab may meet (k_L 1e6 / 4e6,
+    q 1.2 / 1.8, beta_0 10 / 80) with the strongest softening, k_N = -3e15: the stepped sine never
+    escapes; only the soft, low-q corners escape, at 220 Hz, from the levels the file names."""
+    import itertools
+
+    escapes = {}
+    for k_l, q, beta_0 in itertools.product((1e6, 4e6), (1.2, 1.8), (10.0, 80.0)):
+        load = LoadParameters(k_l, -3e15, q, beta_0, 5.10912)
+        log = write_log(tmp_path, f"corner-{k_l:g}-{q}-{beta_0}", sweep_text(load, noise=0.0))
+        data = ident.read_identification_data(log)
+        escaped = [u.number for u in data.levels if u.why.startswith("escaped")]
+        assert all(n >= 10 for n in escaped)  # never in the stepped sine (levels 0-9)
+        if escaped:
+            escapes[(k_l, q, beta_0)] = escaped[0]
+    assert escapes == {(1e6, 1.2, 10.0): 11, (1e6, 1.2, 80.0): 12}  # 1 N and 2 N at 220 Hz
