@@ -20,7 +20,8 @@ beta_0 = 2 beta_1 / L.
 
 Stage 2, output error: the recorded program is played again on the scene's own plant
 (``granbeam.shaker_bridge.plant.NativePlant``, the rig's beam code) fed the recorded force into
-the beam, and ``scipy.optimize.least_squares`` fits the gauge strains, starting from stage 1.
+the beam, and ``scipy.optimize.least_squares`` fits the gauge strains, starting from stage 1 with its
+own bias removed (``calibrated_start``: harmonic balance of the model's simulation).
 Uncertainties: the Jacobian at the optimum scaled by the residual variance, a profile interval
 for q, the correlation matrix, the residual per gauge against the gauge noise.
 """
