@@ -32,6 +32,7 @@ COMMAND_MODULES = {
     "granbeam.shaker_bridge.import_cli": ("import",),
     "granbeam.analysis.replay_cli": ("analyze",),
     "granbeam.analysis.reproduce_cli": ("reproduce",),
+    "granbeam.analysis.identify_cli": ("identify",),
     "granbeam.fmu_model.fmu_cli": ("fmu",),
 }
 

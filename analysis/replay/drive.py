@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from granbeam.shaker_bridge.rig_log.reader import StreamedChannel
+
 from .log import RunLog
 
 CURRENT = "amplifier/current"
@@ -13,12 +15,20 @@ FORCE = "exciter/force"
 COUNTERS = ("clipped", "limited", "saturated", "escaped", "dropped", "watchdog")
 
 
+PIECE = 1 << 20  # samples read at a time (a level of any length is counted in bounded memory)
+
+
 def _at_limit(log: RunLog, name: str, limit: float | None, lo: int, hi: int) -> int | None:
     channel = log.channels.get(name)
     if channel is None or limit is None:
         return None
-    x = channel.span(lo, hi)
-    return int(np.count_nonzero(np.abs(x[np.isfinite(x)]) >= limit))
+    if isinstance(channel, StreamedChannel):  # reads only the blocks whose peak reaches the limit
+        return channel.count_at_least(limit, lo, hi)
+    total = 0
+    for p in range(lo, hi, PIECE):
+        x = channel.span(p, min(hi, p + PIECE))
+        total += int(np.count_nonzero(np.abs(x[np.isfinite(x)]) >= limit))
+    return total
 
 
 def chain_counts(log: RunLog, lo: int, hi: int) -> dict:

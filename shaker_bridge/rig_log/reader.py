@@ -2,18 +2,32 @@
 
 ``read_run(path)`` walks the file once (``mcap_file.Scanner``: damaged chunks
 and records are skipped and counted, a cut end stops the walk) and returns
-``RunContents``: each channel as one uniform array on its DAQ clock (t = index
-* dt; missing blocks reported as ``Gap`` and filled with NaN, so a sample's
-position is its time), the node statuses, the level changes, every metadata
-record, the scene (``Scene.from_dict`` of the structured record, else the
-TOML) and what the walk met. Previews are left in their chunks undecoded.
+``RunContents``: each channel on its DAQ clock (t = index * dt; missing blocks
+reported as ``Gap`` and read as NaN, so a sample's position is its time), the
+node statuses, the level changes, every metadata record, the scene
+(``Scene.from_dict`` of the structured record, else the TOML) and what the walk
+met. Previews are left in their chunks undecoded.
+
+The walk keeps no samples: it checks every block (its header, its count against
+its bytes, its index against its sequence number and log time, then its samples
+decoded once and let go) and keeps, per channel, where each block lies (the
+chunk's file position and the block's place in it). A channel's ``span(a, b)``
+inflates only the chunks holding samples a .. b (an LRU of inflated chunks, at
+most ``CHUNK_CACHE_BYTES``), so what a reader holds is what it asks for;
+``samples`` (the whole channel) is built on first use. A block that fails a check
+is dropped, counted (``RunContents.dropped_blocks``) and named in a warning; the
+rest of the log is read. Blocks outside chunks and version 1 JSON blocks are kept
+in memory as read (no granbeam writer puts them there in long logs).
 """
 
 from __future__ import annotations
 
 import json
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import orjson
@@ -21,8 +35,8 @@ import orjson
 from granbeam.fmu_model.errors import GranbeamError, ParameterError
 
 from ..scene import Scene, parse_scene
-from .codec import DecodeError, RawBlock, SampleCoding, decode_many, decode_samples
-from .mcap_file import NotMcapError, ScanReport, Scanner
+from .codec import DecodeError, RawBlock, SampleCoding, block_stats, decode_many, decode_samples
+from .mcap_file import MAGIC, NotMcapError, ScanReport, Scanner, SummaryError, read_summary
 from .schemas import (
     BLOCK_SCHEMA_NAME,
     LEVEL_SCHEMA_NAME,
@@ -89,15 +103,189 @@ class ChannelData:
         return self.first_index * self.sample_interval
 
     @property
+    def size(self) -> int:
+        """Samples the channel spans (gaps included)."""
+        return int(self.samples.size)
+
+    @property
+    def stop_index(self) -> int:
+        return self.first_index + self.size
+
+    @property
     def time(self) -> np.ndarray:
         """Sample times (s from the start of the run)."""
-        return (self.first_index + np.arange(self.samples.size)) * self.sample_interval
+        return (self.first_index + np.arange(self.size)) * self.sample_interval
 
     def span(self, start_index: int, stop_index: int) -> np.ndarray:
         """Samples with DAQ indices in [start_index, stop_index) (clipped to the channel)."""
         lo = max(0, start_index - self.first_index)
         hi = max(lo, min(self.samples.size, stop_index - self.first_index))
         return self.samples[lo:hi]
+
+
+CHUNK_CACHE_BYTES = 48 << 20  # inflated chunks kept for span reads: a level window (2^20 samples) of 11 channels, about 26 MB, fits
+
+
+class ChunkCache:
+    """Inflated chunks of one file by file position, least recently used let go past
+    ``budget`` bytes. Opened on first use (so a forked worker opens its own view)."""
+
+    def __init__(self, path: str | Path, budget: int = CHUNK_CACHE_BYTES) -> None:
+        self.path, self.budget = Path(path), budget
+        self._bodies: dict[int, bytes] = {}
+        self._size = 0
+        self._file = None
+        self._pid = None
+
+    def body(self, position: int) -> bytes:
+        body = self._bodies.pop(position, None)
+        if body is None:
+            body = self._inflate(position)
+            self._size += len(body)
+            while self._bodies and self._size > self.budget:
+                oldest = next(iter(self._bodies))
+                self._size -= len(self._bodies.pop(oldest))
+        self._bodies[position] = body  # most recent last
+        return body
+
+    def _inflate(self, position: int) -> bytes:
+        import os
+        import struct
+
+        from .mcap_file import _chunk_body
+
+        if self._file is None or self._pid != os.getpid():
+            self._file, self._pid = open(self.path, "rb"), os.getpid()
+        self._file.seek(position)
+        head = self._file.read(9)
+        if len(head) != 9:
+            raise LogError(f"{self.path}: the file changed while it was read (chunk at byte {position} is gone)")
+        _, length = struct.unpack("<BQ", head)
+        content = self._file.read(length)
+        try:
+            return _chunk_body(content, 0, len(content))
+        except ValueError as error:
+            raise LogError(f"{self.path}: the file changed while it was read (chunk at byte {position}: "
+                           f"{error})") from None
+
+
+class Blocks(NamedTuple):
+    """Where a channel's kept blocks lie, in sequence order: ``index``, ``count``, ``chunk``
+    (file position of the chunk record, -1 for a block held in ``held``), ``offset`` and
+    ``length`` of the payload in the inflated chunk (or the position in ``held``)."""
+
+    index: np.ndarray
+    count: np.ndarray
+    stop: np.ndarray
+    chunk: np.ndarray
+    offset: np.ndarray
+    length: np.ndarray
+    held: tuple
+    peak: np.ndarray  # an upper bound of each block's largest |sample|
+    bad: np.ndarray  # each block's first non-finite sample (-1: none)
+
+
+class StreamedChannel(ChannelData):
+    """A ``ChannelData`` whose samples stay in the file: ``span`` decodes the blocks it
+    covers (from chunks inflated through ``cache``), ``samples`` the whole channel (built
+    on first use and kept)."""
+
+    def __init__(self, name: str, unit: str, sample_interval: float, first_index: int, size: int, blocks: int,
+                 ended: bool, seqs: tuple, settings: tuple, metadata: dict, located: Blocks,
+                 cache: ChunkCache) -> None:
+        for key, value in (("name", name), ("unit", unit), ("sample_interval", sample_interval),
+                           ("first_index", first_index), ("blocks", blocks), ("ended", ended), ("seqs", seqs),
+                           ("settings", settings), ("metadata", metadata), ("_size", int(size)),
+                           ("_located", located), ("_cache", cache), ("_whole", None)):
+            object.__setattr__(self, key, value)
+
+    def __repr__(self) -> str:
+        return f"StreamedChannel({self.name!r}, {self._size} samples, {self.blocks} blocks)"
+
+    @property
+    def size(self) -> int:
+        return self._size
+
+    @property
+    def samples(self) -> np.ndarray:
+        if self._whole is None:
+            if self._size > MAX_SAMPLES:
+                raise LogError(f"channel {self.name}: {self._size} samples, too many to hold at once "
+                               "(a damaged or forged block index, or a log to read by spans)")
+            object.__setattr__(self, "_whole", self._read(self.first_index, self.first_index + self._size))
+        return self._whole
+
+    def span(self, start_index: int, stop_index: int) -> np.ndarray:
+        if self._whole is not None:
+            return ChannelData.span(self, start_index, stop_index)
+        return self._read(max(start_index, self.first_index), min(stop_index, self.first_index + self._size))
+
+    def _blocks_in(self, lo: int, hi: int) -> tuple[int, int]:
+        b = self._located
+        return int(np.searchsorted(b.stop, lo, side="right")), int(np.searchsorted(b.index, hi, side="left"))
+
+    def first_nonfinite(self, lo: int, hi: int) -> int | None:
+        """The first sample in lo .. hi that a block holds and that is not finite (from what the
+        walk noted of each block: nothing is read); None if there is none."""
+        first, last = self._blocks_in(lo, hi)
+        b = self._located
+        for k in np.flatnonzero(b.bad[first:last] >= 0).tolist():
+            start, count = int(b.index[first + k]), int(b.count[first + k])
+            if start + int(b.bad[first + k]) >= lo:
+                return start + int(b.bad[first + k])
+            x = self._read(max(lo, start), min(hi, start + count))  # the first bad one is before lo
+            bad = ~np.isfinite(x)
+            if bad.any():
+                return max(lo, start) + int(np.argmax(bad))
+        return None
+
+    def count_at_least(self, limit: float, lo: int, hi: int) -> int:
+        """Finite samples in lo .. hi with |x| >= ``limit``: only the blocks whose peak reaches
+        it are read."""
+        first, last = self._blocks_in(lo, hi)
+        b = self._located
+        total = 0
+        for k in (first + np.flatnonzero(b.peak[first:last] >= limit)).tolist():
+            x = self._read(max(lo, int(b.index[k])), min(hi, int(b.stop[k])))
+            total += int(np.count_nonzero(np.abs(x[np.isfinite(x)]) >= limit))
+        return total
+
+    def _read(self, lo: int, hi: int) -> np.ndarray:
+        """Samples lo .. hi (inside the channel): NaN, then every block that overlaps."""
+        out = np.full(max(0, hi - lo), np.nan)
+        if hi <= lo:
+            return out
+        b = self._located
+        first = int(np.searchsorted(b.stop, lo, side="right"))
+        last = int(np.searchsorted(b.index, hi, side="left"))
+        if last <= first:
+            return out
+        chunks, offsets, lengths = (x[first:last].tolist() for x in (b.chunk, b.offset, b.length))
+        payloads, bodies = [], {}
+        for chunk, offset, length in zip(chunks, offsets, lengths):
+            if chunk >= 0:
+                body = bodies.get(chunk)
+                if body is None:
+                    body = bodies[chunk] = memoryview(self._cache.body(chunk))
+                payloads.append(body[offset:offset + length])
+        parsed = iter(decode_many(payloads)) if payloads else iter(())
+        raws = [next(parsed) if chunk >= 0 else b.held[offset] for chunk, offset in zip(chunks, offsets)]
+        for raw in raws:
+            if isinstance(raw, DecodeError):
+                raise LogError(f"channel {self.name}: a block that read well read badly the second time "
+                               f"(the file changed while it was read?): {raw}")
+        values = decode_samples(raws)
+        starts = b.index[first:last]
+        if starts[0] >= lo and b.stop[last - 1] <= hi and values.size == hi - lo \
+                and np.all(starts == lo + np.cumsum(b.count[first:last]) - b.count[first:last]):
+            return values  # contiguous blocks filling lo .. hi exactly
+        offset = 0
+        for start, raw in zip(starts.tolist(), raws):
+            a, z = max(start, lo), min(start + raw.count, hi)
+            if z > a:
+                out[a - lo:z - lo] = values[offset + a - start:offset + z - start]
+            offset += raw.count
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,12 +303,14 @@ class RunContents:
     warnings: tuple[str, ...]
     scan: ScanReport
     undecodable: int
+    dropped_blocks: int = 0  # sample blocks that failed their checks (named in ``warnings``)
 
     @property
     def damaged(self) -> bool:
-        """True when the walk skipped a damaged part or the file has no proper end."""
+        """True when the walk skipped a damaged part, dropped a block, or the file has no proper end."""
         s = self.scan
-        return bool(s.bad_chunks or s.bad_records or s.skipped_bytes) or not s.stopped_by.startswith("end of file")
+        return bool(s.bad_chunks or s.bad_records or s.skipped_bytes or self.dropped_blocks) \
+            or not s.stopped_by.startswith("end of file")
 
     @property
     def plant(self) -> dict:
@@ -156,71 +346,251 @@ def _v1_block(payload) -> RawBlock:
     return block
 
 
-def assemble(name: str, blocks: list[RawBlock], metadata: dict, warnings: list[str]) -> tuple[ChannelData, list[Gap]]:
-    """One channel's blocks (any order) as a uniform array with its gaps."""
-    ended = any(b.eos for b in blocks)
-    data = sorted((b for b in blocks if not b.eos), key=lambda b: b.seq)
-    eos = sorted((b for b in blocks if b.eos), key=lambda b: -b.seq)  # the last one stands
-    units = {b.unit for b in data} or {b.unit for b in eos}
-    intervals = {b.dt for b in data} or {b.dt for b in eos}
+LOG_TIME_SLACK_NS = 1_000_000  # a version 2 block's log time is ns(index x dt): 1 ms of slack
+BATCH = 16384  # block payloads parsed together (bounds the parser's tables whatever a chunk holds)
+
+
+class _Columns:
+    """What the walk keeps of one channel's blocks, in file order (8 int64 a block)."""
+
+    def __init__(self) -> None:
+        from array import array
+
+        self.seq, self.index, self.count, self.eos = array("q"), array("q"), array("q"), array("q")
+        self.chunk, self.offset, self.length = array("q"), array("q"), array("q")
+        self.peak, self.bad = array("d"), array("q")  # largest |sample| (a bound), first non-finite (-1)
+        self.units: tuple[set[str], set[str]] = (set(), set())  # of data blocks, of end-of-stream blocks
+        self.intervals: tuple[set[float], set[float]] = (set(), set())
+        self.settings: dict = {}  # each distinct setting -> the first seq naming it
+        self.held: list[RawBlock] = []
+
+    def extend(self, other: _Columns) -> None:
+        """Append ``other``'s blocks (read after these)."""
+        base = len(self.held)
+        self.held += other.held
+        for name in ("seq", "index", "count", "eos", "chunk", "length", "peak", "bad"):
+            getattr(self, name).extend(getattr(other, name))
+        for chunk, offset in zip(other.chunk, other.offset):
+            self.offset.append(offset + base if chunk < 0 else offset)
+        for mine, theirs in zip(self.units + self.intervals, other.units + other.intervals):
+            mine |= theirs
+        for key, value in other.settings.items():
+            if key not in self.settings or value[0] < self.settings[key][0]:
+                self.settings[key] = value
+
+    def add_many(self, rows: list[tuple]) -> None:
+        """``add`` of each (raw, chunk, offset, length, peak, bad), the columns extended once."""
+        if any(row[1] < 0 or row[0].settings for row in rows):
+            for row in rows:
+                self.add(*row)
+            return
+        self.seq.extend([row[0].seq for row in rows])
+        self.index.extend([row[0].index for row in rows])
+        self.count.extend([row[0].count for row in rows])
+        self.eos.extend([int(row[0].eos) for row in rows])
+        self.chunk.extend([row[1] for row in rows])
+        self.offset.extend([row[2] for row in rows])
+        self.length.extend([row[3] for row in rows])
+        self.peak.extend([row[4] for row in rows])
+        self.bad.extend([row[5] for row in rows])
+        for raw, *_ in rows:
+            self.units[raw.eos].add(raw.unit)
+            self.intervals[raw.eos].add(raw.dt)
+
+    def add(self, raw: RawBlock, chunk: int, offset: int, length: int, peak: float = np.inf,
+            bad: int = -1) -> None:
+        if chunk < 0:
+            offset, length = len(self.held), 0
+            self.held.append(raw._replace(data=bytes(raw.data), missing=bytes(raw.missing)))
+        for column, value in ((self.seq, raw.seq), (self.index, raw.index), (self.count, raw.count),
+                              (self.eos, int(raw.eos)), (self.chunk, chunk), (self.offset, offset),
+                              (self.length, length), (self.peak, peak), (self.bad, bad)):
+            column.append(value)
+        self.units[raw.eos].add(raw.unit)
+        self.intervals[raw.eos].add(raw.dt)
+        for setting in raw.settings:
+            key = tuple(sorted(setting.items()))
+            if key not in self.settings or raw.seq < self.settings[key][0]:
+                self.settings[key] = (raw.seq, setting)
+
+
+def _block_problem(raw: RawBlock, log_time: int | None) -> str | None:
+    """Why a parsed block cannot be what it says (None if it can): a count its bytes cannot
+    hold (a count is at least one byte), or a log time that is not its first sample's time."""
+    if raw.kind is SampleCoding.COUNTS and not raw.count <= len(raw.data) <= 10 * raw.count:
+        return f"{len(raw.data)} bytes of ADC counts cannot hold {raw.count} samples"
+    if log_time is not None and abs(log_time - raw.index * raw.dt * 1e9) > LOG_TIME_SLACK_NS:
+        return (f"block index {raw.index} (t = {raw.index * raw.dt:.6g} s) against its log time "
+                f"{log_time / 1e9:.6g} s")
+    return None
+
+
+class _Drops:
+    """Blocks dropped by the checks, by reason (a few examples of each kept)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.reasons: dict[str, int] = {}
+        self.examples: list[str] = []
+
+    def add(self, channel: str, kind: str, detail: str) -> None:
+        self.count += 1
+        self.reasons[kind] = self.reasons.get(kind, 0) + 1
+        if len(self.examples) < 3:
+            self.examples.append(f"{channel[:60]}: {detail[:160]}")
+
+    def merge(self, other: _Drops) -> None:
+        self.count += other.count
+        for kind, n in other.reasons.items():
+            self.reasons[kind] = self.reasons.get(kind, 0) + n
+        self.examples = (self.examples + other.examples)[:3]
+
+    def warning(self) -> str | None:
+        if not self.count:
+            return None
+        kinds = ", ".join(f"{n} {k}" for k, n in sorted(self.reasons.items()))
+        return (f"dropped {self.count} sample block(s) that fail their checks ({kinds}), the rest read; "
+                f"e.g. {'; '.join(self.examples)}")
+
+
+def _check_samples(blocks: list[tuple], drops: _Drops) -> list[tuple]:
+    """The (raw, ...) entries whose samples decode (all at once; one by one if that fails),
+    each with its ``block_stats`` (peak, first bad sample) appended."""
+    try:
+        peaks, bad = block_stats([entry[0] for entry in blocks])
+        return [entry + (p, q) for entry, p, q in zip(blocks, peaks.tolist(), bad.tolist())]
+    except DecodeError:
+        pass
+    kept = []
+    for entry in blocks:
+        try:
+            peaks, bad = block_stats([entry[0]])
+            kept.append(entry + (float(peaks[0]), int(bad[0])))
+        except DecodeError as error:
+            drops.add(entry[0].channel, "with samples that do not decode", str(error))
+    return kept
+
+
+def _layout(name: str, columns: _Columns, metadata: dict, warnings: list[str], drops: _Drops, run_end: int | None,
+            cache: ChunkCache) -> tuple[ChannelData, list[Gap]]:
+    """One channel's blocks as a ``StreamedChannel`` with its gaps: duplicates (the same seq)
+    and blocks whose index does not follow from their seq, or that start inside the block
+    before them, are dropped; an end-of-stream block that claims more than the run holds is
+    dropped (``run_end``: the last sample index any channel's data reaches)."""
+    c = columns
+    seq, index, count = (np.frombuffer(x, dtype=np.int64) if len(x) else np.zeros(0, np.int64)
+                         for x in (c.seq, c.index, c.count))
+    eos = np.frombuffer(c.eos, dtype=np.int64).astype(bool) if len(c.eos) else np.zeros(0, bool)
+    chunk, offset, length, bad = (np.frombuffer(x, dtype=np.int64) if len(x) else np.zeros(0, np.int64)
+                                  for x in (c.chunk, c.offset, c.length, c.bad))
+    peak = np.frombuffer(c.peak, dtype=np.float64) if len(c.peak) else np.zeros(0)
+    units = c.units[0] or c.units[1]
+    intervals = c.intervals[0] or c.intervals[1]
     if len(units) > 1:
-        raise LogError(f"channel {name}: blocks in several units {sorted(units)}")
+        raise LogError(f"channel {name}: blocks in several units {sorted(units)[:4]}")
     if len(intervals) > 1 and (max(intervals) - min(intervals)) > 1e-9 * max(intervals):
-        raise LogError(f"channel {name}: blocks with several sample intervals {sorted(intervals)} s")
-    unit, dt = units.pop(), max(intervals)
-    unique: list[RawBlock] = []
-    for block in data:
-        if unique and block.seq == unique[-1].seq:
-            if block.index != unique[-1].index or block.data != unique[-1].data:
-                warnings.append(f"channel {name}: two different blocks with seq {block.seq}; kept the first")
+        raise LogError(f"channel {name}: blocks with several sample intervals {sorted(intervals)[:4]} s")
+    unit, dt = next(iter(units)), max(intervals)
+    data = np.flatnonzero(~eos)
+    data = data[np.argsort(seq[data], kind="stable")]
+    # duplicates: the first in file order stands
+    keep = np.ones(data.size, dtype=bool)
+    same = np.flatnonzero(seq[data][1:] == seq[data][:-1]) + 1
+    if same.size:
+        for k in same:  # a run of equal seq: compare each with the first of its run
+            j = k - 1
+            while j > 0 and seq[data[j - 1]] == seq[data[k]]:
+                j -= 1
+            a, z = data[j], data[k]
+            if (index[a], count[a], length[a]) != (index[z], count[z], length[z]):
+                warnings.append(f"channel {name}: two different blocks with seq {seq[z]}; kept the first")
+        keep[same] = False
+        data = data[keep]
+    sizes = count[data][count[data] > 0]
+    if data.size and sizes.size:
+        low, high = int(sizes.min()), int(sizes.max())
+        s, i = seq[data], index[data]
+        plausible = (i >= s * low - high) & (i <= s * high + high)
+        for k in data[~plausible]:
+            drops.add(name, "with an index its seq cannot reach", f"seq {seq[k]} at index {index[k]} "
+                      f"(blocks of {low} .. {high} samples)")
+        data = data[plausible]
+    kept, expected = [], None
+    for k in data.tolist():  # a block starting inside the one before it cannot be right
+        if expected is not None and index[k] < expected:
+            drops.add(name, "inside the block before", f"seq {seq[k]} starts at sample {index[k]}, "
+                      f"inside the previous block (which ends at {expected})")
             continue
-        unique.append(block)
-    settings = tuple(s for b in unique for s in b.settings)
-    seqs = tuple(b.seq for b in unique) + tuple(b.seq for b in eos[:1])
+        kept.append(k)
+        expected = index[k] + count[k]
+    data = np.asarray(kept, dtype=np.int64)
+    ends = np.flatnonzero(eos)
+    ends = ends[np.argsort(-seq[ends], kind="stable")]
+    if ends.size:
+        last_seq = seq[data[-1]] if data.size else -1
+        last_end = index[data[-1]] + count[data[-1]] if data.size else 0
+        low = int(sizes.min()) if sizes.size else 1
+        high = int(sizes.max()) if sizes.size else 1
+        good = []
+        for k in ends.tolist():
+            tail = seq[k] - (last_seq + 1)
+            if (run_end is not None and index[k] > max(run_end, last_end) + high) or tail < 0 \
+                    or tail > max(0, index[k] - last_end) // max(low, 1) + 1:
+                drops.add(name, "end-of-stream claiming more than the run holds",
+                          f"seq {seq[k]} at index {index[k]} (the data end at seq {last_seq}, index {last_end})")
+            else:
+                good.append(k)
+        ends = np.asarray(good, dtype=np.int64)
+    ended = bool(ends.size)
+    settings = tuple(setting for _, setting in sorted(c.settings.values(), key=lambda v: v[0]))
+    seqs = tuple(seq[data].tolist()) + tuple(seq[ends[:1]].tolist())
     gaps: list[Gap] = []
-    if not unique:
-        return ChannelData(name, unit, dt, eos[0].index if eos else 0, np.zeros(0), 0, ended, seqs,
-                           settings, metadata), gaps
-    first = unique[0]
-    if first.seq != 0:
-        gaps.append(Gap(name, 0, first.seq, 0, first.index, 0.0, first.index * dt))
-    last_seq = eos[0].seq if eos else unique[-1].seq + 1  # the EOS seq is one past the last block
-    tail = last_seq - (unique[-1].seq + 1)
-    block_size = max(b.count for b in unique)
-    stop_index = unique[-1].index + unique[-1].count
+
+    def located(rows) -> Blocks:
+        return Blocks(index[rows].copy(), count[rows].copy(), index[rows] + count[rows], chunk[rows].copy(),
+                      offset[rows].copy(), length[rows].copy(), tuple(c.held), peak[rows].copy(), bad[rows].copy())
+
+    if not data.size:
+        first_index = int(index[ends[0]]) if ends.size else 0
+        return StreamedChannel(name, unit, dt, first_index, 0, 0, ended, seqs, settings, metadata,
+                               located(data), cache), gaps
+    first, last = int(data[0]), int(data[-1])
+    if seq[first] != 0:
+        gaps.append(Gap(name, 0, int(seq[first]), 0, int(index[first]), 0.0, int(index[first]) * dt))
+    last_seq = int(seq[ends[0]]) if ends.size else int(seq[last]) + 1  # the EOS seq is one past the last block
+    tail = last_seq - (int(seq[last]) + 1)
+    block_size = int(count[data].max())
+    stop_index = int(index[last] + count[last])
     if tail > 0:  # blocks missing just before the end: up to the EOS index, else whole blocks
-        eos_index = eos[0].index if eos else stop_index
+        eos_index = int(index[ends[0]]) if ends.size else stop_index
         stop_index = eos_index if eos_index > stop_index else stop_index + tail * block_size
-    if stop_index - first.index > MAX_SAMPLES:
-        raise LogError(f"channel {name}: blocks claim {stop_index - first.index} samples "
-                       f"(index {first.index} .. {stop_index}): a damaged or forged block index")
-    values = decode_samples(unique)
-    contiguous = all(b.seq == a.seq + 1 and b.index == a.index + a.count for a, b in zip(unique, unique[1:]))
-    if contiguous and tail <= 0:
-        samples = values
-    else:
-        samples = np.full(stop_index - first.index, np.nan)
-    expected_seq, expected_index, offset = first.seq, first.index, 0
-    for block in unique:
-        if block.index < expected_index:
-            raise LogError(f"channel {name}: block seq {block.seq} starts at sample {block.index}, "
-                           f"inside the previous block (which ends at {expected_index})")
-        if block.seq != expected_seq or block.index != expected_index:
-            gaps.append(Gap(name, expected_seq, block.seq - expected_seq, expected_index,
-                            block.index - expected_index, expected_index * dt,
-                            (block.index - expected_index) * dt))
-        if samples is not values:
-            lo = block.index - first.index
-            samples[lo:lo + block.count] = values[offset:offset + block.count]
-        offset += block.count
-        expected_seq, expected_index = block.seq + 1, block.index + block.count
+    s, i, n = seq[data], index[data], count[data]
+    jumps = np.flatnonzero((s[1:] != s[:-1] + 1) | (i[1:] != i[:-1] + n[:-1])) + 1
+    for k in jumps.tolist():
+        exp_seq, exp_index = int(s[k - 1] + 1), int(i[k - 1] + n[k - 1])
+        gaps.append(Gap(name, exp_seq, int(s[k]) - exp_seq, exp_index, int(i[k]) - exp_index, exp_index * dt,
+                        (int(i[k]) - exp_index) * dt))
+    expected_seq, expected_index = int(seq[last]) + 1, int(index[last] + count[last])
     if tail > 0:
         gaps.append(Gap(name, expected_seq, tail, expected_index, stop_index - expected_index,
                         expected_index * dt, (stop_index - expected_index) * dt))
-    elif eos and eos[0].index > expected_index:
+    elif ends.size and index[ends[0]] > expected_index:
         warnings.append(f"channel {name} ends at t = {expected_index * dt:.6g} s, before the run "
-                        f"(its end-of-stream marks t = {eos[0].index * dt:.6g} s)")
-    return ChannelData(name, unit, dt, first.index, samples, len(unique), ended, seqs, settings, metadata), gaps
+                        f"(its end-of-stream marks t = {int(index[ends[0]]) * dt:.6g} s)")
+    return StreamedChannel(name, unit, dt, int(index[first]), stop_index - int(index[first]), int(data.size), ended,
+                           seqs, settings, metadata, located(data), cache), gaps
+
+
+def assemble(name: str, blocks: list[RawBlock], metadata: dict, warnings: list[str]) -> tuple[ChannelData, list[Gap]]:
+    """One channel's blocks (any order, held in memory) as a channel with its gaps (the checks
+    of ``read_run``; a dropped block is named in ``warnings``)."""
+    columns, drops = _Columns(), _Drops()
+    for raw, _, _, _, _, peak, bad in _check_samples([(raw, 0, -1, 0, 0) for raw in blocks], drops):
+        columns.add(raw, -1, 0, 0, peak, bad)
+    channel, gaps = _layout(name, columns, metadata, warnings, drops, None, ChunkCache(""))
+    if drops.count:
+        warnings.append(drops.warning())
+    return channel, gaps
 
 
 # ----------------------------------------------------------------------------- the scene
@@ -275,23 +645,32 @@ def scene_from_metadata(metadata: dict[str, dict[str, str]], warnings: list[str]
 # ----------------------------------------------------------------------------- reading
 
 
-def read_run(path: str | Path, prefix: str | None = None) -> RunContents:
-    """Read a rig log (see the module docstring); ``prefix`` keeps only channels under it."""
-    path = Path(path)
-    if not path.is_file():
-        raise ParameterError("FILE", str(path), "an existing MCAP file")
-    scanner = Scanner(path)
-    kinds: dict[int, str] = {}
+class _Collector:
+    """What the walk keeps of the messages it is given: each block checked and located
+    (``_Columns``), statuses, level changes, warnings, drops. One per process of the walk;
+    ``merge`` joins another's (a worker's) in file order."""
 
-    def kind_of(cid: int) -> str:
-        kind = kinds.get(cid)
+    def __init__(self, scanner: Scanner, prefix: str | None) -> None:
+        self.scanner, self.prefix = scanner, prefix
+        self.kinds: dict[int, str] = {}
+        self.columns: dict[str, _Columns] = {}
+        self.topics: dict[str, int] = {}
+        self.statuses: list = []
+        self.level_payloads: list[bytes] = []
+        self.warnings: list[str] = []
+        self.undecodable = 0
+        self.drops = _Drops()
+        self.pending: list = []  # (channel id, payload, chunk position, offset in it, log time) of protobuf blocks
+
+    def kind_of(self, cid: int) -> str:
+        kind = self.kinds.get(cid)
         if kind is None:
-            channel = scanner.channels.get(cid)
+            channel = self.scanner.channels.get(cid)
             if channel is None:
                 return "unknown"  # not defined yet: do not cache
-            schema = scanner.schemas.get(channel.schema_id)
+            schema = self.scanner.schemas.get(channel.schema_id)
             name = schema.name if schema is not None else ""
-            if prefix is not None and not channel.topic.startswith(f"{prefix}/"):
+            if self.prefix is not None and not channel.topic.startswith(f"{self.prefix}/"):
                 kind = "other"
             elif name == BLOCK_SCHEMA_NAME:
                 kind = "block"
@@ -306,56 +685,238 @@ def read_run(path: str | Path, prefix: str | None = None) -> RunContents:
                 kind = "preview"
             else:
                 kind = "other"
-            kinds[cid] = kind
+            self.kinds[cid] = kind
         return kind
 
-    def skip_chunk(cid: int) -> bool:  # version 2 writes previews in chunks of their own
-        return scanner.report.profile == PROFILE and kind_of(cid) == "preview"
+    def skip_chunk(self, cid: int) -> bool:  # version 2 writes previews in chunks of their own
+        return self.scanner.report.profile == PROFILE and self.kind_of(cid) == "preview"
 
-    blocks: dict[str, list[RawBlock]] = {}
-    topics: dict[str, int] = {}
-    statuses, level_payloads, warnings = [], [], []
-    undecodable = 0
-    pending: list = []  # (channel id, payload) of protobuf blocks, decoded together at the end
+    def undecoded(self, error: DecodeError) -> None:
+        self.undecodable += 1
+        if self.undecodable <= 3:
+            self.warnings.append(f"skipped a message that is not a sample block: {error}")
 
-    def take(cid: int, block) -> None:
-        nonlocal undecodable
-        if isinstance(block, DecodeError):
-            undecodable += 1
-            if undecodable <= 3:
-                warnings.append(f"skipped a message that is not a sample block: {block}")
-            return
-        blocks.setdefault(block.channel, []).append(block)
-        topics.setdefault(block.channel, cid)
+    def keep(self, entries: list[tuple]) -> None:
+        rows: dict[str, list[tuple]] = {}
+        for raw, cid, chunk, offset, length, peak, bad in _check_samples(entries, self.drops):
+            if raw.channel not in self.columns:
+                self.columns[raw.channel] = _Columns()
+                self.topics[raw.channel] = cid
+            rows.setdefault(raw.channel, []).append((raw, chunk, offset, length, peak, bad))
+        for name, found in rows.items():
+            self.columns[name].add_many(found)
+
+    def flush(self) -> None:
+        version2 = self.scanner.report.profile == PROFILE
+        entries = []
+        pending = self.pending
+        for (cid, payload, chunk, offset, log_time), raw in zip(pending, decode_many([p[1] for p in pending])):
+            if isinstance(raw, DecodeError):
+                self.undecoded(raw)
+                continue
+            problem = _block_problem(raw, log_time if version2 else None)
+            if problem is not None:
+                self.drops.add(raw.channel, "whose fields disagree", problem)
+                continue
+            entries.append((raw, cid, chunk, offset, len(payload)))
+        pending.clear()
+        self.keep(entries)
+
+    def take(self, message) -> None:
+        kind = self.kind_of(message.channel_id)
+        if kind == "block":
+            chunk, offset = self.scanner.where
+            pending = self.pending
+            if pending and (chunk != pending[-1][2] or len(pending) >= BATCH):
+                self.flush()
+            pending.append((message.channel_id, message.data, chunk, offset, message.log_time))
+            if chunk < 0:
+                self.flush()
+        elif kind == "v1":
+            try:
+                raw = _v1_block(message.data)
+            except DecodeError as error:
+                self.undecoded(error)
+                return
+            self.keep([(raw, message.channel_id, -1, 0, 0)])
+        elif kind == "status":
+            try:
+                self.statuses.append(orjson.loads(message.data))
+            except orjson.JSONDecodeError:
+                self.warnings.append("skipped an undecodable status message")
+        elif kind == "level":
+            self.level_payloads.append(bytes(message.data))
+
+    def finish(self) -> None:
+        if self.pending:
+            self.flush()
+
+    def result(self) -> tuple:
+        """What a worker sends back (picklable), for ``merge``."""
+        r = self.scanner.report
+        return (self.columns, self.topics, self.statuses, self.level_payloads, self.warnings, self.undecodable,
+                self.drops, (r.chunks, r.bad_chunks, r.bad_records, list(r.problems)),
+                dict(self.scanner.channels), dict(self.scanner.schemas))
+
+    def merge(self, part: tuple) -> None:
+        columns, topics, statuses, levels, warnings, undecodable, drops, scan, channels, schemas = part
+        for name, theirs in columns.items():
+            mine = self.columns.get(name)
+            if mine is None:
+                self.columns[name] = theirs
+                self.topics[name] = topics[name]
+            else:
+                mine.extend(theirs)
+        self.statuses += statuses
+        self.level_payloads += levels
+        self.warnings += warnings
+        self.undecodable += undecodable
+        self.drops.merge(drops)
+        r = self.scanner.report
+        r.chunks += scan[0] - scan[1]  # the walk that passed over a worker's chunks counted each as read
+        r.bad_chunks += scan[1]
+        r.bad_records += scan[2]
+        for problem in scan[3]:
+            r.note(problem)
+        for cid, channel in channels.items():
+            self.scanner.channels.setdefault(cid, channel)
+        for sid, schema in schemas.items():
+            self.scanner.schemas.setdefault(sid, schema)
+
+
+_SHARED: dict = {}  # the file a forked walk worker reads (inherited, never pickled)
+
+
+def _walk_chunks(chunks: list[tuple[int, int]]) -> tuple:
+    """A worker's part of the walk: the chunks at (file position, record length), each
+    inflated and its messages collected as the serial walk does; returns ``_Collector.result``."""
+    import mmap as _mmap
+
+    from .mcap_file import _chunk_body
+
+    path, prefix, profile, schemas, channels = _SHARED["walk"]
+    scanner = Scanner(path)
+    scanner.schemas.update(schemas)
+    scanner.channels.update(channels)
+    scanner.report.profile = profile
+    collector = _Collector(scanner, prefix)
+    with open(path, "rb") as handle:
+        buf = _mmap.mmap(handle.fileno(), 0, access=_mmap.ACCESS_READ)
+        view = memoryview(buf)
+        scanner._map, scanner._released = buf, chunks[0][0] - chunks[0][0] % _mmap.PAGESIZE if chunks else 0
+        for position, length in chunks:
+            try:
+                body = _chunk_body(view, position + 9, position + length)
+            except ValueError as error:
+                scanner.report.bad_chunks += 1
+                scanner.report.note(f"bad chunk at byte {position}: {error}")
+                continue
+            for message in scanner._chunk(memoryview(body), collector.skip_chunk, position):
+                collector.take(message)
+            collector.finish()
+            scanner.release(position + length)
+        collector.finish()
+        del view
+    return collector.result()
+
+
+def _profile(path: Path) -> str:
+    """The profile in the header record (empty if it does not read)."""
+    import struct
+
+    with open(path, "rb") as handle:
+        head = handle.read(8 + 9 + 4 + 64)
+    if len(head) < 21 or head[:8] != MAGIC or head[8] != 0x01:
+        return ""
+    (n,) = struct.unpack_from("<I", head, 17)
+    return head[21:21 + n].decode(errors="replace") if n <= 64 else ""
+
+
+def _chunk_plan(path: Path, workers: int) -> tuple[frozenset, list[list[tuple[int, int]]]]:
+    """(chunks the walk need not inflate, the data chunks split into ``workers`` parts of
+    about equal bytes, in file order) from the summary's chunk index, each entry checked
+    against the record it points at; no parts (a serial walk) if any entry does not check
+    or the log is not version 2."""
+    import struct
 
     try:
-        for message in scanner.messages(skip_chunk):
-            kind = kind_of(message.channel_id)
-            if kind == "block":
-                pending.append((message.channel_id, message.data))
-            elif kind == "v1":
-                try:
-                    take(message.channel_id, _v1_block(message.data))
-                except DecodeError as error:
-                    take(message.channel_id, error)
-            elif kind == "status":
-                try:
-                    statuses.append(orjson.loads(message.data))
-                except orjson.JSONDecodeError:
-                    warnings.append("skipped an undecodable status message")
-            elif kind == "level":
-                level_payloads.append(bytes(message.data))
+        summary = read_summary(path, chunk_indexes=True)
+    except (SummaryError, OSError):
+        return frozenset(), []
+    previews = {cid for cid, c in summary.channels.items()
+                if summary.schemas.get(c.schema_id) is not None
+                and summary.schemas[c.schema_id].name == PREVIEW_SCHEMA_NAME}
+    indexes = sorted(summary.chunk_indexes, key=lambda i: i.chunk_start_offset)
+    preview_chunks = frozenset((i.chunk_start_offset, i.chunk_length) for i in indexes
+                               if i.message_index_offsets and set(i.message_index_offsets) <= previews)
+    data = [(i.chunk_start_offset, i.chunk_length) for i in indexes
+            if (i.chunk_start_offset, i.chunk_length) not in preview_chunks]
+    if workers <= 1 or len(data) < 4 * workers or _profile(path) != PROFILE:
+        return preview_chunks, []
+    size = path.stat().st_size
+    with open(path, "rb") as handle:
+        for position, length in data:
+            handle.seek(position)
+            head = handle.read(9)
+            if len(head) != 9 or head[0] != 0x06 or 9 + struct.unpack_from("<Q", head, 1)[0] != length \
+                    or position + length > size:
+                return preview_chunks, []
+    total = sum(length for _, length in data)
+    parts, part, filled = [], [], 0
+    for chunk in data:
+        part.append(chunk)
+        filled += chunk[1]
+        if filled >= total * (len(parts) + 1) / workers and len(parts) < workers - 1:
+            parts.append(part)
+            part = []
+    parts.append(part)
+    return preview_chunks, [p for p in parts if p]
+
+
+def read_run(path: str | Path, prefix: str | None = None, workers: int | None = 1) -> RunContents:
+    """Read a rig log (see the module docstring); ``prefix`` keeps only channels under it.
+    ``workers`` > 1 (None: the cores): a finished version 2 log's data chunks are walked by
+    that many forked processes, split by the summary's chunk index (checked entry by entry;
+    the rest of the file, and any log whose index does not check, by this process)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ParameterError("FILE", str(path), "an existing MCAP file")
+    if workers is None:
+        import os
+
+        workers = max(1, len(os.sched_getaffinity(0))) if hasattr(os, "sched_getaffinity") else 1
+    scanner = Scanner(path)
+    collector = _Collector(scanner, prefix)
+    skip, parts = _chunk_plan(path, workers)
+    try:
+        if parts and "fork" in multiprocessing.get_all_start_methods():
+            summary = read_summary(path)
+            _SHARED["walk"] = (path, prefix, PROFILE, summary.schemas, summary.channels)
+            try:
+                with ProcessPoolExecutor(len(parts), mp_context=multiprocessing.get_context("fork")) as pool:
+                    futures = [pool.submit(_walk_chunks, part) for part in parts]
+                    walked = skip | {chunk for part in parts for chunk in part}
+                    for message in scanner.messages(collector.skip_chunk, walked):
+                        collector.take(message)
+                    collector.finish()
+                    for future in futures:
+                        collector.merge(future.result())
+            finally:
+                _SHARED.clear()
+        else:
+            for message in scanner.messages(collector.skip_chunk, skip):
+                collector.take(message)
+            collector.finish()
     except NotMcapError as error:
         raise LogError(f"{path}: not a readable granbeam MCAP log ({str(error).split(': ', 1)[-1]})") from None
-    if pending:
-        for (cid, _), block in zip(pending, decode_many([data for _, data in pending])):
-            take(cid, block)
+    columns, topics, drops, warnings = collector.columns, collector.topics, collector.drops, collector.warnings
+    statuses, level_payloads, undecodable = collector.statuses, collector.level_payloads, collector.undecodable
     report = scanner.report
     if undecodable > 3:
         warnings.append(f"skipped {undecodable} undecodable messages in all")
     metadata = {record.name: dict(record.metadata) for record in scanner.metadata}
     version = 2 if report.profile == PROFILE else 1
-    total = sum(len(v) for v in blocks.values())
+    total = sum(len(v.seq) for v in columns.values())
     if total == 0:
         raise LogError(f"{path}: not a readable granbeam MCAP log (no sample blocks: {report.chunks} chunks "
                        f"read, {report.bad_chunks} damaged, stopped by {report.stopped_by})")
@@ -367,13 +928,18 @@ def read_run(path: str | Path, prefix: str | None = None) -> RunContents:
                         f"{report.skipped_bytes} bytes passed over); analysed the {total} intact sample blocks")
     channels: dict[str, ChannelData] = {}
     gaps: list[Gap] = []
-    for name in sorted(blocks):
+    cache = ChunkCache(path)
+    run_end = _run_end(columns)
+    for name in sorted(columns):
         channel = scanner.channels.get(topics[name])
-        data, channel_gaps = assemble(name, blocks[name], dict(channel.metadata) if channel else {}, warnings)
+        data, channel_gaps = _layout(name, columns[name], dict(channel.metadata) if channel else {}, warnings,
+                                     drops, run_end, cache)
         channels[name] = data
         gaps.extend(channel_gaps)
-        if not data.ended and not damaged:
+        if not data.ended and not damaged and not drops.count:
             warnings.append(f"channel {name} has no end-of-stream message: the run stopped early")
+    if drops.count:
+        warnings.append(drops.warning())
     _check_recorder_summary(metadata, gaps, warnings)
     for gap in gaps:
         warnings.append(f"gap in {gap.channel}: {gap.missing_blocks} block(s) from seq {gap.first_seq}, "
@@ -386,7 +952,20 @@ def read_run(path: str | Path, prefix: str | None = None) -> RunContents:
     return RunContents(path=str(path), version=version, channels=channels, gaps=tuple(gaps),
                        statuses=tuple(s for s in statuses if isinstance(s, dict)), levels=levels,
                        metadata=metadata, scene=scene, warnings=tuple(warnings), scan=report,
-                       undecodable=undecodable)
+                       undecodable=undecodable, dropped_blocks=drops.count)
+
+
+def _run_end(columns: dict[str, _Columns]) -> int | None:
+    """The median over channels of the last sample index their data blocks reach (what an
+    end-of-stream block is held to: one forged channel cannot move it)."""
+    ends = []
+    for c in columns.values():
+        if len(c.index):
+            index, count = np.frombuffer(c.index, dtype=np.int64), np.frombuffer(c.count, dtype=np.int64)
+            eos = np.frombuffer(c.eos, dtype=np.int64).astype(bool)
+            if np.any(~eos):
+                ends.append(int(np.max((index + count)[~eos])))
+    return int(np.median(ends)) if ends else None
 
 
 def _levels(payloads: list[bytes]) -> list[dict]:
