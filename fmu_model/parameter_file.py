@@ -23,7 +23,7 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 from .errors import ParameterError
-from .parameters import BeamSystem, Damping, GranularLoad
+from .parameters import BeamSystem
 
 # file key -> (table, key) and the dataclass field each sets
 LOAD_KEYS = ("linear_stiffness", "cubic_stiffness", "order", "viscous_coefficient")
