@@ -35,6 +35,7 @@ from granbeam.fmu_model import HarmonicDrive, get_preset
 from granbeam.analysis.cli import main
 from granbeam.analysis.classify import ResponseClass
 from granbeam.fmu_model.solver import RunStatus
+from scene_text import route_scene
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -345,23 +346,13 @@ def replay_result(tmp_path_factory):
     from granbeam.shaker_bridge.direct_log import write_direct_log
     from granbeam.shaker_bridge.scene import parse_scene
 
-    scene = parse_scene("""
-[scene]
-name = "figures"
-[plant]
-order = 1.1
-damping_ratio = 0.2
-fractional = 0.1
-[program]
-frequency = 260.4
-amplitudes = [6.0, 7.5]
-holds = [0.4, 0.5]
+    scene = parse_scene(route_scene("figures", [6.0, 7.5], [0.4, 0.5], """
 [daq]
 sample_rate = 20000.0
 [force_sensor]
 [gauges]
 noise = 2e-9
-""")
+"""))
     path = write_direct_log(scene, tmp_path_factory.mktemp("figures") / "run.mcap")
     return analyse_run(read_log(path))
 

@@ -29,24 +29,15 @@ from granbeam.shaker_bridge.rig_log import codec
 from granbeam.shaker_bridge.rig_log.mcap_file import MAGIC, McapWriter, Scanner, read_summary
 from granbeam.shaker_bridge.rig_log.schemas import PROFILE
 from granbeam.shaker_bridge.scene import parse_scene
+from scene_text import route_scene
 
-SCENE = """
-[scene]
-name = "bombs"
-[plant]
-order = 1.1
-damping_ratio = 0.2
-fractional = 0.1
-[program]
-frequency = 260.4
-amplitudes = [0.6707, 0.7379]
-holds = [0.25, 0.25]
+SCENE = route_scene("bombs", [0.6707, 0.7379], [0.25, 0.25], """
 [daq]
 sample_rate = 20000.0
 block_size = 500
 [force_sensor]
 [gauges]
-"""
+""")
 
 ADDRESS_LIMIT = 1 << 30  # bytes of address space a command may map
 RSS_LIMIT_MB = 600

@@ -36,22 +36,13 @@ from granbeam.shaker_bridge.rig_log.codec import (
 from granbeam.shaker_bridge.rig_log.preview import TAPS_PER_STEP, Decimator, low_pass_taps
 from granbeam.shaker_bridge.rig_log.schemas import message_class
 from granbeam.shaker_bridge.scene import parse_scene
+from scene_text import route_scene
 
 DATA = Path(__file__).parent / "data"
 V1_LOG = DATA / "v1-rig.mcap"
 SCHEMAS = Path(__file__).parents[1] / "shaker_bridge" / "rig_log" / "schemas"
 
-SMALL_SCENE = """
-[scene]
-name = "small"
-[plant]
-order = 1.1
-damping_ratio = 0.2
-fractional = 0.1
-[program]
-frequency = 260.4
-amplitudes = [0.6707, 0.7379]
-holds = [0.05, 0.05]
+SMALL_SCENE = route_scene("small", [0.6707, 0.7379], [0.05, 0.05], """
 [daq]
 sample_rate = 20000.0
 block_size = 500
@@ -63,7 +54,7 @@ force_constant = 10.0
 force_limit = 45.0
 [force_sensor]
 [gauges]
-"""
+""")
 
 
 def _cli(*argv: str) -> tuple[int, str]:

@@ -29,25 +29,16 @@ from granbeam.shaker_bridge.recorder import Recorder, RecorderOptions
 from granbeam.shaker_bridge.rig_log import read_run, salvage
 from granbeam.shaker_bridge.scene import parse_scene
 from granbeam.shaker_bridge.zenoh_config import NetworkOptions, free_port, loopback_endpoint, open_session
+from scene_text import route_scene
 
 ROOT = Path(__file__).parents[1]
-SCENE = """
-[scene]
-name = "recorded"
-[plant]
-order = 1.1
-damping_ratio = 0.2
-fractional = 0.1
-[program]
-frequency = 260.4
-amplitudes = [0.5]
-holds = [0.1]
+SCENE = route_scene("recorded", [0.5], [0.1], """
 [daq]
 sample_rate = 10000.0
 block_size = 100
 [rig]
 prefix = "test/recorder"
-"""
+""")
 CHANNELS = (("generator/command", "V"), ("beam/displacement", "m"))
 
 

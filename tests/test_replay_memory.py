@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from granbeam.shaker_bridge.rig_log.synthetic import write_synthetic_log
+from scene_text import route_scene
 
 DURATION_S = 240.0
 CHANNELS, RATE_HZ = 11, 20_000.0
@@ -63,23 +64,13 @@ def test_workers_read_and_analyse_as_one_process(tmp_path):
     from granbeam.shaker_bridge.rig_log import read_run
     from granbeam.shaker_bridge.scene import parse_scene
 
-    scene = parse_scene("""
-[scene]
-name = "workers"
-[plant]
-order = 1.1
-damping_ratio = 0.2
-fractional = 0.1
-[program]
-frequency = 260.4
-amplitudes = [0.6707, 0.7379, 0.7546]
-holds = [0.3, 0.3, 0.3]
+    scene = parse_scene(route_scene("workers", [0.6707, 0.7379, 0.7546], [0.3, 0.3, 0.3], """
 [daq]
 sample_rate = 20000.0
 block_size = 500
 [force_sensor]
 [gauges]
-""")
+"""))
     path = write_direct_log(scene, tmp_path / "log.mcap", drop={"gauge/1": {7}}, chunk_size=16 * 1024)
     one, two = read_run(path, workers=1), read_run(path, workers=2)
     assert one.scan.chunks == two.scan.chunks > 16  # enough chunks that the walk is split

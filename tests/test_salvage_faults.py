@@ -22,24 +22,15 @@ from granbeam.shaker_bridge.direct_log import write_direct_log
 from granbeam.shaker_bridge.rig_log import read_run, salvage
 from granbeam.shaker_bridge.rig_log.mcap_file import Scanner
 from granbeam.shaker_bridge.scene import parse_scene
+from scene_text import route_scene
 
-SCENE = """
-[scene]
-name = "faults"
-[plant]
-order = 1.1
-damping_ratio = 0.2
-fractional = 0.1
-[program]
-frequency = 260.4
-amplitudes = [0.6707, 0.7379]
-holds = [0.1, 0.1]
+SCENE = route_scene("faults", [0.6707, 0.7379], [0.1, 0.1], """
 [daq]
 sample_rate = 20000.0
 block_size = 500
 [force_sensor]
 [gauges]
-"""
+""")
 
 
 @pytest.fixture(scope="module")
