@@ -162,8 +162,10 @@ class Stage1:
     rms_relative: float  # rms of the dynamic-stiffness residual / |Z|
     wall_s: float
 
-    def parameters(self) -> LoadParameters:
-        return LoadParameters(**{FIELDS[n]: e.value for n, e in self.estimates.items()})
+    def values(self) -> dict[str, float]:
+        """The estimates by FMU variable name, unchecked: harmonic balance may give a value outside
+        the model (a negative k_L, beta_0 or c under noise), which stage 2 then replaces."""
+        return {n: e.value for n, e in self.estimates.items()}
 
 
 @dataclass(frozen=True, eq=False)
@@ -229,10 +231,6 @@ class LogData:
     levels: tuple[LevelUse, ...]  # every level, why set on those left out
     stage2_end: int  # DAQ sample up to which the program is played and fitted
     force_source: str = EXCITER_FORCE  # the channel the force was read from
-
-
-def force_into_beam(log: RunLog) -> np.ndarray:
-    return _force(log)[0]
 
 
 def _force(log: RunLog) -> tuple[np.ndarray, str]:
@@ -745,7 +743,7 @@ def calibrated_start(data: Sequence[LogData], start: LoadParameters, stage1: Sta
     in a few simulations (the start-up transients, unsettled levels and harmonics that bias
     harmonic balance bias both sides alike). Each step's output-error cost is computed from the
     same simulation; the cheapest point met is returned (``start`` if none improves on it)."""
-    target = stage1.parameters().values()
+    target = stage1.values()
     current = start.values()
     best, best_cost = dict(current), math.inf
     for _ in range(iterations):
@@ -766,7 +764,7 @@ def calibrated_start(data: Sequence[LogData], start: LoadParameters, stage1: Sta
         if cost < best_cost:  # the cost need not fall at every step: along a valley it may rise first
             best, best_cost = dict(current), cost
         try:
-            again = harmonic_balance(copies, held, settle_fraction).parameters().values()
+            again = harmonic_balance(copies, held, settle_fraction).values()
         except (IdentificationError, ParameterError):
             break
         step = {n: target[n] - again[n] for n in free}
@@ -819,10 +817,9 @@ def identify(logs: Sequence[RunLog], fixed: LoadParameters = LoadParameters(), f
     levels_used = tuple(u for d in data for u in d.levels if not u.why)
     left_out = tuple(u for d in data for u in d.levels if u.why)
     begin2 = time.perf_counter()
-    start_values = stage1.parameters().values()
+    start_values = stage1.values()
     start_values.update(held)
-    starting = LoadParameters(**{FIELDS[n]: v for n, v in start_values.items()})
-    _check_order(starting.order, "stage 1 (harmonic balance)")
+    _check_order(start_values["load.order"], "stage 1 (harmonic balance)")
     for name in ("load.linear_stiffness", "load.viscous_coefficient", "damping.modal"):
         if start_values[name] < 0.0:  # a negative start is outside the model: start from the scene's
             warnings.append(f"stage 1 gave {SYMBOLS[name]} = {start_values[name]:.4g} < 0; stage 2 starts "

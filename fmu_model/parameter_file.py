@@ -25,7 +25,7 @@ from pathlib import Path
 from .errors import ParameterError
 from .parameters import BeamSystem
 
-# file key -> (table, key) and the dataclass field each sets
+# the keys of [load] and [damping] (a LoadParameters field each; [damping] modal is modal_damping)
 LOAD_KEYS = ("linear_stiffness", "cubic_stiffness", "order", "viscous_coefficient")
 DAMPING_KEYS = ("modal",)
 MAX_FILE_BYTES = 1 << 20  # a parameters file is a few hundred bytes; a larger one is not one

@@ -35,8 +35,6 @@ def register(subparsers) -> None:
 
 def import_command(args: argparse.Namespace) -> int:
     opt.check_range("--level-tolerance", args.level_tolerance, 1e-6, 0.5)
-    if args.scene.exists() and not args.scene.is_dir() and not args.scene.is_file():  # opening a FIFO would wait
-        raise opt.OptionError("--scene", f"{args.scene}: not a regular file (a scene is a TOML file)")
     opt.input_file(args.scene, "--scene", "scene file")
     from .recording_import import check_input, check_output, import_recording
     from .scene import load_scene

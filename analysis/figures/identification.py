@@ -74,15 +74,12 @@ def plot_identification(result, path: str | Path | None = None):
         bone_ax.plot([lf.use.frequency for lf in fits], 1e6 * u, "o", ms=4, label="levels (f, |U|)")
         bone_ax.legend(fontsize=7)
     bone_ax.set(xlabel="frequency (Hz)", ylabel="modal amplitude |U| (um)", title="backbone: the softening of k_N")
-    for g_index, r in enumerate(result.residuals):
-        name = next(iter(result.measured), None)
-        if name is None:
-            break
-        g = g_index % result.measured[name].shape[0]
-        key = list(result.measured)[g_index // result.measured[name].shape[0]]
-        resid = result.fitted[key][g] - result.measured[key][g]
-        res_ax.plot(1e6 * resid, lw=0.4, color=colours[g_index % len(colours)],
-                    label=f"{r.name}: rms {1e6 * r.rms:.3g}, noise {1e6 * r.noise:.3g}")
+    residuals = iter(result.residuals)  # log by log, gauge by gauge, as identify lists them
+    for key, measured in result.measured.items():
+        for g in range(measured.shape[0]):
+            r = next(residuals)
+            res_ax.plot(1e6 * (result.fitted[key][g] - measured[g]), lw=0.4, color=colours[g % len(colours)],
+                        label=f"{r.name}: rms {1e6 * r.rms:.3g}, noise {1e6 * r.noise:.3g}")
     res_ax.set(xlabel="fitted sample", ylabel="fitted - measured strain (microstrain)", title="residuals")
     res_ax.legend(fontsize=7)
     plain_ticks(amp_ax, phase_ax, bone_ax, res_ax)
