@@ -86,6 +86,16 @@ def test_entity_expansion_bomb_is_refused(good_fmu, tmp_path):
     _check(fmu, "DOCTYPE", "refused")
 
 
+def test_a_declaration_hidden_in_utf16_is_refused(good_fmu, tmp_path):
+    """The same bomb encoded in UTF-16, where '<!ENTITY' does not show in the raw bytes: refused
+    as not UTF-8 (FMI requires UTF-8) before any parser sees it."""
+    entities = "".join(f'<!ENTITY l{i} "{("&l%d;" % (i - 1)) * 10 if i else "lol"}">' for i in range(10))
+    xml = f'<?xml version="1.0" encoding="UTF-16"?><!DOCTYPE fmiModelDescription [{entities}]>' \
+          '<fmiModelDescription fmiVersion="2.0" modelName="&l9;"/>'
+    fmu = _rewrite(good_fmu, tmp_path / "laughs16.fmu", replace={"modelDescription.xml": xml.encode("utf-16")})
+    _check(fmu, "not UTF-8", "refused")
+
+
 def test_external_entity_is_refused(good_fmu, tmp_path):
     secret = tmp_path / "secret.txt"
     secret.write_text("do not read me")

@@ -115,7 +115,11 @@ def _read_capped(archive: zipfile.ZipFile, name: str, cap: int, path: Path, head
 def _description(data: bytes, path: Path) -> tuple[str, str]:
     """(fmiVersion, co-simulation modelIdentifier) of modelDescription.xml. A DTD is refused
     before parsing: an FMU needs none, and with one the parser would expand entities
-    (a billion-laughs bomb) or name external files."""
+    (a billion-laughs bomb) or name external files. The file must be UTF-8, as FMI requires: in
+    another encoding (UTF-16, say) a declaration would not show in the bytes searched."""
+    head = data[3:] if data.startswith(b"\xef\xbb\xbf") else data
+    if not head.lstrip(b" \t\r\n").startswith(b"<") or b"\x00" in data:
+        raise FmuArchiveError(f"{path}: modelDescription.xml is not UTF-8 XML (FMI requires UTF-8); refused")
     if _DTD.search(data):
         raise FmuArchiveError(f"{path}: modelDescription.xml has a DOCTYPE or ENTITY declaration (an FMU "
                               "needs none; entities can expand without bound or read local files); refused")

@@ -657,16 +657,20 @@ class Scanner:
                 elif opcode == OP_DATA_END:
                     report.stopped_by = "end of file"
                     return
-            except (ValueError, struct.error, UnicodeDecodeError, EOFError) as error:
-                report.bad_records += 1
-                report.note(f"damaged record 0x{opcode:02x} at byte {pos} ({type(error).__name__})")
-            except Exception as error:  # noqa: BLE001 - mcap's own errors on a damaged record
-                if type(error).__module__.split(".")[0] != "mcap":
-                    raise
-                report.bad_records += 1
-                report.note(f"damaged record 0x{opcode:02x} at byte {pos} ({type(error).__name__})")
+            except Exception as error:  # noqa: BLE001 - the damage of a record; anything else propagates
+                self.note_damage(opcode, pos, error)
             pos = end
         report.stopped_by = "end of file (no footer)"
+
+    def note_damage(self, opcode: int, pos: int, error: Exception) -> None:
+        """Count and note a record at byte ``pos`` that does not parse: the errors a damaged or
+        crafted record raises (a bad length, field or string, and mcap's own); any other error
+        is a bug and propagates."""
+        if not isinstance(error, (ValueError, struct.error, UnicodeDecodeError, EOFError)) \
+                and type(error).__module__.split(".")[0] != "mcap":
+            raise error
+        self.report.bad_records += 1
+        self.report.note(f"damaged record 0x{opcode:02x} at byte {pos} ({type(error).__name__})")
 
     def release(self, stop: int) -> None:
         """Let the file's pages before byte ``stop`` go from this process (every ``RELEASE_STEP``

@@ -36,7 +36,7 @@ from granbeam.fmu_model.errors import GranbeamError, ParameterError
 
 from ..scene import Scene, parse_scene
 from .codec import DecodeError, RawBlock, SampleCoding, block_stats, decode_many, decode_samples
-from .mcap_file import MAGIC, NotMcapError, ScanReport, Scanner, SummaryError, read_summary
+from .mcap_file import MAGIC, OP_CHUNK, NotMcapError, ScanReport, Scanner, SummaryError, read_summary
 from .schemas import (
     BLOCK_SCHEMA_NAME,
     LEVEL_SCHEMA_NAME,
@@ -495,15 +495,16 @@ def _layout(name: str, columns: _Columns, metadata: dict, warnings: list[str], d
     data = data[np.argsort(seq[data], kind="stable")]
     # duplicates: the first in file order stands
     keep = np.ones(data.size, dtype=bool)
-    same = np.flatnonzero(seq[data][1:] == seq[data][:-1]) + 1
-    if same.size:
-        for k in same:  # a run of equal seq: compare each with the first of its run
-            j = k - 1
-            while j > 0 and seq[data[j - 1]] == seq[data[k]]:
-                j -= 1
-            a, z = data[j], data[k]
-            if (index[a], count[a], length[a]) != (index[z], count[z], length[z]):
-                warnings.append(f"channel {name}: two different blocks with seq {seq[z]}; kept the first")
+    ordered = seq[data]
+    same = np.flatnonzero(ordered[1:] == ordered[:-1]) + 1
+    if same.size:  # a run of equal seq: each compared with the first of its run, in one pass
+        starts = np.r_[True, ordered[1:] != ordered[:-1]]
+        first_of_run = np.maximum.accumulate(np.where(starts, np.arange(ordered.size), 0))
+        a, z = data[first_of_run[same]], data[same]
+        differ = (index[a] != index[z]) | (count[a] != count[z]) | (length[a] != length[z])
+        if differ.any():
+            warnings.append(f"channel {name}: {int(differ.sum())} block(s) with the seq of an earlier, different "
+                            f"block (the first at seq {seq[z[differ][0]]}); kept the first of each")
         keep[same] = False
         data = data[keep]
     sizes = count[data][count[data] > 0]
@@ -515,6 +516,12 @@ def _layout(name: str, columns: _Columns, metadata: dict, warnings: list[str], d
             drops.add(name, "with an index its seq cannot reach", f"seq {seq[k]} at index {index[k]} "
                       f"(blocks of {low} .. {high} samples)")
         data = data[plausible]
+    if data.size:  # a forged index far past the first block would make the channel too long to read
+        beyond = index[data] + count[data] - index[data[0]] > MAX_SAMPLES
+        for k in data[beyond]:
+            drops.add(name, "past what one channel can hold", f"seq {seq[k]} at index {index[k]} "
+                      f"(more than {MAX_SAMPLES} samples after the first block)")
+        data = data[~beyond]
     kept, expected = [], None
     for k in data.tolist():  # a block starting inside the one before it cannot be right
         if expected is not None and index[k] < expected:
@@ -811,8 +818,11 @@ def _walk_chunks(chunks: list[tuple[int, int]]) -> tuple:
                 scanner.report.bad_chunks += 1
                 scanner.report.note(f"bad chunk at byte {position}: {error}")
                 continue
-            for message in scanner._chunk(memoryview(body), collector.skip_chunk, position):
-                collector.take(message)
+            try:  # as the serial walk: a record of the chunk that does not parse is damage, counted
+                for message in scanner._chunk(memoryview(body), collector.skip_chunk, position):
+                    collector.take(message)
+            except Exception as error:  # noqa: BLE001 - note_damage re-raises what is not damage
+                scanner.note_damage(OP_CHUNK, position, error)
             collector.finish()
             scanner.release(position + length)
         collector.finish()
