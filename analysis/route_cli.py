@@ -595,7 +595,7 @@ def _run_band(args: argparse.Namespace, omegas: tuple[float, ...]) -> int:
         if args.out is None:
             raise opt.OptionError("--measured", "is drawn on figure 10: give --out DIR too")
     if args.out is not None:
-        opt.output_dir(args.out, "--out")
+        opt.output_dir(args.out, "--out", writes=("*.csv", "*.json", "*.png"))
     _check_scheduler(args.scheduler)
     steps = sum(((r[4] + r[5]) * args.hold + 8 * 50) * _steps_per_period(args, w) for r, w in zip(ranges, omegas))
     opt.check_steps(steps, opt.MAX_SWEEP_STEPS, "granbeam threshold",

@@ -317,7 +317,10 @@ def read_measured_thresholds(path: str | Path) -> tuple[MeasuredThreshold, ...]:
         text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as error:
         raise ParameterError(str(path), "(unreadable)", f"a UTF-8 CSV file ({error})") from None
-    rows = list(csv.reader(text.splitlines()))
+    try:
+        rows = list(csv.reader(text.splitlines()))
+    except csv.Error as error:  # a cell past the csv module's field limit
+        raise ParameterError(str(path), "(not CSV)", f"a CSV file of columns f, F0[, label] ({error})") from None
     rows = [(i + 1, r) for i, r in enumerate(rows) if any(cell.strip() for cell in r)]
     if not rows:
         raise ParameterError(f"{path}: row 1", "(empty)", "a header row with columns f, F0[, label]")
@@ -360,7 +363,7 @@ def write_frequency_table(band: FrequencyThresholds, directory: Path) -> tuple[P
     if band.physical:
         columns += ["threshold_F0", "melnikov_F0", "escape_F0"]
     csv_path = directory / "frequency_thresholds.csv"
-    with csv_path.open("w", newline="") as handle:
+    with replacing(csv_path, "w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(columns)
         for row in rows:

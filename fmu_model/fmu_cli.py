@@ -12,8 +12,9 @@ from . import cli_options as opt
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "fmu", help="build or check the co-simulation FMU (FMI 2.0; --fmi 3 builds FMI 3.0)",
-        description="FMI 2.0 co-simulation FMU of the buried beam. The native FMU (default) is the model in C, "
-        "compiled here with the system C compiler: any FMI 2.0 master imports it, no Python needed. "
+        description="FMI 2.0 (or, with --fmi 3, FMI 3.0) co-simulation FMU of the buried beam. The native FMU "
+        "(default) is the model in C, compiled here with the system C compiler: any FMI master of its version "
+        "imports it, no Python needed. "
         "--runtime python builds the pythonfmu FMU, which needs granbeam installed in the importing Python. "
         "Both have the same variables (docs/fmu.md).",
         epilog="examples:\n  granbeam fmu build --out GranularBeam.fmu\n  granbeam fmu check GranularBeam.fmu")
@@ -27,7 +28,7 @@ def register(subparsers) -> None:
                                       "granbeam fmu build --out beam3.fmu --set modes=3 --set source.F0=2",
                                       "granbeam fmu build --parameters identified.toml --out lab.fmu"])
     build.add_argument("--runtime", choices=("native", "python"), default="native",
-                       help="native: the model in C, compiled now, for any FMI 2.0 master; "
+                       help="native: the model in C, compiled now, for any FMI master of --fmi's version; "
                        "python: pythonfmu, needs granbeam where it is imported")
     build.add_argument("--fmi", type=int, choices=(2, 3), default=2,
                        help="FMI version: 2 (FMI 2.0, default) or 3 (FMI 3.0 co-simulation, native runtime only)")

@@ -12,11 +12,12 @@ fmi2SetReal can only return fmi2OK or (by an exception) fmi2Fatal: a value out
 of range is rejected with fmi2Fatal and a message naming it; a bad
 communication step or an escape ends doStep with fmi2Discard.
 
-The slave keeps the FMI 2.0 co-simulation state machine of the native FMU
-(``PHASES``): a call out of it (fmi2Terminate before initialization,
+The slave keeps the phases of the native FMU's FMI 2.0 co-simulation state machine
+(``INSTANTIATED`` .. ``TERMINATED``): a call out of them (fmi2Terminate before initialization,
 fmi2ExitInitializationMode without enter, a step before initialization) and a
 step past the experiment's stop time or of more than
-``MAX_INTERNAL_STEPS_PER_CALL`` solver steps are refused at once with a message,
+``MAX_INTERNAL_STEPS_PER_CALL`` solver steps (with a stop time too: Python steps are slower
+than the native FMU's) are refused at once with a message,
 through an exception: the wrapper's only refusal above fmi2Discard is fmi2Fatal
 (the instance stays usable and can be freed).
 """
@@ -246,8 +247,6 @@ class GranularBeamSlave(Fmi2Slave):
                               f"the {MAX_INTERNAL_STEPS_PER_CALL} one call may take; split the step")
 
     def _step(self, current_time: float, step_size: float) -> bool:
-        if self.model is None:
-            raise ParameterError("doStep", current_time, "a call after fmi2ExitInitializationMode")
         if self.stopped:
             self._log(f"doStep at t = {current_time!r} refused: {self.stopped}; call fmi2Reset",
                       Fmi2Status.discard)

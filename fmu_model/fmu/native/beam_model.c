@@ -860,7 +860,7 @@ static double get_f64(const unsigned char **b)
 GB_API gb_status gb_serialize(gb_model *model, const gb_state *state, unsigned char *buffer, size_t size)
 {
     if (!state || !buffer) {
-        if (model) emit(model, GB_ERROR, "fmi2SerializeFMUstate: no state or no buffer");
+        if (model) emit(model, GB_ERROR, "SerializeFMUstate: no state or no buffer");
         return GB_ERROR;
     }
     size_t message = strlen(state->stop_message);
@@ -903,7 +903,7 @@ GB_API gb_status gb_deserialize(gb_model *model, const unsigned char *buffer, si
     if (!model || !state) return GB_ERROR;
     char number[40];
     snprintf(number, sizeof number, "%lu bytes", (unsigned long)size);
-    const char *expected = "bytes made by fmi2SerializeFMUstate of this FMU (granbeam native state format 1)";
+    const char *expected = "bytes made by this FMU's state serialisation (fmi2SerializeFMUstate or fmi3SerializeFMUState; granbeam native state format 1)";
     if (!buffer || size < state_bytes(0, 0, 0) || memcmp(buffer, STATE_MAGIC, 8) != 0)
         return refuse_state(model, number, expected);
     const unsigned char *b = buffer + 8;
