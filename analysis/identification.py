@@ -50,12 +50,12 @@ from .replay.level_program import find_levels
 from .replay.levels import analyse_level
 from .replay.log import RunLog
 from .replay.options import ReplayOptions
+from .signals import sine_coefficients
 
 # the parameters, by FMU variable name, and the LoadParameters field of each
 PARAMETER_NAMES = ("load.linear_stiffness", "load.cubic_stiffness", "load.order", "load.viscous_coefficient",
                    "damping.modal")
-FIELDS = dict(zip(PARAMETER_NAMES, ("linear_stiffness", "cubic_stiffness", "order", "viscous_coefficient",
-                                    "modal_damping")))
+FIELDS = {LoadParameters.variable(item.name): item.name for item in dataclasses.fields(LoadParameters)}
 SYMBOLS = dict(zip(PARAMETER_NAMES, ("k_L", "k_N", "q", "beta_0", "c")))
 EXCITER_FORCE = "exciter/force"
 FORCE_SENSOR = "force_sensor/voltage"
@@ -194,7 +194,7 @@ class Identification:
     level_fits: tuple = ()  # LevelFit per used level: measured and fitted first harmonics
 
     def parameters(self) -> LoadParameters:
-        return LoadParameters(**{FIELDS[n]: e.value for n, e in self.estimates.items()})
+        return LoadParameters.from_values({n: e.value for n, e in self.estimates.items()})
 
     def summary(self) -> dict:
         """The ``--json`` object (docs/identify.md, "Interface")."""
@@ -253,10 +253,9 @@ def _force(log: RunLog) -> tuple[np.ndarray, str]:
 
 
 def _phasor(x: np.ndarray, t: np.ndarray, omega: float) -> complex:
-    """X with x ~ Re(X e^{i omega t}) + offset (least squares)."""
-    basis = np.column_stack([np.cos(omega * t), np.sin(omega * t), np.ones_like(t)])
-    (a, b, _), *_ = np.linalg.lstsq(basis, x, rcond=None)
-    return complex(a, -b)
+    """X with x ~ Re(X e^{i omega t}) + offset (least squares): s sin + c cos is Re((c - i s) e^{i omega t})."""
+    s, c = sine_coefficients(x, t, omega)
+    return complex(c, -s)
 
 
 def read_identification_data(log: RunLog, settle_fraction: float = 0.5) -> LogData:
@@ -581,7 +580,7 @@ class _Problem:
         return out
 
     def parameters(self, z: np.ndarray) -> LoadParameters:
-        return LoadParameters(**{FIELDS[n]: v for n, v in self.values(z).items()})
+        return LoadParameters.from_values(self.values(z))
 
     def simulate(self, z: np.ndarray) -> list[np.ndarray]:
         self.evaluations += 1
@@ -747,7 +746,7 @@ def calibrated_start(data: Sequence[LogData], start: LoadParameters, stage1: Sta
     current = start.values()
     best, best_cost = dict(current), math.inf
     for _ in range(iterations):
-        parameters = LoadParameters(**{FIELDS[n]: v for n, v in current.items()})
+        parameters = LoadParameters.from_values(current)
         try:
             simulated = [simulate_strains(d, parameters) for d in data]
         except ParameterError:
@@ -778,7 +777,7 @@ def calibrated_start(data: Sequence[LogData], start: LoadParameters, stage1: Sta
             current[n] = value
         if max(abs(step[n]) / max(abs(current[n]), 1e-300) for n in free) < 1e-6:
             break
-    return LoadParameters(**{FIELDS[n]: v for n, v in best.items()})
+    return LoadParameters.from_values(best)
 
 
 # ----------------------------------------------------------------------------- the whole
@@ -811,7 +810,7 @@ def identify(logs: Sequence[RunLog], fixed: LoadParameters = LoadParameters(), f
     scene_values = scene_parameters(data[0].scene).values()
     held = {n: v for n, v in scene_values.items() if n not in names}
     held.update(fixed.values())
-    held_parameters = LoadParameters(**{FIELDS[n]: v for n, v in held.items()})
+    held_parameters = LoadParameters.from_values(held)
     stage1 = harmonic_balance(data, held_parameters, settle_fraction)
     warnings: list[str] = []
     levels_used = tuple(u for d in data for u in d.levels if not u.why)
@@ -825,7 +824,7 @@ def identify(logs: Sequence[RunLog], fixed: LoadParameters = LoadParameters(), f
             warnings.append(f"stage 1 gave {SYMBOLS[name]} = {start_values[name]:.4g} < 0; stage 2 starts "
                             "from the scene's value")
             start_values[name] = scene_values[name]
-    starting = LoadParameters(**{FIELDS[n]: v for n, v in start_values.items()})
+    starting = LoadParameters.from_values(start_values)
     if stage2:
         starting = calibrated_start(data, starting, stage1, names, held_parameters, settle_fraction)
         estimates, correlation, z, problem, info = output_error(data, starting, names)

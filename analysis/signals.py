@@ -18,12 +18,18 @@ FILTER_ORDER = 4  # Butterworth, applied forward and backward (zero phase)
 LEAKAGE_DB = 45.0  # dynamic range of the Hann Welch estimate 4 bins from a line (sidelobes ~57 dB)
 
 
-def fit_sine(samples: np.ndarray, time: np.ndarray, angular_frequency: float) -> tuple[float, float]:
-    """Amplitude and phase phi of the least-squares a sin(omega t + phi) + offset."""
+def sine_coefficients(samples: np.ndarray, time: np.ndarray, angular_frequency: float) -> tuple[float, float]:
+    """(s, c) of the least-squares s sin(omega t) + c cos(omega t) + offset."""
     design = np.column_stack([np.sin(angular_frequency * time), np.cos(angular_frequency * time),
                               np.ones_like(time)])
-    (a, b, _), *_ = np.linalg.lstsq(design, samples, rcond=None)
-    return float(math.hypot(a, b)), float(math.atan2(b, a))
+    (s, c, _), *_ = np.linalg.lstsq(design, samples, rcond=None)
+    return float(s), float(c)
+
+
+def fit_sine(samples: np.ndarray, time: np.ndarray, angular_frequency: float) -> tuple[float, float]:
+    """Amplitude and phase phi of the least-squares a sin(omega t + phi) + offset."""
+    s, c = sine_coefficients(samples, time, angular_frequency)
+    return float(math.hypot(s, c)), float(math.atan2(c, s))
 
 
 def lowpass(fs: float, cutoff: float):

@@ -67,6 +67,15 @@ class LoadParameters:
                 if getattr(self, item.name) is not None}
 
     @classmethod
+    def from_values(cls, values: dict[str, float]) -> LoadParameters:
+        """The inverse of ``values``: from a dict keyed by FMU variable name (``load.order``, ...)."""
+        by_variable = {cls.variable(item.name): item.name for item in fields(cls)}
+        unknown = sorted(set(values) - set(by_variable))
+        if unknown:
+            raise ParameterError("parameter", unknown[0], ", ".join(by_variable))
+        return cls(**{by_variable[name]: value for name, value in values.items()})
+
+    @classmethod
     def of(cls, system: BeamSystem) -> LoadParameters:
         """Every value of ``system``'s load and damping (its modal damping must be given)."""
         load = system.load

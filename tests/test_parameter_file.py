@@ -84,3 +84,11 @@ def test_simulate_and_melnikov_take_the_file(tmp_path):
     result = subprocess.run([sys.executable, "-m", "granbeam", "simulate", "--preset", "experiment-h45",
                              "--parameters", str(bad)], capture_output=True, text=True, timeout=120)
     assert result.returncode == 2 and result.stderr.count("\n") == 1 and "load.order" in result.stderr
+
+
+def test_values_by_variable_name_round_trip():
+    """``from_values`` is the inverse of ``values`` (the FMU variable names identify and the FMU use)."""
+    assert LoadParameters.from_values(IDENTIFIED.values()) == IDENTIFIED
+    assert LoadParameters.from_values({"load.order": 1.25}) == LoadParameters(order=1.25)
+    with pytest.raises(ParameterError, match="load.ordr"):
+        LoadParameters.from_values({"load.ordr": 1.25})
