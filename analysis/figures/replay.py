@@ -39,11 +39,7 @@ def gauge_strain(result: ReplayResult, name: str, start: int, stop: int) -> tupl
     channel = log.channels[name]
     y = channel.span(start, stop)
     t = (max(start, channel.first_index) + np.arange(y.size)) * channel.sample_interval
-    if result.strain_unit == "strain" and log.scene is not None and log.scene.gauges is not None:
-        from granbeam.shaker_bridge.chain import bridge_strain
-
-        y = bridge_strain(y, log.scene.gauges.gauge_factor, log.scene.gauges.excitation)
-    return t, y
+    return t, gauge_strain_values(result, y)
 
 
 def _read_channel(result: ReplayResult) -> str:

@@ -46,14 +46,26 @@ def gauges_of(log: RunLog) -> Gauges | None:
 
 
 
+def gap_spans(log: RunLog, channel: ChannelData, lo: int, hi: int) -> list[tuple[int, int]]:
+    """The recorded gaps of ``channel`` inside lo..hi, as merged [start, stop) index spans."""
+    spans = sorted((max(lo, g.start_index), min(hi, g.start_index + g.missing_samples)) for g in log.gaps
+                   if g.channel == channel.name)
+    merged: list[list[int]] = []
+    for a, b in spans:
+        if b <= a:
+            continue
+        if merged and a <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    return [(a, b) for a, b in merged]
+
+
 def gap_mask(log: RunLog, channel: ChannelData, lo: int, hi: int) -> np.ndarray:
     """True where samples lo..hi of ``channel`` fall in a recorded gap."""
     mask = np.zeros(hi - lo, dtype=bool)
-    for gap in log.gaps:
-        if gap.channel == channel.name:
-            a, b = max(lo, gap.start_index), min(hi, gap.start_index + gap.missing_samples)
-            if b > a:
-                mask[a - lo:b - lo] = True
+    for a, b in gap_spans(log, channel, lo, hi):
+        mask[a - lo:b - lo] = True
     return mask
 
 

@@ -57,7 +57,7 @@ from ..signals import (delay_section, fit_sine, lowpass, noise_density, noise_ga
                        stroboscopic_section)
 from ..spectra import welch_spectrum
 from .drive import chain_counts, chain_status
-from .gauges import Gauges, coherence, filtered_strain, gap_mask, gauges_of
+from .gauges import Gauges, coherence, filtered_strain, gap_mask, gap_spans, gauges_of
 from granbeam.shaker_bridge.rig_log.reader import StreamedChannel
 
 from .log import ChannelData, RunLog
@@ -100,21 +100,6 @@ def _force_amplitude(log: RunLog, level: Level, window: tuple[int, int]) -> tupl
         force = level.amplitude * scene.force_per_volt
     return force, sensor
 
-
-
-def _gap_spans(log: RunLog, channel: ChannelData, lo: int, hi: int) -> list[tuple[int, int]]:
-    """The recorded gaps of ``channel`` inside lo..hi, as merged [start, stop) index spans."""
-    spans = sorted((max(lo, g.start_index), min(hi, g.start_index + g.missing_samples)) for g in log.gaps
-                   if g.channel == channel.name)
-    merged: list[list[int]] = []
-    for a, b in spans:
-        if b <= a:
-            continue
-        if merged and a <= merged[-1][1]:
-            merged[-1][1] = max(merged[-1][1], b)
-        else:
-            merged.append([a, b])
-    return [(a, b) for a, b in merged]
 
 
 def _longest_clean(gaps: list[tuple[int, int]], lo: int, hi: int) -> tuple[int, int]:
@@ -256,7 +241,7 @@ def analyse_level(log: RunLog, level: Level, gauges: Gauges | None,
     if hi - lo < options.min_periods * period_samples:
         return LevelAnalysis(level, None, note=f"only {max(0, hi - lo)} samples of the centre gauge "
                              f"in this level (< {options.min_periods} drive periods)")
-    a, b, periods, note, clean = _window(level, lo, hi, _gap_spans(log, centre, lo, hi), period_samples, options)
+    a, b, periods, note, clean = _window(level, lo, hi, gap_spans(log, centre, lo, hi), period_samples, options)
     if periods < options.min_periods:
         return LevelAnalysis(level, None, note=note, chain=chain_counts(log, lo, hi))
     sp = options.samples_per_period
@@ -319,7 +304,7 @@ def displacement_level(log: RunLog, level: Level, options: ReplayOptions = Repla
     if hi - lo < options.min_periods * period_samples:
         return LevelAnalysis(level, None, note=f"only {max(0, hi - lo)} samples of {DISPLACEMENT} "
                              f"in this level (< {options.min_periods} drive periods)")
-    a, b, periods, note, _ = _window(level, lo, hi, _gap_spans(log, channel, lo, hi), period_samples, options)
+    a, b, periods, note, _ = _window(level, lo, hi, gap_spans(log, channel, lo, hi), period_samples, options)
     if periods < options.min_periods:
         return LevelAnalysis(level, None, note=note, chain=chain_counts(log, lo, hi))
     sp = options.samples_per_period
