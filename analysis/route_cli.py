@@ -474,6 +474,20 @@ def _why_no_chaos(result: ThresholdResult, args) -> dict | None:
             "reference_damping": why.reference_damping, "highest_period": why.highest_period}
 
 
+def _check_search_options(args: argparse.Namespace) -> None:
+    """``--start``, ``--stop``, ``--coarse-step``, ``--fine-step``: each > 0 where given."""
+    for name, value in (("--start", args.start), ("--stop", args.stop), ("--coarse-step", args.coarse_step),
+                        ("--fine-step", args.fine_step)):
+        if value is not None:
+            opt.check_range(name, value, 0.0, low_open=True)
+
+
+def _range_of(options) -> dict:
+    """A search's F1 range (``ThresholdOptions``) as the JSON report gives it."""
+    return {"start": options.start, "stop": options.stop, "coarse_step": options.coarse_step,
+            "fine_step": options.fine_step}
+
+
 def run_threshold(args: argparse.Namespace) -> int:
     _check_counts(args)
     _omega_from_frequency(args)
@@ -483,10 +497,7 @@ def run_threshold(args: argparse.Namespace) -> int:
     orders = _orders(args)
     if args.omega is not None:
         opt.check_range("--omega", args.omega, 0.0, low_open=True)
-    for name, value in (("--start", args.start), ("--stop", args.stop), ("--coarse-step", args.coarse_step),
-                        ("--fine-step", args.fine_step)):
-        if value is not None:
-            opt.check_range(name, value, 0.0, low_open=True)
+    _check_search_options(args)
     fig5 = _fig5_levels(args.fig5)
     checked = [_checked_range(args, q, args.omega) for q in orders]  # a physical preset's follow each order's Melnikov F1
     ranges = [c[:4] for c in checked]
@@ -529,17 +540,14 @@ def run_threshold(args: argparse.Namespace) -> int:
     factor = preset.beam_system.drive_factor if preset.physical else None
     unit = " N" if preset.physical else ""
     rows = []
-    def range_of(o: ThresholdOptions) -> dict:
-        return {"start": o.start, "stop": o.stop, "coarse_step": o.coarse_step, "fine_step": o.fine_step}
-
     for r, retry, o in zip(results, retries, per_order):
         row = r.summary()
-        row.update(verdict=_verdict(r, o, retry, unit, factor), retry=retry, range=range_of(o),
+        row.update(verdict=_verdict(r, o, retry, unit, factor), retry=retry, range=_range_of(o),
                    step_failed_F1=_step_failed(r).amplitude if _step_failed(r) is not None else None,
                    why_no_chaos=_why_no_chaos(r, args))
         rows.append(row)
     report = dict(rows[0]) if len(rows) == 1 else {"preset": args.preset}
-    report.update(table=rows, wall_s=wall, range=range_of(options))
+    report.update(table=rows, wall_s=wall, range=_range_of(options))
     if args.out is not None:
         from .figures.route import write_route_outputs  # matplotlib only when drawing
 
@@ -575,10 +583,7 @@ def run_threshold(args: argparse.Namespace) -> int:
 def _run_band(args: argparse.Namespace, omegas: tuple[float, ...]) -> int:
     """``threshold --frequencies | --omegas``: ``granbeam.analysis.thresholds.frequency_thresholds``
     over the band at one order, its table, figure 10 and the verdict at each frequency."""
-    for name, value in (("--start", args.start), ("--stop", args.stop), ("--coarse-step", args.coarse_step),
-                        ("--fine-step", args.fine_step)):
-        if value is not None:
-            opt.check_range(name, value, 0.0, low_open=True)
+    _check_search_options(args)
     if args.fig5 is not None:
         raise opt.OptionError("--fig5", "draws figure 5 of one order at one frequency: leave out --frequencies/--omegas")
     order = _orders(args)[0]
@@ -632,7 +637,7 @@ def _run_band(args: argparse.Namespace, omegas: tuple[float, ...]) -> int:
     rows = band.rows()
     for row, r, o, retry in zip(rows, results, options, retries):
         row.update(verdict=_verdict(r, o, retry, unit, band.drive_factor), retry=retry,
-                   range={"start": o.start, "stop": o.stop, "coarse_step": o.coarse_step, "fine_step": o.fine_step},
+                   range=_range_of(o),
                    why_no_chaos=_why_no_chaos(r, args))
     report = {"preset": args.preset, "q": band.order, "band": rows, "wall_s": wall}
     if args.out is not None:
