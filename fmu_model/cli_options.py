@@ -258,23 +258,33 @@ def add_json(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print a JSON summary only")
 
 
+def read_parameters_file(path):
+    """``--parameters PARAMS.toml`` read and checked as that option (a readable regular file, its
+    keys and values in range)."""
+    from .parameter_file import load_parameters
+
+    path = input_file(path, "--parameters", "parameters file")
+    try:
+        return load_parameters(path)
+    except ParameterError as error:
+        raise OptionError("--parameters", str(error).removeprefix("--parameters = ")) from None
+
+
 def load_from_args(args: argparse.Namespace):
     """The ``LoadParameters`` of ``--parameters PARAMS.toml`` (None without it), checked as that
     option: the file reads, its values are in range, and the preset is a physical one."""
-    from .parameter_file import load_parameters
     from .presets import get_preset
 
     parameters = getattr(args, "parameters", None)
     if parameters is None:
         return None
-    path = input_file(parameters, "--parameters")
     with named():
         preset = get_preset(args.preset)
     if not preset.physical:
         raise OptionError("--parameters", f"needs a physical preset ({', '.join(PHYSICAL_PRESETS)}); "
                           f"'{preset.name}' is per unit mass")
+    load = read_parameters_file(parameters)
     try:
-        load = load_parameters(path)
         preset.with_load(load)
     except ParameterError as error:
         raise OptionError("--parameters", str(error)) from None

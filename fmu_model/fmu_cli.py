@@ -85,14 +85,7 @@ def parameter_settings(path: str | None) -> dict:
     ``damping.modal`` comes with ``damping.measured = true``, which makes the FMU use it."""
     if path is None:
         return {}
-    from .errors import ParameterError
-    from .parameter_file import load_parameters
-
-    opt.input_file(path, "--parameters", "parameters file")
-    try:
-        values = load_parameters(path).values()
-    except ParameterError as error:
-        raise opt.OptionError("--parameters", str(error).removeprefix("--parameters = ")) from None
+    values = opt.read_parameters_file(path).values()
     if "damping.modal" in values:
         values["damping.measured"] = True
     return values
