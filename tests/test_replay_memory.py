@@ -1,16 +1,22 @@
-"""The replay in bounded memory, for real: a full-chain log whose samples alone (as float64)
-would take more than the resident-memory bound set here is analysed by ``granbeam analyze``
-in a child process that stays under it.
+"""The replay in bounded memory, for real: ``granbeam analyze`` runs in child processes on two
+full-chain logs of the same layout and level length, and the long one's peak RSS may exceed the
+short one's by far less than its extra samples would take.
 
-The log: the default scene's 11 channels at 20 kHz for 240 s (52.8 M samples: 422 MB as
-float64, about 1.1 GB at the 21 bytes a sample of holding every decoded sample), written
-from synthetic signals (``rig_log.synthetic``, 10 levels of 24 s, blocks of 10,000 samples
-so that it is written in seconds). The bound, 400 MB of peak RSS (``os.wait4`` of the child),
-is below the samples alone; the child runs under an address-space limit (``RLIMIT_AS``) of
-1.5 GiB as well. What it must find: period 1 on every level, the gauges in phase (what the
-synthetic signals are), and every sample counted. A first run on a short log of the same
-layout fills numba's disk cache, so that the run measured holds what the replay needs, not the
-one-off compilation of its kernels, which a fresh checkout pays once."""
+The logs: the default scene's 11 channels at 20 kHz, written from synthetic signals
+(``rig_log.synthetic``, levels of 24 s, blocks of 10,000 samples so that they are written in
+seconds): 2 levels (48 s) and 10 levels (240 s: 52.8 M samples, 422 MB as float64, about 1.1 GB
+at the 21 bytes a sample of holding every decoded sample). The bound is on the long log's share
+above the short one's peak, both measured in the same run (``os.wait4`` of the child: the largest
+of it and its forked workers): the interpreter, the libraries' mapped pages and the compiled
+kernels are in both, and what they take depends on the machine (a shared library's pages count
+once read, and how much is read around a page differs between kernels and file systems), so a
+bound on the absolute peak would measure the machine. The eight extra levels' samples take
+338 MB as float64; the bound, 100 MB, leaves the fixed-size summaries that grow with the log
+(the block index, the 1 kHz previews) and the walk's mapped pages. The child
+also runs under an address-space limit (``RLIMIT_AS``) of 1.5 GiB. What it must find: period 1
+on every level, the gauges in phase (what the synthetic signals are), and every sample counted.
+A first run on the short log fills numba's disk cache, so that neither run measured pays the
+one-off compilation of the kernels, which a fresh checkout pays once."""
 
 from __future__ import annotations
 
@@ -19,6 +25,7 @@ import os
 import resource
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,37 +33,44 @@ import pytest
 from granbeam.shaker_bridge.rig_log.synthetic import write_synthetic_log
 from scene_text import route_scene
 
-DURATION_S = 240.0
+LEVEL_S, SHORT_LEVELS, LONG_LEVELS = 24.0, 2, 10
 CHANNELS, RATE_HZ = 11, 20_000.0
-RSS_LIMIT_MB = 400.0
+GROWTH_LIMIT_MB = 100.0
 ADDRESS_LIMIT = 3 << 29  # 1.5 GiB
 
 
 @pytest.fixture(scope="module")
 def long_log(tmp_path_factory):
-    return write_synthetic_log(tmp_path_factory.mktemp("long") / "long.mcap", DURATION_S, block_size=10_000)
+    return write_synthetic_log(tmp_path_factory.mktemp("long") / "long.mcap", LEVEL_S * LONG_LEVELS,
+                               levels=LONG_LEVELS, block_size=10_000)
 
 
-def test_a_log_larger_than_the_memory_bound_is_analysed_within_it(long_log, tmp_path):
-    samples = int(CHANNELS * RATE_HZ * DURATION_S)
-    assert samples * 8 / 1e6 > RSS_LIMIT_MB  # holding the samples whole could not pass
-    warm = write_synthetic_log(tmp_path / "warm.mcap", 10.0, block_size=10_000)
-    subprocess.run([sys.executable, "-m", "granbeam", "analyze", str(warm), "--json"], check=True,
-                   capture_output=True, timeout=600)
-    out = tmp_path / "summary.json"
+def analyze(path, out):
+    """``granbeam analyze PATH --json`` in a child under ``ADDRESS_LIMIT``: (its summary, its
+    peak RSS in MB)."""
     with open(out, "w") as stdout:
-        proc = subprocess.Popen([sys.executable, "-m", "granbeam", "analyze", str(long_log), "--json"],
+        proc = subprocess.Popen([sys.executable, "-m", "granbeam", "analyze", str(path), "--json"],
                                 stdout=stdout, stderr=subprocess.PIPE,
                                 preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_AS, (ADDRESS_LIMIT,) * 2))
         err = proc.stderr.read().decode()
         _, status, usage = os.wait4(proc.pid, 0)
-        proc.returncode = os.waitstatus_to_exitcode(status)
-    assert proc.returncode == 0, err[-2000:]
-    peak_mb = usage.ru_maxrss / 1024.0
-    assert peak_mb < RSS_LIMIT_MB, f"peak RSS {peak_mb:.0f} MB"
-    summary = json.loads(out.read_text())
+    assert os.waitstatus_to_exitcode(status) == 0, err[-2000:]
+    return json.loads(Path(out).read_text()), usage.ru_maxrss / 1024.0
+
+
+def test_a_log_larger_than_the_memory_bound_is_analysed_within_it(long_log, tmp_path):
+    extra = int(CHANNELS * RATE_HZ * LEVEL_S * (LONG_LEVELS - SHORT_LEVELS))
+    assert extra * 8 / 1e6 > 3 * GROWTH_LIMIT_MB  # holding the extra samples could not pass
+    short_log = write_synthetic_log(tmp_path / "short.mcap", LEVEL_S * SHORT_LEVELS, levels=SHORT_LEVELS,
+                                    block_size=10_000)
+    analyze(short_log, tmp_path / "warm.json")
+    _, floor_mb = analyze(short_log, tmp_path / "short.json")
+    summary, peak_mb = analyze(long_log, tmp_path / "long.json")
+    assert peak_mb - floor_mb < GROWTH_LIMIT_MB, \
+        f"peak RSS {peak_mb:.0f} MB on the long log, {floor_mb:.0f} MB on the short one ({os.cpu_count()} CPUs)"
+    samples = int(CHANNELS * RATE_HZ * LEVEL_S * LONG_LEVELS)
     assert sum(c["samples"] for c in summary["channels"].values()) == samples
-    assert [level["label"] for level in summary["levels"]] == ["P1"] * 10
+    assert [level["label"] for level in summary["levels"]] == ["P1"] * LONG_LEVELS
     assert all(level["gauges_in_phase"] for level in summary["levels"])
     assert not summary["salvaged"] and summary["gaps"] == []
 
