@@ -10,6 +10,8 @@
 
 #define GB_PI 3.14159265358979323846
 #define MAX_REFINEMENTS 40
+#define PREFILTER 16 /* memory.PREFILTER */
+#define UNDERFLOW 746.0 /* exp(-z) rounds to +0 for every z above it */
 
 /* memory._trapezoid_nodes: nodes s and weights w of k(t) on 1/ratio <= t <= 1 at a
  * spacing; returns the count (allocated into *s, *w) or -1 when out of memory. */
@@ -40,6 +42,21 @@ static long trapezoid_nodes(double beta, double spacing, double tolerance, doubl
     *s_out = s;
     *w_out = w;
     return count;
+}
+
+/* |sum_i w_i exp(-s_i t) - k(t)| / k(t) <= limit at every stride-th point t of the grid */
+static int within_tolerance(const double *s, const double *w, long kept, const double *grid, const double *exact,
+                            long grid_size, long stride, double limit)
+{
+    for (long g = 0; g < grid_size; g += stride) {
+        double approx = 0.0, t = grid[g];
+        for (long i = 0; i < kept; ++i) {
+            double z = t * s[i];
+            if (z < UNDERFLOW) approx += exp(-z) * w[i];  /* past it exp(-z) is +0: no term */
+        }
+        if (!(fabs(approx - exact[g]) / exact[g] <= limit)) return 0;
+    }
+    return 1;
 }
 
 GB_API int gb_soe_build(gb_soe *soe, double beta, double min_lag, double horizon, double tolerance, char *message,
@@ -91,13 +108,10 @@ GB_API int gb_soe_build(gb_soe *soe, double beta, double min_lag, double horizon
                 ++kept;
             }
         }
-        /* the largest relative error on the grid; the first point past the tolerance decides */
-        int fits = 1;
-        for (long g = 0; g < grid_size && fits; ++g) {
-            double approx = 0.0, t = grid[g];
-            for (long i = 0; i < kept; ++i) approx += exp(-t * s[i]) * w[i];
-            if (!(fabs(approx - exact[g]) / exact[g] <= tolerance)) fits = 0;
-        }
+        /* every PREFILTER-th grid point first (with memory.py's slack), then the whole grid; the
+         * first point past the tolerance decides */
+        int fits = within_tolerance(s, w, kept, grid, exact, grid_size, PREFILTER, tolerance * (1.0 + 1e-9))
+                   && within_tolerance(s, w, kept, grid, exact, grid_size, 1, tolerance);
         if (fits) {
             double scale = pow(horizon, beta - 1.0);
             soe->size = (int)kept;
