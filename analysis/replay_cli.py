@@ -42,11 +42,13 @@ def run(args: argparse.Namespace) -> int:
     if args.report is not None:
         opt.output_dir(args.report, "--report", writes=REPORT_FILES)
 
-    from .replay import ReplayOptions, analyse_run, read_log
+    from .replay.log import read_log
+
+    log = read_log(args.file, workers=args.workers)  # refused before the analysis's imports if not a log
+    from .replay.levels import ReplayOptions, analyse_run
 
     with opt.named(settle_fraction="--settle"):
         options = ReplayOptions(settle_fraction=args.settle)
-    log = read_log(args.file, workers=args.workers)
     result = analyse_run(log, options, workers=args.workers)
     summary = result.summary()
     if args.report is not None:

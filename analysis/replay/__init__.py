@@ -6,21 +6,15 @@ page with the figures of ``granbeam.analysis.figures.replay``; ``granbeam analyz
 (``granbeam.analysis.replay_cli``). See docs/replay.md.
 """
 
-from .levels import (
-    GaugeCoherence,
-    Level,
-    LevelAnalysis,
-    ReplayOptions,
-    ReplayResult,
-    analyse_level,
-    analyse_run,
-    find_levels,
-    melnikov_threshold,
-)
-from .log import ChannelData, Gap, LogError, RunLog, read_log
+from granbeam.fmu_model.lazy import lazy_exports
 
-__all__ = [
-    "ChannelData", "Gap", "GaugeCoherence", "Level", "LevelAnalysis", "LogError", "ReplayOptions",
-    "ReplayResult", "RunLog", "analyse_level", "analyse_run", "find_levels", "melnikov_threshold",
-    "read_log",
-]
+# loaded on first use: reading a log (``log``) does not pay for the analysis's scipy imports, so a
+# file that is not a log is refused before them
+_EXPORTS = {
+    **dict.fromkeys(("GaugeCoherence", "Level", "LevelAnalysis", "ReplayOptions", "ReplayResult", "analyse_level",
+                     "analyse_run", "find_levels", "melnikov_threshold"), "levels"),
+    **dict.fromkeys(("ChannelData", "Gap", "LogError", "RunLog", "read_log"), "log"),
+}
+__all__ = sorted(_EXPORTS)
+
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
