@@ -13,10 +13,10 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-from scipy.signal import lfilter
 
 from granbeam.fmu_model.errors import ParameterError
 
+from .chain_kernels import first_order_section
 from .layout import NodeRole
 from .plant_protocol import Plant
 from .scene import (
@@ -172,18 +172,22 @@ class Amplifier(_OneToOne):
         self.clip = spec.clip if spec else None
         self.bandwidth = spec.bandwidth if spec else None
         self.clipped = 0  # samples that hit the clip
-        if self.bandwidth is None:
-            self._b = np.array([self.gain])
-            self._a = np.array([1.0])
-            self._state = np.zeros(0)
-        else:
+        self._section = None  # (b0, b1, a1) of the filter
+        self._state = 0.0
+        if self.bandwidth is not None:
             dt = 1.0 / sample_rate
             tau = 1.0 / (2.0 * math.pi * self.bandwidth)
             a = math.exp(-dt / tau)
             c = tau / dt * (1.0 - a)
-            self._b = self.gain * np.array([1.0 - c, c - a])
-            self._a = np.array([1.0, -a])
-            self._state = np.zeros(1)
+            self._section = (self.gain * (1.0 - c), self.gain * (c - a), -a)
+
+    @property
+    def coefficients(self) -> tuple[np.ndarray, np.ndarray]:
+        """(b, a) of the discrete filter, as scipy.signal.lfilter takes them (A/V)."""
+        if self._section is None:
+            return np.array([self.gain]), np.array([1.0])
+        b0, b1, a1 = self._section
+        return np.array([b0, b1]), np.array([1.0, a1])
 
     def response(self, frequency: float) -> complex:
         """Steady-state transfer i/v at ``frequency`` (Hz) of the continuous filter (A/V)."""
@@ -192,8 +196,9 @@ class Amplifier(_OneToOne):
         return self.gain / complex(1.0, frequency / self.bandwidth)
 
     def process(self, command: np.ndarray) -> np.ndarray:
-        if self._state.size:
-            current, self._state = lfilter(self._b, self._a, command, zi=self._state)
+        if self._section is not None:
+            current, self._state = first_order_section(*self._section, np.asarray(command, dtype=float),
+                                                       self._state)
         else:
             current = self.gain * command
         if self.clip is not None:

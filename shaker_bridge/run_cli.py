@@ -181,6 +181,9 @@ def _check_disk(scene, duration: float, out: Path, force: bool) -> str:
 
 def run_command(args: argparse.Namespace) -> int:
     scene, out = _check_run(args)
+    from granbeam.fmu_model.lazy import load_numba_target_without_extras
+
+    load_numba_target_without_extras()
     from .pacing import Pacing
     from .recorder import RecorderOptions
     from .rig import Rig, RunOptions

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 import zenoh
 from mcap.reader import make_reader
+from scipy.signal import lfilter
 
 from granbeam.fmu_model import HarmonicDrive, Solver, SolverOptions
 from granbeam.fmu_model.errors import GranbeamError, ParameterError
@@ -179,6 +180,7 @@ def test_amplifier_filter_is_exact_for_a_ramp():
     tau = 1.0 / (2 * np.pi * bandwidth)
     exact = gain * (t - tau * (1.0 - np.exp(-t / tau)))
     assert np.max(np.abs(current - exact)) < 1e-12 * gain  # round-off only
+    assert np.array_equal(current, lfilter(*amp.coefficients, t))  # scipy's samples
 
 
 def test_generator_phase_is_continuous_and_override_holds_until_next_level():

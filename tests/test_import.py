@@ -111,7 +111,7 @@ def test_rig_log_with_force_sensor_and_strain_imports_to_the_same_classes(rig, t
     assert run_import(csv, "--scene", scene_file, "--out", out) == 0
     replay = analyze(out)
     amplifier = Amplifier(scene.amplifier, FS)
-    gain = abs(freqz(amplifier._b, amplifier._a, worN=[2.0 * math.pi * 260.4 / FS])[1][0])
+    gain = abs(freqz(*amplifier.coefficients, worN=[2.0 * math.pi * 260.4 / FS])[1][0])
     assert [lv["label"] for lv in replay["levels"]] == [lv["label"] for lv in original["levels"]]
     for a, b in zip(replay["levels"], original["levels"]):
         assert abs(a["start_s"] - b["start_s"]) * FS <= 10
