@@ -1,22 +1,22 @@
-"""The replay in bounded memory, for real: ``granbeam analyze`` runs in child processes on two full-
-chain logs of the same layout and level length, and the long one's peak RSS may exceed the short
-one's by far less than its extra samples would take.
+"""The replay in bounded memory, for real: ``granbeam analyze`` runs in child processes on two
+full-chain logs of the same layout and level length, and the long one's peak RSS may exceed the
+short one's by far less than its extra samples would take.
 
 The logs: the default scene's 11 channels at 20 kHz, written from synthetic signals
 (``rig_log.synthetic``, levels of 24 s, blocks of 10,000 samples so that they are written in
-seconds): 2 levels (48 s) and 10 levels (240 s: 52.8 M samples, 422 MB as float64, about 1.1 GB at
-the 21 bytes a sample of holding every decoded sample). The bound is on the long log's share above
-the short one's peak, both measured in the same run (``os.wait4`` of the child: the largest of it
-and its forked workers): the interpreter, the libraries' mapped pages and the compiled kernels are
-in both, and what they take depends on the machine (a shared library's pages count once read, and
-how much is read around a page differs between kernels and file systems), so a bound on the
-absolute peak would measure the machine. The eight extra levels' samples take 338 MB as float64;
-the bound, 150 MB (less than half of that), leaves the fixed-size summaries that grow with the log
-(the block index, the 1 kHz previews) and the walk's mapped pages. The child also runs under an
-address-space limit (``RLIMIT_AS``) of 1.5 GiB. What it must find: period 1 on every level, the
-gauges in phase (what the synthetic signals are), and every sample counted. A first run on the
-short log fills numba's disk cache, so that neither run measured pays the one-off compilation of
-the kernels, which a fresh checkout pays once."""
+seconds): 2 levels (48 s) and 10 levels (240 s: 52.8 M samples, 422 MB as float64, about 1.1 GB
+at the 21 bytes a sample of holding every decoded sample). The bound is on the long log's share
+above the short one's peak, both measured in the same run (``os.wait4`` of the child: the
+largest of it and its forked workers): the interpreter, the libraries' mapped pages and the
+compiled kernels are in both, and what they take depends on the machine (a shared library's
+pages count once read, and how much is read around a page differs between kernels and file
+systems), so a bound on the absolute peak would measure the machine. The eight extra levels'
+samples take 338 MB as float64; the bound, 150 MB (less than half of that), leaves the
+fixed-size summaries that grow with the log (the block index, the 1 kHz previews) and the walk's
+mapped pages. The child also runs under an address-space limit (``RLIMIT_AS``) of 1.5 GiB. What
+it must find: period 1 on every level, the gauges in phase (what the synthetic signals are), and
+every sample counted. A first run on the short log fills numba's disk cache, so that neither run
+measured pays the one-off compilation of the kernels, which a fresh checkout pays once."""
 
 from __future__ import annotations
 
