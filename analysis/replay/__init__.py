@@ -15,6 +15,6 @@ _EXPORTS = {
                      "analyse_run", "find_levels", "melnikov_threshold"), "levels"),
     **dict.fromkeys(("ChannelData", "Gap", "LogError", "RunLog", "read_log"), "log"),
 }
-__all__ = sorted(_EXPORTS)
+__all__ = [*sorted(_EXPORTS)]
 
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
