@@ -11,12 +11,11 @@ or yields nothing is refused (``NotMcapError``, exit 2 in the CLI).
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from granbeam.fmu_model.errors import ParameterError
+from granbeam.fmu_model.output_files import temporary_path
 
 from .mcap_file import McapWriter, NotMcapError, Scanner
 from .schemas import PROFILE_NAME
@@ -67,15 +66,8 @@ def salvage(source: str | Path, target: str | Path) -> SalvageResult:
     if target.is_dir():
         raise ParameterError("OUT", str(target), "a file path, not a directory")
     scanner = Scanner(source)
-    fd, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent or ".")
-    os.close(fd)
-    temporary = Path(temporary)
-    try:
-        result = _copy(scanner, source, temporary)
-        os.replace(temporary, target)
-        return result
-    finally:
-        temporary.unlink(missing_ok=True)
+    with temporary_path(target) as temporary:
+        return _copy(scanner, source, temporary)
 
 
 def _copy(scanner: Scanner, source: Path, temporary: Path) -> SalvageResult:
