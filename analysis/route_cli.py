@@ -758,15 +758,15 @@ def _check_lyapunov(args: argparse.Namespace) -> None:
 
 def _lyapunov_ramp(solver, state, config, args):
     """The ramp up to --F1, its escape named as what the user can change."""
-    from .sweep import ramp
+    from .sweep import RampEscape, ramp
 
     try:
         return ramp(solver, state, config)
-    except ParameterError as error:
-        if error.name != "ramp_levels":
-            raise opt.as_option(error) from None
-        raise opt.OptionError("--F1", f"= {args.F1:g}: the ramp up to it left the well ({error.allowed}); "
+    except RampEscape as error:
+        raise opt.OptionError("--F1", f"= {args.F1:g}: the ramp up to it left the well at F1 = {error.escaped_at:g}; "
                               "lower --F1, or pass --from-rest") from None
+    except ParameterError as error:
+        raise opt.as_option(error) from None
 
 
 def run_lyapunov(args: argparse.Namespace) -> int:

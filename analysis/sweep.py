@@ -407,6 +407,15 @@ def run_sweep(config: SweepConfig, start: SolverState | None = None,
                        natural_frequency=solver.natural_frequency)
 
 
+class RampEscape(ParameterError):
+    """The ramp up to a sweep's first level left the well at amplitude ``escaped_at`` (F1)."""
+
+    def __init__(self, escaped_at: float, ramp_levels: int) -> None:
+        super().__init__("ramp_levels", ramp_levels,
+                         f"a ramp that stays in the well (escaped at F1 = {escaped_at:g}); start the sweep lower")
+        self.escaped_at = escaped_at
+
+
 def ramp(solver: BaseSolver, state: SolverState, config: SweepConfig) -> SolverState:
     """Raise the amplitude from 0 to the first level in ``ramp_levels`` steps of
     ``ramp_periods`` periods each, the steps shrinking towards the first level
@@ -421,9 +430,7 @@ def ramp(solver: BaseSolver, state: SolverState, config: SweepConfig) -> SolverS
         traj = solver.run(state, config.ramp_periods * period, drive=level,
                           record_every=round(config.ramp_periods * period / solver.options.step))
         if traj.status is not RunStatus.COMPLETED:
-            raise ParameterError("ramp_levels", config.ramp_levels,
-                                 f"a ramp that stays in the well (escaped at F1 = {level.amplitude:g}); "
-                                 "start the sweep lower")
+            raise RampEscape(level.amplitude, config.ramp_levels)
         state = traj.state
     return state
 

@@ -32,7 +32,7 @@ from granbeam.fmu_model.solver import RunStatus
 
 from .classify import ResponseClass
 from .spectra import welch_spectrum
-from .sweep import (LevelResult, SweepConfig, SweepMode, SweepResult, build_solver, levels,
+from .sweep import (LevelResult, RampEscape, SweepConfig, SweepMode, SweepResult, build_solver, levels,
                     map_parallel, run_sweep)
 
 STUDY_ORDERS = (1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 1.9)
@@ -133,7 +133,14 @@ def find_threshold(preset: str, order: float, options: ThresholdOptions = Thresh
     config = replace(options.template, preset=preset, order=order, fixed=omega,
                      mode=SweepMode.CONTINUATION,
                      values=levels(options.start, options.stop, options.coarse_step))
-    coarse = run_sweep(config, progress=progress or None)
+    try:
+        coarse = run_sweep(config, progress=progress or None)
+    except RampEscape as error:
+        w = config.drive(config.values[0]).angular_frequency
+        where = f"f = {w / (2.0 * math.pi):.6g} Hz" if config.build_preset().physical else f"omega = {w:.6g}"
+        raise ParameterError("start", options.start, f"a first level the drive reaches in the well at {where} "
+                             f"(the ramp up to it escaped at F1 = {error.escaped_at:g}); give a lower start, or "
+                             "a drive frequency nearer the resonance") from None
     fine = None
     bracket = None
     threshold = coarse.chaos_threshold

@@ -6,6 +6,7 @@ import argparse
 import importlib
 import json
 import os
+import re
 import shlex
 import socket
 import subprocess
@@ -222,6 +223,18 @@ def test_lyapunov_ramp_escape_names_the_option_the_user_typed():
     assert result.returncode == 2
     assert "--F1 = 0.9: the ramp up to it left the well" in result.stderr
     assert "ramp_levels" not in result.stderr and "--from-rest" in result.stderr
+
+
+@pytest.mark.parametrize("band", [("--frequency", "2000"), ("--frequencies", "2000:2100:100")])
+def test_threshold_whose_search_starts_past_escape_names_the_start_and_the_frequency(band):
+    """Far above the resonance the default search range (0.4 .. 4 x Melnikov) starts where the beam
+    escapes: the ramp to the first level leaves the well. One line naming --start, the frequency and
+    where the ramp escaped, for one frequency and for a band (whichever of its frequencies fails first)."""
+    result = granbeam("threshold", "--preset", "experiment-h45", *band)
+    assert result.returncode == 2, result.stderr
+    assert re.search(r"--start = [\d.e+]+ is out of range: .* at f = 2[01]00 Hz", result.stderr), result.stderr
+    assert "the ramp up to it escaped at F1 = " in result.stderr and "--ramp-levels" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
 
 
 def test_melnikov_json_is_json_at_any_drive():
