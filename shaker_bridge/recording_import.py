@@ -621,10 +621,10 @@ def _shared_frequencies(found: list[tuple]) -> list[tuple]:
 
 
 def window_samples(scene: Scene) -> int:
-    """Samples of a level-finding window: at least 8 periods of the program's frequency and
-    64 samples, a whole number of log blocks when blocks are shorter."""
+    """Samples of a level-finding window: at least 8 periods of the program's lowest frequency
+    and 64 samples, a whole number of log blocks when blocks are shorter."""
     fs = scene.daq.sample_rate
-    need = max(64, int(math.ceil(8.0 * fs / scene.program.frequency)))
+    need = max(64, int(math.ceil(8.0 * fs / scene.program.lowest_frequency)))
     block = scene.daq.block_size
     return need if block >= need else int(math.ceil(need / block)) * block
 

@@ -225,6 +225,11 @@ class ProgramSpec:
     def highest_frequency(self) -> float:
         return max(self.frequency, self.stop_frequency or 0.0, *(self.frequencies or ()))
 
+    @property
+    def lowest_frequency(self) -> float:
+        """The lowest frequency the program drives at (Hz)."""
+        return min(*self.level_frequencies(), self.stop_frequency or math.inf)
+
     def level_frequencies(self) -> tuple[float, ...]:
         """The frequency (Hz) of each level (a sweep: its start frequency)."""
         return self.frequencies if self.frequencies is not None else (self.frequency,) * len(self.amplitudes)

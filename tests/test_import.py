@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -152,6 +153,17 @@ def stepped_sine(levels: list[tuple[float, float, float]], fs: float) -> tuple[n
         parts.append(amplitude * np.sin(phase + 2.0 * math.pi * f * k / fs))
         phase += 2.0 * math.pi * f * n / fs
     return np.concatenate(parts), starts
+
+
+def test_level_windows_hold_eight_periods_of_the_lowest_frequency():
+    """A stepped sine whose levels go below ``program.frequency`` (260.4 Hz): the level-finding
+    window holds 8 periods of its lowest level's 150 Hz, in whole log blocks."""
+    base = default_scene()
+    low = replace(base, program=replace(base.program, frequencies=(300.0, 150.0), amplitudes=(0.5, 0.5),
+                                        holds=(0.5, 0.5)))
+    window = recording_import.window_samples(low)
+    assert window >= 8 * FS / 150.0 and window % low.daq.block_size == 0
+    assert recording_import.window_samples(base) >= 8 * FS / base.program.frequency
 
 
 def test_closed_form_sines_read_back(tmp_path, monkeypatch):
