@@ -588,18 +588,6 @@ def _layout(name: str, columns: _Columns, metadata: dict, warnings: list[str], d
                            seqs, settings, metadata, located(data), cache), gaps
 
 
-def assemble(name: str, blocks: list[RawBlock], metadata: dict, warnings: list[str]) -> tuple[ChannelData, list[Gap]]:
-    """One channel's blocks (any order, held in memory) as a channel with its gaps (the checks
-    of ``read_run``; a dropped block is named in ``warnings``)."""
-    columns, drops = _Columns(), _Drops()
-    for raw, _, _, _, _, peak, bad in _check_samples([(raw, 0, -1, 0, 0) for raw in blocks], drops):
-        columns.add(raw, -1, 0, 0, peak, bad)
-    channel, gaps = _layout(name, columns, metadata, warnings, drops, None, ChunkCache(""))
-    if drops.count:
-        warnings.append(drops.warning())
-    return channel, gaps
-
-
 # ----------------------------------------------------------------------------- the scene
 
 
