@@ -249,7 +249,21 @@ def _force(log: RunLog) -> tuple[np.ndarray, str]:
     if channel.first_index != 0:
         raise IdentificationError(f"{log.path}: the force channel starts at sample {channel.first_index}, "
                                   "not at the start of the run")
-    return channel.samples * scale, channel.name
+    return _read_converted(channel, channel.size, lambda v: v * scale), channel.name
+
+
+READ_PIECE = 1 << 20  # samples a channel is read and converted at a time (``_read_converted``)
+
+
+def _read_converted(channel, n: int, convert) -> np.ndarray:
+    """``convert`` of the channel's samples at DAQ indices 0 .. n, NaN before its first: read
+    ``READ_PIECE`` samples at a time, so that only the result is held whole (a channel's
+    ``samples`` would keep a second copy, and a whole-record conversion its temporaries)."""
+    out = np.full(n, np.nan)
+    for k in range(channel.first_index, n, READ_PIECE):
+        stop = min(n, k + READ_PIECE)
+        out[k:stop] = convert(channel.span(k, stop))
+    return out
 
 
 def _phasor(x: np.ndarray, t: np.ndarray, omega: float) -> complex:
@@ -269,8 +283,10 @@ def read_identification_data(log: RunLog, settle_fraction: float = 0.5) -> LogDa
     force, force_source = _force(log)
     gauges = gauges_of(log)
     fs = log.channels[gauges.names[0]].sample_rate
-    n = min(force.size, *(log.channels[g].first_index + log.channels[g].samples.size for g in gauges.names))
-    strains = np.vstack([gauges.to_strain(log.channels[g].span(0, n)) for g in gauges.names])
+    n = min(force.size, *(log.channels[g].first_index + log.channels[g].size for g in gauges.names))
+    strains = np.empty((len(gauges.names), n))
+    for row, g in enumerate(gauges.names):
+        strains[row] = _read_converted(log.channels[g], n, gauges.to_strain)
     force = force[:n]
     spec = scene.gauges
     # white noise at the bridge and the ADC's rounding, in strain (small-signal bridge: eps = 4 v / (GF V_ex))
@@ -343,7 +359,7 @@ def _unsettled(force, strains, lo, hi, fs, frequency, settle_fraction, noise) ->
     for s0, s1 in ((a, mid), (mid, hi)):
         t = np.arange(s0, s1) / fs
         f = _phasor(force[s0:s1], t, omega)
-        e = _phasor(strains.mean(axis=0)[s0:s1], t, omega)
+        e = _phasor(strains[:, s0:s1].mean(axis=0), t, omega)
         ratios.append((e / f if f != 0 else 0.0, abs(e)))
     (r0, e0), (r1, _) = ratios
     if e0 == 0.0 or r0 == 0.0:
