@@ -1,5 +1,6 @@
 """Replay of long logs: wall time, samples a second and peak memory of `granbeam analyze` and
-`granbeam mcap info` on full-chain logs of 60 s, 600 s (and 3600 s), beside the code before.
+`granbeam mcap info` (with --identify, `granbeam identify --stage1-only` too) on full-chain logs
+of 60 s, 600 s (and 3600 s), beside the code before.
 
 Each log is the default scene's full chain (11 channels at 20 kHz, previews included) written
 from synthetic signals by ``granbeam.shaker_bridge.rig_log.synthetic`` through the log's one
@@ -66,6 +67,8 @@ def main() -> None:
     parser.add_argument("--dir", type=Path, default=Path(tempfile.gettempdir()))
     parser.add_argument("--before", type=Path, help="a checkout of the code before (run from PYTHONPATH)")
     parser.add_argument("--before-max", type=float, default=600.0, help="longest log the code before reads (s)")
+    parser.add_argument("--identify", action="store_true",
+                        help="also time identify --stage1-only (it holds the whole record of the force and the gauges)")
     args = parser.parse_args()
     run(["mcap", "info", "--help"])  # warm the imports' file cache
     rows = []
@@ -80,6 +83,8 @@ def main() -> None:
         print(f"{path.name}: {path.stat().st_size / 1e6:.0f} MB, {samples / 1e6:.1f} M samples{written}", flush=True)
         results = {}
         jobs = [("analyze", ["analyze", str(path), "--json"], None), ("mcap info", ["mcap", "info", str(path)], None)]
+        if args.identify:
+            jobs.append(("identify --stage1-only", ["identify", str(path), "--stage1-only", "--json"], None))
         if args.before is not None and duration <= args.before_max:
             jobs += [("analyze, before", ["analyze", str(path), "--json"], args.before),
                      ("mcap info, before", ["mcap", "info", str(path)], args.before)]
