@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import math
 import multiprocessing
-import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
@@ -58,7 +57,7 @@ from ..signals import (delay_section, fit_sine, lowpass, noise_density, noise_ga
 from ..spectra import welch_spectrum
 from .drive import chain_counts, chain_status
 from .gauges import Gauges, coherence, filtered_strain, gap_mask, gap_spans, gauges_of
-from granbeam.shaker_bridge.rig_log.reader import StreamedChannel
+from granbeam.shaker_bridge.rig_log.reader import StreamedChannel, default_workers
 
 from .log import ChannelData, RunLog
 from .options import ReplayOptions
@@ -351,14 +350,6 @@ _SHARED: dict = {}  # the run being analysed, inherited by forked level workers 
 def _analyse_shared(k: int) -> LevelAnalysis:
     log, levels, gauges, options = _SHARED["run"]
     return analyse_level(log, levels[k], gauges, options)
-
-
-def default_workers() -> int:
-    """The cores this process may run on."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
 
 
 def analyse_levels(log: RunLog, levels: tuple[Level, ...], gauges: Gauges | None, options: ReplayOptions,

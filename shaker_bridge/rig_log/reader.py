@@ -871,6 +871,16 @@ def _chunk_plan(path: Path, workers: int) -> tuple[frozenset, list[list[tuple[in
     return preview_chunks, [p for p in parts if p]
 
 
+def default_workers() -> int:
+    """The cores this process may run on (the default of every ``workers``)."""
+    import os
+
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def read_run(path: str | Path, prefix: str | None = None, workers: int | None = 1) -> RunContents:
     """Read a rig log (see the module docstring); ``prefix`` keeps only channels under it.
     ``workers`` > 1 (None: the cores): a finished version 2 log's data chunks are walked by
@@ -880,9 +890,7 @@ def read_run(path: str | Path, prefix: str | None = None, workers: int | None = 
     if not path.is_file():
         raise ParameterError("FILE", str(path), "an existing MCAP file")
     if workers is None:
-        import os
-
-        workers = max(1, len(os.sched_getaffinity(0))) if hasattr(os, "sched_getaffinity") else 1
+        workers = default_workers()
     scanner = Scanner(path)
     collector = _Collector(scanner, prefix)
     skip, parts = _chunk_plan(path, workers)
