@@ -73,3 +73,12 @@ def write_bytes(path: str | Path, data: bytes) -> Path:
     with replacing(path, "wb") as handle:
         handle.write(data)
     return Path(path)
+
+
+def same_file(a: str | Path, b: str | Path) -> bool:
+    """``a`` and ``b`` are one file (the same path, a hard link or a symbolic link to it); False
+    when either cannot be found or read."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from granbeam.fmu_model.errors import GranbeamError
+from granbeam.fmu_model.output_files import same_file
 
 from . import layout
 from .chain import Setting, bridge_voltage
@@ -668,18 +669,11 @@ def _identity(path: Path) -> tuple[int, int, int, int]:
     return info.st_dev, info.st_ino, info.st_size, info.st_mtime_ns
 
 
-def _same_file(a: Path, b: Path) -> bool:
-    try:
-        return os.path.samefile(a, b)
-    except OSError:
-        return False
-
-
 def check_output(out: Path, inputs: tuple[Path, ...], force: bool) -> None:
     """``out`` is none of the inputs (same path, hard link or symbolic link) and, without
     ``force``, does not exist."""
     for source in inputs:
-        if _same_file(out, source) or out.resolve() == source.resolve():
+        if same_file(out, source) or out.resolve() == source.resolve():
             raise RecordingError(f"--out {out}: is the input {source} (the same file); write the log elsewhere")
     if os.path.lexists(out) and not force:
         raise RecordingError(f"--out {out}: exists; pass --force to replace it, or choose another name")

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from granbeam.fmu_model.errors import ParameterError
-from granbeam.fmu_model.output_files import temporary_path
+from granbeam.fmu_model.output_files import same_file, temporary_path
 
 from .mcap_file import McapWriter, NotMcapError, Scanner
 from .schemas import PROFILE_NAME
@@ -48,20 +48,12 @@ class SalvageResult:
         return bool(self.bad_chunks or self.bad_records or self.skipped_bytes or self.orphans)
 
 
-def _same_file(a: Path, b: Path) -> bool:
-    try:
-        sa, sb = a.stat(), b.stat()
-    except FileNotFoundError:
-        return False
-    return (sa.st_dev, sa.st_ino) == (sb.st_dev, sb.st_ino)
-
-
 def salvage(source: str | Path, target: str | Path) -> SalvageResult:
     """Copy every intact record of ``source`` into a finished MCAP file ``target``."""
     source, target = Path(source), Path(target)
     if not source.is_file():
         raise ParameterError("IN", str(source), "an existing MCAP file")
-    if source.resolve() == target.resolve() or _same_file(source, target):
+    if source.resolve() == target.resolve() or same_file(source, target):
         raise ParameterError("OUT", str(target), f"a file other than IN ({source}: same file)")
     if target.is_dir():
         raise ParameterError("OUT", str(target), "a file path, not a directory")
