@@ -11,13 +11,10 @@ what each command takes on the clean log (about 100-220 MB, mostly the imports).
 
 from __future__ import annotations
 
-import os
-import resource
 import struct
 import subprocess
 import sys
-import threading
-import time
+import tempfile
 import zlib
 from pathlib import Path
 
@@ -29,6 +26,8 @@ from granbeam.shaker_bridge.rig_log import codec
 from granbeam.shaker_bridge.rig_log.mcap_file import MAGIC, McapWriter, Scanner, read_summary
 from granbeam.shaker_bridge.rig_log.schemas import PROFILE
 from granbeam.shaker_bridge.scene import parse_scene
+import hostile_run
+from hostile_run import Outcome
 from scene_text import route_scene
 
 SCENE = route_scene("bombs", [0.6707, 0.7379], [0.25, 0.25], """
@@ -49,31 +48,17 @@ def log(tmp_path_factory) -> Path:
     return write_direct_log(parse_scene(SCENE), tmp_path_factory.mktemp("bombs") / "log.mcap")
 
 
-def run_bounded(*argv: str, stdout=subprocess.DEVNULL) -> tuple[int, str, float, float]:
-    """``granbeam ARGV`` in a child under ``ADDRESS_LIMIT``: (exit status, stderr, peak RSS
-    in MB, seconds); killed past ``TIME_LIMIT_S`` (then the status is -9)."""
-    def limit() -> None:
-        resource.setrlimit(resource.RLIMIT_AS, (ADDRESS_LIMIT, ADDRESS_LIMIT))
-
-    start = time.monotonic()
-    proc = subprocess.Popen([sys.executable, "-m", "granbeam", *argv], stdout=stdout,
-                            stderr=subprocess.PIPE, preexec_fn=limit)
-    timer = threading.Timer(TIME_LIMIT_S, proc.kill)
-    timer.start()
-    try:
-        err = proc.stderr.read().decode(errors="replace")
-        _, status, usage = os.wait4(proc.pid, 0)
-    finally:
-        timer.cancel()
-        proc.returncode = 0  # reaped above
-    code = os.waitstatus_to_exitcode(status)
-    return code, err, usage.ru_maxrss / 1024.0, time.monotonic() - start
+def run_bounded(*argv: str) -> Outcome:
+    """``granbeam ARGV`` in a child under ``ADDRESS_LIMIT`` (``hostile_run.run_bounded``),
+    killed past ``TIME_LIMIT_S`` (then the status is -9)."""
+    return hostile_run.run_bounded(list(argv), tempfile.gettempdir(), limit=ADDRESS_LIMIT, timeout=TIME_LIMIT_S)
 
 
-def assert_bounded(code: int, err: str, rss: float, seconds: float, expect: int) -> None:
-    assert code == expect, err[-2000:]
+def assert_bounded(outcome: Outcome, expect: int) -> None:
+    err = outcome.stderr
+    assert outcome.status == expect, err[-2000:]
     assert "Traceback" not in err and "internal error" not in err, err[-2000:]
-    assert rss < RSS_LIMIT_MB and seconds < TIME_LIMIT_S
+    assert outcome.peak_rss / 2**20 < RSS_LIMIT_MB and outcome.wall_s < TIME_LIMIT_S
     if expect == 2:
         assert len(err.strip().splitlines()) == 1 and len(err) < 600, err
 
@@ -159,16 +144,15 @@ def bombs(log, tmp_path_factory) -> dict[str, Path]:
 @pytest.mark.parametrize("name", ["claims-2GiB", "inflates-past-its-claim", "record-bomb", "empty-blocks"])
 def test_bombs_are_damage_not_memory(bombs, tmp_path, name):
     path = bombs[name]
-    code, err, rss, seconds = run_bounded("analyze", str(path), "--json")
-    assert_bounded(code, err, rss, seconds, 0)
+    done = run_bounded("analyze", str(path), "--json")
+    assert_bounded(done, 0)
+    err = done.stderr
     if name == "empty-blocks":  # every record was read: each is an undecodable block, counted
         assert "skipped 200000 undecodable messages" in err
     else:
         assert "1 damaged chunk(s)" in err
-    code, err, rss, seconds = run_bounded("mcap", "salvage", str(path), str(tmp_path / "out.mcap"), "--json")
-    assert_bounded(code, err, rss, seconds, 0)
-    code, err, rss, seconds = run_bounded("mcap", "info", str(path))
-    assert_bounded(code, err, rss, seconds, 0)
+    assert_bounded(run_bounded("mcap", "salvage", str(path), str(tmp_path / "out.mcap"), "--json"), 0)
+    assert_bounded(run_bounded("mcap", "info", str(path)), 0)
 
 
 def patched_footer(data: bytes, summary_start: int) -> bytes:
@@ -188,8 +172,8 @@ def test_a_footer_pointing_anywhere_is_one_line(bombs, log, tmp_path):
                                        (log.read_bytes(), len(log.read_bytes()) + 5)]):
         path = tmp_path / f"footer-{k}.mcap"
         path.write_bytes(patched_footer(data, start))
-        assert_bounded(*run_bounded("mcap", "info", str(path)), 2)
-        assert_bounded(*run_bounded("analyze", str(path), "--json"), 0)  # the data section is still read
+        assert_bounded(run_bounded("mcap", "info", str(path)), 2)
+        assert_bounded(run_bounded("analyze", str(path), "--json"), 0)  # the data section is still read
 
 
 # ----------------------------------------------------------------------------- forged blocks
@@ -275,12 +259,10 @@ def test_forged_blocks_are_dropped_and_reported(forged, clean_summary, tmp_path,
     import json
 
     path = forged[name]
-    out = tmp_path / "summary.json"
-    with open(out, "w") as stdout:
-        code, err, rss, seconds = run_bounded("analyze", str(path), "--json", stdout=stdout)
-    assert_bounded(code, err, rss, seconds, 0)
-    assert "dropped" in err and "fail their checks" in err
-    summary = json.loads(out.read_text())
+    done = run_bounded("analyze", str(path), "--json")
+    assert_bounded(done, 0)
+    assert "dropped" in done.stderr and "fail their checks" in done.stderr
+    summary = json.loads(done.stdout)
     assert summary["salvaged"] is True
     # the other channels read as they are; the forged one lost at most its forged blocks
     for channel, info in clean_summary["channels"].items():
@@ -293,7 +275,7 @@ def test_forged_blocks_are_dropped_and_reported(forged, clean_summary, tmp_path,
         assert forged_channel["samples"] == clean["samples"] and forged_channel["first_index"] == 0
         assert clean["blocks"] - forged_channel["blocks"] <= 1
     # salvage copies blocks without reading their samples (info reads only the summary)
-    assert_bounded(*run_bounded("mcap", "salvage", str(path), str(tmp_path / "out.mcap")), 0)
+    assert_bounded(run_bounded("mcap", "salvage", str(path), str(tmp_path / "out.mcap")), 0)
 
 
 def test_the_crafting_is_real(log, forged):

@@ -22,15 +22,12 @@ from __future__ import annotations
 
 import json
 import os
-import resource
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from granbeam.shaker_bridge.rig_log.synthetic import write_synthetic_log
+from hostile_run import run_bounded
 from scene_text import route_scene
 
 LEVEL_S, SHORT_LEVELS, LONG_LEVELS = 24.0, 2, 10
@@ -45,17 +42,12 @@ def long_log(tmp_path_factory):
                                levels=LONG_LEVELS, block_size=10_000)
 
 
-def analyze(path, out):
-    """``granbeam analyze PATH --json`` in a child under ``ADDRESS_LIMIT``: (its summary, its
-    peak RSS in MB)."""
-    with open(out, "w") as stdout:
-        proc = subprocess.Popen([sys.executable, "-m", "granbeam", "analyze", str(path), "--json"],
-                                stdout=stdout, stderr=subprocess.PIPE,
-                                preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_AS, (ADDRESS_LIMIT,) * 2))
-        err = proc.stderr.read().decode()
-        _, status, usage = os.wait4(proc.pid, 0)
-    assert os.waitstatus_to_exitcode(status) == 0, err[-2000:]
-    return json.loads(Path(out).read_text()), usage.ru_maxrss / 1024.0
+def analyze(path, cwd):
+    """``granbeam analyze PATH --json`` in a child under ``ADDRESS_LIMIT``
+    (``hostile_run.run_bounded``): (its summary, its peak RSS in MB)."""
+    done = run_bounded(["analyze", str(path), "--json"], cwd, limit=ADDRESS_LIMIT, timeout=600)
+    assert done.status == 0, done.stderr[-2000:]
+    return json.loads(done.stdout), done.peak_rss / 2**20
 
 
 def test_a_log_larger_than_the_memory_bound_is_analysed_within_it(long_log, tmp_path):
@@ -63,9 +55,9 @@ def test_a_log_larger_than_the_memory_bound_is_analysed_within_it(long_log, tmp_
     assert extra * 8 / 1e6 > 2 * GROWTH_LIMIT_MB  # holding the extra samples could not pass
     short_log = write_synthetic_log(tmp_path / "short.mcap", LEVEL_S * SHORT_LEVELS, levels=SHORT_LEVELS,
                                     block_size=10_000)
-    analyze(short_log, tmp_path / "warm.json")
-    _, floor_mb = analyze(short_log, tmp_path / "short.json")
-    summary, peak_mb = analyze(long_log, tmp_path / "long.json")
+    analyze(short_log, tmp_path)
+    _, floor_mb = analyze(short_log, tmp_path)
+    summary, peak_mb = analyze(long_log, tmp_path)
     assert peak_mb - floor_mb < GROWTH_LIMIT_MB, \
         f"peak RSS {peak_mb:.0f} MB on the long log, {floor_mb:.0f} MB on the short one ({os.cpu_count()} CPUs)"
     samples = int(CHANNELS * RATE_HZ * LEVEL_S * LONG_LEVELS)
