@@ -378,6 +378,26 @@ def _retry_finer(result: ThresholdResult, args, options: ThresholdOptions,
     return retried, record
 
 
+def _retry_failed_steps(results, options, args, progress: bool, by_frequency: bool) -> tuple[list, list]:
+    """Each result whose step failed, again at half the step (``_retry_finer``), said on stderr
+    unless --json; ``options`` one per result, ``by_frequency``: results of a band (else of
+    orders). Returns (the results to report, what was retried: None where nothing was)."""
+    results, retries = list(results), []
+    for i, r in enumerate(results):
+        retry = None
+        failed = _step_failed(r)
+        if failed is not None:
+            if not args.json:
+                where, what = (f"omega = {r.angular_frequency:.6g}", "frequency") if by_frequency \
+                    else (f"q = {r.order:g}", "order")
+                print(f"{where}: the step failed at F1 = {failed.amplitude:.5g}; "
+                      f"retrying this {what} at step {r.coarse.step / 2:.4g}", file=sys.stderr)
+            results[i], retry = _retry_finer(r, args, options[i], progress,
+                                             omega=r.angular_frequency if by_frequency else None)
+        retries.append(retry)
+    return results, retries
+
+
 def _verdict(result: ThresholdResult, options: ThresholdOptions, retry: dict | None, unit: str,
              drive_factor: float | None) -> str:
     """What happened at one order, in a sentence (console and JSON ``verdict``)."""
@@ -526,15 +546,7 @@ def run_threshold(args: argparse.Namespace) -> int:
         else:
             results = threshold_table(args.preset, orders, per_order, args.omega, workers=args.workers,
                                       scheduler=args.scheduler, progress=progress)
-        retries: list[dict | None] = []
-        for i, r in enumerate(results):
-            retry = None
-            if _step_failed(r) is not None:
-                if not args.json:
-                    print(f"q = {r.order:g}: the step failed at F1 = {_step_failed(r).amplitude:.5g}; "
-                          f"retrying this order at step {r.coarse.step / 2:.4g}", file=sys.stderr)
-                results[i], retry = _retry_finer(r, args, per_order[i], progress)
-            retries.append(retry)
+        results, retries = _retry_failed_steps(results, per_order, args, progress, by_frequency=False)
     wall = time.perf_counter() - began
     preset = opt.preset_from_args(args)
     factor = preset.beam_system.drive_factor if preset.physical else None
@@ -620,16 +632,7 @@ def _run_band(args: argparse.Namespace, omegas: tuple[float, ...]) -> int:
     with opt.named():
         band = frequency_thresholds(args.preset, omegas, options, order=order, workers=args.workers,
                                     scheduler=args.scheduler, progress=progress)
-        results = list(band.results)
-        retries: list[dict | None] = []
-        for i, r in enumerate(results):
-            retry = None
-            if _step_failed(r) is not None:
-                if not args.json:
-                    print(f"omega = {r.angular_frequency:.6g}: the step failed at F1 = {_step_failed(r).amplitude:.5g}; "
-                          f"retrying this frequency at step {r.coarse.step / 2:.4g}", file=sys.stderr)
-                results[i], retry = _retry_finer(r, args, options[i], progress, omega=r.angular_frequency)
-            retries.append(retry)
+        results, retries = _retry_failed_steps(band.results, options, args, progress, by_frequency=True)
         band = replace(band, results=tuple(results))
     wall = time.perf_counter() - began
     preset = opt.preset_from_args(args)
