@@ -351,6 +351,16 @@ def run_cli(argv, capsys):
     return status, captured.out, captured.err
 
 
+# a short stepped sine (8 levels of 0.12 s) for the command-line tests
+SHORT_PROGRAM = """[program]
+kind = "levels"
+frequency = 200.0
+frequencies = [150.0, 200.0, 250.0, 300.0, 350.0, 420.0, 220.0, 220.0]
+amplitudes = [0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0.15, 0.3]
+holds = [0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12]
+"""
+
+
 def test_identify_json_interface_and_params_file(tmp_path, capsys):
     """--json prints exactly the documented object; --out writes a parameters file every command takes."""
     import json
@@ -358,14 +368,7 @@ def test_identify_json_interface_and_params_file(tmp_path, capsys):
     from granbeam.fmu_model.parameter_file import load_parameters
     from granbeam.shaker_bridge.direct_log import write_direct_log
 
-    program = """[program]
-kind = "levels"
-frequency = 200.0
-frequencies = [150.0, 200.0, 250.0, 300.0, 350.0, 420.0, 220.0, 220.0]
-amplitudes = [0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0.15, 0.3]
-holds = [0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12]
-"""
-    path = write_direct_log(parse_scene(sweep_text(noise=0.0, program=program), "short.toml"), tmp_path / "short.mcap")
+    path = write_direct_log(parse_scene(sweep_text(noise=0.0, program=SHORT_PROGRAM), "short.toml"), tmp_path / "short.mcap")
     out = tmp_path / "params.toml"
     report = tmp_path / "report"
     status, stdout, stderr = run_cli(["identify", str(path), "--fix", "damping.modal=5.10912", "--json",
@@ -483,14 +486,7 @@ def test_stage1_only_reports_harmonic_balance(tmp_path, capsys):
 
     from granbeam.shaker_bridge.direct_log import write_direct_log
 
-    program = """[program]
-kind = "levels"
-frequency = 200.0
-frequencies = [150.0, 200.0, 250.0, 300.0, 350.0, 420.0, 220.0, 220.0]
-amplitudes = [0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0.15, 0.3]
-holds = [0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12]
-"""
-    path = write_direct_log(parse_scene(sweep_text(noise=0.0, program=program), "s1.toml"), tmp_path / "s1.mcap")
+    path = write_direct_log(parse_scene(sweep_text(noise=0.0, program=SHORT_PROGRAM), "s1.toml"), tmp_path / "s1.mcap")
     status, stdout, stderr = run_cli(["identify", str(path), "--stage1-only", "--json"], capsys)
     assert status == 0, stderr
     summary = json.loads(stdout)
