@@ -90,12 +90,7 @@ def model_description(*, guid: str, version: str, generation_tool: str, start_va
         files = ElementTree.SubElement(cosim, "SourceFiles")
         for name in source_files:
             ElementTree.SubElement(files, "File", name=name)
-    root.append(_unit_definitions())
-    categories = ElementTree.SubElement(root, "LogCategories")
-    for name, text in LOG_CATEGORIES:
-        ElementTree.SubElement(categories, "Category", name=name, description=text)
-    ElementTree.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=repr(DEFAULT_STOP_TIME),
-                           stepSize=repr(DEFAULT_COMMUNICATION_STEP))
+    _shared_elements(root)
     variables = ElementTree.SubElement(root, "ModelVariables")
     for reference, variable in enumerate(VARIABLES):
         causality, variability, initial = variable.role.value
@@ -116,6 +111,17 @@ def model_description(*, guid: str, version: str, generation_tool: str, start_va
     root.append(_model_structure())
     text = ElementTree.tostring(root, encoding="unicode")
     return parseString(text).toprettyxml(indent="  ", encoding="UTF-8")
+
+
+def _shared_elements(root: ElementTree.Element) -> None:
+    """The elements both FMI versions write between the co-simulation element and the variables,
+    in the order both schemas want: unit definitions, log categories, the default experiment."""
+    root.append(_unit_definitions())
+    categories = ElementTree.SubElement(root, "LogCategories")
+    for name, text in LOG_CATEGORIES:
+        ElementTree.SubElement(categories, "Category", name=name, description=text)
+    ElementTree.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=repr(DEFAULT_STOP_TIME),
+                           stepSize=repr(DEFAULT_COMMUNICATION_STEP))
 
 
 def _unit_definitions() -> ElementTree.Element:
@@ -195,12 +201,7 @@ def model_description_fmi3(*, token: str, version: str, generation_tool: str,
         "generationDateAndTime": now, "variableNamingConvention": "structured"})
     ElementTree.SubElement(root, "CoSimulation", {"modelIdentifier": MODEL_NAME, "needsExecutionTool": "false",
                                                   **CAPABILITIES_FMI3})
-    root.append(_unit_definitions())
-    categories = ElementTree.SubElement(root, "LogCategories")
-    for name, text in LOG_CATEGORIES:
-        ElementTree.SubElement(categories, "Category", name=name, description=text)
-    ElementTree.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=repr(DEFAULT_STOP_TIME),
-                           stepSize=repr(DEFAULT_COMMUNICATION_STEP))
+    _shared_elements(root)
     variables = ElementTree.SubElement(root, "ModelVariables")
     ElementTree.SubElement(variables, "Float64", name="time", valueReference=str(FMI3_TIME_REFERENCE),
                            causality="independent", variability="continuous", unit="s",
